@@ -1,0 +1,115 @@
+//! Compiles every GLSL variant listed in `src/passes/variants.rs` to SPIR-V
+//! 1.5 / Vulkan 1.2 with the `glslang` crate, warnings as errors, and writes a
+//! table of `(name, words)` for `include!` by the library.
+
+#[path = "src/passes/variants.rs"]
+#[allow(dead_code)]
+mod variants;
+
+use glslang::{
+    Compiler, CompilerOptions, ShaderInput, ShaderSource, ShaderStage, SourceLanguage,
+    SpirvVersion, Target, VulkanVersion,
+};
+use std::collections::HashSet;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Expands `#include "file"` relative to `shaders/include/`, once per file.
+fn expand(path: &Path, root: &Path, seen: &mut HashSet<PathBuf>, out: &mut String) {
+    println!("cargo:rerun-if-changed={}", path.display());
+    let text = std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("cannot read shader {}: {e}", path.display()));
+    for (n, line) in text.lines().enumerate() {
+        let trimmed = line.trim_start();
+        if let Some(rest) = trimmed.strip_prefix("#include") {
+            let name = rest.trim().trim_matches('"');
+            let inc = root.join("include").join(name);
+            if seen.insert(inc.clone()) {
+                writeln!(out, "#line 1").unwrap();
+                expand(&inc, root, seen, out);
+                writeln!(out, "#line {}", n + 2).unwrap();
+            }
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+}
+
+fn stage_of(file: &str) -> ShaderStage {
+    match file.rsplit('.').next().unwrap() {
+        "rgen" => ShaderStage::RayGeneration,
+        "rahit" => ShaderStage::AnyHit,
+        "rchit" => ShaderStage::ClosestHit,
+        "rmiss" => ShaderStage::Miss,
+        "comp" => ShaderStage::Compute,
+        other => panic!("unknown shader stage extension .{other}"),
+    }
+}
+
+fn main() {
+    let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap()).join("shaders");
+    println!("cargo:rerun-if-changed=src/passes/variants.rs");
+    println!("cargo:rerun-if-changed=shaders");
+    let compiler = Compiler::acquire().expect("glslang initialisation failed");
+    let options = CompilerOptions {
+        source_language: SourceLanguage::GLSL,
+        target: Target::Vulkan {
+            version: VulkanVersion::Vulkan1_2,
+            spirv_version: SpirvVersion::SPIRV1_5,
+        },
+        version_profile: None,
+        ..Default::default()
+    };
+    let out_dir = PathBuf::from(std::env::var("OUT_DIR").unwrap());
+    let mut table = String::from("&[\n");
+    for variant in variants::shader_variants() {
+        let mut src = String::new();
+        let path = root.join(variant.file);
+        // The variant's defines go right after `#version`.
+        let mut body = String::new();
+        expand(&path, &root, &mut HashSet::new(), &mut body);
+        let mut lines = body.lines();
+        let version = lines.next().expect("empty shader");
+        assert!(version.starts_with("#version"), "{}: first line must be #version", variant.file);
+        src.push_str(version);
+        src.push('\n');
+        for d in &variant.defines {
+            writeln!(src, "#define {d} 1").unwrap();
+        }
+        writeln!(src, "#line 2").unwrap();
+        for l in lines {
+            src.push_str(l);
+            src.push('\n');
+        }
+        let source = ShaderSource::from(src);
+        let input = ShaderInput::new(
+            &source,
+            stage_of(variant.file),
+            &options,
+            None::<&[(&str, Option<&str>)]>,
+            None,
+        )
+        .unwrap();
+        let name = variant.name();
+        let shader = compiler
+            .create_shader(input)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let log = shader.get_log();
+        // Warnings are errors: a shader that compiles with a warning fails the build.
+        if log.to_ascii_uppercase().contains("WARNING") {
+            panic!("{name}: glslang warnings (treated as errors):\n{log}");
+        }
+        let words = shader.compile().unwrap_or_else(|e| panic!("{name}: {e}"));
+        let file_name = name.replace(['/', '+'], "_") + ".spv";
+        let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
+        std::fs::write(out_dir.join(&file_name), bytes).unwrap();
+        writeln!(
+            table,
+            "    ({name:?}, include_bytes!(concat!(env!(\"OUT_DIR\"), \"/{file_name}\"))),"
+        )
+        .unwrap();
+    }
+    table.push_str("]\n");
+    std::fs::write(out_dir.join("shaders.rs"), table).unwrap();
+}

@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# Idempotent set-up: make sure a Vulkan device with ray tracing pipelines exists.
+# On Debian 12 that means Mesa >= 24.1 lavapipe from bookworm-backports; on newer
+# distributions the distribution's own Mesa is recent enough.
+set -euo pipefail
+
+have_rt_device() {
+  command -v vulkaninfo >/dev/null 2>&1 || return 1
+  # Any ICD: a real GPU is fine, lavapipe is the fallback.
+  # Capture first: `grep -q` closing the pipe early would fail under pipefail.
+  local info
+  info=$(vulkaninfo 2>/dev/null || true)
+  grep -q VK_KHR_ray_tracing_pipeline <<<"$info"
+}
+
+have_validation_layer() {
+  ls /usr/share/vulkan/explicit_layer.d/VkLayer_khronos_validation.json >/dev/null 2>&1
+}
+
+if have_rt_device && have_validation_layer; then
+  echo "setup: Vulkan ray tracing device present"
+  exit 0
+fi
+
+if ! command -v apt-get >/dev/null 2>&1 || [ "$(id -u)" != 0 ]; then
+  if have_rt_device; then exit 0; fi
+  echo "setup: no Vulkan device with VK_KHR_ray_tracing_pipeline, and cannot install one" >&2
+  echo "setup: install Mesa >= 24.1 (mesa-vulkan-drivers) and the Vulkan loader, or run as root on Debian" >&2
+  exit 1
+fi
+
+export DEBIAN_FRONTEND=noninteractive
+. /etc/os-release
+extra=()
+if [ "${ID:-}" = debian ] && [ "${VERSION_CODENAME:-}" = bookworm ]; then
+  if ! grep -rqs 'bookworm-backports' /etc/apt/sources.list /etc/apt/sources.list.d/; then
+    echo "setup: adding bookworm-backports to apt sources"
+    cat > /etc/apt/sources.list.d/bookworm-backports.sources <<'SRC'
+Types: deb
+URIs: http://deb.debian.org/debian
+Suites: bookworm-backports
+Components: main
+Signed-By: /usr/share/keyrings/debian-archive-keyring.gpg
+SRC
+  fi
+  extra=(-t bookworm-backports)
+fi
+apt-get update -qq
+# Mesa from backports; the loader, tools and validation layer from the base suite.
+apt-get install -y -qq "${extra[@]}" mesa-vulkan-drivers
+apt-get install -y -qq libvulkan1 vulkan-tools vulkan-validationlayers
+
+if have_rt_device; then
+  echo "setup: Vulkan ray tracing device ready"
+else
+  echo "setup: installed Mesa but still no VK_KHR_ray_tracing_pipeline (Mesa too old?)" >&2
+  vulkaninfo --summary >&2 || true
+  exit 1
+fi

@@ -1,0 +1,17 @@
+#version 460
+// Closest-hit of the first-hit baseline: hand the hit back to ray generation.
+#extension GL_EXT_ray_tracing : require
+#include "multihit.glsl"
+
+layout(location = 0) rayPayloadInEXT Hit closest;
+hitAttributeEXT vec2 attribs;
+
+void main() {
+    closest.t = gl_HitTEXT;
+    closest.prim = uint(gl_PrimitiveID);
+    closest.geom = uint(gl_GeometryIndexEXT);
+    closest.inst = uint(gl_InstanceID);
+#ifdef BARY_ON
+    closest.bary = attribs;
+#endif
+}

@@ -1,0 +1,94 @@
+// insert.glsl: recording one candidate hit into a ray's slots, used by the
+// any-hit shader. Paper section 2.2: progressive insertion sort keeps the
+// slots sorted as hits arrive; unsorted gathering appends and leaves the
+// order to the post pass. Both keep the `capacity` closest crossings
+// (replacing the farthest when full) and merge edge/vertex duplicates.
+
+// Triangles of one geometry that share a vertex index (vertices are welded
+// on load, so this is also "share a vertex position").
+bool triangles_adjacent(uint geom_base, uint geom, uint pa, uint pb) {
+    uint64_t ib = AddrRef(pc.geoms + 8ul * uint64_t(geom_base + geom)).v;
+    uvec3 a = TriRef(ib + 12ul * uint64_t(pa)).v;
+    uvec3 b = TriRef(ib + 12ul * uint64_t(pb)).v;
+    return any(equal(a, b.xxx)) || any(equal(a, b.yyy)) || any(equal(a, b.zzz));
+}
+
+// One crossing of one surface: the driver may report both triangles at a
+// shared edge and all triangles at a shared vertex (VULKAN-NOTES.md).
+bool same_crossing(Hit a, Hit b, uint geom_base) {
+    return (pc.flags & FLAG_MERGE) != 0u && a.inst == b.inst && a.geom == b.geom
+        && abs(a.t - b.t) <= pc.merge_eps && triangles_adjacent(geom_base, a.geom, a.prim, b.prim);
+}
+
+#ifdef SORT_PROGRESSIVE
+// Insertion sort (paper's progressive variant). Returns nothing; state in g.
+void insert_hit(uint ray, inout GatherState g, Hit h, uint geom_base) {
+    uint64_t base = slot_of(ray, 0u);
+    // Insertion position: after every entry not greater than h.
+    uint j = g.count;
+    while (j > 0u && hit_less(h, load_hit(base + uint64_t(j - 1u)))) j--;
+    // A duplicate of an existing crossing lies within merge_eps in t, so it
+    // is next to j in the sorted slots.
+    if ((pc.flags & FLAG_MERGE) != 0u) {
+        int m = -1;
+        for (int i = int(j) - 1; i >= 0; i--) {
+            Hit e = load_hit(base + uint64_t(i));
+            if (e.t < h.t - pc.merge_eps) break;
+            if (same_crossing(e, h, geom_base)) { m = i; break; }
+        }
+        if (m < 0) {
+            for (uint i = j; i < g.count; i++) {
+                Hit e = load_hit(base + uint64_t(i));
+                if (e.t > h.t + pc.merge_eps) break;
+                if (same_crossing(e, h, geom_base)) { m = int(i); break; }
+            }
+        }
+        if (m >= 0) {
+            // Keep the lowest primitive id's record; order-independent.
+            if (load_hit(base + uint64_t(m)).prim <= h.prim) return;
+            for (uint i = uint(m); i + 1u < g.count; i++) store_hit(base + uint64_t(i), load_hit(base + uint64_t(i + 1u)));
+            g.count--;
+            g.found--;
+            j = g.count;
+            while (j > 0u && hit_less(h, load_hit(base + uint64_t(j - 1u)))) j--;
+        }
+    }
+    g.found++;
+    if (j >= pc.capacity) return;  // farther than the N-th of a full buffer
+    uint last = min(g.count, pc.capacity - 1u);
+    for (uint i = last; i > j; i--) {
+        store_hit(base + uint64_t(i), load_hit(base + uint64_t(i - 1u)));
+        g.swaps++;
+    }
+    store_hit(base + uint64_t(j), h);
+    g.count = min(g.count + 1u, pc.capacity);
+}
+#else
+// Unsorted gathering: append; when full, replace the farthest if closer.
+void insert_hit(uint ray, inout GatherState g, Hit h, uint geom_base) {
+    uint64_t base = slot_of(ray, 0u);
+    if ((pc.flags & FLAG_MERGE) != 0u) {
+        for (uint i = 0u; i < g.count; i++) {
+            if (abs(load_t(base + uint64_t(i)) - h.t) > pc.merge_eps) continue;
+            Hit e = load_hit(base + uint64_t(i));
+            if (same_crossing(e, h, geom_base)) {
+                if (h.prim < e.prim) store_hit(base + uint64_t(i), h);
+                return;
+            }
+        }
+    }
+    g.found++;
+    if (g.count < pc.capacity) {
+        store_hit(base + uint64_t(g.count), h);
+        g.count++;
+        return;
+    }
+    uint far = 0u;
+    Hit fh = load_hit(base);
+    for (uint i = 1u; i < g.count; i++) {
+        Hit e = load_hit(base + uint64_t(i));
+        if (hit_less(fh, e)) { far = i; fh = e; }
+    }
+    if (hit_less(h, fh)) store_hit(base + uint64_t(far), h);
+}
+#endif

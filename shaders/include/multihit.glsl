@@ -1,0 +1,128 @@
+// multihit.glsl: the one header for hit records, rays, per-ray statistics,
+// push constants and bindings. Mirrored in Rust by src/passes/layout.rs
+// (#[repr(C)] structs with size assertions): change both together.
+//
+// Variants (set by build.rs from src/passes/variants.rs):
+//   LAYOUT_AOS | LAYOUT_SOA        hit buffer layout (paper section 2.2)
+//   SORT_PROGRESSIVE | SORT_UNSORTED  insertion sort in any-hit, or gather unsorted
+//   BARY_ON | BARY_OFF             record barycentrics
+#extension GL_EXT_buffer_reference : require
+#extension GL_EXT_scalar_block_layout : require
+#extension GL_EXT_shader_explicit_arithmetic_types_int64 : require
+
+#define BINDING_TLAS 0
+
+// Ray as read from the ray buffer: 32 bytes.
+struct Ray {
+    vec3 origin;
+    float tmin;
+    vec3 dir;
+    float tmax;
+};
+
+// One hit. Order is (t, inst, geom, prim); see hit_less.
+struct Hit {
+    float t;
+    uint prim;  // triangle index within its geometry (the caller's index)
+    uint geom;  // geometry index within the instance's mesh (gl_GeometryIndexEXT)
+    uint inst;  // instance index in the TLAS (gl_InstanceID)
+#ifdef BARY_ON
+    vec2 bary;  // barycentrics of vertices 1 and 2
+#endif
+};
+
+// Per-ray statistics, written once per ray: 16 bytes.
+struct RayStats {
+    uint count;  // hits stored for this ray (<= capacity)
+    uint found;  // distinct crossings seen (after merging), stored or not
+    uint swaps;  // record moves made by the sort (progressive: shifts; post: swaps)
+    uint candidates;  // any-hit invocations (before merging)
+};
+
+// Per-ray state carried in the ray payload while traversal runs.
+struct GatherState {
+    uint count;
+    uint found;
+    uint swaps;
+    uint candidates;
+};
+
+// Push constants shared by every pass; 64 bytes.
+layout(push_constant, scalar) uniform PushConstants {
+    uint64_t rays;      // Ray[ray_count]
+    uint64_t hits;      // hit slots: ray_count * capacity records (AoS) or field arrays (SoA)
+    uint64_t stats;     // RayStats[ray_count]
+    uint64_t geoms;     // uint64 index-buffer address per geometry of the scene
+    uint64_t slots;     // ray_count * capacity, the SoA field array length
+    uint ray_count;
+    uint launch_width;  // rays are launched as a 2D grid; ray = y * launch_width + x
+    uint capacity;      // hit slots per ray: N, or the all-hit capacity
+    float merge_eps;    // |dt| under which adjacent triangles of one geometry are one crossing
+    uint flags;
+    uint pad;
+} pc;
+
+#define FLAG_MERGE 1u
+
+layout(buffer_reference, scalar, buffer_reference_align = 4) buffer RayRef { Ray v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) buffer StatsRef { RayStats v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) buffer FloatRef { float v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) buffer UintRef { uint v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) buffer Vec2Ref { vec2 v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) buffer HitRef { Hit v; };
+layout(buffer_reference, scalar, buffer_reference_align = 8) buffer AddrRef { uint64_t v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) buffer TriRef { uvec3 v; };
+
+#ifdef BARY_ON
+#define HIT_SIZE 24ul
+#else
+#define HIT_SIZE 16ul
+#endif
+
+// All addressing is 64-bit so buffers past maxStorageBufferRange (and 2^32
+// elements) work.
+uint64_t slot_of(uint ray, uint k) { return uint64_t(ray) * uint64_t(pc.capacity) + uint64_t(k); }
+
+Ray load_ray(uint ray) { return RayRef(pc.rays + 32ul * uint64_t(ray)).v; }
+
+void store_stats(uint ray, RayStats s) { StatsRef(pc.stats + 16ul * uint64_t(ray)).v = s; }
+RayStats load_stats(uint ray) { return StatsRef(pc.stats + 16ul * uint64_t(ray)).v; }
+
+#ifdef LAYOUT_SOA
+// Structure of arrays: t[slots], prim[slots], geom[slots], inst[slots], (bary[slots]).
+Hit load_hit(uint64_t s) {
+    Hit h;
+    h.t = FloatRef(pc.hits + 4ul * s).v;
+    h.prim = UintRef(pc.hits + 4ul * (pc.slots + s)).v;
+    h.geom = UintRef(pc.hits + 4ul * (2ul * pc.slots + s)).v;
+    h.inst = UintRef(pc.hits + 4ul * (3ul * pc.slots + s)).v;
+#ifdef BARY_ON
+    h.bary = Vec2Ref(pc.hits + 16ul * pc.slots + 8ul * s).v;
+#endif
+    return h;
+}
+float load_t(uint64_t s) { return FloatRef(pc.hits + 4ul * s).v; }
+void store_hit(uint64_t s, Hit h) {
+    FloatRef(pc.hits + 4ul * s).v = h.t;
+    UintRef(pc.hits + 4ul * (pc.slots + s)).v = h.prim;
+    UintRef(pc.hits + 4ul * (2ul * pc.slots + s)).v = h.geom;
+    UintRef(pc.hits + 4ul * (3ul * pc.slots + s)).v = h.inst;
+#ifdef BARY_ON
+    Vec2Ref(pc.hits + 16ul * pc.slots + 8ul * s).v = h.bary;
+#endif
+}
+#else
+// Array of structures: Hit[slots].
+Hit load_hit(uint64_t s) { return HitRef(pc.hits + HIT_SIZE * s).v; }
+float load_t(uint64_t s) { return FloatRef(pc.hits + HIT_SIZE * s).v; }
+void store_hit(uint64_t s, Hit h) { HitRef(pc.hits + HIT_SIZE * s).v = h; }
+#endif
+
+// The library's order: t, then instance, geometry, primitive. Total and
+// deterministic, so equal-t hits come out the same way in every mode.
+bool hit_less(Hit a, Hit b) {
+    if (a.t != b.t) return a.t < b.t;
+    if (a.inst != b.inst) return a.inst < b.inst;
+    if (a.geom != b.geom) return a.geom < b.geom;
+    return a.prim < b.prim;
+}

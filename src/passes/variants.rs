@@ -1,0 +1,62 @@
+//! The one table of shader variants, shared by `build.rs` (which compiles every
+//! entry) and the passes (which look entries up by name). Structural variants
+//! are `#define`s on one GLSL body, never copied files.
+//!
+//! This file is also compiled by `build.rs` through `#[path]`, so it must only
+//! use `std`.
+
+/// Hit layouts: array of structures or structure of arrays (paper §2.2).
+pub const LAYOUT_DEFINES: [&str; 2] = ["LAYOUT_AOS", "LAYOUT_SOA"];
+/// Sort modes of the gather: progressive insertion sort in any-hit, or
+/// unsorted gathering (sorted afterwards by the post pass, or not at all).
+pub const SORT_DEFINES: [&str; 2] = ["SORT_PROGRESSIVE", "SORT_UNSORTED"];
+/// Optional record fields.
+pub const BARY_DEFINES: [&str; 2] = ["BARY_OFF", "BARY_ON"];
+
+/// One shader to compile: a source under `shaders/`, its stage (by file
+/// extension) and the defines that select the variant.
+#[derive(Debug, Clone)]
+pub struct ShaderVariant {
+    pub file: &'static str,
+    pub defines: Vec<&'static str>,
+}
+
+impl ShaderVariant {
+    pub fn name(&self) -> String {
+        variant_name(self.file, &self.defines)
+    }
+}
+
+/// The lookup key of a compiled variant.
+pub fn variant_name(file: &str, defines: &[&str]) -> String {
+    let mut s = file.to_string();
+    for d in defines {
+        s.push('+');
+        s.push_str(d);
+    }
+    s
+}
+
+/// Every variant the library can use.
+pub fn shader_variants() -> Vec<ShaderVariant> {
+    let mut v = Vec::new();
+    let push = |v: &mut Vec<ShaderVariant>, file, defines: &[&'static str]| {
+        v.push(ShaderVariant {
+            file,
+            defines: defines.to_vec(),
+        })
+    };
+    push(&mut v, "gather/gather.rmiss", &[]);
+    for layout in LAYOUT_DEFINES {
+        for bary in BARY_DEFINES {
+            push(&mut v, "gather/gather.rgen", &[layout, bary]);
+            push(&mut v, "gather/firsthit.rgen", &[layout, bary]);
+            push(&mut v, "gather/firsthit.rchit", &[layout, bary]);
+            push(&mut v, "sort/selection_sort.comp", &[layout, bary]);
+            for sort in SORT_DEFINES {
+                push(&mut v, "gather/gather.rahit", &[layout, sort, bary]);
+            }
+        }
+    }
+    v
+}
