@@ -1,1 +1,20 @@
+//! multihit: the N closest ray/triangle intersections of every ray, in ray
+//! order, gathered through the Vulkan driver's own BVH and any-hit shaders
+//! (Amstutz, Gribble, Günther, Wald, JCGT 2015).
+
+pub mod error;
+pub mod hits;
 pub mod passes;
+pub mod query;
+pub mod rays;
+pub mod scene;
+pub mod tracer;
+pub mod vk;
+
+pub use error::{Error, Result};
+pub use hits::{Hit, HitList, RayStats};
+pub use query::{HitLayout, MaxHits, Method, Query, SortMode};
+pub use rays::{Ray, Rays};
+pub use scene::Scene;
+pub use tracer::{PassTimes, Tracer};
+pub use vk::{Context, ContextOptions, DeviceInfo};

@@ -10,7 +10,7 @@ void main() {
     closest.t = gl_HitTEXT;
     closest.prim = uint(gl_PrimitiveID);
     closest.geom = uint(gl_GeometryIndexEXT);
-    closest.inst = uint(gl_InstanceID);
+    closest.inst = uint(gl_InstanceCustomIndexEXT);
 #ifdef BARY_ON
     closest.bary = attribs;
 #endif

@@ -6,7 +6,8 @@
 
 // Triangles of one geometry that share a vertex index (vertices are welded
 // on load, so this is also "share a vertex position").
-bool triangles_adjacent(uint geom_base, uint geom, uint pa, uint pb) {
+bool triangles_adjacent(uint inst, uint geom, uint pa, uint pb) {
+    uint geom_base = UintRef(pc.instances + 4ul * uint64_t(inst)).v;
     uint64_t ib = AddrRef(pc.geoms + 8ul * uint64_t(geom_base + geom)).v;
     uvec3 a = TriRef(ib + 12ul * uint64_t(pa)).v;
     uvec3 b = TriRef(ib + 12ul * uint64_t(pb)).v;
@@ -15,14 +16,14 @@ bool triangles_adjacent(uint geom_base, uint geom, uint pa, uint pb) {
 
 // One crossing of one surface: the driver may report both triangles at a
 // shared edge and all triangles at a shared vertex (VULKAN-NOTES.md).
-bool same_crossing(Hit a, Hit b, uint geom_base) {
+bool same_crossing(Hit a, Hit b) {
     return (pc.flags & FLAG_MERGE) != 0u && a.inst == b.inst && a.geom == b.geom
-        && abs(a.t - b.t) <= pc.merge_eps && triangles_adjacent(geom_base, a.geom, a.prim, b.prim);
+        && abs(a.t - b.t) <= pc.merge_eps && triangles_adjacent(a.inst, a.geom, a.prim, b.prim);
 }
 
 #ifdef SORT_PROGRESSIVE
 // Insertion sort (paper's progressive variant). Returns nothing; state in g.
-void insert_hit(uint ray, inout GatherState g, Hit h, uint geom_base) {
+void insert_hit(uint ray, inout GatherState g, Hit h) {
     uint64_t base = slot_of(ray, 0u);
     // Insertion position: after every entry not greater than h.
     uint j = g.count;
@@ -34,13 +35,13 @@ void insert_hit(uint ray, inout GatherState g, Hit h, uint geom_base) {
         for (int i = int(j) - 1; i >= 0; i--) {
             Hit e = load_hit(base + uint64_t(i));
             if (e.t < h.t - pc.merge_eps) break;
-            if (same_crossing(e, h, geom_base)) { m = i; break; }
+            if (same_crossing(e, h)) { m = i; break; }
         }
         if (m < 0) {
             for (uint i = j; i < g.count; i++) {
                 Hit e = load_hit(base + uint64_t(i));
                 if (e.t > h.t + pc.merge_eps) break;
-                if (same_crossing(e, h, geom_base)) { m = int(i); break; }
+                if (same_crossing(e, h)) { m = int(i); break; }
             }
         }
         if (m >= 0) {
@@ -65,13 +66,13 @@ void insert_hit(uint ray, inout GatherState g, Hit h, uint geom_base) {
 }
 #else
 // Unsorted gathering: append; when full, replace the farthest if closer.
-void insert_hit(uint ray, inout GatherState g, Hit h, uint geom_base) {
+void insert_hit(uint ray, inout GatherState g, Hit h) {
     uint64_t base = slot_of(ray, 0u);
     if ((pc.flags & FLAG_MERGE) != 0u) {
         for (uint i = 0u; i < g.count; i++) {
             if (abs(load_t(base + uint64_t(i)) - h.t) > pc.merge_eps) continue;
             Hit e = load_hit(base + uint64_t(i));
-            if (same_crossing(e, h, geom_base)) {
+            if (same_crossing(e, h)) {
                 if (h.prim < e.prim) store_hit(base + uint64_t(i), h);
                 return;
             }

@@ -25,7 +25,7 @@ struct Hit {
     float t;
     uint prim;  // triangle index within its geometry (the caller's index)
     uint geom;  // geometry index within the instance's mesh (gl_GeometryIndexEXT)
-    uint inst;  // instance index in the TLAS (gl_InstanceID)
+    uint inst;  // the scene's instance index (gl_InstanceCustomIndexEXT)
 #ifdef BARY_ON
     vec2 bary;  // barycentrics of vertices 1 and 2
 #endif
@@ -47,12 +47,13 @@ struct GatherState {
     uint candidates;
 };
 
-// Push constants shared by every pass; 64 bytes.
+// Push constants shared by every pass; 72 bytes.
 layout(push_constant, scalar) uniform PushConstants {
     uint64_t rays;      // Ray[ray_count]
     uint64_t hits;      // hit slots: ray_count * capacity records (AoS) or field arrays (SoA)
     uint64_t stats;     // RayStats[ray_count]
     uint64_t geoms;     // uint64 index-buffer address per geometry of the scene
+    uint64_t instances; // uint first `geoms` entry of each instance's mesh
     uint64_t slots;     // ray_count * capacity, the SoA field array length
     uint ray_count;
     uint launch_width;  // rays are launched as a 2D grid; ray = y * launch_width + x

@@ -1,0 +1,50 @@
+//! Rust mirrors of the structs in `shaders/include/multihit.glsl`. The
+//! assertions fail the build if the two drift apart.
+
+pub use crate::hits::RayStats;
+pub use crate::rays::Ray;
+
+/// Push constants shared by every pass.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct PushConstants {
+    pub rays: u64,
+    pub hits: u64,
+    pub stats: u64,
+    pub geoms: u64,
+    pub instances: u64,
+    pub slots: u64,
+    pub ray_count: u32,
+    pub launch_width: u32,
+    pub capacity: u32,
+    pub merge_eps: f32,
+    pub flags: u32,
+    pub pad: u32,
+}
+const _: () = assert!(std::mem::size_of::<PushConstants>() == 72);
+const _: () = assert!(std::mem::offset_of!(PushConstants, ray_count) == 48);
+
+pub const FLAG_MERGE: u32 = 1;
+
+/// An AoS hit record without barycentrics.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct HitRecord {
+    pub t: f32,
+    pub prim: u32,
+    pub geom: u32,
+    pub inst: u32,
+}
+const _: () = assert!(std::mem::size_of::<HitRecord>() == 16);
+
+/// An AoS hit record with barycentrics.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct HitRecordBary {
+    pub t: f32,
+    pub prim: u32,
+    pub geom: u32,
+    pub inst: u32,
+    pub bary: [f32; 2],
+}
+const _: () = assert!(std::mem::size_of::<HitRecordBary>() == 24);

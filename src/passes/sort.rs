@@ -1,0 +1,36 @@
+//! Post-traversal selection sort (paper section 2.2), one invocation per ray.
+
+use super::layout::PushConstants;
+use super::{bary_define, layout_define, spirv};
+use crate::error::Result;
+use crate::query::HitLayout;
+use crate::vk::{ComputePipeline, Context};
+use ash::vk;
+use std::sync::Arc;
+
+/// Matches `local_size_x` in shaders/sort/selection_sort.comp.
+const WORKGROUP: u32 = 64;
+
+pub struct SortPass {
+    pipeline: ComputePipeline,
+}
+
+impl SortPass {
+    pub fn new(ctx: &Arc<Context>, layout: HitLayout, bary: bool) -> Result<Self> {
+        let code = spirv(
+            "sort/selection_sort.comp",
+            &[layout_define(layout), bary_define(bary)],
+        )?;
+        let pipeline =
+            ComputePipeline::new(ctx, code, std::mem::size_of::<PushConstants>() as u32)?;
+        Ok(Self { pipeline })
+    }
+
+    pub fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants) {
+        self.pipeline.record(
+            cmd,
+            bytemuck::bytes_of(push),
+            push.ray_count.div_ceil(WORKGROUP),
+        );
+    }
+}

@@ -1,0 +1,164 @@
+//! What a trace asks for: method, hit layout, sort mode, how many hits, and
+//! which record fields.
+
+use crate::error::{Error, Result};
+
+/// Hit buffer layout on the GPU (paper section 2.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum HitLayout {
+    /// Array of structures: one record per slot.
+    Aos,
+    /// Structure of arrays: one array per field.
+    Soa,
+}
+
+/// When hits are put in ray order (paper section 2.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum SortMode {
+    /// Insertion sort inside the any-hit shader as hits arrive.
+    Progressive,
+    /// Unsorted gathering, then a selection sort in a compute pass.
+    PostPass,
+    /// Unsorted gathering, no sort: hits come back in traversal order.
+    None,
+}
+
+/// How many hits per ray.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum MaxHits {
+    /// The N closest.
+    N(u32),
+    /// Every hit, up to the query's capacity per ray (overflow is counted).
+    All,
+}
+
+/// How hits are found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum Method {
+    /// Any-hit gathering (the multi-hit method).
+    Gather,
+    /// Baseline: opaque traversal with a closest-hit shader, one hit per ray.
+    FirstHit,
+}
+
+/// A trace request.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Query {
+    pub method: Method,
+    pub layout: HitLayout,
+    pub sort: SortMode,
+    pub max_hits: MaxHits,
+    /// Slots per ray when `max_hits` is `All`; rays with more crossings keep
+    /// the closest `capacity` and are counted as overflowed.
+    pub capacity: u32,
+    /// Record barycentrics (u, v of vertices 1 and 2).
+    pub barycentrics: bool,
+    /// Merge the driver's duplicate reports at shared edges and vertices into
+    /// one crossing per surface (on by default; see the README's hit semantics).
+    pub merge: bool,
+    /// Merge tolerance in t; `None` uses the scene's default (scale x 2^-17).
+    pub merge_eps: Option<f32>,
+}
+
+impl Default for Query {
+    fn default() -> Self {
+        Self {
+            method: Method::Gather,
+            layout: HitLayout::Aos,
+            sort: SortMode::Progressive,
+            max_hits: MaxHits::All,
+            capacity: 128,
+            barycentrics: false,
+            merge: true,
+            merge_eps: None,
+        }
+    }
+}
+
+/// Largest N or capacity accepted: far past any real scene's depth, and small
+/// enough that per-ray loops in the shaders stay bounded.
+pub const MAX_SLOTS_PER_RAY: u32 = 1 << 16;
+
+impl Query {
+    /// The N closest hits, sorted progressively, AoS.
+    pub fn closest(n: u32) -> Self {
+        Self {
+            max_hits: MaxHits::N(n),
+            ..Self::default()
+        }
+    }
+
+    /// The first-hit baseline.
+    pub fn first_hit() -> Self {
+        Self {
+            method: Method::FirstHit,
+            max_hits: MaxHits::N(1),
+            ..Self::default()
+        }
+    }
+
+    /// Hit slots per ray on the GPU.
+    pub fn slots_per_ray(&self) -> u32 {
+        match (self.method, self.max_hits) {
+            (Method::FirstHit, _) => 1,
+            (_, MaxHits::N(n)) => n,
+            (_, MaxHits::All) => self.capacity,
+        }
+    }
+
+    /// Bytes per hit record.
+    pub fn record_size(&self) -> u64 {
+        if self.barycentrics {
+            24
+        } else {
+            16
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if let MaxHits::N(0) = self.max_hits {
+            return Err(Error::Query("N (max hits) must be at least 1".into()));
+        }
+        if self.method == Method::FirstHit && self.max_hits != MaxHits::N(1) {
+            return Err(Error::Query(
+                "the first-hit baseline returns one hit per ray: use max hits 1".into(),
+            ));
+        }
+        let slots = self.slots_per_ray();
+        if slots == 0 {
+            return Err(Error::Query("capacity must be at least 1".into()));
+        }
+        if slots > MAX_SLOTS_PER_RAY {
+            return Err(Error::Query(format!(
+                "{slots} hit slots per ray is more than the supported {MAX_SLOTS_PER_RAY}"
+            )));
+        }
+        if let Some(e) = self.merge_eps {
+            if !(e.is_finite() && e >= 0.0) {
+                return Err(Error::Query(format!("merge tolerance {e} must be finite and >= 0")));
+            }
+        }
+        Ok(())
+    }
+
+    /// A short name for tables: `aos/progressive/N=4`, `first-hit`.
+    pub fn label(&self) -> String {
+        if self.method == Method::FirstHit {
+            return "first-hit".into();
+        }
+        let layout = match self.layout {
+            HitLayout::Aos => "aos",
+            HitLayout::Soa => "soa",
+        };
+        let sort = match self.sort {
+            SortMode::Progressive => "progressive",
+            SortMode::PostPass => "post",
+            SortMode::None => "unsorted",
+        };
+        let n = match self.max_hits {
+            MaxHits::N(n) => format!("N={n}"),
+            MaxHits::All => "all".into(),
+        };
+        format!("{layout}/{sort}/{n}")
+    }
+}

@@ -1,0 +1,254 @@
+//! Rays: a pinhole camera with one ray per pixel centre, and ray lists from
+//! the API or from a file (binary `RAY1` or CSV).
+//!
+//! Binary form, little-endian: `"RAY1"`, u32 version = 1, u32 count, u32 0,
+//! then count x 6 f32 (ox oy oz dx dy dz); tmin = 0, tmax = infinity.
+//! CSV: one ray a line, `ox,oy,oz,dx,dy,dz[,tmin,tmax]`; lines starting with
+//! `#` and a header line starting with a letter are skipped.
+
+use crate::error::{Error, Result};
+use crate::scene::Camera;
+use glam::DVec3;
+use std::path::Path;
+
+/// One ray as the GPU reads it (mirrors `Ray` in shaders/include/multihit.glsl).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable, serde::Serialize)]
+pub struct Ray {
+    pub origin: [f32; 3],
+    pub tmin: f32,
+    pub dir: [f32; 3],
+    pub tmax: f32,
+}
+const _: () = assert!(std::mem::size_of::<Ray>() == 32);
+
+impl Ray {
+    pub fn new(origin: [f32; 3], dir: [f32; 3]) -> Self {
+        Self {
+            origin,
+            tmin: 0.0,
+            dir,
+            tmax: f32::INFINITY,
+        }
+    }
+}
+
+/// Rays to trace, and the image shape when they come from a camera.
+#[derive(Debug, Clone, Default)]
+pub struct Rays {
+    pub rays: Vec<Ray>,
+    /// (width, height) for camera rays: ray index = y * width + x, row 0 at the top.
+    pub image: Option<(u32, u32)>,
+}
+
+impl Rays {
+    /// Camera rays through pixel centres, computed in f64 and stored as f32.
+    pub fn camera(cam: &Camera, width: u32, height: u32) -> Result<Self> {
+        if width == 0 || height == 0 {
+            return Err(Error::Rays(format!("resolution {width}x{height} is empty")));
+        }
+        let n = width as u64 * height as u64;
+        if n > 1 << 28 {
+            return Err(Error::Rays(format!(
+                "resolution {width}x{height} ({n} rays) is more than 2^28 rays"
+            )));
+        }
+        let eye = DVec3::from(cam.eye);
+        let f = (DVec3::from(cam.lookat) - eye).normalize();
+        let r = f.cross(DVec3::from(cam.up)).normalize();
+        let u = r.cross(f);
+        if !(f.is_finite() && r.is_finite()) {
+            return Err(Error::Rays("camera eye, lookat and up are degenerate".into()));
+        }
+        let th = (cam.fov_y_deg.to_radians() * 0.5).tan();
+        let (w, h) = (width as f64, height as f64);
+        let mut rays = Vec::with_capacity(n as usize);
+        for y in 0..height {
+            for x in 0..width {
+                let sx = (2.0 * (x as f64 + 0.5) / w - 1.0) * th * w / h;
+                let sy = (1.0 - 2.0 * (y as f64 + 0.5) / h) * th;
+                let d = (f + sx * r + sy * u).normalize();
+                rays.push(Ray::new(eye.as_vec3().to_array(), d.as_vec3().to_array()));
+            }
+        }
+        Ok(Self {
+            rays,
+            image: Some((width, height)),
+        })
+    }
+
+    /// A ray list, checked.
+    pub fn from_list(rays: Vec<Ray>) -> Result<Self> {
+        let r = Self { rays, image: None };
+        r.validate()?;
+        Ok(r)
+    }
+
+    pub fn len(&self) -> usize {
+        self.rays.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rays.is_empty()
+    }
+
+    /// Rejects what Vulkan leaves undefined: non-finite origins or
+    /// directions, zero directions, negative tmin, tmax < tmin.
+    pub fn validate(&self) -> Result<()> {
+        for (i, r) in self.rays.iter().enumerate() {
+            let finite = r.origin.iter().chain(&r.dir).all(|c| c.is_finite());
+            if !finite || r.tmin.is_nan() || r.tmax.is_nan() {
+                return Err(Error::Rays(format!("ray {i} is not finite: {r:?}")));
+            }
+            if r.dir == [0.0; 3] {
+                return Err(Error::Rays(format!("ray {i} has a zero direction")));
+            }
+            if r.tmin < 0.0 || r.tmax < r.tmin {
+                return Err(Error::Rays(format!(
+                    "ray {i} has tmin {} and tmax {}: need 0 <= tmin <= tmax",
+                    r.tmin, r.tmax
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads a ray file: binary `RAY1` by magic, otherwise CSV.
+    pub fn read_file(path: &Path) -> Result<Self> {
+        let io = |e: std::io::Error| Error::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        };
+        let bytes = std::fs::read(path).map_err(io)?;
+        let rays = if bytes.starts_with(b"RAY1") {
+            parse_binary(&bytes).map_err(|m| Error::Rays(format!("{}: {m}", path.display())))?
+        } else {
+            let text = String::from_utf8(bytes)
+                .map_err(|_| Error::Rays(format!("{}: neither RAY1 nor UTF-8 CSV", path.display())))?;
+            parse_csv(&text).map_err(|m| Error::Rays(format!("{}: {m}", path.display())))?
+        };
+        if rays.is_empty() {
+            return Err(Error::Rays(format!("{}: no rays", path.display())));
+        }
+        Self::from_list(rays)
+    }
+
+    /// Writes the binary `RAY1` form (tmin/tmax are not stored).
+    pub fn write_binary(&self, path: &Path) -> Result<()> {
+        let mut out = Vec::with_capacity(16 + self.rays.len() * 24);
+        out.extend_from_slice(b"RAY1");
+        out.extend_from_slice(&1u32.to_le_bytes());
+        out.extend_from_slice(&(self.rays.len() as u32).to_le_bytes());
+        out.extend_from_slice(&0u32.to_le_bytes());
+        for r in &self.rays {
+            for c in r.origin.iter().chain(&r.dir) {
+                out.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        std::fs::write(path, out).map_err(|e| Error::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })
+    }
+}
+
+fn parse_binary(b: &[u8]) -> std::result::Result<Vec<Ray>, String> {
+    if b.len() < 16 {
+        return Err("truncated header".into());
+    }
+    let word = |i: usize| u32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+    let (version, count) = (word(4), word(8) as usize);
+    if version != 1 {
+        return Err(format!("unsupported RAY1 version {version}"));
+    }
+    if b.len() != 16 + count * 24 {
+        return Err(format!(
+            "header says {count} rays ({} bytes) but the file has {} bytes",
+            16 + count * 24,
+            b.len()
+        ));
+    }
+    let f = |i: usize| f32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+    Ok((0..count)
+        .map(|k| {
+            let o = 16 + k * 24;
+            Ray::new(
+                [f(o), f(o + 4), f(o + 8)],
+                [f(o + 12), f(o + 16), f(o + 20)],
+            )
+        })
+        .collect())
+}
+
+fn parse_csv(text: &str) -> std::result::Result<Vec<Ray>, String> {
+    let mut rays = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        if rays.is_empty() && line.starts_with(|c: char| c.is_ascii_alphabetic()) {
+            continue; // header
+        }
+        let v: Vec<f32> = line
+            .split(',')
+            .map(|s| s.trim().parse::<f32>())
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|e| format!("line {}: {e}", n + 1))?;
+        if v.len() != 6 && v.len() != 8 {
+            return Err(format!(
+                "line {}: expected 6 or 8 numbers (ox,oy,oz,dx,dy,dz[,tmin,tmax]), got {}",
+                n + 1,
+                v.len()
+            ));
+        }
+        let mut r = Ray::new([v[0], v[1], v[2]], [v[3], v[4], v[5]]);
+        if v.len() == 8 {
+            r.tmin = v[6];
+            r.tmax = v[7];
+        }
+        rays.push(r);
+    }
+    Ok(rays)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn camera_centre_ray_points_at_lookat() {
+        let cam = Camera {
+            eye: [0.0, 0.0, 5.0],
+            lookat: [0.0; 3],
+            up: [0.0, 1.0, 0.0],
+            fov_y_deg: 40.0,
+        };
+        let r = Rays::camera(&cam, 3, 3).unwrap();
+        let c = r.rays[4];
+        assert_eq!(c.dir, [0.0, 0.0, -1.0]);
+        // Row 0 is the top: its rays point up.
+        assert!(r.rays[0].dir[1] > 0.0 && r.rays[0].dir[0] < 0.0);
+    }
+
+    #[test]
+    fn binary_and_csv_round_trip() {
+        let rays = Rays::from_list(vec![
+            Ray::new([1.0, 2.0, 3.0], [0.0, 0.0, -1.0]),
+            Ray::new([-1.0, 0.5, 0.0], [1.0, 0.0, 0.0]),
+        ])
+        .unwrap();
+        let dir = std::env::temp_dir().join(format!("multihit-rays-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bin = dir.join("r.bin");
+        rays.write_binary(&bin).unwrap();
+        assert_eq!(Rays::read_file(&bin).unwrap().rays, rays.rays);
+        let csv = dir.join("r.csv");
+        std::fs::write(&csv, "ox,oy,oz,dx,dy,dz\n1,2,3,0,0,-1\n-1,0.5,0,1,0,0\n").unwrap();
+        assert_eq!(Rays::read_file(&csv).unwrap().rays, rays.rays);
+        std::fs::write(&csv, "1,2,3,0,0\n").unwrap();
+        assert!(Rays::read_file(&csv).is_err());
+        std::fs::write(&csv, "1,2,3,0,0,0\n").unwrap();
+        assert!(Rays::read_file(&csv).is_err());
+    }
+}

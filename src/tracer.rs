@@ -1,0 +1,377 @@
+//! The library's entry point for tracing: a scene uploaded to the device
+//! (vertex/index buffers, BLASes, TLAS, the geometry table the shaders use to
+//! test adjacency) and the passes that gather its hits.
+
+use crate::error::{Error, Result};
+use crate::hits::{Hit, HitList, RayStats};
+use crate::passes::layout::{HitRecord, HitRecordBary, PushConstants, FLAG_MERGE};
+use crate::passes::{FirstHitPass, GatherPass, SortPass};
+use crate::query::{HitLayout, Method, Query, SortMode};
+use crate::rays::Rays;
+use crate::scene::Scene;
+use crate::vk::{
+    build_blases, build_tlas, shader_barrier, AccelStruct, BlasGeometry, Buffer, BuildStats,
+    Context, MemoryLocation, Timestamps, TlasInstance,
+};
+use ash::vk;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+/// Launch rows are this wide; ray i is at (i % W, i / W).
+const LAUNCH_WIDTH: u32 = 4096;
+
+/// GPU time of one trace, from timestamp queries.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct PassTimes {
+    /// Traversal with gathering (and progressive sorting).
+    pub trace_ms: f64,
+    /// The post-pass sort (0 when none).
+    pub sort_ms: f64,
+}
+
+impl PassTimes {
+    pub fn total_ms(&self) -> f64 {
+        self.trace_ms + self.sort_ms
+    }
+}
+
+/// A scene on the device, ready to trace.
+pub struct Tracer {
+    ctx: Arc<Context>,
+    _vertices: Buffer,
+    _indices: Buffer,
+    geometry_table: Buffer,
+    instance_table: Buffer,
+    _blases: Vec<AccelStruct>,
+    tlas: AccelStruct,
+    build: BuildStats,
+    scale: f64,
+    gathers: Mutex<HashMap<(HitLayout, bool, bool), Arc<GatherPass>>>,
+    first_hits: Mutex<HashMap<(HitLayout, bool), Arc<FirstHitPass>>>,
+    sorts: Mutex<HashMap<(HitLayout, bool), Arc<SortPass>>>,
+}
+
+fn row_major_3x4(t: &glam::DAffine3) -> [f32; 12] {
+    let m = t.matrix3;
+    let c = [m.x_axis, m.y_axis, m.z_axis];
+    let mut out = [0f32; 12];
+    for r in 0..3 {
+        for k in 0..3 {
+            out[r * 4 + k] = c[k][r] as f32;
+        }
+        out[r * 4 + 3] = t.translation[r] as f32;
+    }
+    out
+}
+
+impl Tracer {
+    /// Uploads `scene` and builds its acceleration structures.
+    pub fn new(ctx: &Arc<Context>, scene: &Scene) -> Result<Self> {
+        scene.validate()?;
+        if scene.instances.len() >= 1 << 24 {
+            return Err(Error::Limit(format!(
+                "{} instances; at most 2^24 fit a TLAS custom index",
+                scene.instances.len()
+            )));
+        }
+        let mut vertices: Vec<[f32; 3]> = Vec::new();
+        let mut indices: Vec<[u32; 3]> = Vec::new();
+        // Per mesh: (first geometry-table entry, [(vertex offset, count, index offset, tris)]).
+        let mut layout = Vec::with_capacity(scene.meshes.len());
+        let mut table_len = 0u32;
+        for m in &scene.meshes {
+            let mut geoms = Vec::new();
+            for g in &m.geometries {
+                geoms.push((vertices.len(), g.positions.len(), indices.len(), g.triangles.len()));
+                vertices.extend_from_slice(&g.positions);
+                indices.extend_from_slice(&g.triangles);
+            }
+            layout.push((table_len, geoms));
+            table_len += m.geometries.len() as u32;
+        }
+        let input = vk::BufferUsageFlags::ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_KHR;
+        let vbuf = Buffer::upload(ctx, "scene vertices", &vertices, input)?;
+        let ibuf = Buffer::upload(ctx, "scene indices", &indices, input)?;
+        let mut geometry_table: Vec<u64> = Vec::with_capacity(table_len as usize);
+        let mut blas_inputs = Vec::new();
+        let mut blas_of_mesh = Vec::with_capacity(scene.meshes.len());
+        for (_, geoms) in &layout {
+            let blas: Vec<BlasGeometry> = geoms
+                .iter()
+                .map(|&(vo, vc, io, tc)| BlasGeometry {
+                    vertex_address: vbuf.address() + 12 * vo as u64,
+                    vertex_count: vc as u32,
+                    index_address: ibuf.address() + 12 * io as u64,
+                    triangle_count: tc as u32,
+                })
+                .collect();
+            geometry_table.extend(blas.iter().map(|g| g.index_address));
+            if blas.is_empty() {
+                blas_of_mesh.push(None);
+            } else {
+                blas_of_mesh.push(Some(blas_inputs.len()));
+                blas_inputs.push(blas);
+            }
+        }
+        let mut build = BuildStats::default();
+        let blases = build_blases(ctx, &blas_inputs, true, &mut build)?;
+        let mut instances = Vec::new();
+        let mut instance_table = Vec::with_capacity(scene.instances.len());
+        for (i, inst) in scene.instances.iter().enumerate() {
+            instance_table.push(layout[inst.mesh].0);
+            if let Some(b) = blas_of_mesh[inst.mesh] {
+                instances.push(TlasInstance {
+                    blas_address: blases[b].address(),
+                    transform: row_major_3x4(&inst.transform),
+                    custom_index: i as u32,
+                });
+            }
+        }
+        let tlas = build_tlas(ctx, &instances, &mut build)?;
+        let storage = vk::BufferUsageFlags::empty();
+        Ok(Self {
+            ctx: ctx.clone(),
+            geometry_table: Buffer::upload(ctx, "geometry table", &geometry_table, storage)?,
+            instance_table: Buffer::upload(ctx, "instance table", &instance_table, storage)?,
+            _vertices: vbuf,
+            _indices: ibuf,
+            _blases: blases,
+            tlas,
+            build,
+            scale: scene.scale(),
+            gathers: Mutex::default(),
+            first_hits: Mutex::default(),
+            sorts: Mutex::default(),
+        })
+    }
+
+    pub fn context(&self) -> &Arc<Context> {
+        &self.ctx
+    }
+
+    /// What building the acceleration structures cost.
+    pub fn build_stats(&self) -> &BuildStats {
+        &self.build
+    }
+
+    /// The merge tolerance used when a query gives none.
+    pub fn default_merge_eps(&self) -> f32 {
+        (self.scale * (-17f64).exp2()) as f32
+    }
+
+    /// Traces `rays` and reads every ray's hits back.
+    pub fn trace(&self, rays: &Rays, query: &Query) -> Result<HitList> {
+        Ok(self.trace_frames(rays, query, 0, 1)?.0)
+    }
+
+    /// Traces `warmup + frames` times, timing each of the last `frames` with
+    /// GPU timestamps, and reads the last result back.
+    pub fn trace_frames(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        warmup: u32,
+        frames: u32,
+    ) -> Result<(HitList, Vec<PassTimes>)> {
+        query.validate()?;
+        rays.validate()?;
+        let n = rays.len();
+        let cap = query.slots_per_ray();
+        if n == 0 {
+            return Ok((
+                HitList {
+                    offsets: vec![0],
+                    capacity: cap,
+                    max_hits: Some(query.max_hits),
+                    ..Default::default()
+                },
+                vec![],
+            ));
+        }
+        let info = self.ctx.info();
+        if n as u64 > info.max_ray_dispatch_invocation_count as u64 {
+            return Err(Error::Limit(format!(
+                "{n} rays in one launch, over maxRayDispatchInvocationCount ({})",
+                info.max_ray_dispatch_invocation_count
+            )));
+        }
+        let slots = n as u64 * cap as u64;
+        let hit_bytes = slots * query.record_size();
+        let max_buffer = info
+            .max_buffer_size
+            .unwrap_or(info.max_memory_allocation_size)
+            .min(info.max_memory_allocation_size.max(1 << 31));
+        if hit_bytes > max_buffer {
+            return Err(Error::Limit(format!(
+                "{n} rays x {cap} hit slots x {} bytes = {hit_bytes} bytes, over the device's \
+                 buffer limit ({max_buffer} bytes); lower the resolution, --max-hits or --capacity",
+                query.record_size()
+            )));
+        }
+        let ray_buf = Buffer::upload(&self.ctx, "rays", &rays.rays, vk::BufferUsageFlags::empty())?;
+        let hit_buf = Buffer::new(
+            &self.ctx,
+            "hit slots",
+            hit_bytes,
+            vk::BufferUsageFlags::empty(),
+            MemoryLocation::GpuOnly,
+        )?;
+        let stats_buf = Buffer::new(
+            &self.ctx,
+            "ray stats",
+            n as u64 * 16,
+            vk::BufferUsageFlags::empty(),
+            MemoryLocation::GpuOnly,
+        )?;
+        let width = (n as u32).min(LAUNCH_WIDTH);
+        let height = (n as u32).div_ceil(width);
+        let push = PushConstants {
+            rays: ray_buf.address(),
+            hits: hit_buf.address(),
+            stats: stats_buf.address(),
+            geoms: self.geometry_table.address(),
+            instances: self.instance_table.address(),
+            slots,
+            ray_count: n as u32,
+            launch_width: width,
+            capacity: cap,
+            merge_eps: query.merge_eps.unwrap_or_else(|| self.default_merge_eps()),
+            flags: if query.merge { FLAG_MERGE } else { 0 },
+            pad: 0,
+        };
+        let bary = query.barycentrics;
+        let (gather, first, sort) = match query.method {
+            Method::FirstHit => (None, Some(self.first_hit_pass(query.layout, bary)?), None),
+            Method::Gather => (
+                Some(self.gather_pass(query.layout, query.sort == SortMode::Progressive, bary)?),
+                None,
+                (query.sort == SortMode::PostPass)
+                    .then(|| self.sort_pass(query.layout, bary))
+                    .transpose()?,
+            ),
+        };
+        let timestamps = Timestamps::new(&self.ctx, 3)?;
+        let mut times = Vec::new();
+        for frame in 0..warmup + frames.max(1) {
+            self.ctx.submit_and_wait("tracing", |cmd| {
+                timestamps.record_reset(cmd);
+                timestamps.record(cmd, 0);
+                if let Some(p) = &gather {
+                    p.record(cmd, &push, width, height);
+                }
+                if let Some(p) = &first {
+                    p.record(cmd, &push, width, height);
+                }
+                shader_barrier(&self.ctx, cmd);
+                timestamps.record(cmd, 1);
+                if let Some(p) = &sort {
+                    p.record(cmd, &push);
+                    shader_barrier(&self.ctx, cmd);
+                }
+                timestamps.record(cmd, 2);
+                Ok(())
+            })?;
+            if frame >= warmup && info.timestamps {
+                let t = timestamps.read_ns()?;
+                times.push(PassTimes {
+                    trace_ms: (t[1] - t[0]) * 1e-6,
+                    sort_ms: (t[2] - t[1]) * 1e-6,
+                });
+            }
+        }
+        let stats: Vec<RayStats> =
+            bytemuck::pod_collect_to_vec(&stats_buf.read(0, n as u64 * 16)?);
+        let raw = hit_buf.read(0, hit_bytes)?;
+        let list = unpack_hits(&raw, &stats, query, cap, slots);
+        Ok((list, times))
+    }
+
+    fn gather_pass(&self, layout: HitLayout, progressive: bool, bary: bool) -> Result<Arc<GatherPass>> {
+        let mut m = self.gathers.lock().expect("pipeline cache poisoned");
+        if let Some(p) = m.get(&(layout, progressive, bary)) {
+            return Ok(p.clone());
+        }
+        let sort = if progressive {
+            SortMode::Progressive
+        } else {
+            SortMode::PostPass
+        };
+        let p = Arc::new(GatherPass::new(&self.ctx, &self.tlas, layout, sort, bary)?);
+        m.insert((layout, progressive, bary), p.clone());
+        Ok(p)
+    }
+
+    fn first_hit_pass(&self, layout: HitLayout, bary: bool) -> Result<Arc<FirstHitPass>> {
+        let mut m = self.first_hits.lock().expect("pipeline cache poisoned");
+        if let Some(p) = m.get(&(layout, bary)) {
+            return Ok(p.clone());
+        }
+        let p = Arc::new(FirstHitPass::new(&self.ctx, &self.tlas, layout, bary)?);
+        m.insert((layout, bary), p.clone());
+        Ok(p)
+    }
+
+    fn sort_pass(&self, layout: HitLayout, bary: bool) -> Result<Arc<SortPass>> {
+        let mut m = self.sorts.lock().expect("pipeline cache poisoned");
+        if let Some(p) = m.get(&(layout, bary)) {
+            return Ok(p.clone());
+        }
+        let p = Arc::new(SortPass::new(&self.ctx, layout, bary)?);
+        m.insert((layout, bary), p.clone());
+        Ok(p)
+    }
+}
+
+/// Reads the hit slots (AoS or SoA) into CSR.
+fn unpack_hits(raw: &[u8], stats: &[RayStats], q: &Query, cap: u32, slots: u64) -> HitList {
+    let word = |i: u64| {
+        let i = i as usize * 4;
+        u32::from_le_bytes([raw[i], raw[i + 1], raw[i + 2], raw[i + 3]])
+    };
+    let mut offsets = Vec::with_capacity(stats.len() + 1);
+    offsets.push(0u64);
+    let mut hits = Vec::with_capacity(stats.iter().map(|s| s.count as usize).sum());
+    for (ray, s) in stats.iter().enumerate() {
+        let count = s.count.min(cap) as u64;
+        for k in 0..count {
+            let slot = ray as u64 * cap as u64 + k;
+            let h = match (q.layout, q.barycentrics) {
+                (HitLayout::Aos, false) => {
+                    let r: HitRecord = bytemuck::pod_read_unaligned(
+                        &raw[slot as usize * 16..slot as usize * 16 + 16],
+                    );
+                    Hit { t: r.t, prim: r.prim, geom: r.geom, inst: r.inst, bary: [0.0; 2] }
+                }
+                (HitLayout::Aos, true) => {
+                    let r: HitRecordBary = bytemuck::pod_read_unaligned(
+                        &raw[slot as usize * 24..slot as usize * 24 + 24],
+                    );
+                    Hit { t: r.t, prim: r.prim, geom: r.geom, inst: r.inst, bary: r.bary }
+                }
+                (HitLayout::Soa, bary) => Hit {
+                    t: f32::from_bits(word(slot)),
+                    prim: word(slots + slot),
+                    geom: word(2 * slots + slot),
+                    inst: word(3 * slots + slot),
+                    bary: if bary {
+                        [
+                            f32::from_bits(word(4 * slots + 2 * slot)),
+                            f32::from_bits(word(4 * slots + 2 * slot + 1)),
+                        ]
+                    } else {
+                        [0.0; 2]
+                    },
+                },
+            };
+            hits.push(h);
+        }
+        offsets.push(hits.len() as u64);
+    }
+    HitList {
+        offsets,
+        hits,
+        stats: stats.to_vec(),
+        capacity: cap,
+        max_hits: Some(q.max_hits),
+    }
+}

@@ -1,0 +1,562 @@
+//! Instance, physical device choice, logical device, queue, memory allocator
+//! and the validation-layer message sink. Everything else holds an
+//! `Arc<Context>`, so the device outlives every object made from it.
+
+use crate::error::{Error, Result, VkContext};
+use ash::{ext, khr, vk};
+use gpu_allocator::vulkan::{Allocator, AllocatorCreateDesc};
+use std::ffi::{c_void, CStr};
+use std::mem::ManuallyDrop;
+use std::sync::{Arc, Mutex};
+
+const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
+
+/// How to create a [`Context`].
+#[derive(Debug, Clone)]
+pub struct ContextOptions {
+    /// Enable the Khronos validation layer when it is installed. `None` reads
+    /// `MULTIHIT_VALIDATION` (`1` enables it); tests turn it on.
+    pub validation: Option<bool>,
+    /// Device index or name substring; `None` reads `MULTIHIT_DEVICE`, then
+    /// prefers a discrete GPU, then any device with ray tracing pipelines.
+    pub device: Option<String>,
+}
+
+impl Default for ContextOptions {
+    fn default() -> Self {
+        Self {
+            validation: None,
+            device: None,
+        }
+    }
+}
+
+/// What the chosen device is and the limits that matter for multi-hit.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DeviceInfo {
+    pub name: String,
+    pub device_type: String,
+    pub driver_name: String,
+    pub driver_info: String,
+    pub api_version: String,
+    pub ray_query: bool,
+    pub max_storage_buffer_range: u32,
+    /// `maxBufferSize` (Vulkan 1.3 / maintenance4), when the device reports it.
+    pub max_buffer_size: Option<u64>,
+    pub max_memory_allocation_size: u64,
+    pub subgroup_size: u32,
+    pub shader_group_handle_size: u32,
+    pub shader_group_handle_alignment: u32,
+    pub shader_group_base_alignment: u32,
+    pub max_ray_dispatch_invocation_count: u32,
+    pub max_ray_recursion_depth: u32,
+    pub min_scratch_offset_alignment: u32,
+    pub max_compute_work_group_count: [u32; 3],
+    pub timestamp_period_ns: f32,
+    pub timestamps: bool,
+    pub validation: bool,
+}
+
+type MessageSink = Arc<Mutex<Vec<String>>>;
+
+/// The Vulkan device the library runs on.
+pub struct Context {
+    _entry: ash::Entry,
+    pub(crate) instance: ash::Instance,
+    debug: Option<(ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>,
+    // Keeps the sink alive for the messenger's user-data pointer.
+    messages: Option<Box<MessageSink>>,
+    pub(crate) physical: vk::PhysicalDevice,
+    pub(crate) device: ash::Device,
+    pub(crate) queue: Mutex<vk::Queue>,
+    pub(crate) queue_family: u32,
+    pub(crate) allocator: ManuallyDrop<Mutex<Allocator>>,
+    pub(crate) accel: khr::acceleration_structure::Device,
+    pub(crate) rt: khr::ray_tracing_pipeline::Device,
+    pub(crate) command_pool: Mutex<vk::CommandPool>,
+    info: DeviceInfo,
+}
+
+unsafe extern "system" fn debug_callback(
+    severity: vk::DebugUtilsMessageSeverityFlagsEXT,
+    _ty: vk::DebugUtilsMessageTypeFlagsEXT,
+    data: *const vk::DebugUtilsMessengerCallbackDataEXT<'_>,
+    user: *mut c_void,
+) -> vk::Bool32 {
+    // SAFETY: the layer passes valid callback data for the duration of the
+    // call; `user` is the boxed sink owned by the Context, which outlives the
+    // messenger.
+    let text = unsafe {
+        data.as_ref()
+            .and_then(|d| d.message_as_c_str())
+            .map(|m| m.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    let sink = unsafe { &*(user as *const MessageSink) };
+    if let Ok(mut v) = sink.lock() {
+        v.push(format!("{severity:?}: {text}"));
+    }
+    vk::FALSE
+}
+
+fn device_type_name(t: vk::PhysicalDeviceType) -> &'static str {
+    match t {
+        vk::PhysicalDeviceType::DISCRETE_GPU => "discrete GPU",
+        vk::PhysicalDeviceType::INTEGRATED_GPU => "integrated GPU",
+        vk::PhysicalDeviceType::VIRTUAL_GPU => "virtual GPU",
+        vk::PhysicalDeviceType::CPU => "CPU (software)",
+        _ => "other",
+    }
+}
+
+fn cstr_array(a: &[std::ffi::c_char]) -> String {
+    // SAFETY: Vulkan fixed-size name arrays are NUL-terminated.
+    unsafe { CStr::from_ptr(a.as_ptr()) }
+        .to_string_lossy()
+        .into_owned()
+}
+
+impl Context {
+    /// Creates an instance and device of its own, as described in `options`.
+    pub fn new(options: &ContextOptions) -> Result<Arc<Self>> {
+        // SAFETY: loading the system Vulkan loader; no other invariants.
+        let entry = unsafe { ash::Entry::load() }.map_err(|e| Error::Loader(e.to_string()))?;
+        let want_validation = options.validation.unwrap_or_else(|| {
+            std::env::var("MULTIHIT_VALIDATION").is_ok_and(|v| v == "1" || v == "true")
+        });
+        // SAFETY: plain queries on a loaded entry.
+        let layers = unsafe { entry.enumerate_instance_layer_properties() }
+            .vk("enumerating instance layers")?;
+        let has_layer = layers
+            .iter()
+            .any(|l| l.layer_name_as_c_str() == Ok(VALIDATION_LAYER));
+        let validation = want_validation && has_layer;
+        let exts = unsafe { entry.enumerate_instance_extension_properties(None) }
+            .vk("enumerating instance extensions")?;
+        let has_debug_utils = exts
+            .iter()
+            .any(|e| e.extension_name_as_c_str() == Ok(ext::debug_utils::NAME));
+
+        let app = vk::ApplicationInfo::default()
+            .application_name(c"multihit")
+            .engine_name(c"multihit")
+            .api_version(vk::API_VERSION_1_2);
+        let layer_ptrs: Vec<_> = if validation {
+            vec![VALIDATION_LAYER.as_ptr()]
+        } else {
+            vec![]
+        };
+        let mut ext_ptrs = vec![];
+        if validation && has_debug_utils {
+            ext_ptrs.push(ext::debug_utils::NAME.as_ptr());
+        }
+        let ci = vk::InstanceCreateInfo::default()
+            .application_info(&app)
+            .enabled_layer_names(&layer_ptrs)
+            .enabled_extension_names(&ext_ptrs);
+        // SAFETY: create info and the arrays it points to live across the call.
+        let instance = unsafe { entry.create_instance(&ci, None) }.vk("creating the instance")?;
+
+        let (debug, messages) = if validation && has_debug_utils {
+            let sink: Box<MessageSink> = Box::new(Arc::new(Mutex::new(Vec::new())));
+            let du = ext::debug_utils::Instance::new(&entry, &instance);
+            let mci = vk::DebugUtilsMessengerCreateInfoEXT::default()
+                .message_severity(
+                    vk::DebugUtilsMessageSeverityFlagsEXT::WARNING
+                        | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
+                )
+                .message_type(
+                    vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION
+                        | vk::DebugUtilsMessageTypeFlagsEXT::GENERAL,
+                )
+                .pfn_user_callback(Some(debug_callback))
+                .user_data(&*sink as *const MessageSink as *mut c_void);
+            // SAFETY: the sink is boxed and owned by the Context, destroyed after the messenger.
+            let m = unsafe { du.create_debug_utils_messenger(&mci, None) }
+                .vk("creating the debug messenger")?;
+            (Some((du, m)), Some(sink))
+        } else {
+            (None, None)
+        };
+
+        match Self::with_instance(entry, instance, debug, messages, options, validation) {
+            Ok(c) => Ok(c),
+            Err(e) => Err(e),
+        }
+    }
+
+    fn with_instance(
+        entry: ash::Entry,
+        instance: ash::Instance,
+        debug: Option<(ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>,
+        messages: Option<Box<MessageSink>>,
+        options: &ContextOptions,
+        validation: bool,
+    ) -> Result<Arc<Self>> {
+        let cleanup = |instance: &ash::Instance,
+                       debug: &Option<(ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>| {
+            // SAFETY: nothing else was created from the instance yet.
+            unsafe {
+                if let Some((du, m)) = debug {
+                    du.destroy_debug_utils_messenger(*m, None);
+                }
+                instance.destroy_instance(None);
+            }
+        };
+        let selected = match pick_physical_device(&instance, options) {
+            Ok(p) => p,
+            Err(e) => {
+                cleanup(&instance, &debug);
+                return Err(e);
+            }
+        };
+        let (physical, queue_family, ray_query) = selected;
+        match create_device(&instance, physical, queue_family, ray_query) {
+            Ok(device) => {
+                let info = query_info(&instance, physical, ray_query, validation);
+                let allocator = Allocator::new(&AllocatorCreateDesc {
+                    instance: instance.clone(),
+                    device: device.clone(),
+                    physical_device: physical,
+                    debug_settings: Default::default(),
+                    buffer_device_address: true,
+                    allocation_sizes: Default::default(),
+                })
+                .map_err(|source| Error::Alloc {
+                    what: "the allocator".into(),
+                    source,
+                })?;
+                // SAFETY: the device was created with this queue family.
+                let queue = unsafe { device.get_device_queue(queue_family, 0) };
+                let pci = vk::CommandPoolCreateInfo::default()
+                    .queue_family_index(queue_family)
+                    .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
+                let command_pool = unsafe { device.create_command_pool(&pci, None) }
+                    .vk("creating the command pool")?;
+                let accel = khr::acceleration_structure::Device::new(&instance, &device);
+                let rt = khr::ray_tracing_pipeline::Device::new(&instance, &device);
+                Ok(Arc::new(Self {
+                    _entry: entry,
+                    instance,
+                    debug,
+                    messages,
+                    physical,
+                    device,
+                    queue: Mutex::new(queue),
+                    queue_family,
+                    allocator: ManuallyDrop::new(Mutex::new(allocator)),
+                    accel,
+                    rt,
+                    command_pool: Mutex::new(command_pool),
+                    info,
+                }))
+            }
+            Err(e) => {
+                cleanup(&instance, &debug);
+                Err(e)
+            }
+        }
+    }
+
+    /// The device and its limits.
+    pub fn info(&self) -> &DeviceInfo {
+        &self.info
+    }
+
+    /// Validation-layer messages (warnings and errors) so far, drained.
+    /// Empty when validation is off.
+    pub fn take_validation_messages(&self) -> Vec<String> {
+        match &self.messages {
+            Some(sink) => sink.lock().map(|mut v| std::mem::take(&mut *v)).unwrap_or_default(),
+            None => Vec::new(),
+        }
+    }
+
+    /// The physical device in use.
+    pub fn physical_device(&self) -> vk::PhysicalDevice {
+        self.physical
+    }
+
+    /// The queue family the library submits to.
+    pub fn queue_family(&self) -> u32 {
+        self.queue_family
+    }
+
+    /// The raw `ash::Device`, for applications that record their own work.
+    pub fn raw_device(&self) -> &ash::Device {
+        &self.device
+    }
+
+    /// Records `f` into a one-time command buffer, submits it and waits.
+    pub(crate) fn submit_and_wait<R>(
+        &self,
+        what: &'static str,
+        f: impl FnOnce(vk::CommandBuffer) -> Result<R>,
+    ) -> Result<R> {
+        let pool = self.command_pool.lock().expect("command pool lock poisoned");
+        let ai = vk::CommandBufferAllocateInfo::default()
+            .command_pool(*pool)
+            .level(vk::CommandBufferLevel::PRIMARY)
+            .command_buffer_count(1);
+        // SAFETY: the pool is locked for the whole recording and submission.
+        let cmd = unsafe { self.device.allocate_command_buffers(&ai) }.vk(what)?[0];
+        let result = (|| {
+            let bi = vk::CommandBufferBeginInfo::default()
+                .flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT);
+            unsafe { self.device.begin_command_buffer(cmd, &bi) }.vk(what)?;
+            let r = f(cmd)?;
+            unsafe { self.device.end_command_buffer(cmd) }.vk(what)?;
+            let fence = unsafe { self.device.create_fence(&vk::FenceCreateInfo::default(), None) }
+                .vk(what)?;
+            let cmds = [cmd];
+            let si = vk::SubmitInfo::default().command_buffers(&cmds);
+            let submitted = {
+                let queue = self.queue.lock().expect("queue lock poisoned");
+                unsafe { self.device.queue_submit(*queue, &[si], fence) }.vk(what)
+            };
+            let waited = submitted.and_then(|_| {
+                unsafe { self.device.wait_for_fences(&[fence], true, u64::MAX) }.vk(what)
+            });
+            unsafe { self.device.destroy_fence(fence, None) };
+            waited.map(|_| r)
+        })();
+        // SAFETY: the work has completed (or was never submitted).
+        unsafe { self.device.free_command_buffers(*pool, &[cmd]) };
+        result
+    }
+}
+
+impl Drop for Context {
+    fn drop(&mut self) {
+        // SAFETY: every object holding an Arc<Context> is gone; wait for the
+        // device to go idle, then destroy in reverse creation order.
+        unsafe {
+            let _ = self.device.device_wait_idle();
+            self.device
+                .destroy_command_pool(*self.command_pool.get_mut().unwrap(), None);
+            ManuallyDrop::drop(&mut self.allocator);
+            self.device.destroy_device(None);
+            if let Some((du, m)) = self.debug.take() {
+                du.destroy_debug_utils_messenger(m, None);
+            }
+            self.instance.destroy_instance(None);
+        }
+    }
+}
+
+fn required_extensions() -> [&'static CStr; 3] {
+    [
+        khr::acceleration_structure::NAME,
+        khr::deferred_host_operations::NAME,
+        khr::ray_tracing_pipeline::NAME,
+    ]
+}
+
+fn pick_physical_device(
+    instance: &ash::Instance,
+    options: &ContextOptions,
+) -> Result<(vk::PhysicalDevice, u32, bool)> {
+    // SAFETY: plain queries on a valid instance.
+    let devices =
+        unsafe { instance.enumerate_physical_devices() }.vk("enumerating physical devices")?;
+    let selector = options
+        .device
+        .clone()
+        .or_else(|| std::env::var("MULTIHIT_DEVICE").ok())
+        .filter(|s| !s.is_empty());
+    let mut candidates = Vec::new();
+    let mut rejected = Vec::new();
+    for (index, &pd) in devices.iter().enumerate() {
+        let props = unsafe { instance.get_physical_device_properties(pd) };
+        let name = cstr_array(&props.device_name);
+        let exts = unsafe { instance.enumerate_device_extension_properties(pd) }
+            .vk("enumerating device extensions")?;
+        let has = |n: &CStr| exts.iter().any(|e| e.extension_name_as_c_str() == Ok(n));
+        let missing: Vec<_> = required_extensions()
+            .iter()
+            .filter(|n| !has(n))
+            .map(|n| n.to_string_lossy().into_owned())
+            .collect();
+        if vk::api_version_minor(props.api_version) < 2 && vk::api_version_major(props.api_version) == 1 {
+            rejected.push(format!("{index}: {name} (Vulkan < 1.2)"));
+            continue;
+        }
+        if !missing.is_empty() {
+            rejected.push(format!("{index}: {name} (no {})", missing.join(", ")));
+            continue;
+        }
+        let families = unsafe { instance.get_physical_device_queue_family_properties(pd) };
+        let Some(family) = families
+            .iter()
+            .position(|f| f.queue_flags.contains(vk::QueueFlags::COMPUTE))
+        else {
+            rejected.push(format!("{index}: {name} (no compute queue)"));
+            continue;
+        };
+        let rank = match props.device_type {
+            vk::PhysicalDeviceType::DISCRETE_GPU => 0,
+            vk::PhysicalDeviceType::INTEGRATED_GPU => 1,
+            vk::PhysicalDeviceType::VIRTUAL_GPU => 2,
+            _ => 3,
+        };
+        candidates.push((index, name, pd, family as u32, has(khr::ray_query::NAME), rank));
+    }
+    let chosen = match &selector {
+        Some(sel) => {
+            let lower = sel.to_lowercase();
+            candidates.iter().find(|c| {
+                sel.parse::<usize>().is_ok_and(|i| i == c.0) || c.1.to_lowercase().contains(&lower)
+            })
+        }
+        None => candidates.iter().min_by_key(|c| (c.5, c.0)),
+    };
+    match chosen {
+        Some(c) => Ok((c.2, c.3, c.4)),
+        None => {
+            let mut msg = String::new();
+            if let Some(sel) = &selector {
+                msg.push_str(&format!(" matching MULTIHIT_DEVICE={sel:?}"));
+            }
+            let all: Vec<String> = candidates
+                .iter()
+                .map(|c| format!("{}: {} (usable)", c.0, c.1))
+                .chain(rejected)
+                .collect();
+            if all.is_empty() {
+                msg.push_str("; no Vulkan devices at all (run scripts/setup.sh to install lavapipe)");
+            } else {
+                msg.push_str(&format!("; devices: {}", all.join("; ")));
+            }
+            Err(Error::NoDevice(msg))
+        }
+    }
+}
+
+fn create_device(
+    instance: &ash::Instance,
+    pd: vk::PhysicalDevice,
+    family: u32,
+    ray_query: bool,
+) -> Result<ash::Device> {
+    // Query what is supported, then enable what we need and check it.
+    let mut f12 = vk::PhysicalDeviceVulkan12Features::default();
+    let mut fas = vk::PhysicalDeviceAccelerationStructureFeaturesKHR::default();
+    let mut frt = vk::PhysicalDeviceRayTracingPipelineFeaturesKHR::default();
+    let mut frq = vk::PhysicalDeviceRayQueryFeaturesKHR::default();
+    let mut f2 = vk::PhysicalDeviceFeatures2::default()
+        .push_next(&mut f12)
+        .push_next(&mut fas)
+        .push_next(&mut frt);
+    if ray_query {
+        f2 = f2.push_next(&mut frq);
+    }
+    unsafe { instance.get_physical_device_features2(pd, &mut f2) };
+    let int64 = f2.features.shader_int64 == vk::TRUE;
+    let bda = f12.buffer_device_address == vk::TRUE;
+    let scalar = f12.scalar_block_layout == vk::TRUE;
+    let asf = fas.acceleration_structure == vk::TRUE;
+    let rtp = frt.ray_tracing_pipeline == vk::TRUE;
+    let rq = ray_query && frq.ray_query == vk::TRUE;
+    for (ok, name) in [
+        (int64, "shaderInt64"),
+        (bda, "bufferDeviceAddress"),
+        (scalar, "scalarBlockLayout"),
+        (asf, "accelerationStructure"),
+        (rtp, "rayTracingPipeline"),
+    ] {
+        if !ok {
+            return Err(Error::MissingFeature(format!("the {name} feature")));
+        }
+    }
+    let features = vk::PhysicalDeviceFeatures::default().shader_int64(true);
+    let mut e12 = vk::PhysicalDeviceVulkan12Features::default()
+        .buffer_device_address(true)
+        .scalar_block_layout(true)
+        .host_query_reset(f12.host_query_reset == vk::TRUE);
+    let mut eas = vk::PhysicalDeviceAccelerationStructureFeaturesKHR::default()
+        .acceleration_structure(true);
+    let mut ert =
+        vk::PhysicalDeviceRayTracingPipelineFeaturesKHR::default().ray_tracing_pipeline(true);
+    let mut erq = vk::PhysicalDeviceRayQueryFeaturesKHR::default().ray_query(true);
+    let mut exts: Vec<_> = required_extensions().iter().map(|n| n.as_ptr()).collect();
+    if rq {
+        exts.push(khr::ray_query::NAME.as_ptr());
+    }
+    let prio = [1.0f32];
+    let qci = [vk::DeviceQueueCreateInfo::default()
+        .queue_family_index(family)
+        .queue_priorities(&prio)];
+    let mut ci = vk::DeviceCreateInfo::default()
+        .queue_create_infos(&qci)
+        .enabled_extension_names(&exts)
+        .enabled_features(&features)
+        .push_next(&mut e12)
+        .push_next(&mut eas)
+        .push_next(&mut ert);
+    if rq {
+        ci = ci.push_next(&mut erq);
+    }
+    // SAFETY: the create info and everything it points to live across the call.
+    unsafe { instance.create_device(pd, &ci, None) }.vk("creating the logical device")
+}
+
+fn query_info(
+    instance: &ash::Instance,
+    pd: vk::PhysicalDevice,
+    ray_query: bool,
+    validation: bool,
+) -> DeviceInfo {
+    let mut rt = vk::PhysicalDeviceRayTracingPipelinePropertiesKHR::default();
+    let mut asp = vk::PhysicalDeviceAccelerationStructurePropertiesKHR::default();
+    let mut sg = vk::PhysicalDeviceSubgroupProperties::default();
+    let mut drv = vk::PhysicalDeviceDriverProperties::default();
+    let base = unsafe { instance.get_physical_device_properties(pd) };
+    let has13 = base.api_version >= vk::API_VERSION_1_3;
+    let mut m4 = vk::PhysicalDeviceMaintenance4Properties::default();
+    let mut p2 = vk::PhysicalDeviceProperties2::default()
+        .push_next(&mut rt)
+        .push_next(&mut asp)
+        .push_next(&mut sg)
+        .push_next(&mut drv);
+    if has13 {
+        p2 = p2.push_next(&mut m4);
+    }
+    // SAFETY: all chained structs live across the call.
+    unsafe { instance.get_physical_device_properties2(pd, &mut p2) };
+    let p = p2.properties;
+    let mut m3 = vk::PhysicalDeviceMaintenance3Properties::default();
+    let mut p2b = vk::PhysicalDeviceProperties2::default().push_next(&mut m3);
+    unsafe { instance.get_physical_device_properties2(pd, &mut p2b) };
+    let families = unsafe { instance.get_physical_device_queue_family_properties(pd) };
+    let ts_bits = families
+        .iter()
+        .find(|f| f.queue_flags.contains(vk::QueueFlags::COMPUTE))
+        .map_or(0, |f| f.timestamp_valid_bits);
+    DeviceInfo {
+        name: cstr_array(&p.device_name),
+        device_type: device_type_name(p.device_type).into(),
+        driver_name: cstr_array(&drv.driver_name),
+        driver_info: cstr_array(&drv.driver_info),
+        api_version: format!(
+            "{}.{}.{}",
+            vk::api_version_major(p.api_version),
+            vk::api_version_minor(p.api_version),
+            vk::api_version_patch(p.api_version)
+        ),
+        ray_query,
+        max_storage_buffer_range: p.limits.max_storage_buffer_range,
+        max_buffer_size: has13.then_some(m4.max_buffer_size),
+        max_memory_allocation_size: m3.max_memory_allocation_size,
+        subgroup_size: sg.subgroup_size,
+        shader_group_handle_size: rt.shader_group_handle_size,
+        shader_group_handle_alignment: rt.shader_group_handle_alignment,
+        shader_group_base_alignment: rt.shader_group_base_alignment,
+        max_ray_dispatch_invocation_count: rt.max_ray_dispatch_invocation_count,
+        max_ray_recursion_depth: rt.max_ray_recursion_depth,
+        min_scratch_offset_alignment: asp.min_acceleration_structure_scratch_offset_alignment,
+        max_compute_work_group_count: p.limits.max_compute_work_group_count,
+        timestamp_period_ns: p.limits.timestamp_period,
+        timestamps: ts_bits > 0 && p.limits.timestamp_compute_and_graphics == vk::TRUE,
+        validation,
+    }
+}

@@ -1,0 +1,13 @@
+//! Vulkan plumbing: device, memory, acceleration structures, pipelines.
+//! Nothing here knows about multi-hit; the passes in `crate::passes` do.
+
+mod accel;
+mod buffer;
+mod context;
+mod pipeline;
+
+pub use accel::{build_blases, build_tlas, AccelStruct, BlasGeometry, BuildStats, TlasInstance};
+pub use buffer::Buffer;
+pub use context::{Context, ContextOptions, DeviceInfo};
+pub use pipeline::{shader_barrier, ComputePipeline, RayTracingPipeline, RtShaders, Timestamps};
+pub use gpu_allocator::MemoryLocation;

@@ -1,0 +1,431 @@
+//! Pipelines: a ray tracing pipeline with its shader binding table and the
+//! TLAS descriptor, a compute pipeline, and GPU timestamps.
+
+use super::{AccelStruct, Buffer, Context};
+use crate::error::{Error, Result, VkContext};
+use ash::vk;
+use gpu_allocator::MemoryLocation;
+use std::sync::Arc;
+
+/// Creates a shader module from SPIR-V bytes; the caller destroys it.
+fn shader_module(ctx: &Context, spirv: &[u8]) -> Result<vk::ShaderModule> {
+    let words: Vec<u32> = spirv
+        .chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    let ci = vk::ShaderModuleCreateInfo::default().code(&words);
+    // SAFETY: the words are SPIR-V compiled by build.rs.
+    unsafe { ctx.device.create_shader_module(&ci, None) }.vk("creating a shader module")
+}
+
+fn push_range(stages: vk::ShaderStageFlags, size: u32) -> [vk::PushConstantRange; 1] {
+    [vk::PushConstantRange {
+        stage_flags: stages,
+        offset: 0,
+        size,
+    }]
+}
+
+const RT_STAGES: vk::ShaderStageFlags = vk::ShaderStageFlags::from_raw(
+    vk::ShaderStageFlags::RAYGEN_KHR.as_raw()
+        | vk::ShaderStageFlags::ANY_HIT_KHR.as_raw()
+        | vk::ShaderStageFlags::CLOSEST_HIT_KHR.as_raw()
+        | vk::ShaderStageFlags::MISS_KHR.as_raw(),
+);
+
+/// Shaders of a ray tracing pipeline: ray generation, miss, and a triangle
+/// hit group with an any-hit and/or a closest-hit shader.
+pub struct RtShaders<'a> {
+    pub raygen: &'a [u8],
+    pub miss: &'a [u8],
+    pub any_hit: Option<&'a [u8]>,
+    pub closest_hit: Option<&'a [u8]>,
+}
+
+/// A ray tracing pipeline bound to one TLAS.
+pub struct RayTracingPipeline {
+    ctx: Arc<Context>,
+    raw: vk::Pipeline,
+    layout: vk::PipelineLayout,
+    set_layout: vk::DescriptorSetLayout,
+    pool: vk::DescriptorPool,
+    set: vk::DescriptorSet,
+    _sbt: Buffer,
+    regions: [vk::StridedDeviceAddressRegionKHR; 4],
+}
+
+impl RayTracingPipeline {
+    pub fn new(
+        ctx: &Arc<Context>,
+        shaders: &RtShaders<'_>,
+        push_size: u32,
+        tlas: &AccelStruct,
+    ) -> Result<Self> {
+        let d = &ctx.device;
+        let binding = [vk::DescriptorSetLayoutBinding::default()
+            .binding(0)
+            .descriptor_type(vk::DescriptorType::ACCELERATION_STRUCTURE_KHR)
+            .descriptor_count(1)
+            .stage_flags(vk::ShaderStageFlags::RAYGEN_KHR)];
+        let sli = vk::DescriptorSetLayoutCreateInfo::default().bindings(&binding);
+        // SAFETY (this function): every handle created is owned by the returned
+        // value, or destroyed by Drop of a partially built value on error.
+        let set_layout =
+            unsafe { d.create_descriptor_set_layout(&sli, None) }.vk("creating a set layout")?;
+        let mut this = Self {
+            ctx: ctx.clone(),
+            raw: vk::Pipeline::null(),
+            layout: vk::PipelineLayout::null(),
+            set_layout,
+            pool: vk::DescriptorPool::null(),
+            set: vk::DescriptorSet::null(),
+            _sbt: Buffer::new(
+                ctx,
+                "shader binding table",
+                16,
+                vk::BufferUsageFlags::SHADER_BINDING_TABLE_KHR,
+                MemoryLocation::CpuToGpu,
+            )?,
+            regions: Default::default(),
+        };
+        let layouts = [set_layout];
+        let ranges = push_range(RT_STAGES, push_size);
+        let li = vk::PipelineLayoutCreateInfo::default()
+            .set_layouts(&layouts)
+            .push_constant_ranges(&ranges);
+        this.layout =
+            unsafe { d.create_pipeline_layout(&li, None) }.vk("creating a pipeline layout")?;
+
+        let mut modules = vec![shader_module(ctx, shaders.raygen)?];
+        modules.push(shader_module(ctx, shaders.miss)?);
+        let mut stages = vec![
+            vk::PipelineShaderStageCreateInfo::default()
+                .stage(vk::ShaderStageFlags::RAYGEN_KHR)
+                .module(modules[0])
+                .name(c"main"),
+            vk::PipelineShaderStageCreateInfo::default()
+                .stage(vk::ShaderStageFlags::MISS_KHR)
+                .module(modules[1])
+                .name(c"main"),
+        ];
+        let general = |i: u32| {
+            vk::RayTracingShaderGroupCreateInfoKHR::default()
+                .ty(vk::RayTracingShaderGroupTypeKHR::GENERAL)
+                .general_shader(i)
+                .closest_hit_shader(vk::SHADER_UNUSED_KHR)
+                .any_hit_shader(vk::SHADER_UNUSED_KHR)
+                .intersection_shader(vk::SHADER_UNUSED_KHR)
+        };
+        let mut hit = vk::RayTracingShaderGroupCreateInfoKHR::default()
+            .ty(vk::RayTracingShaderGroupTypeKHR::TRIANGLES_HIT_GROUP)
+            .general_shader(vk::SHADER_UNUSED_KHR)
+            .closest_hit_shader(vk::SHADER_UNUSED_KHR)
+            .any_hit_shader(vk::SHADER_UNUSED_KHR)
+            .intersection_shader(vk::SHADER_UNUSED_KHR);
+        if let Some(ah) = shaders.any_hit {
+            modules.push(shader_module(ctx, ah)?);
+            stages.push(
+                vk::PipelineShaderStageCreateInfo::default()
+                    .stage(vk::ShaderStageFlags::ANY_HIT_KHR)
+                    .module(*modules.last().unwrap())
+                    .name(c"main"),
+            );
+            hit = hit.any_hit_shader(stages.len() as u32 - 1);
+        }
+        if let Some(ch) = shaders.closest_hit {
+            modules.push(shader_module(ctx, ch)?);
+            stages.push(
+                vk::PipelineShaderStageCreateInfo::default()
+                    .stage(vk::ShaderStageFlags::CLOSEST_HIT_KHR)
+                    .module(*modules.last().unwrap())
+                    .name(c"main"),
+            );
+            hit = hit.closest_hit_shader(stages.len() as u32 - 1);
+        }
+        let groups = [general(0), general(1), hit];
+        let pci = vk::RayTracingPipelineCreateInfoKHR::default()
+            .stages(&stages)
+            .groups(&groups)
+            .max_pipeline_ray_recursion_depth(1)
+            .layout(this.layout);
+        let created = unsafe {
+            ctx.rt.create_ray_tracing_pipelines(
+                vk::DeferredOperationKHR::null(),
+                vk::PipelineCache::null(),
+                &[pci],
+                None,
+            )
+        };
+        for m in modules {
+            unsafe { d.destroy_shader_module(m, None) };
+        }
+        this.raw = created.map_err(|(_, r)| Error::Vulkan {
+            what: "creating a ray tracing pipeline",
+            result: r,
+        })?[0];
+
+        // Shader binding table: raygen, miss, hit regions, each aligned to
+        // the device's base alignment; raygen size equals its stride.
+        let info = ctx.info();
+        let handle = info.shader_group_handle_size as u64;
+        let stride = handle.next_multiple_of(info.shader_group_handle_alignment.max(1) as u64);
+        let base = info.shader_group_base_alignment.max(1) as u64;
+        let region = stride.next_multiple_of(base);
+        let handles = unsafe {
+            ctx.rt.get_ray_tracing_shader_group_handles(
+                this.raw,
+                0,
+                groups.len() as u32,
+                groups.len() * handle as usize,
+            )
+        }
+        .vk("reading shader group handles")?;
+        let mut table = vec![0u8; (3 * region + base) as usize];
+        let mut sbt = Buffer::new(
+            ctx,
+            "shader binding table",
+            table.len() as u64,
+            vk::BufferUsageFlags::SHADER_BINDING_TABLE_KHR,
+            MemoryLocation::CpuToGpu,
+        )?;
+        let start = sbt.address().next_multiple_of(base) - sbt.address();
+        for g in 0..3u64 {
+            let dst = (start + g * region) as usize;
+            let src = (g * handle) as usize;
+            table[dst..dst + handle as usize].copy_from_slice(&handles[src..src + handle as usize]);
+        }
+        sbt.write(0, &table)?;
+        let at = |g: u64, size: u64, stride: u64| vk::StridedDeviceAddressRegionKHR {
+            device_address: sbt.address() + start + g * region,
+            stride,
+            size,
+        };
+        this.regions = [
+            at(0, region, region),
+            at(1, region, stride),
+            at(2, region, stride),
+            vk::StridedDeviceAddressRegionKHR::default(),
+        ];
+        this._sbt = sbt;
+
+        // Descriptor set with the TLAS.
+        let sizes = [vk::DescriptorPoolSize {
+            ty: vk::DescriptorType::ACCELERATION_STRUCTURE_KHR,
+            descriptor_count: 1,
+        }];
+        let pi = vk::DescriptorPoolCreateInfo::default()
+            .max_sets(1)
+            .pool_sizes(&sizes);
+        this.pool =
+            unsafe { d.create_descriptor_pool(&pi, None) }.vk("creating a descriptor pool")?;
+        let ai = vk::DescriptorSetAllocateInfo::default()
+            .descriptor_pool(this.pool)
+            .set_layouts(&layouts);
+        this.set = unsafe { d.allocate_descriptor_sets(&ai) }.vk("allocating a descriptor set")?[0];
+        let handles = [tlas.raw];
+        let mut as_write = vk::WriteDescriptorSetAccelerationStructureKHR::default()
+            .acceleration_structures(&handles);
+        let mut write = vk::WriteDescriptorSet::default()
+            .dst_set(this.set)
+            .dst_binding(0)
+            .descriptor_type(vk::DescriptorType::ACCELERATION_STRUCTURE_KHR)
+            .push_next(&mut as_write);
+        // ash does not derive the count from a pushed-next write.
+        write.descriptor_count = 1;
+        unsafe { d.update_descriptor_sets(&[write], &[]) };
+        Ok(this)
+    }
+
+    /// Records a `width` x `height` launch with the given push constants.
+    pub fn record(&self, cmd: vk::CommandBuffer, push: &[u8], width: u32, height: u32) {
+        let d = &self.ctx.device;
+        // SAFETY: the pipeline, set and SBT are alive for as long as self.
+        unsafe {
+            d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::RAY_TRACING_KHR, self.raw);
+            d.cmd_bind_descriptor_sets(
+                cmd,
+                vk::PipelineBindPoint::RAY_TRACING_KHR,
+                self.layout,
+                0,
+                &[self.set],
+                &[],
+            );
+            d.cmd_push_constants(cmd, self.layout, RT_STAGES, 0, push);
+            self.ctx.rt.cmd_trace_rays(
+                cmd,
+                &self.regions[0],
+                &self.regions[1],
+                &self.regions[2],
+                &self.regions[3],
+                width,
+                height,
+                1,
+            );
+        }
+    }
+}
+
+impl Drop for RayTracingPipeline {
+    fn drop(&mut self) {
+        let d = &self.ctx.device;
+        // SAFETY: no pending GPU work uses the pipeline; null handles are ignored.
+        unsafe {
+            d.destroy_pipeline(self.raw, None);
+            d.destroy_descriptor_pool(self.pool, None);
+            d.destroy_pipeline_layout(self.layout, None);
+            d.destroy_descriptor_set_layout(self.set_layout, None);
+        }
+    }
+}
+
+/// A compute pipeline with push constants only.
+pub struct ComputePipeline {
+    ctx: Arc<Context>,
+    raw: vk::Pipeline,
+    layout: vk::PipelineLayout,
+}
+
+impl ComputePipeline {
+    pub fn new(ctx: &Arc<Context>, spirv: &[u8], push_size: u32) -> Result<Self> {
+        let d = &ctx.device;
+        let ranges = push_range(vk::ShaderStageFlags::COMPUTE, push_size);
+        let li = vk::PipelineLayoutCreateInfo::default().push_constant_ranges(&ranges);
+        // SAFETY: handles are owned by the returned value.
+        let layout =
+            unsafe { d.create_pipeline_layout(&li, None) }.vk("creating a pipeline layout")?;
+        let mut this = Self {
+            ctx: ctx.clone(),
+            raw: vk::Pipeline::null(),
+            layout,
+        };
+        let module = shader_module(ctx, spirv)?;
+        let stage = vk::PipelineShaderStageCreateInfo::default()
+            .stage(vk::ShaderStageFlags::COMPUTE)
+            .module(module)
+            .name(c"main");
+        let ci = vk::ComputePipelineCreateInfo::default()
+            .stage(stage)
+            .layout(layout);
+        let created =
+            unsafe { d.create_compute_pipelines(vk::PipelineCache::null(), &[ci], None) };
+        unsafe { d.destroy_shader_module(module, None) };
+        this.raw = created.map_err(|(_, r)| Error::Vulkan {
+            what: "creating a compute pipeline",
+            result: r,
+        })?[0];
+        Ok(this)
+    }
+
+    /// Records a dispatch of `groups` workgroups, spread over x and y so no
+    /// dimension passes maxComputeWorkGroupCount.
+    pub fn record(&self, cmd: vk::CommandBuffer, push: &[u8], groups: u32) {
+        let max_x = self.ctx.info().max_compute_work_group_count[0].max(1);
+        let x = groups.min(max_x).max(1);
+        let y = groups.div_ceil(x).max(1);
+        let d = &self.ctx.device;
+        // SAFETY: the pipeline is alive for as long as self.
+        unsafe {
+            d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, self.raw);
+            d.cmd_push_constants(cmd, self.layout, vk::ShaderStageFlags::COMPUTE, 0, push);
+            d.cmd_dispatch(cmd, x, y, 1);
+        }
+    }
+}
+
+impl Drop for ComputePipeline {
+    fn drop(&mut self) {
+        // SAFETY: no pending GPU work uses the pipeline.
+        unsafe {
+            self.ctx.device.destroy_pipeline(self.raw, None);
+            self.ctx.device.destroy_pipeline_layout(self.layout, None);
+        }
+    }
+}
+
+/// A barrier making shader writes visible to later shader reads/writes and
+/// to transfers.
+pub fn shader_barrier(ctx: &Context, cmd: vk::CommandBuffer) {
+    let barrier = vk::MemoryBarrier::default()
+        .src_access_mask(vk::AccessFlags::SHADER_WRITE | vk::AccessFlags::TRANSFER_WRITE)
+        .dst_access_mask(
+            vk::AccessFlags::SHADER_READ
+                | vk::AccessFlags::SHADER_WRITE
+                | vk::AccessFlags::TRANSFER_READ,
+        );
+    let stages = vk::PipelineStageFlags::RAY_TRACING_SHADER_KHR
+        | vk::PipelineStageFlags::COMPUTE_SHADER
+        | vk::PipelineStageFlags::TRANSFER;
+    // SAFETY: a plain barrier in a recording command buffer.
+    unsafe {
+        ctx.device.cmd_pipeline_barrier(
+            cmd,
+            stages,
+            stages,
+            vk::DependencyFlags::empty(),
+            &[barrier],
+            &[],
+            &[],
+        )
+    };
+}
+
+/// GPU timestamps around recorded passes.
+pub struct Timestamps {
+    ctx: Arc<Context>,
+    pool: vk::QueryPool,
+    count: u32,
+}
+
+impl Timestamps {
+    pub fn new(ctx: &Arc<Context>, count: u32) -> Result<Self> {
+        let qi = vk::QueryPoolCreateInfo::default()
+            .query_type(vk::QueryType::TIMESTAMP)
+            .query_count(count);
+        // SAFETY: destroyed in Drop.
+        let pool = unsafe { ctx.device.create_query_pool(&qi, None) }
+            .vk("creating a timestamp pool")?;
+        Ok(Self {
+            ctx: ctx.clone(),
+            pool,
+            count,
+        })
+    }
+
+    pub fn record_reset(&self, cmd: vk::CommandBuffer) {
+        unsafe { self.ctx.device.cmd_reset_query_pool(cmd, self.pool, 0, self.count) };
+    }
+
+    pub fn record(&self, cmd: vk::CommandBuffer, index: u32) {
+        // SAFETY: index < count, checked by callers' fixed layouts.
+        unsafe {
+            self.ctx.device.cmd_write_timestamp(
+                cmd,
+                vk::PipelineStageFlags::ALL_COMMANDS,
+                self.pool,
+                index,
+            )
+        };
+    }
+
+    /// Timestamps in nanoseconds (after the work has completed).
+    pub fn read_ns(&self) -> Result<Vec<f64>> {
+        let mut raw = vec![0u64; self.count as usize];
+        unsafe {
+            self.ctx.device.get_query_pool_results(
+                self.pool,
+                0,
+                &mut raw,
+                vk::QueryResultFlags::TYPE_64 | vk::QueryResultFlags::WAIT,
+            )
+        }
+        .vk("reading timestamps")?;
+        let period = self.ctx.info().timestamp_period_ns as f64;
+        Ok(raw.iter().map(|&t| t as f64 * period).collect())
+    }
+}
+
+impl Drop for Timestamps {
+    fn drop(&mut self) {
+        unsafe { self.ctx.device.destroy_query_pool(self.pool, None) };
+    }
+}
