@@ -7,6 +7,7 @@ pub mod hits;
 pub mod passes;
 pub mod query;
 pub mod rays;
+pub mod reference;
 pub mod scene;
 pub mod tracer;
 pub mod vk;
