@@ -52,6 +52,9 @@ pub struct Comparison {
     pub max_dt: f64,
     pub overflowed_rays: usize,
     pub gpu_hits: u64,
+    /// Reference crossings, and how many of them f32 may decide either way.
+    pub ref_crossings: u64,
+    pub optional_crossings: u64,
     /// Up to 5 rays that differ, described for a person.
     pub examples: Vec<String>,
 }
@@ -142,6 +145,8 @@ pub fn compare(gpu: &HitList, reference: &[Vec<Crossing>], opts: CompareOptions)
         };
         let d = compare_ray(hits, &reference[i], full, opts);
         c.gpu_hits += hits.len() as u64;
+        c.ref_crossings += reference[i].len() as u64;
+        c.optional_crossings += reference[i].iter().filter(|x| !x.required).count() as u64;
         c.missed += d.missed as u64;
         c.extra += d.extra as u64;
         c.order_errors += d.order as u64;

@@ -176,15 +176,14 @@ impl Reference {
                         && c.t > tmin + tol
                         && c.t < tmax - tol
                 };
-                // At a shared edge or vertex between triangles facing the same
-                // way, a watertight intersector must report at least one.
+                // At a shared edge or vertex inside the surface, a watertight
+                // intersector must report at least one member: test that rays
+                // moved a little across the ray in eight directions all still
+                // hit a member (false on the mesh's boundary, at folds and
+                // silhouettes, and on triangles smaller than the offset).
                 let covered = g.iter().any(|&i| cands[i].1.inside && cands[i].1.cos > 1e-3)
-                    && g.iter().any(|&i| {
-                        g.iter().any(|&j| {
-                            i != j && cands[i].1.front == cands[j].1.front
-                        })
-                    })
-                    && g.iter().all(|&i| cands[i].1.t > tmin + cands[i].2 && cands[i].1.t < tmax - cands[i].2);
+                    && g.iter().all(|&i| cands[i].1.t > tmin + cands[i].2 && cands[i].1.t < tmax - cands[i].2)
+                    && self.surrounded(o, d, g.iter().map(|&i| &cands[i].0));
                 let required = g.iter().any(|&i| robust(i)) || covered;
                 let mut members: Vec<u32> = g.iter().map(|&i| cands[i].0.prim).collect();
                 members.sort_unstable();
@@ -210,6 +209,23 @@ impl Reference {
                 .then((a.inst, a.geom, a.prim).cmp(&(b.inst, b.geom, b.prim)))
         });
         out
+    }
+
+    /// Whether rays offset by 4 eps_pos across `d`, in eight directions, each
+    /// pass inside one of `members`.
+    fn surrounded<'a>(&self, o: DVec3, d: DVec3, members: impl Iterator<Item = &'a RefTriangle>) -> bool {
+        let members: Vec<&RefTriangle> = members.collect();
+        let n = d.normalize();
+        let u = n.any_orthonormal_vector();
+        let v = n.cross(u);
+        (0..8).all(|k| {
+            let a = (k as f64 + 0.5) * std::f64::consts::FRAC_PI_4;
+            let off = (u * a.cos() + v * a.sin()) * (4.0 * self.eps_pos);
+            let pr = PreparedRay::new(o + off, d);
+            members
+                .iter()
+                .any(|t| intersect(&pr, t.v[0], t.v[1], t.v[2], 0.0).is_some_and(|c| c.inside))
+        })
     }
 
     /// Every ray's crossings, on all cores.

@@ -7,7 +7,7 @@ use glam::{DAffine3, DQuat, DVec3, Vec3};
 
 /// Names accepted after `builtin:`.
 pub fn builtin_names() -> &'static [&'static str] {
-    &["shells", "sheets", "soup", "m35", "ktank", "truck", "tank_car", "havoc"]
+    &["shells", "sheets", "soup", "grid", "m35", "ktank", "truck", "tank_car", "havoc"]
 }
 
 const BRLCAD: &[&str] = &["m35", "ktank", "truck", "tank_car", "havoc"];
@@ -25,6 +25,7 @@ pub fn builtin_scene(name: &str) -> Result<Scene> {
         "shells" => shells(16, 18),
         "sheets" => sheets(16, 85),
         "soup" => soup(100_000, 0x5eed),
+        "grid" => grid(),
         n if BRLCAD.contains(&n) => {
             let path = scenes_dir().join("brlcad").join(format!("{n}.glb"));
             let mut s = super::gltf_load::load(&path)?;
@@ -161,6 +162,81 @@ fn sheets(count: u32, n: u32) -> Result<Scene> {
     let mut s = Scene::new("sheets", vec![mesh], instances)?;
     s.camera = s.framing_camera(DVec3::new(0.35, 0.25, 1.0), DVec3::Y);
     Ok(s)
+}
+
+/// Quads of a flat n x n grid over [-1, 1]^2 at height z, each split along
+/// one diagonal (`flip` picks which). Every coordinate is a multiple of 1/n
+/// (n a power of two), so rays can be aimed exactly at vertices and edges.
+fn flat_grid(n: u32, z: f32, flip: bool) -> Geometry {
+    let mut positions = Vec::new();
+    let mut tris = Vec::new();
+    for j in 0..=n {
+        for i in 0..=n {
+            let c = |k: u32| -1.0 + 2.0 * k as f32 / n as f32;
+            positions.push([c(i), c(j), z]);
+        }
+    }
+    let at = |i: u32, j: u32| j * (n + 1) + i;
+    for j in 0..n {
+        for i in 0..n {
+            let (a, b, c, d) = (at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1));
+            if flip {
+                tris.push([a, b, d]);
+                tris.push([b, c, d]);
+            } else {
+                tris.push([a, b, c]);
+                tris.push([a, c, d]);
+            }
+        }
+    }
+    Geometry::new(&positions, &tris).expect("grid is finite")
+}
+
+/// The stress scene: tessellated grids where the driver reports shared edges
+/// and vertices twice, a coincident copy (two geometries at identical t), a
+/// finer layer, all instanced twice. Meant for [`grid_stress_rays`].
+fn grid() -> Result<Scene> {
+    let mesh = Mesh {
+        name: "grid".into(),
+        geometries: vec![
+            flat_grid(16, 0.0, false),
+            flat_grid(16, 0.0, false), // coincident with geometry 0
+            flat_grid(16, 0.5, true),
+            flat_grid(32, 1.0, false),
+        ],
+    };
+    let instances = (0..2)
+        .map(|k| Instance {
+            name: format!("grid{k}"),
+            mesh: 0,
+            transform: DAffine3::from_translation(DVec3::new(0.0, 0.0, 2.0 * k as f64)),
+        })
+        .collect();
+    let mut s = Scene::new("grid", vec![mesh], instances)?;
+    s.camera = s.framing_camera(DVec3::new(0.3, 0.2, -1.0), DVec3::Y);
+    Ok(s)
+}
+
+/// Rays aimed exactly at the vertices, edge midpoints and quad centres of
+/// `builtin:grid` (every multiple of 1/64 across it), straight down the z
+/// axis and along two oblique directions whose steps per layer are also
+/// multiples of 1/64, so they cross every layer exactly at an edge or vertex.
+pub fn grid_stress_rays() -> Vec<crate::rays::Ray> {
+    let n = 64;
+    let mut rays = Vec::new();
+    let dirs = [[0.0, 0.0, 1.0], [1.0 / 16.0, 1.0 / 32.0, 1.0], [-1.0 / 8.0, 1.0 / 64.0, 1.0]];
+    for dir in dirs {
+        for j in 0..=n {
+            for i in 0..=n {
+                let x = -1.0 + 2.0 * i as f32 / n as f32;
+                let y = -1.0 + 2.0 * j as f32 / n as f32;
+                // Start at z = -1 so the first layer (z = 0) is reached at t = 1.
+                let o = [x - dir[0], y - dir[1], -1.0];
+                rays.push(crate::rays::Ray::new(o, dir));
+            }
+        }
+    }
+    rays
 }
 
 /// `count` random triangles in the unit cube, in random order.

@@ -5,7 +5,7 @@
 mod builtin;
 mod gltf_load;
 
-pub use builtin::{builtin_names, builtin_scene};
+pub use builtin::{builtin_names, builtin_scene, grid_stress_rays};
 
 use crate::error::{Error, Result};
 use glam::{DAffine3, DVec3};
