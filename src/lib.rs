@@ -2,6 +2,7 @@
 //! order, gathered through the Vulkan driver's own BVH and any-hit shaders
 //! (Amstutz, Gribble, Günther, Wald, JCGT 2015).
 
+pub mod bench;
 pub mod error;
 pub mod hits;
 pub mod passes;
@@ -10,6 +11,7 @@ pub mod rays;
 pub mod reference;
 pub mod scene;
 pub mod tracer;
+pub mod verify;
 pub mod vk;
 
 pub use error::{Error, Result};

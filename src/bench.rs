@@ -1,0 +1,193 @@
+//! Benchmark measurements: GPU time from timestamp queries (after warm-up,
+//! median of repetitions) and the per-ray counts the shaders kept, for one
+//! scene, ray set and configuration.
+
+use crate::error::Result;
+use crate::hits::HitList;
+use crate::query::{Method, Query, SortMode};
+use crate::rays::Rays;
+use crate::reference::{compare, CompareOptions};
+use crate::tracer::{PassTimes, Tracer};
+use crate::verify::ReferenceRun;
+
+/// How long and how often to measure.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct Protocol {
+    pub warmup: u32,
+    pub frames: u32,
+}
+
+impl Default for Protocol {
+    fn default() -> Self {
+        Self {
+            warmup: 1,
+            frames: 3,
+        }
+    }
+}
+
+/// Median, minimum and maximum of a sample.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct Spread {
+    pub median: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl Spread {
+    pub fn of(xs: &[f64]) -> Self {
+        if xs.is_empty() {
+            return Self::default();
+        }
+        let mut v = xs.to_vec();
+        v.sort_by(f64::total_cmp);
+        let m = v.len() / 2;
+        let median = if v.len() % 2 == 1 {
+            v[m]
+        } else {
+            0.5 * (v[m - 1] + v[m])
+        };
+        Self {
+            median,
+            min: v[0],
+            max: v[v.len() - 1],
+        }
+    }
+}
+
+/// One measured configuration.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct BenchRow {
+    pub scene: String,
+    pub triangles: usize,
+    pub config: String,
+    pub query: Query,
+    pub rays: usize,
+    /// Traversal with gathering (and the progressive sort), ms.
+    pub trace_ms: Spread,
+    /// The post-pass sort, ms (0 for other modes).
+    pub sort_ms: Spread,
+    /// Both, per frame, ms.
+    pub total_ms: Spread,
+    /// Rays per second over the median total, in millions.
+    pub mrays_per_s: f64,
+    /// Returned hits per second over the median total, in millions.
+    pub mhits_per_s: f64,
+    pub hits: u64,
+    pub hits_per_ray: f64,
+    pub max_hits_per_ray: u32,
+    pub overflowed_rays: usize,
+    /// Record moves by the sort, per ray.
+    pub swaps_per_ray: f64,
+    /// Any-hit invocations per ray (before merging duplicates).
+    pub candidates_per_ray: f64,
+    /// Rays whose hits equal the reference's (None when not checked).
+    pub exact_percent: Option<f64>,
+}
+
+/// Traces `rays` with `query` under `protocol` and summarises it. With a
+/// reference, the last frame's result is also checked against it.
+pub fn measure(
+    scene_name: &str,
+    triangles: usize,
+    tracer: &Tracer,
+    rays: &Rays,
+    query: &Query,
+    protocol: Protocol,
+    reference: Option<&ReferenceRun>,
+) -> Result<BenchRow> {
+    let (hits, times) = tracer.trace_frames(rays, query, protocol.warmup, protocol.frames)?;
+    let exact_percent = reference.map(|r| {
+        compare(
+            &hits,
+            &r.crossings,
+            CompareOptions {
+                merge: query.merge,
+                sorted: query.method == Method::FirstHit || query.sort != SortMode::None,
+            },
+        )
+        .exact_percent()
+    });
+    Ok(summarise(scene_name, triangles, query, &hits, &times, exact_percent))
+}
+
+fn summarise(
+    scene: &str,
+    triangles: usize,
+    query: &Query,
+    hits: &HitList,
+    times: &[PassTimes],
+    exact_percent: Option<f64>,
+) -> BenchRow {
+    let col = |f: fn(&PassTimes) -> f64| Spread::of(&times.iter().map(f).collect::<Vec<_>>());
+    let total_ms = col(PassTimes::total_ms);
+    let n = hits.len().max(1) as f64;
+    let sum = |f: fn(&crate::hits::RayStats) -> u32| hits.stats.iter().map(|s| f(s) as f64).sum::<f64>();
+    let secs = total_ms.median * 1e-3;
+    let per_s = |x: f64| if secs > 0.0 { x / secs * 1e-6 } else { 0.0 };
+    BenchRow {
+        scene: scene.to_string(),
+        triangles,
+        config: query.label(),
+        query: query.clone(),
+        rays: hits.len(),
+        trace_ms: col(|t| t.trace_ms),
+        sort_ms: col(|t| t.sort_ms),
+        total_ms,
+        mrays_per_s: per_s(hits.len() as f64),
+        mhits_per_s: per_s(hits.hits.len() as f64),
+        hits: hits.hits.len() as u64,
+        hits_per_ray: hits.hits.len() as f64 / n,
+        max_hits_per_ray: (0..hits.len()).map(|i| hits.ray(i).len() as u32).max().unwrap_or(0),
+        overflowed_rays: hits.overflowed_rays(),
+        swaps_per_ray: sum(|s| s.swaps) / n,
+        candidates_per_ray: sum(|s| s.candidates) / n,
+        exact_percent,
+    }
+}
+
+/// CSV header and rows, one line per configuration.
+pub fn to_csv(rows: &[BenchRow]) -> String {
+    let mut s = String::from(
+        "scene,triangles,config,rays,trace_ms,sort_ms,total_ms,total_ms_min,total_ms_max,\
+         mrays_per_s,mhits_per_s,hits,hits_per_ray,max_hits_per_ray,overflowed_rays,\
+         swaps_per_ray,candidates_per_ray,exact_percent\n",
+    );
+    for r in rows {
+        s += &format!(
+            "{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{:.4},{:.4},{}\n",
+            r.scene,
+            r.triangles,
+            r.config,
+            r.rays,
+            r.trace_ms.median,
+            r.sort_ms.median,
+            r.total_ms.median,
+            r.total_ms.min,
+            r.total_ms.max,
+            r.mrays_per_s,
+            r.mhits_per_s,
+            r.hits,
+            r.hits_per_ray,
+            r.max_hits_per_ray,
+            r.overflowed_rays,
+            r.swaps_per_ray,
+            r.candidates_per_ray,
+            r.exact_percent.map_or(String::new(), |e| format!("{e:.3}")),
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spread_median_odd_even() {
+        let s = Spread::of(&[3.0, 1.0, 2.0]);
+        assert_eq!((s.median, s.min, s.max), (2.0, 1.0, 3.0));
+        assert_eq!(Spread::of(&[4.0, 1.0, 2.0, 3.0]).median, 2.5);
+        assert_eq!(Spread::of(&[]).median, 0.0);
+    }
+}

@@ -1,0 +1,270 @@
+//! Command-line front end: argument parsing shared by every subcommand, and
+//! dispatch. Library work lives in the crate; this only parses and prints.
+
+mod bench;
+mod info;
+mod trace;
+mod verify;
+
+use anyhow::{bail, Context as _, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use multihit::{Context, ContextOptions, HitLayout, MaxHits, Query, Rays, Scene, SortMode};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+
+#[derive(Parser)]
+#[command(
+    name = "multihit",
+    version,
+    about = "The N closest ray/triangle hits of every ray, in ray order, on Vulkan ray tracing",
+    long_about = "Gathers the N closest ray/triangle intersections of every ray (N = 1 .. all) \
+through the Vulkan driver's own BVH and any-hit shaders, checks them against an exact CPU \
+reference and measures them (Amstutz et al., JCGT 2015).\n\n\
+Scenes are `builtin:NAME` (shells, sheets, soup, grid, m35, ktank, truck, tank_car, havoc) or a \
+.glb/.gltf path. Environment: MULTIHIT_DEVICE picks a device by index or name substring; \
+MULTIHIT_VALIDATION=1 enables the Khronos validation layer; VK_DRIVER_FILES selects the driver \
+(e.g. /usr/share/vulkan/icd.d/lvp_icd.json for lavapipe)."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print the device, its driver, ray tracing support and the limits that matter.
+    Info(info::InfoArgs),
+    /// Trace and compare every configuration with the CPU reference, hit by hit.
+    Verify(verify::VerifyArgs),
+    /// Trace one configuration and write the hits (CSV or JSON).
+    Trace(trace::TraceArgs),
+    /// Measure every scene and configuration with GPU timestamps; write JSON and CSV.
+    Bench(bench::BenchArgs),
+}
+
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Info(a) => info::run(a),
+        Command::Verify(a) => verify::run(a),
+        Command::Trace(a) => trace::run(a),
+        Command::Bench(a) => bench::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// Device selection, shared by every subcommand.
+#[derive(Args, Clone)]
+pub struct DeviceArgs {
+    /// Device index or name substring (default: MULTIHIT_DEVICE, else a discrete GPU, else any).
+    #[arg(long)]
+    pub device: Option<String>,
+    /// Enable the Khronos validation layer (when installed); messages are printed and fail the run.
+    #[arg(long)]
+    pub validation: bool,
+}
+
+impl DeviceArgs {
+    pub fn context(&self, default_validation: bool) -> Result<Arc<Context>> {
+        let validation = (self.validation || default_validation).then_some(true);
+        Ok(Context::new(&ContextOptions {
+            validation,
+            device: self.device.clone(),
+        })?)
+    }
+}
+
+/// Which scenes and rays, shared by every subcommand.
+#[derive(Args, Clone)]
+pub struct SceneArgs {
+    /// Scene: `builtin:NAME` or a .glb/.gltf path; repeatable (default depends on the command).
+    #[arg(long = "scene", value_name = "SCENE")]
+    pub scenes: Vec<String>,
+    /// Camera resolution, WIDTHxHEIGHT: one ray per pixel from the scene's default camera.
+    #[arg(long, default_value = "128x128", value_parser = parse_res)]
+    pub res: (u32, u32),
+    /// Trace rays from FILE instead of the camera (binary RAY1 or CSV ox,oy,oz,dx,dy,dz[,tmin,tmax]).
+    #[arg(long, value_name = "FILE")]
+    pub rays: Option<PathBuf>,
+}
+
+impl SceneArgs {
+    pub fn scene_list(&self, default: &[&str]) -> Vec<String> {
+        if self.scenes.is_empty() {
+            default.iter().map(|s| s.to_string()).collect()
+        } else {
+            self.scenes.clone()
+        }
+    }
+
+    /// The rays for `scene` and a description of them.
+    pub fn rays_for(&self, scene: &Scene) -> Result<(Rays, String)> {
+        if let Some(p) = &self.rays {
+            let r = Rays::read_file(p)?;
+            Ok((r, p.display().to_string()))
+        } else {
+            let (w, h) = self.res;
+            Ok((Rays::camera(&scene.camera, w, h)?, format!("camera {w}x{h}")))
+        }
+    }
+}
+
+pub fn load_scene(spec: &str) -> Result<Scene> {
+    Scene::load(spec).with_context(|| format!("loading scene {spec}"))
+}
+
+fn parse_res(s: &str) -> std::result::Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected WIDTHxHEIGHT, got {s:?}"))?;
+    let p = |v: &str| {
+        v.trim()
+            .parse::<u32>()
+            .map_err(|_| format!("{v:?} in {s:?} is not a whole number"))
+    };
+    let (w, h) = (p(w)?, p(h)?);
+    if w == 0 || h == 0 {
+        return Err(format!("resolution {s} is empty"));
+    }
+    Ok((w, h))
+}
+
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum LayoutArg {
+    Aos,
+    Soa,
+    All,
+}
+
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum SortArg {
+    /// Insertion sort inside the any-hit shader.
+    Progressive,
+    /// Selection sort in a compute pass after traversal.
+    Post,
+    /// No sort: traversal order.
+    None,
+    All,
+}
+
+/// The gather configuration, shared by every subcommand.
+#[derive(Args, Clone)]
+pub struct QueryArgs {
+    /// Hit buffer layout.
+    #[arg(long, value_enum)]
+    pub layout: Option<LayoutArg>,
+    /// When hits are sorted into ray order.
+    #[arg(long, value_enum)]
+    pub sort: Option<SortArg>,
+    /// How many closest hits per ray: a number, `all`, or a comma list (e.g. 1,4,16,all).
+    #[arg(long = "max-hits", value_name = "N", value_delimiter = ',', value_parser = parse_max_hits)]
+    pub max_hits: Vec<MaxHits>,
+    /// Hit slots per ray for `--max-hits all`; rays with more hits keep the closest and count as overflowed.
+    #[arg(long, default_value_t = Query::default().capacity)]
+    pub capacity: u32,
+    /// Report every triangle the driver reports at shared edges and vertices (no merging).
+    #[arg(long)]
+    pub no_merge: bool,
+    /// Also record barycentrics.
+    #[arg(long)]
+    pub barycentrics: bool,
+}
+
+fn parse_max_hits(s: &str) -> std::result::Result<MaxHits, String> {
+    if s.eq_ignore_ascii_case("all") {
+        return Ok(MaxHits::All);
+    }
+    match s.trim().parse::<u32>() {
+        Ok(0) => Err("N (max hits) must be at least 1".into()),
+        Ok(n) => Ok(MaxHits::N(n)),
+        Err(_) => Err(format!("{s:?} is neither a number nor `all`")),
+    }
+}
+
+impl QueryArgs {
+    pub fn layouts(&self, default: LayoutArg) -> Vec<HitLayout> {
+        match self.layout.unwrap_or(default) {
+            LayoutArg::Aos => vec![HitLayout::Aos],
+            LayoutArg::Soa => vec![HitLayout::Soa],
+            LayoutArg::All => vec![HitLayout::Aos, HitLayout::Soa],
+        }
+    }
+
+    pub fn sorts(&self, default: SortArg) -> Vec<SortMode> {
+        match self.sort.unwrap_or(default) {
+            SortArg::Progressive => vec![SortMode::Progressive],
+            SortArg::Post => vec![SortMode::PostPass],
+            SortArg::None => vec![SortMode::None],
+            SortArg::All => vec![SortMode::Progressive, SortMode::PostPass, SortMode::None],
+        }
+    }
+
+    pub fn max_hits(&self, default: &[MaxHits]) -> Vec<MaxHits> {
+        if self.max_hits.is_empty() {
+            default.to_vec()
+        } else {
+            self.max_hits.clone()
+        }
+    }
+
+    /// Exactly one configuration (for `trace`).
+    pub fn single(&self) -> Result<Query> {
+        let (l, s, n) = (
+            self.layouts(LayoutArg::Aos),
+            self.sorts(SortArg::Progressive),
+            self.max_hits(&[MaxHits::All]),
+        );
+        if l.len() != 1 || s.len() != 1 || n.len() != 1 {
+            bail!("this command traces one configuration: give one --layout, --sort and --max-hits");
+        }
+        let q = Query {
+            layout: l[0],
+            sort: s[0],
+            max_hits: n[0],
+            capacity: self.capacity,
+            merge: !self.no_merge,
+            barycentrics: self.barycentrics,
+            ..Query::default()
+        };
+        q.validate()?;
+        Ok(q)
+    }
+}
+
+/// A progress bar on stderr (hidden when stderr is not a terminal).
+pub fn progress(len: u64, what: &str) -> indicatif::ProgressBar {
+    let pb = indicatif::ProgressBar::new(len);
+    pb.set_style(
+        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb.set_prefix(what.to_string());
+    pb
+}
+
+/// Prints validation messages; true when there were any.
+pub fn report_validation(ctx: &Context) -> bool {
+    let msgs = ctx.take_validation_messages();
+    for m in &msgs {
+        eprintln!("validation: {m}");
+    }
+    !msgs.is_empty()
+}
+
+/// Writes `text` to `path`, creating its folder.
+pub fn write_file(path: &std::path::Path, text: &str) -> Result<()> {
+    if let Some(d) = path.parent() {
+        if !d.as_os_str().is_empty() {
+            std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+        }
+    }
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}

@@ -1,0 +1,113 @@
+//! `multihit verify`: every configuration against the CPU reference.
+
+use super::{load_scene, progress, report_validation, write_file, DeviceArgs, LayoutArg, QueryArgs, SceneArgs, SortArg};
+use anyhow::{Context as _, Result};
+use clap::Args;
+use multihit::scene::{builtin_names, grid_stress_rays};
+use multihit::verify::{verify_one, Configurations, ReferenceRun, VerifyRow};
+use multihit::{MaxHits, Rays, Tracer};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Args)]
+pub struct VerifyArgs {
+    #[command(flatten)]
+    scene: SceneArgs,
+    #[command(flatten)]
+    query: QueryArgs,
+    #[command(flatten)]
+    device: DeviceArgs,
+    /// Skip the stress rays aimed at the edges and vertices of builtin:grid
+    /// (run by default when no --scene is given).
+    #[arg(long)]
+    no_stress: bool,
+    /// Also write every row as JSON to FILE.
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+}
+
+pub fn run(a: VerifyArgs) -> Result<ExitCode> {
+    // Validation is on by default here: a verified run should also be a clean one.
+    let ctx = a.device.context(true)?;
+    let configs = Configurations {
+        layouts: a.query.layouts(LayoutArg::All),
+        sorts: a.query.sorts(SortArg::All),
+        max_hits: a.query.max_hits(&[MaxHits::N(1), MaxHits::N(4), MaxHits::N(16), MaxHits::All]),
+        first_hit: true,
+        capacity: a.query.capacity,
+        merge: !a.query.no_merge,
+    };
+    let queries = configs.queries();
+    let names: Vec<String> = builtin_names().iter().map(|n| format!("builtin:{n}")).collect();
+    let names: Vec<&str> = names.iter().map(String::as_str).collect();
+    let specs = a.scene.scene_list(&names);
+    let stress = a.scene.scenes.is_empty() && !a.no_stress;
+    let cases = specs.len() + stress as usize;
+    let pb = progress((cases * queries.len()) as u64, "verify");
+    let mut rows: Vec<VerifyRow> = Vec::new();
+    for ci in 0..cases {
+        let (spec, stress_case) = if ci < specs.len() { (specs[ci].as_str(), false) } else { ("builtin:grid", true) };
+        let scene = load_scene(spec)?;
+        let tracer = Tracer::new(&ctx, &scene).with_context(|| format!("uploading {spec}"))?;
+        let (rays, desc) = if stress_case {
+            (Rays::from_list(grid_stress_rays())?, "grid stress rays".to_string())
+        } else {
+            a.scene.rays_for(&scene)?
+        };
+        pb.set_message(format!("{} reference", scene.name));
+        let reference = ReferenceRun::new(&scene, &rays);
+        for q in &queries {
+            pb.set_message(format!("{} {}", scene.name, q.label()));
+            let comparison = verify_one(&tracer, &rays, &reference, q)
+                .with_context(|| format!("{} {}", scene.name, q.label()))?;
+            rows.push(VerifyRow {
+                scene: scene.name.clone(),
+                rays: desc.clone(),
+                config: q.label(),
+                query: q.clone(),
+                comparison,
+            });
+            pb.inc(1);
+        }
+    }
+    pb.finish_and_clear();
+    print_table(&rows);
+    let invalid = report_validation(&ctx);
+    let exact = rows.iter().filter(|r| r.exact()).count();
+    if let Some(p) = &a.json {
+        let doc = serde_json::json!({
+            "device": ctx.info(),
+            "rows": rows,
+            "exact": exact,
+            "total": rows.len(),
+        });
+        write_file(p, &serde_json::to_string_pretty(&doc)?)?;
+    }
+    for r in rows.iter().filter(|r| !r.exact()) {
+        for e in r.comparison.examples.iter().take(2) {
+            eprintln!("{} {} {}: {e}", r.scene, r.rays, r.config);
+        }
+    }
+    if ctx.info().validation {
+        println!("validation layer: on, {}", if invalid { "MESSAGES (see above)" } else { "silent" });
+    } else {
+        println!("validation layer: not installed");
+    }
+    println!("verify: {exact}/{} configurations exact", rows.len());
+    Ok(if exact == rows.len() && !invalid { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+fn print_table(rows: &[VerifyRow]) {
+    println!(
+        "{:<10} {:<18} {:<22} {:>7} {:>9} {:>7} {:>6} {:>6} {:>9} {:>6} {:>8}",
+        "scene", "rays", "config", "rays", "exact %", "missed", "extra", "order", "max|dt|", "ovf", "hits"
+    );
+    for r in rows {
+        let c = &r.comparison;
+        println!(
+            "{:<10} {:<18} {:<22} {:>7} {:>9.3} {:>7} {:>6} {:>6} {:>9.2e} {:>6} {:>8}",
+            r.scene, r.rays, r.config, c.rays, c.exact_percent(), c.missed, c.extra, c.order_errors, c.max_dt,
+            c.overflowed_rays, c.gpu_hits
+        );
+    }
+}

@@ -1,0 +1,113 @@
+//! Verification: trace a ray set with every requested configuration and
+//! compare each result with the CPU reference, hit by hit.
+
+use crate::error::Result;
+use crate::query::{HitLayout, MaxHits, Method, Query, SortMode};
+use crate::rays::Rays;
+use crate::reference::{compare, CompareOptions, Comparison, Crossing, Reference};
+use crate::scene::Scene;
+use crate::tracer::Tracer;
+
+/// Which configurations to run: the first-hit baseline plus every
+/// combination of layout x sort x max hits.
+#[derive(Debug, Clone)]
+pub struct Configurations {
+    pub layouts: Vec<HitLayout>,
+    pub sorts: Vec<SortMode>,
+    pub max_hits: Vec<MaxHits>,
+    pub first_hit: bool,
+    /// Per-ray slots for `MaxHits::All`.
+    pub capacity: u32,
+    pub merge: bool,
+}
+
+impl Default for Configurations {
+    fn default() -> Self {
+        Self {
+            layouts: vec![HitLayout::Aos, HitLayout::Soa],
+            sorts: vec![SortMode::Progressive, SortMode::PostPass, SortMode::None],
+            max_hits: vec![MaxHits::N(1), MaxHits::N(4), MaxHits::N(16), MaxHits::All],
+            first_hit: true,
+            capacity: Query::default().capacity,
+            merge: true,
+        }
+    }
+}
+
+impl Configurations {
+    pub fn queries(&self) -> Vec<Query> {
+        let mut out = Vec::new();
+        if self.first_hit {
+            out.push(Query {
+                merge: self.merge,
+                ..Query::first_hit()
+            });
+        }
+        for &layout in &self.layouts {
+            for &sort in &self.sorts {
+                for &max_hits in &self.max_hits {
+                    out.push(Query {
+                        method: Method::Gather,
+                        layout,
+                        sort,
+                        max_hits,
+                        capacity: self.capacity,
+                        merge: self.merge,
+                        ..Query::default()
+                    });
+                }
+            }
+        }
+        out
+    }
+}
+
+/// One configuration's outcome on one scene and ray set.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct VerifyRow {
+    pub scene: String,
+    /// What the rays were: `camera 128x128`, `grid stress`, a file name.
+    pub rays: String,
+    pub config: String,
+    pub query: Query,
+    #[serde(flatten)]
+    pub comparison: Comparison,
+}
+
+impl VerifyRow {
+    pub fn exact(&self) -> bool {
+        self.comparison.exact()
+    }
+}
+
+/// Reference crossings of one scene's rays, traced once and shared by
+/// every configuration.
+pub struct ReferenceRun {
+    pub crossings: Vec<Vec<Crossing>>,
+}
+
+impl ReferenceRun {
+    pub fn new(scene: &Scene, rays: &Rays) -> Self {
+        Self {
+            crossings: Reference::new(scene).trace(rays),
+        }
+    }
+}
+
+/// Traces `rays` with `query` and compares the result with the reference.
+pub fn verify_one(
+    tracer: &Tracer,
+    rays: &Rays,
+    reference: &ReferenceRun,
+    query: &Query,
+) -> Result<Comparison> {
+    let hits = tracer.trace(rays, query)?;
+    Ok(compare(
+        &hits,
+        &reference.crossings,
+        CompareOptions {
+            merge: query.merge,
+            sorted: query.method == Method::FirstHit || query.sort != SortMode::None,
+        },
+    ))
+}
