@@ -123,6 +123,10 @@ fn load_mesh(path: &Path, mesh: &gltf::Mesh, buffers: &[gltf::buffer::Data]) -> 
             _ => continue,
         };
         let g = Geometry::new(&positions, &triangles).map_err(|e| {
+            let e = match e {
+                Error::Scene(m) => m,
+                other => other.to_string(),
+            };
             Error::Scene(format!(
                 "{}: mesh {:?} primitive {}: {e}",
                 path.display(),

@@ -1,0 +1,138 @@
+//! Bad input gets a clear error and a non-zero exit status, never a panic
+//! (Rust's panic exit status is 101) or a hang.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn multihit(args: &[&str]) -> (i32, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_multihit"))
+        .args(args)
+        .output()
+        .expect("run multihit");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    (out.status.code().unwrap_or(-1), stderr)
+}
+
+fn assert_fails(args: &[&str], needle: &str) {
+    let (code, err) = multihit(args);
+    assert!(code != 0 && code != 101, "{args:?}: exit {code}\n{err}");
+    assert!(!err.contains("panicked"), "{args:?} panicked:\n{err}");
+    assert!(err.to_lowercase().contains(&needle.to_lowercase()), "{args:?}: {needle:?} not in\n{err}");
+}
+
+fn temp(name: &str, bytes: &[u8]) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("multihit-bad-input-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(name);
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+fn base64(data: &[u8]) -> String {
+    const A: &[u8] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut s = String::new();
+    for c in data.chunks(3) {
+        let n = (c[0] as u32) << 16 | (*c.get(1).unwrap_or(&0) as u32) << 8 | *c.get(2).unwrap_or(&0) as u32;
+        for k in 0..4 {
+            if k <= c.len() {
+                s.push(A[(n >> (18 - 6 * k) & 63) as usize] as char);
+            } else {
+                s.push('=');
+            }
+        }
+    }
+    s
+}
+
+/// A one-triangle .gltf with an embedded buffer; `mode` 4 is triangles.
+fn gltf(positions: [[f32; 3]; 3], mode: u32) -> Vec<u8> {
+    let bytes: Vec<u8> = positions.iter().flatten().flat_map(|f| f.to_le_bytes()).collect();
+    format!(
+        r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+"meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}},"mode":{mode}}}]}}],
+"accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}}],
+"bufferViews":[{{"buffer":0,"byteLength":36}}],
+"buffers":[{{"byteLength":36,"uri":"data:application/octet-stream;base64,{}"}}]}}"#,
+        base64(&bytes)
+    )
+    .into_bytes()
+}
+
+const TRI: [[f32; 3]; 3] = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+
+#[test]
+fn a_valid_gltf_traces() {
+    let p = temp("ok.gltf", &gltf(TRI, 4));
+    let (code, err) = multihit(&["trace", "--scene", p.to_str().unwrap(), "--res", "8x8"]);
+    assert_eq!(code, 0, "{err}");
+}
+
+#[test]
+fn missing_file() {
+    assert_fails(&["trace", "--scene", "/nonexistent/scene.glb"], "nonexistent");
+}
+
+#[test]
+fn malformed_gltf() {
+    let p = temp("bad.glb", b"glTF\x02\0\0\0garbage that is not a glb");
+    assert_fails(&["trace", "--scene", p.to_str().unwrap()], "error");
+    let p = temp("bad.gltf", b"{ this is not json");
+    assert_fails(&["trace", "--scene", p.to_str().unwrap()], "error");
+}
+
+#[test]
+fn no_triangles() {
+    let p = temp("points.gltf", &gltf(TRI, 0)); // mode 0: points
+    assert_fails(&["trace", "--scene", p.to_str().unwrap()], "no triangles");
+}
+
+#[test]
+fn nan_vertex() {
+    let p = temp("nan.gltf", &gltf([[0.0, 0.0, 0.0], [f32::NAN, 0.0, 0.0], [0.0, 1.0, 0.0]], 4));
+    assert_fails(&["trace", "--scene", p.to_str().unwrap()], "not finite");
+}
+
+#[test]
+fn unknown_builtin() {
+    assert_fails(&["trace", "--scene", "builtin:teapot"], "unknown built-in");
+}
+
+#[test]
+fn zero_max_hits() {
+    assert_fails(&["trace", "--scene", "builtin:grid", "--max-hits", "0"], "at least 1");
+    assert_fails(&["verify", "--scene", "builtin:grid", "--max-hits", "4,0"], "at least 1");
+    assert_fails(&["trace", "--scene", "builtin:grid", "--capacity", "0"], "at least 1");
+}
+
+#[test]
+fn resolution_past_limits() {
+    assert_fails(&["trace", "--scene", "builtin:grid", "--res", "0x16"], "empty");
+    assert_fails(&["trace", "--scene", "builtin:grid", "--res", "100000x100000"], "2^28");
+    // 4096^2 rays x 65536 slots x 16 bytes: far past any buffer limit.
+    assert_fails(
+        &["trace", "--scene", "builtin:grid", "--res", "4096x4096", "--capacity", "65536"],
+        "limit",
+    );
+}
+
+#[test]
+fn bad_ray_files() {
+    let p = temp("nan.csv", b"0,0,-1,0,0,nan\n");
+    assert_fails(&["trace", "--scene", "builtin:grid", "--rays", p.to_str().unwrap()], "not finite");
+    let p = temp("short.ray", b"RAY1\x01\0\0\0\x05\0\0\0\0\0\0\0");
+    assert_fails(&["trace", "--scene", "builtin:grid", "--rays", p.to_str().unwrap()], "error");
+    let p = temp("zero.csv", b"0,0,-1,0,0,0\n");
+    assert_fails(&["trace", "--scene", "builtin:grid", "--rays", p.to_str().unwrap()], "zero direction");
+}
+
+#[test]
+fn verify_reports_and_exits_zero_when_exact() {
+    let out = Command::new(env!("CARGO_BIN_EXE_multihit"))
+        .args(["verify", "--scene", "builtin:truck", "--res", "16x16", "--max-hits", "1,all", "--validation"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    // first-hit + 2 layouts x 3 sorts x 2 N
+    assert_eq!(stdout.lines().last(), Some("verify: 13/13 configurations exact"), "{stdout}");
+}

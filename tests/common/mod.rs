@@ -1,0 +1,56 @@
+//! Shared fixtures: one device per test binary, with the Khronos validation
+//! layer on where it is installed; any message it prints fails the test.
+
+#![allow(dead_code)]
+
+use multihit::reference::{compare, CompareOptions, Comparison, Reference};
+use multihit::{Context, ContextOptions, Method, Query, Rays, Scene, SortMode, Tracer};
+use std::sync::{Arc, OnceLock};
+
+pub fn ctx() -> Arc<Context> {
+    static CTX: OnceLock<Arc<Context>> = OnceLock::new();
+    CTX.get_or_init(|| {
+        Context::new(&ContextOptions {
+            validation: Some(true),
+            device: None,
+        })
+        .expect("a Vulkan device with ray tracing pipelines (run scripts/setup.sh)")
+    })
+    .clone()
+}
+
+/// Fails the test if the validation layer said anything.
+pub fn assert_validation_silent(ctx: &Context) {
+    let msgs = ctx.take_validation_messages();
+    assert!(msgs.is_empty(), "validation messages:\n{}", msgs.join("\n"));
+}
+
+pub fn options(q: &Query) -> CompareOptions {
+    CompareOptions {
+        merge: q.merge,
+        sorted: q.method == Method::FirstHit || q.sort != SortMode::None,
+    }
+}
+
+/// Traces `rays` on the GPU with `q` and compares with the reference.
+pub fn gpu_vs_reference(scene: &Scene, rays: &Rays, q: &Query) -> Comparison {
+    let ctx = ctx();
+    let tracer = Tracer::new(&ctx, scene).expect("upload");
+    let hits = tracer.trace(rays, q).expect("trace");
+    let reference = Reference::new(scene).trace(rays);
+    let c = compare(&hits, &reference, options(q));
+    assert_validation_silent(&ctx);
+    c
+}
+
+pub fn assert_exact(what: &str, c: &Comparison) {
+    assert!(
+        c.exact(),
+        "{what}: {:.3}% exact, missed {} extra {} order {}\n{}",
+        c.exact_percent(),
+        c.missed,
+        c.extra,
+        c.order_errors,
+        c.examples.join("\n")
+    );
+}

@@ -1,0 +1,168 @@
+//! GPU results against the independent CPU reference, hit by hit.
+
+mod common;
+
+use common::*;
+use multihit::reference::{compare, Reference};
+use multihit::scene::{builtin_names, grid_stress_rays};
+use multihit::verify::Configurations;
+use multihit::{HitLayout, MaxHits, Query, Ray, Rays, Scene, SortMode, Tracer};
+
+fn some_configs() -> Vec<Query> {
+    vec![
+        Query::first_hit(),
+        Query::default(),
+        Query { layout: HitLayout::Soa, sort: SortMode::PostPass, max_hits: MaxHits::N(4), ..Query::default() },
+        Query { sort: SortMode::None, ..Query::default() },
+        Query { layout: HitLayout::Soa, max_hits: MaxHits::N(1), ..Query::default() },
+        Query { sort: SortMode::PostPass, max_hits: MaxHits::N(16), ..Query::default() },
+    ]
+}
+
+#[test]
+fn every_builtin_scene_is_exact() {
+    for name in builtin_names() {
+        let scene = Scene::load(&format!("builtin:{name}")).unwrap();
+        // Small: lavapipe on 2 cores; `multihit verify` runs 128x128.
+        let rays = Rays::camera(&scene.camera, 24, 24).unwrap();
+        let ctx = ctx();
+        let tracer = Tracer::new(&ctx, &scene).unwrap();
+        let reference = Reference::new(&scene).trace(&rays);
+        for q in some_configs() {
+            let hits = tracer.trace(&rays, &q).unwrap();
+            let c = compare(&hits, &reference, options(&q));
+            assert_exact(&format!("{name} {}", q.label()), &c);
+            assert!(c.gpu_hits > 0, "{name} {}: no hits at all", q.label());
+        }
+        assert_validation_silent(&ctx);
+    }
+}
+
+#[test]
+fn grid_stress_rays_every_configuration() {
+    let scene = Scene::load("builtin:grid").unwrap();
+    let rays = Rays::from_list(grid_stress_rays()).unwrap();
+    let ctx = ctx();
+    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    let reference = Reference::new(&scene).trace(&rays);
+    let mut configs = Configurations::default();
+    configs.max_hits = vec![MaxHits::N(1), MaxHits::N(3), MaxHits::All];
+    for q in configs.queries() {
+        let hits = tracer.trace(&rays, &q).unwrap();
+        assert_exact(&format!("grid {}", q.label()), &compare(&hits, &reference, options(&q)));
+    }
+    // Most of these crossings sit exactly on shared edges and vertices, where
+    // the driver reports several triangles; merged, each surface is one hit.
+    let hits = tracer.trace(&rays, &Query::default()).unwrap();
+    let straight_down = &hits.ray(64 * 65 / 2 + 32); // centre of the grid, on a vertex
+    assert_eq!(straight_down.len(), 8, "{straight_down:?}");
+    // Coincident geometries 0 and 1 at identical t: ordered by geometry id.
+    assert_eq!((straight_down[0].t, straight_down[0].geom), (1.0, 0));
+    assert_eq!((straight_down[1].t, straight_down[1].geom), (1.0, 1));
+    assert_validation_silent(&ctx);
+}
+
+#[test]
+fn without_merging_duplicates_come_back_and_still_match() {
+    let scene = Scene::load("builtin:grid").unwrap();
+    let rays = Rays::from_list(grid_stress_rays()).unwrap();
+    let merged = Query::default();
+    let raw = Query { merge: false, ..Query::default() };
+    let c = gpu_vs_reference(&scene, &rays, &raw);
+    assert_exact("grid unmerged", &c);
+    let cm = gpu_vs_reference(&scene, &rays, &merged);
+    assert!(c.gpu_hits > cm.gpu_hits, "unmerged {} vs merged {}", c.gpu_hits, cm.gpu_hits);
+}
+
+#[test]
+fn overflow_keeps_the_closest_and_is_counted() {
+    let scene = Scene::load("builtin:shells").unwrap();
+    let rays = Rays::camera(&scene.camera, 16, 16).unwrap();
+    let ctx = ctx();
+    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    let reference = Reference::new(&scene).trace(&rays);
+    for sort in [SortMode::Progressive, SortMode::PostPass, SortMode::None] {
+        let q = Query { capacity: 4, sort, ..Query::default() };
+        let hits = tracer.trace(&rays, &q).unwrap();
+        let c = compare(&hits, &reference, options(&q));
+        assert_exact(&format!("capacity 4 {}", q.label()), &c);
+        for (i, r) in reference.iter().enumerate() {
+            let required = r.iter().filter(|x| x.required).count();
+            assert!(hits.ray(i).len() <= 4);
+            if required > 4 {
+                assert!(hits.overflowed(i), "ray {i}: {required} crossings but not overflowed");
+            }
+            if r.len() <= 4 {
+                assert!(!hits.overflowed(i), "ray {i}: {} crossings but overflowed", r.len());
+            }
+        }
+        assert!(hits.overflowed_rays() > 0);
+    }
+    assert_validation_silent(&ctx);
+}
+
+#[test]
+fn ray_intervals_are_honoured() {
+    let scene = Scene::load("builtin:grid").unwrap();
+    // Layers at z = 0, 0.5, 1 and (second instance) 2, 2.5, 3; start at z = -1.
+    let rays: Vec<Ray> = grid_stress_rays()
+        .into_iter()
+        .map(|mut r| {
+            r.tmin = 1.25;
+            r.tmax = 3.25;
+            r
+        })
+        .collect();
+    let rays = Rays::from_list(rays).unwrap();
+    let q = Query::default();
+    let c = gpu_vs_reference(&scene, &rays, &q);
+    assert_exact("grid tmin/tmax", &c);
+    let ctx = ctx();
+    let hits = Tracer::new(&ctx, &scene).unwrap().trace(&rays, &q).unwrap();
+    for h in &hits.hits {
+        assert!(h.t >= 1.25 && h.t <= 3.25, "{h:?}");
+    }
+}
+
+#[test]
+fn barycentrics_reproduce_the_hit_point() {
+    let scene = Scene::load("builtin:sheets").unwrap();
+    let rays = Rays::camera(&scene.camera, 16, 16).unwrap();
+    for layout in [HitLayout::Aos, HitLayout::Soa] {
+        let q = Query { barycentrics: true, layout, ..Query::default() };
+        let ctx = ctx();
+        let hits = Tracer::new(&ctx, &scene).unwrap().trace(&rays, &q).unwrap();
+        assert_exact("sheets bary", &gpu_vs_reference(&scene, &rays, &q));
+        let mut checked = 0;
+        for i in 0..hits.len() {
+            let r = &rays.rays[i];
+            for h in hits.ray(i) {
+                let inst = &scene.instances[h.inst as usize];
+                let g = &scene.meshes[inst.mesh].geometries[h.geom as usize];
+                let v = g.triangles[h.prim as usize]
+                    .map(|k| inst.transform.transform_point3(glam::DVec3::from(g.positions[k as usize].map(f64::from))));
+                let [u, w] = h.bary.map(f64::from);
+                assert!(u >= -1e-4 && w >= -1e-4 && u + w <= 1.0 + 1e-4, "{h:?}");
+                let p = v[0] * (1.0 - u - w) + v[1] * u + v[2] * w;
+                let o = glam::DVec3::from(r.origin.map(f64::from));
+                let d = glam::DVec3::from(r.dir.map(f64::from));
+                let q = o + d * h.t as f64;
+                assert!((p - q).length() < 1e-4, "ray {i} {h:?}: {p} vs {q}");
+                checked += 1;
+            }
+        }
+        assert!(checked > 100);
+    }
+}
+
+#[test]
+fn empty_ray_list_gives_empty_hits() {
+    let scene = Scene::load("builtin:grid").unwrap();
+    let ctx = ctx();
+    let hits = Tracer::new(&ctx, &scene)
+        .unwrap()
+        .trace(&Rays::from_list(vec![]).unwrap(), &Query::default())
+        .unwrap();
+    assert_eq!(hits.len(), 0);
+    assert!(hits.hits.is_empty());
+}
