@@ -71,7 +71,11 @@ fn main() {
         expand(&path, &root, &mut HashSet::new(), &mut body);
         let mut lines = body.lines();
         let version = lines.next().expect("empty shader");
-        assert!(version.starts_with("#version"), "{}: first line must be #version", variant.file);
+        assert!(
+            version.starts_with("#version"),
+            "{}: first line must be #version",
+            variant.file
+        );
         src.push_str(version);
         src.push('\n');
         for d in &variant.defines {

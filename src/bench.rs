@@ -108,7 +108,14 @@ pub fn measure(
         )
         .exact_percent()
     });
-    Ok(summarise(scene_name, triangles, query, &hits, &times, exact_percent))
+    Ok(summarise(
+        scene_name,
+        triangles,
+        query,
+        &hits,
+        &times,
+        exact_percent,
+    ))
 }
 
 fn summarise(
@@ -122,7 +129,8 @@ fn summarise(
     let col = |f: fn(&PassTimes) -> f64| Spread::of(&times.iter().map(f).collect::<Vec<_>>());
     let total_ms = col(PassTimes::total_ms);
     let n = hits.len().max(1) as f64;
-    let sum = |f: fn(&crate::hits::RayStats) -> u32| hits.stats.iter().map(|s| f(s) as f64).sum::<f64>();
+    let sum =
+        |f: fn(&crate::hits::RayStats) -> u32| hits.stats.iter().map(|s| f(s) as f64).sum::<f64>();
     let secs = total_ms.median * 1e-3;
     let per_s = |x: f64| if secs > 0.0 { x / secs * 1e-6 } else { 0.0 };
     BenchRow {
@@ -138,7 +146,10 @@ fn summarise(
         mhits_per_s: per_s(hits.hits.len() as f64),
         hits: hits.hits.len() as u64,
         hits_per_ray: hits.hits.len() as f64 / n,
-        max_hits_per_ray: (0..hits.len()).map(|i| hits.ray(i).len() as u32).max().unwrap_or(0),
+        max_hits_per_ray: (0..hits.len())
+            .map(|i| hits.ray(i).len() as u32)
+            .max()
+            .unwrap_or(0),
         overflowed_rays: hits.overflowed_rays(),
         swaps_per_ray: sum(|s| s.swaps) / n,
         candidates_per_ray: sum(|s| s.candidates) / n,

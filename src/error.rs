@@ -9,7 +9,10 @@ pub enum Error {
     #[error("cannot load the Vulkan loader (libvulkan.so.1): {0}; run scripts/setup.sh or install libvulkan1")]
     Loader(String),
     #[error("Vulkan call failed while {what}: {result}")]
-    Vulkan { what: &'static str, result: vk::Result },
+    Vulkan {
+        what: &'static str,
+        result: vk::Result,
+    },
     #[error("GPU memory allocation failed for {what}: {source}")]
     Alloc {
         what: String,

@@ -31,7 +31,9 @@ impl Hit {
 
 /// Per-ray counters from the shaders (mirrors `RayStats` in multihit.glsl).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable, serde::Serialize,
+)]
 pub struct RayStats {
     /// Hits stored (and returned) for this ray.
     pub count: u32,

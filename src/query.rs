@@ -135,7 +135,9 @@ impl Query {
         }
         if let Some(e) = self.merge_eps {
             if !(e.is_finite() && e >= 0.0) {
-                return Err(Error::Query(format!("merge tolerance {e} must be finite and >= 0")));
+                return Err(Error::Query(format!(
+                    "merge tolerance {e} must be finite and >= 0"
+                )));
             }
         }
         Ok(())

@@ -58,7 +58,9 @@ impl Rays {
         let r = f.cross(DVec3::from(cam.up)).normalize();
         let u = r.cross(f);
         if !(f.is_finite() && r.is_finite()) {
-            return Err(Error::Rays("camera eye, lookat and up are degenerate".into()));
+            return Err(Error::Rays(
+                "camera eye, lookat and up are degenerate".into(),
+            ));
         }
         let th = (cam.fov_y_deg.to_radians() * 0.5).tan();
         let (w, h) = (width as f64, height as f64);
@@ -123,8 +125,9 @@ impl Rays {
         let rays = if bytes.starts_with(b"RAY1") {
             parse_binary(&bytes).map_err(|m| Error::Rays(format!("{}: {m}", path.display())))?
         } else {
-            let text = String::from_utf8(bytes)
-                .map_err(|_| Error::Rays(format!("{}: neither RAY1 nor UTF-8 CSV", path.display())))?;
+            let text = String::from_utf8(bytes).map_err(|_| {
+                Error::Rays(format!("{}: neither RAY1 nor UTF-8 CSV", path.display()))
+            })?;
             parse_csv(&text).map_err(|m| Error::Rays(format!("{}: {m}", path.display())))?
         };
         if rays.is_empty() {

@@ -82,7 +82,12 @@ impl Tracer {
         for m in &scene.meshes {
             let mut geoms = Vec::new();
             for g in &m.geometries {
-                geoms.push((vertices.len(), g.positions.len(), indices.len(), g.triangles.len()));
+                geoms.push((
+                    vertices.len(),
+                    g.positions.len(),
+                    indices.len(),
+                    g.triangles.len(),
+                ));
                 vertices.extend_from_slice(&g.positions);
                 indices.extend_from_slice(&g.triangles);
             }
@@ -279,14 +284,18 @@ impl Tracer {
                 });
             }
         }
-        let stats: Vec<RayStats> =
-            bytemuck::pod_collect_to_vec(&stats_buf.read(0, n as u64 * 16)?);
+        let stats: Vec<RayStats> = bytemuck::pod_collect_to_vec(&stats_buf.read(0, n as u64 * 16)?);
         let raw = hit_buf.read(0, hit_bytes)?;
         let list = unpack_hits(&raw, &stats, query, cap, slots);
         Ok((list, times))
     }
 
-    fn gather_pass(&self, layout: HitLayout, progressive: bool, bary: bool) -> Result<Arc<GatherPass>> {
+    fn gather_pass(
+        &self,
+        layout: HitLayout,
+        progressive: bool,
+        bary: bool,
+    ) -> Result<Arc<GatherPass>> {
         let mut m = self.gathers.lock().expect("pipeline cache poisoned");
         if let Some(p) = m.get(&(layout, progressive, bary)) {
             return Ok(p.clone());
@@ -340,13 +349,25 @@ fn unpack_hits(raw: &[u8], stats: &[RayStats], q: &Query, cap: u32, slots: u64) 
                     let r: HitRecord = bytemuck::pod_read_unaligned(
                         &raw[slot as usize * 16..slot as usize * 16 + 16],
                     );
-                    Hit { t: r.t, prim: r.prim, geom: r.geom, inst: r.inst, bary: [0.0; 2] }
+                    Hit {
+                        t: r.t,
+                        prim: r.prim,
+                        geom: r.geom,
+                        inst: r.inst,
+                        bary: [0.0; 2],
+                    }
                 }
                 (HitLayout::Aos, true) => {
                     let r: HitRecordBary = bytemuck::pod_read_unaligned(
                         &raw[slot as usize * 24..slot as usize * 24 + 24],
                     );
-                    Hit { t: r.t, prim: r.prim, geom: r.geom, inst: r.inst, bary: r.bary }
+                    Hit {
+                        t: r.t,
+                        prim: r.prim,
+                        geom: r.geom,
+                        inst: r.inst,
+                        bary: r.bary,
+                    }
                 }
                 (HitLayout::Soa, bary) => Hit {
                     t: f32::from_bits(word(slot)),

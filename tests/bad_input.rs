@@ -17,7 +17,10 @@ fn assert_fails(args: &[&str], needle: &str) {
     let (code, err) = multihit(args);
     assert!(code != 0 && code != 101, "{args:?}: exit {code}\n{err}");
     assert!(!err.contains("panicked"), "{args:?} panicked:\n{err}");
-    assert!(err.to_lowercase().contains(&needle.to_lowercase()), "{args:?}: {needle:?} not in\n{err}");
+    assert!(
+        err.to_lowercase().contains(&needle.to_lowercase()),
+        "{args:?}: {needle:?} not in\n{err}"
+    );
 }
 
 fn temp(name: &str, bytes: &[u8]) -> PathBuf {
@@ -32,7 +35,9 @@ fn base64(data: &[u8]) -> String {
     const A: &[u8] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
     let mut s = String::new();
     for c in data.chunks(3) {
-        let n = (c[0] as u32) << 16 | (*c.get(1).unwrap_or(&0) as u32) << 8 | *c.get(2).unwrap_or(&0) as u32;
+        let n = (c[0] as u32) << 16
+            | (*c.get(1).unwrap_or(&0) as u32) << 8
+            | *c.get(2).unwrap_or(&0) as u32;
         for k in 0..4 {
             if k <= c.len() {
                 s.push(A[(n >> (18 - 6 * k) & 63) as usize] as char);
@@ -46,7 +51,11 @@ fn base64(data: &[u8]) -> String {
 
 /// A one-triangle .gltf with an embedded buffer; `mode` 4 is triangles.
 fn gltf(positions: [[f32; 3]; 3], mode: u32) -> Vec<u8> {
-    let bytes: Vec<u8> = positions.iter().flatten().flat_map(|f| f.to_le_bytes()).collect();
+    let bytes: Vec<u8> = positions
+        .iter()
+        .flatten()
+        .flat_map(|f| f.to_le_bytes())
+        .collect();
     format!(
         r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
 "meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}},"mode":{mode}}}]}}],
@@ -69,7 +78,10 @@ fn a_valid_gltf_traces() {
 
 #[test]
 fn missing_file() {
-    assert_fails(&["trace", "--scene", "/nonexistent/scene.glb"], "nonexistent");
+    assert_fails(
+        &["trace", "--scene", "/nonexistent/scene.glb"],
+        "nonexistent",
+    );
 }
 
 #[test]
@@ -88,7 +100,10 @@ fn no_triangles() {
 
 #[test]
 fn nan_vertex() {
-    let p = temp("nan.gltf", &gltf([[0.0, 0.0, 0.0], [f32::NAN, 0.0, 0.0], [0.0, 1.0, 0.0]], 4));
+    let p = temp(
+        "nan.gltf",
+        &gltf([[0.0, 0.0, 0.0], [f32::NAN, 0.0, 0.0], [0.0, 1.0, 0.0]], 4),
+    );
     assert_fails(&["trace", "--scene", p.to_str().unwrap()], "not finite");
 }
 
@@ -99,18 +114,41 @@ fn unknown_builtin() {
 
 #[test]
 fn zero_max_hits() {
-    assert_fails(&["trace", "--scene", "builtin:grid", "--max-hits", "0"], "at least 1");
-    assert_fails(&["verify", "--scene", "builtin:grid", "--max-hits", "4,0"], "at least 1");
-    assert_fails(&["trace", "--scene", "builtin:grid", "--capacity", "0"], "at least 1");
+    assert_fails(
+        &["trace", "--scene", "builtin:grid", "--max-hits", "0"],
+        "at least 1",
+    );
+    assert_fails(
+        &["verify", "--scene", "builtin:grid", "--max-hits", "4,0"],
+        "at least 1",
+    );
+    assert_fails(
+        &["trace", "--scene", "builtin:grid", "--capacity", "0"],
+        "at least 1",
+    );
 }
 
 #[test]
 fn resolution_past_limits() {
-    assert_fails(&["trace", "--scene", "builtin:grid", "--res", "0x16"], "empty");
-    assert_fails(&["trace", "--scene", "builtin:grid", "--res", "100000x100000"], "2^28");
+    assert_fails(
+        &["trace", "--scene", "builtin:grid", "--res", "0x16"],
+        "empty",
+    );
+    assert_fails(
+        &["trace", "--scene", "builtin:grid", "--res", "100000x100000"],
+        "2^28",
+    );
     // 4096^2 rays x 65536 slots x 16 bytes: far past any buffer limit.
     assert_fails(
-        &["trace", "--scene", "builtin:grid", "--res", "4096x4096", "--capacity", "65536"],
+        &[
+            "trace",
+            "--scene",
+            "builtin:grid",
+            "--res",
+            "4096x4096",
+            "--capacity",
+            "65536",
+        ],
         "limit",
     );
 }
@@ -118,21 +156,66 @@ fn resolution_past_limits() {
 #[test]
 fn bad_ray_files() {
     let p = temp("nan.csv", b"0,0,-1,0,0,nan\n");
-    assert_fails(&["trace", "--scene", "builtin:grid", "--rays", p.to_str().unwrap()], "not finite");
+    assert_fails(
+        &[
+            "trace",
+            "--scene",
+            "builtin:grid",
+            "--rays",
+            p.to_str().unwrap(),
+        ],
+        "not finite",
+    );
     let p = temp("short.ray", b"RAY1\x01\0\0\0\x05\0\0\0\0\0\0\0");
-    assert_fails(&["trace", "--scene", "builtin:grid", "--rays", p.to_str().unwrap()], "error");
+    assert_fails(
+        &[
+            "trace",
+            "--scene",
+            "builtin:grid",
+            "--rays",
+            p.to_str().unwrap(),
+        ],
+        "error",
+    );
     let p = temp("zero.csv", b"0,0,-1,0,0,0\n");
-    assert_fails(&["trace", "--scene", "builtin:grid", "--rays", p.to_str().unwrap()], "zero direction");
+    assert_fails(
+        &[
+            "trace",
+            "--scene",
+            "builtin:grid",
+            "--rays",
+            p.to_str().unwrap(),
+        ],
+        "zero direction",
+    );
 }
 
 #[test]
 fn verify_reports_and_exits_zero_when_exact() {
     let out = Command::new(env!("CARGO_BIN_EXE_multihit"))
-        .args(["verify", "--scene", "builtin:truck", "--res", "16x16", "--max-hits", "1,all", "--validation"])
+        .args([
+            "verify",
+            "--scene",
+            "builtin:truck",
+            "--res",
+            "16x16",
+            "--max-hits",
+            "1,all",
+            "--validation",
+        ])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(out.status.code(), Some(0), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     // first-hit + 2 layouts x 3 sorts x 2 N
-    assert_eq!(stdout.lines().last(), Some("verify: 13/13 configurations exact"), "{stdout}");
+    assert_eq!(
+        stdout.lines().last(),
+        Some("verify: 13/13 configurations exact"),
+        "{stdout}"
+    );
 }

@@ -34,25 +34,49 @@ fn planted_errors_are_caught() {
     assert!(hits.ray(r).len() >= 4);
     let at = |i: usize| i == r;
 
-    let missing = rebuilt(&hits, |i, v| if at(i) { v.remove(1); });
+    let missing = rebuilt(&hits, |i, v| {
+        if at(i) {
+            v.remove(1);
+        }
+    });
     let c = compare(&missing, &reference, opts);
-    assert_eq!((c.missed, c.extra, c.order_errors, c.exact_rays), (1, 0, 0, good.rays - 1));
+    assert_eq!(
+        (c.missed, c.extra, c.order_errors, c.exact_rays),
+        (1, 0, 0, good.rays - 1)
+    );
 
-    let extra = rebuilt(&hits, |i, v| if at(i) { let h = v[2]; v.insert(2, h); });
+    let extra = rebuilt(&hits, |i, v| {
+        if at(i) {
+            let h = v[2];
+            v.insert(2, h);
+        }
+    });
     let c = compare(&extra, &reference, opts);
     assert_eq!((c.missed, c.extra), (0, 1));
     assert!(!c.exact());
 
-    let swapped = rebuilt(&hits, |i, v| if at(i) { v.swap(0, 3); });
+    let swapped = rebuilt(&hits, |i, v| {
+        if at(i) {
+            v.swap(0, 3);
+        }
+    });
     let c = compare(&swapped, &reference, opts);
     assert_eq!((c.missed, c.extra), (0, 0));
     assert!(c.order_errors > 0 && !c.exact());
 
-    let wrong_prim = rebuilt(&hits, |i, v| if at(i) { v[1].prim ^= 0x40; });
+    let wrong_prim = rebuilt(&hits, |i, v| {
+        if at(i) {
+            v[1].prim ^= 0x40;
+        }
+    });
     let c = compare(&wrong_prim, &reference, opts);
     assert_eq!((c.missed, c.extra), (1, 1));
 
-    let wrong_t = rebuilt(&hits, |i, v| if at(i) { v[1].t += 1e-3; });
+    let wrong_t = rebuilt(&hits, |i, v| {
+        if at(i) {
+            v[1].t += 1e-3;
+        }
+    });
     let c = compare(&wrong_t, &reference, opts);
     assert_eq!((c.missed, c.extra), (1, 1));
 

@@ -12,10 +12,26 @@ fn some_configs() -> Vec<Query> {
     vec![
         Query::first_hit(),
         Query::default(),
-        Query { layout: HitLayout::Soa, sort: SortMode::PostPass, max_hits: MaxHits::N(4), ..Query::default() },
-        Query { sort: SortMode::None, ..Query::default() },
-        Query { layout: HitLayout::Soa, max_hits: MaxHits::N(1), ..Query::default() },
-        Query { sort: SortMode::PostPass, max_hits: MaxHits::N(16), ..Query::default() },
+        Query {
+            layout: HitLayout::Soa,
+            sort: SortMode::PostPass,
+            max_hits: MaxHits::N(4),
+            ..Query::default()
+        },
+        Query {
+            sort: SortMode::None,
+            ..Query::default()
+        },
+        Query {
+            layout: HitLayout::Soa,
+            max_hits: MaxHits::N(1),
+            ..Query::default()
+        },
+        Query {
+            sort: SortMode::PostPass,
+            max_hits: MaxHits::N(16),
+            ..Query::default()
+        },
     ]
 }
 
@@ -45,11 +61,16 @@ fn grid_stress_rays_every_configuration() {
     let ctx = ctx();
     let tracer = Tracer::new(&ctx, &scene).unwrap();
     let reference = Reference::new(&scene).trace(&rays);
-    let mut configs = Configurations::default();
-    configs.max_hits = vec![MaxHits::N(1), MaxHits::N(3), MaxHits::All];
+    let configs = Configurations {
+        max_hits: vec![MaxHits::N(1), MaxHits::N(3), MaxHits::All],
+        ..Default::default()
+    };
     for q in configs.queries() {
         let hits = tracer.trace(&rays, &q).unwrap();
-        assert_exact(&format!("grid {}", q.label()), &compare(&hits, &reference, options(&q)));
+        assert_exact(
+            &format!("grid {}", q.label()),
+            &compare(&hits, &reference, options(&q)),
+        );
     }
     // Most of these crossings sit exactly on shared edges and vertices, where
     // the driver reports several triangles; merged, each surface is one hit.
@@ -67,11 +88,19 @@ fn without_merging_duplicates_come_back_and_still_match() {
     let scene = Scene::load("builtin:grid").unwrap();
     let rays = Rays::from_list(grid_stress_rays()).unwrap();
     let merged = Query::default();
-    let raw = Query { merge: false, ..Query::default() };
+    let raw = Query {
+        merge: false,
+        ..Query::default()
+    };
     let c = gpu_vs_reference(&scene, &rays, &raw);
     assert_exact("grid unmerged", &c);
     let cm = gpu_vs_reference(&scene, &rays, &merged);
-    assert!(c.gpu_hits > cm.gpu_hits, "unmerged {} vs merged {}", c.gpu_hits, cm.gpu_hits);
+    assert!(
+        c.gpu_hits > cm.gpu_hits,
+        "unmerged {} vs merged {}",
+        c.gpu_hits,
+        cm.gpu_hits
+    );
 }
 
 #[test]
@@ -82,7 +111,11 @@ fn overflow_keeps_the_closest_and_is_counted() {
     let tracer = Tracer::new(&ctx, &scene).unwrap();
     let reference = Reference::new(&scene).trace(&rays);
     for sort in [SortMode::Progressive, SortMode::PostPass, SortMode::None] {
-        let q = Query { capacity: 4, sort, ..Query::default() };
+        let q = Query {
+            capacity: 4,
+            sort,
+            ..Query::default()
+        };
         let hits = tracer.trace(&rays, &q).unwrap();
         let c = compare(&hits, &reference, options(&q));
         assert_exact(&format!("capacity 4 {}", q.label()), &c);
@@ -90,10 +123,17 @@ fn overflow_keeps_the_closest_and_is_counted() {
             let required = r.iter().filter(|x| x.required).count();
             assert!(hits.ray(i).len() <= 4);
             if required > 4 {
-                assert!(hits.overflowed(i), "ray {i}: {required} crossings but not overflowed");
+                assert!(
+                    hits.overflowed(i),
+                    "ray {i}: {required} crossings but not overflowed"
+                );
             }
             if r.len() <= 4 {
-                assert!(!hits.overflowed(i), "ray {i}: {} crossings but overflowed", r.len());
+                assert!(
+                    !hits.overflowed(i),
+                    "ray {i}: {} crossings but overflowed",
+                    r.len()
+                );
             }
         }
         assert!(hits.overflowed_rays() > 0);
@@ -129,7 +169,11 @@ fn barycentrics_reproduce_the_hit_point() {
     let scene = Scene::load("builtin:sheets").unwrap();
     let rays = Rays::camera(&scene.camera, 16, 16).unwrap();
     for layout in [HitLayout::Aos, HitLayout::Soa] {
-        let q = Query { barycentrics: true, layout, ..Query::default() };
+        let q = Query {
+            barycentrics: true,
+            layout,
+            ..Query::default()
+        };
         let ctx = ctx();
         let hits = Tracer::new(&ctx, &scene).unwrap().trace(&rays, &q).unwrap();
         assert_exact("sheets bary", &gpu_vs_reference(&scene, &rays, &q));
@@ -139,8 +183,10 @@ fn barycentrics_reproduce_the_hit_point() {
             for h in hits.ray(i) {
                 let inst = &scene.instances[h.inst as usize];
                 let g = &scene.meshes[inst.mesh].geometries[h.geom as usize];
-                let v = g.triangles[h.prim as usize]
-                    .map(|k| inst.transform.transform_point3(glam::DVec3::from(g.positions[k as usize].map(f64::from))));
+                let v = g.triangles[h.prim as usize].map(|k| {
+                    inst.transform
+                        .transform_point3(glam::DVec3::from(g.positions[k as usize].map(f64::from)))
+                });
                 let [u, w] = h.bary.map(f64::from);
                 assert!(u >= -1e-4 && w >= -1e-4 && u + w <= 1.0 + 1e-4, "{h:?}");
                 let p = v[0] * (1.0 - u - w) + v[1] * u + v[2] * w;

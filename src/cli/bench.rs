@@ -1,7 +1,10 @@
 //! `multihit bench`: the main job. Every scene, the baselines and the gather
 //! variants, timed with GPU timestamps; a table, JSON and CSV.
 
-use super::{load_scene, progress, report_validation, write_file, DeviceArgs, LayoutArg, QueryArgs, SceneArgs, SortArg};
+use super::{
+    load_scene, progress, report_validation, write_file, DeviceArgs, LayoutArg, QueryArgs,
+    SceneArgs, SortArg,
+};
 use anyhow::{Context as _, Result};
 use clap::Args;
 use multihit::bench::{measure, to_csv, BenchRow, Protocol};
@@ -40,7 +43,13 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         frames: a.frames.max(1),
     };
     // Baselines (paper Figure 4), then layout x sort x N.
-    let mut queries = vec![Query::first_hit(), Query { sort: SortMode::None, ..Query::default() }];
+    let mut queries = vec![
+        Query::first_hit(),
+        Query {
+            sort: SortMode::None,
+            ..Query::default()
+        },
+    ];
     for layout in a.query.layouts(LayoutArg::All) {
         // Default: progressive and post-pass (the paper's two); `--sort` picks.
         let sorts = match a.query.sort {
@@ -49,7 +58,15 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         };
         for &sort in &sorts {
             for max_hits in a.query.max_hits(&[MaxHits::N(4), MaxHits::All]) {
-                let q = Query { layout, sort, max_hits, capacity: a.query.capacity, merge: !a.query.no_merge, barycentrics: a.query.barycentrics, ..Query::default() };
+                let q = Query {
+                    layout,
+                    sort,
+                    max_hits,
+                    capacity: a.query.capacity,
+                    merge: !a.query.no_merge,
+                    barycentrics: a.query.barycentrics,
+                    ..Query::default()
+                };
                 if !queries.contains(&q) {
                     queries.push(q);
                 }
@@ -61,7 +78,10 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         q.capacity = a.query.capacity;
         q.validate()?;
     }
-    let names: Vec<String> = builtin_names().iter().map(|n| format!("builtin:{n}")).collect();
+    let names: Vec<String> = builtin_names()
+        .iter()
+        .map(|n| format!("builtin:{n}"))
+        .collect();
     let names: Vec<&str> = names.iter().map(String::as_str).collect();
     let specs = a.scene.scene_list(&names);
     let pb = progress((specs.len() * queries.len()) as u64, "bench");
@@ -80,8 +100,16 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         for q in &queries {
             pb.set_message(format!("{} {}", scene.name, q.label()));
             rows.push(
-                measure(&scene.name, tris, &tracer, &rays, q, protocol, reference.as_ref())
-                    .with_context(|| format!("{} {}", scene.name, q.label()))?,
+                measure(
+                    &scene.name,
+                    tris,
+                    &tracer,
+                    &rays,
+                    q,
+                    protocol,
+                    reference.as_ref(),
+                )
+                .with_context(|| format!("{} {}", scene.name, q.label()))?,
             );
             pb.inc(1);
         }
@@ -93,7 +121,12 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         info.name,
         info.driver_name,
         info.driver_info,
-        a.scene.rays.as_ref().map_or(format!("camera {}x{}", a.scene.res.0, a.scene.res.1), |p| p.display().to_string()),
+        a.scene
+            .rays
+            .as_ref()
+            .map_or(format!("camera {}x{}", a.scene.res.0, a.scene.res.1), |p| p
+                .display()
+                .to_string()),
         protocol.warmup,
         protocol.frames
     );
@@ -111,13 +144,26 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     });
     write_file(&json, &serde_json::to_string_pretty(&doc)?)?;
     println!("wrote {} and {}", csv.display(), json.display());
-    Ok(if report_validation(&ctx) { ExitCode::from(1) } else { ExitCode::SUCCESS })
+    Ok(if report_validation(&ctx) {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 fn print_table(rows: &[BenchRow]) {
     println!(
         "{:<9} {:<22} {:>9} {:>8} {:>9} {:>9} {:>8} {:>7} {:>9} {:>8}",
-        "scene", "config", "trace ms", "sort ms", "Mrays/s", "Mhits/s", "hits/ray", "max", "swaps/ray", "exact %"
+        "scene",
+        "config",
+        "trace ms",
+        "sort ms",
+        "Mrays/s",
+        "Mhits/s",
+        "hits/ray",
+        "max",
+        "swaps/ray",
+        "exact %"
     );
     for r in rows {
         println!(

@@ -25,25 +25,46 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
     println!("device                 {} ({})", i.name, i.device_type);
     println!("driver                 {} {}", i.driver_name, i.driver_info);
     println!("Vulkan                 {}", i.api_version);
-    println!("ray tracing pipeline   yes (VK_KHR_ray_tracing_pipeline, VK_KHR_acceleration_structure)");
-    println!("ray query              {}", if i.ray_query { "yes" } else { "no" });
-    println!("maxStorageBufferRange  {}", mib(i.max_storage_buffer_range as u64));
+    println!(
+        "ray tracing pipeline   yes (VK_KHR_ray_tracing_pipeline, VK_KHR_acceleration_structure)"
+    );
+    println!(
+        "ray query              {}",
+        if i.ray_query { "yes" } else { "no" }
+    );
+    println!(
+        "maxStorageBufferRange  {}",
+        mib(i.max_storage_buffer_range as u64)
+    );
     match i.max_buffer_size {
         Some(b) => println!("maxBufferSize          {}", mib(b)),
         None => println!("maxBufferSize          not reported"),
     }
-    println!("maxMemoryAllocationSize {}", mib(i.max_memory_allocation_size));
+    println!(
+        "maxMemoryAllocationSize {}",
+        mib(i.max_memory_allocation_size)
+    );
     println!("subgroup size          {}", i.subgroup_size);
     println!(
         "SBT                    handle {} B, handle alignment {} B, base alignment {} B",
         i.shader_group_handle_size, i.shader_group_handle_alignment, i.shader_group_base_alignment
     );
-    println!("maxRayDispatchInvocationCount {}", i.max_ray_dispatch_invocation_count);
+    println!(
+        "maxRayDispatchInvocationCount {}",
+        i.max_ray_dispatch_invocation_count
+    );
     println!("maxRayRecursionDepth   {}", i.max_ray_recursion_depth);
     println!(
         "timestamps             {}",
-        if i.timestamps { format!("yes, {} ns per tick", i.timestamp_period_ns) } else { "no".into() }
+        if i.timestamps {
+            format!("yes, {} ns per tick", i.timestamp_period_ns)
+        } else {
+            "no".into()
+        }
     );
-    println!("validation layer       {}", if i.validation { "on" } else { "off" });
+    println!(
+        "validation layer       {}",
+        if i.validation { "on" } else { "off" }
+    );
     Ok(ExitCode::SUCCESS)
 }

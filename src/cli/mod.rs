@@ -111,7 +111,10 @@ impl SceneArgs {
             Ok((r, p.display().to_string()))
         } else {
             let (w, h) = self.res;
-            Ok((Rays::camera(&scene.camera, w, h)?, format!("camera {w}x{h}")))
+            Ok((
+                Rays::camera(&scene.camera, w, h)?,
+                format!("camera {w}x{h}"),
+            ))
         }
     }
 }
@@ -222,7 +225,9 @@ impl QueryArgs {
             self.max_hits(&[MaxHits::All]),
         );
         if l.len() != 1 || s.len() != 1 || n.len() != 1 {
-            bail!("this command traces one configuration: give one --layout, --sort and --max-hits");
+            bail!(
+                "this command traces one configuration: give one --layout, --sort and --max-hits"
+            );
         }
         let q = Query {
             layout: l[0],
@@ -242,9 +247,11 @@ impl QueryArgs {
 pub fn progress(len: u64, what: &str) -> indicatif::ProgressBar {
     let pb = indicatif::ProgressBar::new(len);
     pb.set_style(
-        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
-            .expect("valid template")
-            .progress_chars("=> "),
+        indicatif::ProgressStyle::with_template(
+            "{prefix} [{bar:30}] {pos}/{len} {msg} ({elapsed})",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
     );
     pb.set_prefix(what.to_string());
     pb

@@ -44,8 +44,14 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
         hits.overflowed_rays()
     );
     if let Some(p) = &a.out {
-        let json = p.extension().is_some_and(|e| e.eq_ignore_ascii_case("json"));
-        let text = if json { to_json(&hits)? } else { to_csv(&hits, query.barycentrics) };
+        let json = p
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("json"));
+        let text = if json {
+            to_json(&hits)?
+        } else {
+            to_csv(&hits, query.barycentrics)
+        };
         if p.as_os_str() == "-" {
             print!("{text}");
         } else {
@@ -53,11 +59,19 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
             eprintln!("wrote {}", p.display());
         }
     }
-    Ok(if report_validation(&ctx) { ExitCode::from(1) } else { ExitCode::SUCCESS })
+    Ok(if report_validation(&ctx) {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 fn to_csv(h: &HitList, bary: bool) -> String {
-    let mut s = String::from(if bary { "ray,rank,t,inst,geom,prim,u,v\n" } else { "ray,rank,t,inst,geom,prim\n" });
+    let mut s = String::from(if bary {
+        "ray,rank,t,inst,geom,prim,u,v\n"
+    } else {
+        "ray,rank,t,inst,geom,prim\n"
+    });
     for i in 0..h.len() {
         for (k, x) in h.ray(i).iter().enumerate() {
             let _ = write!(s, "{i},{k},{:e},{},{},{}", x.t, x.inst, x.geom, x.prim);
@@ -74,5 +88,7 @@ fn to_json(h: &HitList) -> Result<String> {
     let rays: Vec<_> = (0..h.len())
         .map(|i| serde_json::json!({ "hits": h.ray(i), "stats": h.stats[i], "overflowed": h.overflowed(i) }))
         .collect();
-    Ok(serde_json::to_string(&serde_json::json!({ "capacity": h.capacity, "rays": rays }))?)
+    Ok(serde_json::to_string(
+        &serde_json::json!({ "capacity": h.capacity, "rays": rays }),
+    )?)
 }

@@ -1,6 +1,9 @@
 //! `multihit verify`: every configuration against the CPU reference.
 
-use super::{load_scene, progress, report_validation, write_file, DeviceArgs, LayoutArg, QueryArgs, SceneArgs, SortArg};
+use super::{
+    load_scene, progress, report_validation, write_file, DeviceArgs, LayoutArg, QueryArgs,
+    SceneArgs, SortArg,
+};
 use anyhow::{Context as _, Result};
 use clap::Args;
 use multihit::scene::{builtin_names, grid_stress_rays};
@@ -32,13 +35,18 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     let configs = Configurations {
         layouts: a.query.layouts(LayoutArg::All),
         sorts: a.query.sorts(SortArg::All),
-        max_hits: a.query.max_hits(&[MaxHits::N(1), MaxHits::N(4), MaxHits::N(16), MaxHits::All]),
+        max_hits: a
+            .query
+            .max_hits(&[MaxHits::N(1), MaxHits::N(4), MaxHits::N(16), MaxHits::All]),
         first_hit: true,
         capacity: a.query.capacity,
         merge: !a.query.no_merge,
     };
     let queries = configs.queries();
-    let names: Vec<String> = builtin_names().iter().map(|n| format!("builtin:{n}")).collect();
+    let names: Vec<String> = builtin_names()
+        .iter()
+        .map(|n| format!("builtin:{n}"))
+        .collect();
     let names: Vec<&str> = names.iter().map(String::as_str).collect();
     let specs = a.scene.scene_list(&names);
     let stress = a.scene.scenes.is_empty() && !a.no_stress;
@@ -46,11 +54,18 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     let pb = progress((cases * queries.len()) as u64, "verify");
     let mut rows: Vec<VerifyRow> = Vec::new();
     for ci in 0..cases {
-        let (spec, stress_case) = if ci < specs.len() { (specs[ci].as_str(), false) } else { ("builtin:grid", true) };
+        let (spec, stress_case) = if ci < specs.len() {
+            (specs[ci].as_str(), false)
+        } else {
+            ("builtin:grid", true)
+        };
         let scene = load_scene(spec)?;
         let tracer = Tracer::new(&ctx, &scene).with_context(|| format!("uploading {spec}"))?;
         let (rays, desc) = if stress_case {
-            (Rays::from_list(grid_stress_rays())?, "grid stress rays".to_string())
+            (
+                Rays::from_list(grid_stress_rays())?,
+                "grid stress rays".to_string(),
+            )
         } else {
             a.scene.rays_for(&scene)?
         };
@@ -89,25 +104,55 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
         }
     }
     if ctx.info().validation {
-        println!("validation layer: on, {}", if invalid { "MESSAGES (see above)" } else { "silent" });
+        println!(
+            "validation layer: on, {}",
+            if invalid {
+                "MESSAGES (see above)"
+            } else {
+                "silent"
+            }
+        );
     } else {
         println!("validation layer: not installed");
     }
     println!("verify: {exact}/{} configurations exact", rows.len());
-    Ok(if exact == rows.len() && !invalid { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(if exact == rows.len() && !invalid {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
 
 fn print_table(rows: &[VerifyRow]) {
     println!(
         "{:<10} {:<18} {:<22} {:>7} {:>9} {:>7} {:>6} {:>6} {:>9} {:>6} {:>8}",
-        "scene", "rays", "config", "rays", "exact %", "missed", "extra", "order", "max|dt|", "ovf", "hits"
+        "scene",
+        "rays",
+        "config",
+        "rays",
+        "exact %",
+        "missed",
+        "extra",
+        "order",
+        "max|dt|",
+        "ovf",
+        "hits"
     );
     for r in rows {
         let c = &r.comparison;
         println!(
             "{:<10} {:<18} {:<22} {:>7} {:>9.3} {:>7} {:>6} {:>6} {:>9.2e} {:>6} {:>8}",
-            r.scene, r.rays, r.config, c.rays, c.exact_percent(), c.missed, c.extra, c.order_errors, c.max_dt,
-            c.overflowed_rays, c.gpu_hits
+            r.scene,
+            r.rays,
+            r.config,
+            c.rays,
+            c.exact_percent(),
+            c.missed,
+            c.extra,
+            c.order_errors,
+            c.max_dt,
+            c.overflowed_rays,
+            c.gpu_hits
         );
     }
 }

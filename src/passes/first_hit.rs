@@ -13,7 +13,12 @@ pub struct FirstHitPass {
 }
 
 impl FirstHitPass {
-    pub fn new(ctx: &Arc<Context>, tlas: &AccelStruct, layout: HitLayout, bary: bool) -> Result<Self> {
+    pub fn new(
+        ctx: &Arc<Context>,
+        tlas: &AccelStruct,
+        layout: HitLayout,
+        bary: bool,
+    ) -> Result<Self> {
         let (l, b) = (layout_define(layout), bary_define(bary));
         let shaders = RtShaders {
             raygen: spirv("gather/firsthit.rgen", &[l, b])?,

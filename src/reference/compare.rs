@@ -75,7 +75,12 @@ impl Comparison {
 
 /// Compares one ray. `full`: the GPU filled every slot the ray had, so only
 /// crossings before its last hit are owed.
-pub fn compare_ray(gpu: &[Hit], reference: &[Crossing], full: bool, opts: CompareOptions) -> RayDiff {
+pub fn compare_ray(
+    gpu: &[Hit],
+    reference: &[Crossing],
+    full: bool,
+    opts: CompareOptions,
+) -> RayDiff {
     let mut d = RayDiff::default();
     let mut used = vec![0u32; reference.len()];
     let mut seen_prims: Vec<(usize, u32)> = Vec::new();
@@ -88,7 +93,10 @@ pub fn compare_ray(gpu: &[Hit], reference: &[Crossing], full: bool, opts: Compar
                 && (h.t as f64 - c.t).abs() <= c.tol
         });
         match m {
-            Some(ci) if (opts.merge && used[ci] > 0 && reference[ci].clique) || seen_prims.contains(&(ci, h.prim)) => {
+            Some(ci)
+                if (opts.merge && used[ci] > 0 && reference[ci].clique)
+                    || seen_prims.contains(&(ci, h.prim)) =>
+            {
                 d.extra += 1;
                 matched.push(None);
             }
@@ -105,7 +113,9 @@ pub fn compare_ray(gpu: &[Hit], reference: &[Crossing], full: bool, opts: Compar
         }
     }
     let cut = if full {
-        gpu.iter().map(|h| h.t as f64).fold(f64::NEG_INFINITY, f64::max)
+        gpu.iter()
+            .map(|h| h.t as f64)
+            .fold(f64::NEG_INFINITY, f64::max)
     } else {
         f64::INFINITY
     };
@@ -137,16 +147,19 @@ pub fn compare(gpu: &HitList, reference: &[Vec<Crossing>], opts: CompareOptions)
         rays: gpu.len(),
         ..Default::default()
     };
+    let none = Vec::new();
     for i in 0..gpu.len() {
         let hits = gpu.ray(i);
+        // A ray the reference lacks has no crossings.
+        let crossings = reference.get(i).unwrap_or(&none);
         let full = match gpu.max_hits {
             Some(MaxHits::N(n)) => hits.len() as u32 >= n,
             _ => gpu.overflowed(i),
         };
-        let d = compare_ray(hits, &reference[i], full, opts);
+        let d = compare_ray(hits, crossings, full, opts);
         c.gpu_hits += hits.len() as u64;
-        c.ref_crossings += reference[i].len() as u64;
-        c.optional_crossings += reference[i].iter().filter(|x| !x.required).count() as u64;
+        c.ref_crossings += crossings.len() as u64;
+        c.optional_crossings += crossings.iter().filter(|x| !x.required).count() as u64;
         c.missed += d.missed as u64;
         c.extra += d.extra as u64;
         c.order_errors += d.order as u64;
@@ -172,7 +185,7 @@ pub fn compare(gpu: &HitList, reference: &[Vec<Crossing>], opts: CompareOptions)
                 d.extra,
                 d.order,
                 hits.iter().map(show).collect::<Vec<_>>().join(" "),
-                reference[i].iter().map(showc).collect::<Vec<_>>().join(" ")
+                crossings.iter().map(showc).collect::<Vec<_>>().join(" ")
             ));
         }
     }

@@ -70,7 +70,10 @@ impl Reference {
                 let world: Vec<DVec3> = g
                     .positions
                     .iter()
-                    .map(|p| inst.transform.transform_point3(DVec3::from(p.map(f64::from))))
+                    .map(|p| {
+                        inst.transform
+                            .transform_point3(DVec3::from(p.map(f64::from)))
+                    })
                     .collect();
                 for (pi, t) in g.triangles.iter().enumerate() {
                     tris.push(RefTriangle {
@@ -112,17 +115,22 @@ impl Reference {
         let dl = d.length();
         let mut cands: Vec<(RefTriangle, Candidate, f64)> = Vec::new();
         let slack = self.eps_pos;
-        let far = if tmax.is_finite() { tmax + 1e3 * slack / dl } else { f64::INFINITY };
-        self.bvh.visit(o, d, (tmin - 1e3 * slack / dl).max(0.0), far, |i| {
-            let tri = self.tris[i as usize];
-            if let Some(c) = intersect(&pr, tri.v[0], tri.v[1], tri.v[2], slack) {
-                // t error of f32 grows as the ray grazes the plane.
-                let tol = self.eps_pos * (2.0 + 1.0 / c.cos.max(1e-3)) / dl;
-                if c.t > tmin - tol && c.t < tmax + tol {
-                    cands.push((tri, c, tol));
+        let far = if tmax.is_finite() {
+            tmax + 1e3 * slack / dl
+        } else {
+            f64::INFINITY
+        };
+        self.bvh
+            .visit(o, d, (tmin - 1e3 * slack / dl).max(0.0), far, |i| {
+                let tri = self.tris[i as usize];
+                if let Some(c) = intersect(&pr, tri.v[0], tri.v[1], tri.v[2], slack) {
+                    // t error of f32 grows as the ray grazes the plane.
+                    let tol = self.eps_pos * (2.0 + 1.0 / c.cos.max(1e-3)) / dl;
+                    if c.t > tmin - tol && c.t < tmax + tol {
+                        cands.push((tri, c, tol));
+                    }
                 }
-            }
-        });
+            });
         cands.sort_by(|a, b| {
             a.1.t
                 .total_cmp(&b.1.t)
@@ -145,10 +153,7 @@ impl Reference {
                     break;
                 }
                 let (a, b) = (&cands[i].0, &cands[j].0);
-                if a.inst == b.inst
-                    && a.geom == b.geom
-                    && a.vi.iter().any(|v| b.vi.contains(v))
-                {
+                if a.inst == b.inst && a.geom == b.geom && a.vi.iter().any(|v| b.vi.contains(v)) {
                     let (ri, rj) = (find(&mut parent, i), find(&mut parent, j));
                     parent[ri.max(rj)] = ri.min(rj);
                 }
@@ -181,8 +186,12 @@ impl Reference {
                 // moved a little across the ray in eight directions all still
                 // hit a member (false on the mesh's boundary, at folds and
                 // silhouettes, and on triangles smaller than the offset).
-                let covered = g.iter().any(|&i| cands[i].1.inside && cands[i].1.cos > 1e-3)
-                    && g.iter().all(|&i| cands[i].1.t > tmin + cands[i].2 && cands[i].1.t < tmax - cands[i].2)
+                let covered = g
+                    .iter()
+                    .any(|&i| cands[i].1.inside && cands[i].1.cos > 1e-3)
+                    && g.iter().all(|&i| {
+                        cands[i].1.t > tmin + cands[i].2 && cands[i].1.t < tmax - cands[i].2
+                    })
                     && self.surrounded(o, d, g.iter().map(|&i| &cands[i].0));
                 let required = g.iter().any(|&i| robust(i)) || covered;
                 let mut members: Vec<u32> = g.iter().map(|&i| cands[i].0.prim).collect();
@@ -213,7 +222,12 @@ impl Reference {
 
     /// Whether rays offset by 4 eps_pos across `d`, in eight directions, each
     /// pass inside one of `members`.
-    fn surrounded<'a>(&self, o: DVec3, d: DVec3, members: impl Iterator<Item = &'a RefTriangle>) -> bool {
+    fn surrounded<'a>(
+        &self,
+        o: DVec3,
+        d: DVec3,
+        members: impl Iterator<Item = &'a RefTriangle>,
+    ) -> bool {
         let members: Vec<&RefTriangle> = members.collect();
         let n = d.normalize();
         let u = n.any_orthonormal_vector();

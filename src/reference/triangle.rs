@@ -84,7 +84,7 @@ pub fn intersect(ray: &PreparedRay, a: DVec3, b: DVec3, c: DVec3, slack: f64) ->
     ]
     .into_iter()
     .fold(f64::INFINITY, f64::min);
-    if !inside && !(margin >= -slack) {
+    if !inside && (margin.is_nan() || margin < -slack) {
         return None;
     }
     let t = (u * s.z * pa[kz] + v * s.z * pb[kz] + w * s.z * pc[kz]) / det;

@@ -7,7 +7,9 @@ use glam::{DAffine3, DQuat, DVec3, Vec3};
 
 /// Names accepted after `builtin:`.
 pub fn builtin_names() -> &'static [&'static str] {
-    &["shells", "sheets", "soup", "grid", "m35", "ktank", "truck", "tank_car", "havoc"]
+    &[
+        "shells", "sheets", "soup", "grid", "m35", "ktank", "truck", "tank_car", "havoc",
+    ]
 }
 
 const BRLCAD: &[&str] = &["m35", "ktank", "truck", "tank_car", "havoc"];
@@ -63,16 +65,41 @@ impl Rng {
 fn icosphere(radius: f64, n: u32) -> Geometry {
     let t = (1.0 + 5f64.sqrt()) / 2.0;
     let v = [
-        [-1.0, t, 0.0], [1.0, t, 0.0], [-1.0, -t, 0.0], [1.0, -t, 0.0],
-        [0.0, -1.0, t], [0.0, 1.0, t], [0.0, -1.0, -t], [0.0, 1.0, -t],
-        [t, 0.0, -1.0], [t, 0.0, 1.0], [-t, 0.0, -1.0], [-t, 0.0, 1.0],
+        [-1.0, t, 0.0],
+        [1.0, t, 0.0],
+        [-1.0, -t, 0.0],
+        [1.0, -t, 0.0],
+        [0.0, -1.0, t],
+        [0.0, 1.0, t],
+        [0.0, -1.0, -t],
+        [0.0, 1.0, -t],
+        [t, 0.0, -1.0],
+        [t, 0.0, 1.0],
+        [-t, 0.0, -1.0],
+        [-t, 0.0, 1.0],
     ]
     .map(DVec3::from_array);
     let faces = [
-        [0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11],
-        [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8],
-        [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
-        [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1],
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
     ];
     let mut positions = Vec::new();
     let mut tris = Vec::new();
@@ -86,9 +113,9 @@ fn icosphere(radius: f64, n: u32) -> Geometry {
                 // (and welds).
                 let mut terms = [(f[0], n - i - j), (f[1], i), (f[2], j)];
                 terms.sort();
-                let p = terms
-                    .iter()
-                    .fold(DVec3::ZERO, |acc, &(k, w)| acc + v[k] * (w as f64 / n as f64));
+                let p = terms.iter().fold(DVec3::ZERO, |acc, &(k, w)| {
+                    acc + v[k] * (w as f64 / n as f64)
+                });
                 let p = p.normalize() * radius;
                 row.push(positions.len() as u32);
                 positions.push(p.as_vec3().to_array());
@@ -224,7 +251,11 @@ fn grid() -> Result<Scene> {
 pub fn grid_stress_rays() -> Vec<crate::rays::Ray> {
     let n = 64;
     let mut rays = Vec::new();
-    let dirs = [[0.0, 0.0, 1.0], [1.0 / 16.0, 1.0 / 32.0, 1.0], [-1.0 / 8.0, 1.0 / 64.0, 1.0]];
+    let dirs = [
+        [0.0, 0.0, 1.0],
+        [1.0 / 16.0, 1.0 / 32.0, 1.0],
+        [-1.0 / 8.0, 1.0 / 64.0, 1.0],
+    ];
     for dir in dirs {
         for j in 0..=n {
             for i in 0..=n {

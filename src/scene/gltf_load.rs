@@ -34,8 +34,11 @@ pub fn load(path: &Path) -> Result<Scene> {
         None => doc.nodes().collect(),
     };
     // Depth-first in document order: push in reverse, pop in order.
-    let mut stack: Vec<(gltf::Node, DMat4, usize)> =
-        roots.into_iter().rev().map(|n| (n, DMat4::IDENTITY, 0)).collect();
+    let mut stack: Vec<(gltf::Node, DMat4, usize)> = roots
+        .into_iter()
+        .rev()
+        .map(|n| (n, DMat4::IDENTITY, 0))
+        .collect();
     while let Some((node, parent, depth)) = stack.pop() {
         if depth > 256 {
             return Err(Error::Scene(format!(

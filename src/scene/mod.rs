@@ -141,7 +141,11 @@ impl Scene {
                 )));
             }
             let m = inst.transform.matrix3.to_cols_array();
-            if !m.iter().chain(inst.transform.translation.as_ref()).all(|c| c.is_finite()) {
+            if !m
+                .iter()
+                .chain(inst.transform.translation.as_ref())
+                .all(|c| c.is_finite())
+            {
                 return Err(Error::Scene(format!(
                     "instance {:?} has a non-finite transform",
                     inst.name
@@ -150,7 +154,11 @@ impl Scene {
         }
         for (mi, m) in self.meshes.iter().enumerate() {
             for (gi, g) in m.geometries.iter().enumerate() {
-                if let Some(p) = g.positions.iter().find(|p| !p.iter().all(|c| c.is_finite())) {
+                if let Some(p) = g
+                    .positions
+                    .iter()
+                    .find(|p| !p.iter().all(|c| c.is_finite()))
+                {
                     return Err(Error::Scene(format!(
                         "mesh {mi} ({:?}) geometry {gi} has a non-finite vertex {p:?}",
                         m.name
@@ -166,7 +174,12 @@ impl Scene {
         self.instances
             .iter()
             .filter_map(|i| self.meshes.get(i.mesh))
-            .map(|m| m.geometries.iter().map(|g| g.triangles.len()).sum::<usize>())
+            .map(|m| {
+                m.geometries
+                    .iter()
+                    .map(|g| g.triangles.len())
+                    .sum::<usize>()
+            })
             .sum()
     }
 

@@ -34,7 +34,8 @@ impl AccelStruct {
         // SAFETY: the buffer is large enough and outlives the structure (field order).
         let raw = unsafe { ctx.accel.create_acceleration_structure(&ci, None) }
             .vk("creating an acceleration structure")?;
-        let ai = vk::AccelerationStructureDeviceAddressInfoKHR::default().acceleration_structure(raw);
+        let ai =
+            vk::AccelerationStructureDeviceAddressInfoKHR::default().acceleration_structure(raw);
         let address = unsafe { ctx.accel.get_acceleration_structure_device_address(&ai) };
         Ok(Self {
             ctx: ctx.clone(),
@@ -197,7 +198,8 @@ pub fn build_blases(
         let mut last = first;
         let mut total = 0u64;
         while last < meshes.len()
-            && (last == first || total + scratch_sizes[last].next_multiple_of(align) <= SCRATCH_BUDGET)
+            && (last == first
+                || total + scratch_sizes[last].next_multiple_of(align) <= SCRATCH_BUDGET)
         {
             total += scratch_sizes[last].next_multiple_of(align);
             last += 1;
@@ -280,7 +282,7 @@ fn compact_blases(
             )
         }
         .vk("reading compacted sizes")?;
-        if sizes.iter().any(|&s| s == 0) {
+        if sizes.contains(&0) {
             // The driver reported no compacted size: keep what was built.
             stats.blas_bytes_compacted = stats.blas_bytes;
             return Ok(blases);

@@ -98,7 +98,13 @@ impl Buffer {
         usage: vk::BufferUsageFlags,
     ) -> Result<Self> {
         let bytes: &[u8] = bytemuck::cast_slice(data);
-        let mut b = Self::new(ctx, name, bytes.len() as u64, usage, MemoryLocation::CpuToGpu)?;
+        let mut b = Self::new(
+            ctx,
+            name,
+            bytes.len() as u64,
+            usage,
+            MemoryLocation::CpuToGpu,
+        )?;
         b.write(0, bytes)?;
         Ok(b)
     }
@@ -112,12 +118,19 @@ impl Buffer {
         usage: vk::BufferUsageFlags,
     ) -> Result<Self> {
         let bytes: &[u8] = bytemuck::cast_slice(data);
-        let mut b = Self::new(ctx, name, bytes.len() as u64, usage, MemoryLocation::GpuOnly)?;
+        let mut b = Self::new(
+            ctx,
+            name,
+            bytes.len() as u64,
+            usage,
+            MemoryLocation::GpuOnly,
+        )?;
         if b.mapped().is_some() {
             b.write(0, bytes)?;
             return Ok(b);
         }
-        let staging = Self::from_slice(ctx, "upload staging", bytes, vk::BufferUsageFlags::empty())?;
+        let staging =
+            Self::from_slice(ctx, "upload staging", bytes, vk::BufferUsageFlags::empty())?;
         ctx.submit_and_wait("uploading a buffer", |cmd| {
             let region = vk::BufferCopy {
                 src_offset: 0,
@@ -125,7 +138,10 @@ impl Buffer {
                 size: bytes.len().max(1) as u64,
             };
             // SAFETY: both buffers are alive and large enough.
-            unsafe { ctx.device.cmd_copy_buffer(cmd, staging.raw, b.raw, &[region]) };
+            unsafe {
+                ctx.device
+                    .cmd_copy_buffer(cmd, staging.raw, b.raw, &[region])
+            };
             Ok(())
         })?;
         Ok(b)

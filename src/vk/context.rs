@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
 
 /// How to create a [`Context`].
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct ContextOptions {
     /// Enable the Khronos validation layer when it is installed. `None` reads
     /// `MULTIHIT_VALIDATION` (`1` enables it); tests turn it on.
@@ -20,15 +20,6 @@ pub struct ContextOptions {
     /// Device index or name substring; `None` reads `MULTIHIT_DEVICE`, then
     /// prefers a discrete GPU, then any device with ray tracing pipelines.
     pub device: Option<String>,
-}
-
-impl Default for ContextOptions {
-    fn default() -> Self {
-        Self {
-            validation: None,
-            device: None,
-        }
-    }
 }
 
 /// What the chosen device is and the limits that matter for multi-hit.
@@ -193,16 +184,17 @@ impl Context {
         options: &ContextOptions,
         validation: bool,
     ) -> Result<Arc<Self>> {
-        let cleanup = |instance: &ash::Instance,
-                       debug: &Option<(ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>| {
-            // SAFETY: nothing else was created from the instance yet.
-            unsafe {
-                if let Some((du, m)) = debug {
-                    du.destroy_debug_utils_messenger(*m, None);
+        let cleanup =
+            |instance: &ash::Instance,
+             debug: &Option<(ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>| {
+                // SAFETY: nothing else was created from the instance yet.
+                unsafe {
+                    if let Some((du, m)) = debug {
+                        du.destroy_debug_utils_messenger(*m, None);
+                    }
+                    instance.destroy_instance(None);
                 }
-                instance.destroy_instance(None);
-            }
-        };
+            };
         let selected = match pick_physical_device(&instance, options) {
             Ok(p) => p,
             Err(e) => {
@@ -267,7 +259,10 @@ impl Context {
     /// Empty when validation is off.
     pub fn take_validation_messages(&self) -> Vec<String> {
         match &self.messages {
-            Some(sink) => sink.lock().map(|mut v| std::mem::take(&mut *v)).unwrap_or_default(),
+            Some(sink) => sink
+                .lock()
+                .map(|mut v| std::mem::take(&mut *v))
+                .unwrap_or_default(),
             None => Vec::new(),
         }
     }
@@ -293,7 +288,10 @@ impl Context {
         what: &'static str,
         f: impl FnOnce(vk::CommandBuffer) -> Result<R>,
     ) -> Result<R> {
-        let pool = self.command_pool.lock().expect("command pool lock poisoned");
+        let pool = self
+            .command_pool
+            .lock()
+            .expect("command pool lock poisoned");
         let ai = vk::CommandBufferAllocateInfo::default()
             .command_pool(*pool)
             .level(vk::CommandBufferLevel::PRIMARY)
@@ -306,8 +304,11 @@ impl Context {
             unsafe { self.device.begin_command_buffer(cmd, &bi) }.vk(what)?;
             let r = f(cmd)?;
             unsafe { self.device.end_command_buffer(cmd) }.vk(what)?;
-            let fence = unsafe { self.device.create_fence(&vk::FenceCreateInfo::default(), None) }
-                .vk(what)?;
+            let fence = unsafe {
+                self.device
+                    .create_fence(&vk::FenceCreateInfo::default(), None)
+            }
+            .vk(what)?;
             let cmds = [cmd];
             let si = vk::SubmitInfo::default().command_buffers(&cmds);
             let submitted = {
@@ -377,7 +378,9 @@ fn pick_physical_device(
             .filter(|n| !has(n))
             .map(|n| n.to_string_lossy().into_owned())
             .collect();
-        if vk::api_version_minor(props.api_version) < 2 && vk::api_version_major(props.api_version) == 1 {
+        if vk::api_version_minor(props.api_version) < 2
+            && vk::api_version_major(props.api_version) == 1
+        {
             rejected.push(format!("{index}: {name} (Vulkan < 1.2)"));
             continue;
         }
@@ -399,7 +402,14 @@ fn pick_physical_device(
             vk::PhysicalDeviceType::VIRTUAL_GPU => 2,
             _ => 3,
         };
-        candidates.push((index, name, pd, family as u32, has(khr::ray_query::NAME), rank));
+        candidates.push((
+            index,
+            name,
+            pd,
+            family as u32,
+            has(khr::ray_query::NAME),
+            rank,
+        ));
     }
     let chosen = match &selector {
         Some(sel) => {
@@ -423,7 +433,9 @@ fn pick_physical_device(
                 .chain(rejected)
                 .collect();
             if all.is_empty() {
-                msg.push_str("; no Vulkan devices at all (run scripts/setup.sh to install lavapipe)");
+                msg.push_str(
+                    "; no Vulkan devices at all (run scripts/setup.sh to install lavapipe)",
+                );
             } else {
                 msg.push_str(&format!("; devices: {}", all.join("; ")));
             }
@@ -473,8 +485,8 @@ fn create_device(
         .buffer_device_address(true)
         .scalar_block_layout(true)
         .host_query_reset(f12.host_query_reset == vk::TRUE);
-    let mut eas = vk::PhysicalDeviceAccelerationStructureFeaturesKHR::default()
-        .acceleration_structure(true);
+    let mut eas =
+        vk::PhysicalDeviceAccelerationStructureFeaturesKHR::default().acceleration_structure(true);
     let mut ert =
         vk::PhysicalDeviceRayTracingPipelineFeaturesKHR::default().ray_tracing_pipeline(true);
     let mut erq = vk::PhysicalDeviceRayQueryFeaturesKHR::default().ray_query(true);

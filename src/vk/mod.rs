@@ -9,5 +9,5 @@ mod pipeline;
 pub use accel::{build_blases, build_tlas, AccelStruct, BlasGeometry, BuildStats, TlasInstance};
 pub use buffer::Buffer;
 pub use context::{Context, ContextOptions, DeviceInfo};
-pub use pipeline::{shader_barrier, ComputePipeline, RayTracingPipeline, RtShaders, Timestamps};
 pub use gpu_allocator::MemoryLocation;
+pub use pipeline::{shader_barrier, ComputePipeline, RayTracingPipeline, RtShaders, Timestamps};

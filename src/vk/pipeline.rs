@@ -306,8 +306,7 @@ impl ComputePipeline {
         let ci = vk::ComputePipelineCreateInfo::default()
             .stage(stage)
             .layout(layout);
-        let created =
-            unsafe { d.create_compute_pipelines(vk::PipelineCache::null(), &[ci], None) };
+        let created = unsafe { d.create_compute_pipelines(vk::PipelineCache::null(), &[ci], None) };
         unsafe { d.destroy_shader_module(module, None) };
         this.raw = created.map_err(|(_, r)| Error::Vulkan {
             what: "creating a compute pipeline",
@@ -382,8 +381,8 @@ impl Timestamps {
             .query_type(vk::QueryType::TIMESTAMP)
             .query_count(count);
         // SAFETY: destroyed in Drop.
-        let pool = unsafe { ctx.device.create_query_pool(&qi, None) }
-            .vk("creating a timestamp pool")?;
+        let pool =
+            unsafe { ctx.device.create_query_pool(&qi, None) }.vk("creating a timestamp pool")?;
         Ok(Self {
             ctx: ctx.clone(),
             pool,
@@ -392,7 +391,11 @@ impl Timestamps {
     }
 
     pub fn record_reset(&self, cmd: vk::CommandBuffer) {
-        unsafe { self.ctx.device.cmd_reset_query_pool(cmd, self.pool, 0, self.count) };
+        unsafe {
+            self.ctx
+                .device
+                .cmd_reset_query_pool(cmd, self.pool, 0, self.count)
+        };
     }
 
     pub fn record(&self, cmd: vk::CommandBuffer, index: u32) {
