@@ -70,6 +70,9 @@ pub struct VerifyRow {
     pub rays: String,
     pub config: String,
     pub query: Query,
+    /// Tolerances: |dt| <= eps_pos * (2 + 1/cos) / |d| + merge_eps.
+    pub eps_pos: f64,
+    pub merge_eps: f64,
     #[serde(flatten)]
     pub comparison: Comparison,
 }
@@ -84,12 +87,18 @@ impl VerifyRow {
 /// every configuration.
 pub struct ReferenceRun {
     pub crossings: Vec<Vec<Crossing>>,
+    /// The position tolerance (scene scale x 2^-17) and merge tolerance used.
+    pub eps_pos: f64,
+    pub merge_eps: f64,
 }
 
 impl ReferenceRun {
     pub fn new(scene: &Scene, rays: &Rays) -> Self {
+        let r = Reference::new(scene);
         Self {
-            crossings: Reference::new(scene).trace(rays),
+            crossings: r.trace(rays),
+            eps_pos: r.eps_pos,
+            merge_eps: r.merge_eps,
         }
     }
 }

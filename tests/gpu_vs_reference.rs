@@ -212,3 +212,34 @@ fn empty_ray_list_gives_empty_hits() {
     assert_eq!(hits.len(), 0);
     assert!(hits.hits.is_empty());
 }
+
+#[test]
+fn hit_buffers_past_max_storage_buffer_range() {
+    // Shaders reach hit slots through buffer device addresses, so a hit
+    // buffer may exceed maxStorageBufferRange (128 MiB on lavapipe).
+    let scene = Scene::load("builtin:truck").unwrap();
+    let rays = Rays::camera(&scene.camera, 64, 64).unwrap();
+    let ctx = ctx();
+    let range = ctx.info().max_storage_buffer_range as u64;
+    let capacity = (range / (rays.len() as u64 * 16) + 1) as u32;
+    if capacity > multihit::query::MAX_SLOTS_PER_RAY {
+        eprintln!("maxStorageBufferRange {range} too large to exceed here; nothing to test");
+        return;
+    }
+    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    let reference = Reference::new(&scene).trace(&rays);
+    for layout in [HitLayout::Aos, HitLayout::Soa] {
+        let q = Query {
+            capacity,
+            layout,
+            ..Query::default()
+        };
+        assert!(rays.len() as u64 * capacity as u64 * q.record_size() > range);
+        let hits = tracer.trace(&rays, &q).unwrap();
+        assert_exact(
+            &format!("capacity {capacity} {}", q.label()),
+            &compare(&hits, &reference, options(&q)),
+        );
+    }
+    assert_validation_silent(&ctx);
+}

@@ -80,6 +80,8 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
                 rays: desc.clone(),
                 config: q.label(),
                 query: q.clone(),
+                eps_pos: reference.eps_pos,
+                merge_eps: reference.merge_eps,
                 comparison,
             });
             pb.inc(1);
@@ -87,6 +89,17 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     }
     pb.finish_and_clear();
     print_table(&rows);
+    println!("tolerance: |dt| <= eps * (2 + 1/cos(angle to normal)) / |d| + merge_eps, eps = scene scale * 2^-17:");
+    let mut seen = Vec::new();
+    for r in &rows {
+        if !seen.contains(&&r.scene) {
+            seen.push(&r.scene);
+            println!(
+                "  {:<10} eps {:.3e}  merge_eps {:.3e}",
+                r.scene, r.eps_pos, r.merge_eps
+            );
+        }
+    }
     let invalid = report_validation(&ctx);
     let exact = rows.iter().filter(|r| r.exact()).count();
     if let Some(p) = &a.json {
