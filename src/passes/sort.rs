@@ -22,7 +22,7 @@ impl SortPass {
             &[layout_define(layout), bary_define(bary)],
         )?;
         let pipeline =
-            ComputePipeline::new(ctx, code, std::mem::size_of::<PushConstants>() as u32)?;
+            ComputePipeline::new(ctx, code, std::mem::size_of::<PushConstants>() as u32, None)?;
         Ok(Self { pipeline })
     }
 

@@ -33,6 +33,74 @@ const RT_STAGES: vk::ShaderStageFlags = vk::ShaderStageFlags::from_raw(
         | vk::ShaderStageFlags::MISS_KHR.as_raw(),
 );
 
+/// A descriptor set with one TLAS at binding 0 (`BINDING_TLAS` in
+/// multihit.glsl), shared by the ray tracing and ray query pipelines.
+struct TlasSet {
+    ctx: Arc<Context>,
+    layout: vk::DescriptorSetLayout,
+    pool: vk::DescriptorPool,
+    set: vk::DescriptorSet,
+}
+
+impl TlasSet {
+    fn new(ctx: &Arc<Context>, tlas: &AccelStruct, stages: vk::ShaderStageFlags) -> Result<Self> {
+        let d = &ctx.device;
+        let binding = [vk::DescriptorSetLayoutBinding::default()
+            .binding(0)
+            .descriptor_type(vk::DescriptorType::ACCELERATION_STRUCTURE_KHR)
+            .descriptor_count(1)
+            .stage_flags(stages)];
+        let sli = vk::DescriptorSetLayoutCreateInfo::default().bindings(&binding);
+        // SAFETY (this function): handles are owned by the returned value, or
+        // destroyed by Drop of the partially built value on error.
+        let layout =
+            unsafe { d.create_descriptor_set_layout(&sli, None) }.vk("creating a set layout")?;
+        let mut this = Self {
+            ctx: ctx.clone(),
+            layout,
+            pool: vk::DescriptorPool::null(),
+            set: vk::DescriptorSet::null(),
+        };
+        let sizes = [vk::DescriptorPoolSize {
+            ty: vk::DescriptorType::ACCELERATION_STRUCTURE_KHR,
+            descriptor_count: 1,
+        }];
+        let pi = vk::DescriptorPoolCreateInfo::default()
+            .max_sets(1)
+            .pool_sizes(&sizes);
+        this.pool =
+            unsafe { d.create_descriptor_pool(&pi, None) }.vk("creating a descriptor pool")?;
+        let layouts = [layout];
+        let ai = vk::DescriptorSetAllocateInfo::default()
+            .descriptor_pool(this.pool)
+            .set_layouts(&layouts);
+        this.set = unsafe { d.allocate_descriptor_sets(&ai) }.vk("allocating a descriptor set")?[0];
+        let handles = [tlas.raw];
+        let mut as_write = vk::WriteDescriptorSetAccelerationStructureKHR::default()
+            .acceleration_structures(&handles);
+        let mut write = vk::WriteDescriptorSet::default()
+            .dst_set(this.set)
+            .dst_binding(0)
+            .descriptor_type(vk::DescriptorType::ACCELERATION_STRUCTURE_KHR)
+            .push_next(&mut as_write);
+        // ash does not derive the count from a pushed-next write.
+        write.descriptor_count = 1;
+        unsafe { d.update_descriptor_sets(&[write], &[]) };
+        Ok(this)
+    }
+}
+
+impl Drop for TlasSet {
+    fn drop(&mut self) {
+        let d = &self.ctx.device;
+        // SAFETY: no pending GPU work uses the set; null handles are ignored.
+        unsafe {
+            d.destroy_descriptor_pool(self.pool, None);
+            d.destroy_descriptor_set_layout(self.layout, None);
+        }
+    }
+}
+
 /// Shaders of a ray tracing pipeline: ray generation, miss, and a triangle
 /// hit group with an any-hit and/or a closest-hit shader.
 pub struct RtShaders<'a> {
@@ -47,9 +115,7 @@ pub struct RayTracingPipeline {
     ctx: Arc<Context>,
     raw: vk::Pipeline,
     layout: vk::PipelineLayout,
-    set_layout: vk::DescriptorSetLayout,
-    pool: vk::DescriptorPool,
-    set: vk::DescriptorSet,
+    tlas_set: TlasSet,
     _sbt: Buffer,
     regions: [vk::StridedDeviceAddressRegionKHR; 4],
 }
@@ -62,23 +128,14 @@ impl RayTracingPipeline {
         tlas: &AccelStruct,
     ) -> Result<Self> {
         let d = &ctx.device;
-        let binding = [vk::DescriptorSetLayoutBinding::default()
-            .binding(0)
-            .descriptor_type(vk::DescriptorType::ACCELERATION_STRUCTURE_KHR)
-            .descriptor_count(1)
-            .stage_flags(vk::ShaderStageFlags::RAYGEN_KHR)];
-        let sli = vk::DescriptorSetLayoutCreateInfo::default().bindings(&binding);
+        let tlas_set = TlasSet::new(ctx, tlas, vk::ShaderStageFlags::RAYGEN_KHR)?;
         // SAFETY (this function): every handle created is owned by the returned
         // value, or destroyed by Drop of a partially built value on error.
-        let set_layout =
-            unsafe { d.create_descriptor_set_layout(&sli, None) }.vk("creating a set layout")?;
         let mut this = Self {
             ctx: ctx.clone(),
             raw: vk::Pipeline::null(),
             layout: vk::PipelineLayout::null(),
-            set_layout,
-            pool: vk::DescriptorPool::null(),
-            set: vk::DescriptorSet::null(),
+            tlas_set,
             _sbt: Buffer::new(
                 ctx,
                 "shader binding table",
@@ -88,7 +145,7 @@ impl RayTracingPipeline {
             )?,
             regions: Default::default(),
         };
-        let layouts = [set_layout];
+        let layouts = [this.tlas_set.layout];
         let ranges = push_range(RT_STAGES, push_size);
         let li = vk::PipelineLayoutCreateInfo::default()
             .set_layouts(&layouts)
@@ -208,31 +265,6 @@ impl RayTracingPipeline {
         ];
         this._sbt = sbt;
 
-        // Descriptor set with the TLAS.
-        let sizes = [vk::DescriptorPoolSize {
-            ty: vk::DescriptorType::ACCELERATION_STRUCTURE_KHR,
-            descriptor_count: 1,
-        }];
-        let pi = vk::DescriptorPoolCreateInfo::default()
-            .max_sets(1)
-            .pool_sizes(&sizes);
-        this.pool =
-            unsafe { d.create_descriptor_pool(&pi, None) }.vk("creating a descriptor pool")?;
-        let ai = vk::DescriptorSetAllocateInfo::default()
-            .descriptor_pool(this.pool)
-            .set_layouts(&layouts);
-        this.set = unsafe { d.allocate_descriptor_sets(&ai) }.vk("allocating a descriptor set")?[0];
-        let handles = [tlas.raw];
-        let mut as_write = vk::WriteDescriptorSetAccelerationStructureKHR::default()
-            .acceleration_structures(&handles);
-        let mut write = vk::WriteDescriptorSet::default()
-            .dst_set(this.set)
-            .dst_binding(0)
-            .descriptor_type(vk::DescriptorType::ACCELERATION_STRUCTURE_KHR)
-            .push_next(&mut as_write);
-        // ash does not derive the count from a pushed-next write.
-        write.descriptor_count = 1;
-        unsafe { d.update_descriptor_sets(&[write], &[]) };
         Ok(this)
     }
 
@@ -247,7 +279,7 @@ impl RayTracingPipeline {
                 vk::PipelineBindPoint::RAY_TRACING_KHR,
                 self.layout,
                 0,
-                &[self.set],
+                &[self.tlas_set.set],
                 &[],
             );
             d.cmd_push_constants(cmd, self.layout, RT_STAGES, 0, push);
@@ -271,25 +303,35 @@ impl Drop for RayTracingPipeline {
         // SAFETY: no pending GPU work uses the pipeline; null handles are ignored.
         unsafe {
             d.destroy_pipeline(self.raw, None);
-            d.destroy_descriptor_pool(self.pool, None);
             d.destroy_pipeline_layout(self.layout, None);
-            d.destroy_descriptor_set_layout(self.set_layout, None);
         }
     }
 }
 
-/// A compute pipeline with push constants only.
+/// A compute pipeline with push constants and, for ray queries, the TLAS.
 pub struct ComputePipeline {
     ctx: Arc<Context>,
     raw: vk::Pipeline,
     layout: vk::PipelineLayout,
+    tlas_set: Option<TlasSet>,
 }
 
 impl ComputePipeline {
-    pub fn new(ctx: &Arc<Context>, spirv: &[u8], push_size: u32) -> Result<Self> {
+    pub fn new(
+        ctx: &Arc<Context>,
+        spirv: &[u8],
+        push_size: u32,
+        tlas: Option<&AccelStruct>,
+    ) -> Result<Self> {
         let d = &ctx.device;
+        let tlas_set = tlas
+            .map(|t| TlasSet::new(ctx, t, vk::ShaderStageFlags::COMPUTE))
+            .transpose()?;
+        let set_layouts: Vec<_> = tlas_set.iter().map(|s| s.layout).collect();
         let ranges = push_range(vk::ShaderStageFlags::COMPUTE, push_size);
-        let li = vk::PipelineLayoutCreateInfo::default().push_constant_ranges(&ranges);
+        let li = vk::PipelineLayoutCreateInfo::default()
+            .set_layouts(&set_layouts)
+            .push_constant_ranges(&ranges);
         // SAFETY: handles are owned by the returned value.
         let layout =
             unsafe { d.create_pipeline_layout(&li, None) }.vk("creating a pipeline layout")?;
@@ -297,6 +339,7 @@ impl ComputePipeline {
             ctx: ctx.clone(),
             raw: vk::Pipeline::null(),
             layout,
+            tlas_set,
         };
         let module = shader_module(ctx, spirv)?;
         let stage = vk::PipelineShaderStageCreateInfo::default()
@@ -321,10 +364,25 @@ impl ComputePipeline {
         let max_x = self.ctx.info().max_compute_work_group_count[0].max(1);
         let x = groups.min(max_x).max(1);
         let y = groups.div_ceil(x).max(1);
+        self.record_2d(cmd, push, x, y);
+    }
+
+    /// Records an `x` x `y` workgroup dispatch.
+    pub fn record_2d(&self, cmd: vk::CommandBuffer, push: &[u8], x: u32, y: u32) {
         let d = &self.ctx.device;
-        // SAFETY: the pipeline is alive for as long as self.
+        // SAFETY: the pipeline and its set are alive for as long as self.
         unsafe {
             d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, self.raw);
+            if let Some(s) = &self.tlas_set {
+                d.cmd_bind_descriptor_sets(
+                    cmd,
+                    vk::PipelineBindPoint::COMPUTE,
+                    self.layout,
+                    0,
+                    &[s.set],
+                    &[],
+                );
+            }
             d.cmd_push_constants(cmd, self.layout, vk::ShaderStageFlags::COMPUTE, 0, push);
             d.cmd_dispatch(cmd, x, y, 1);
         }
