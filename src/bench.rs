@@ -67,7 +67,9 @@ pub struct BenchRow {
     pub trace_ms: Spread,
     /// The post-pass sort, ms (0 for other modes).
     pub sort_ms: Spread,
-    /// Both, per frame, ms.
+    /// Culling's re-trace of tied rays, ms.
+    pub retrace_ms: Spread,
+    /// All of them, per frame, ms.
     pub total_ms: Spread,
     /// Rays per second over the median total, in millions.
     pub mrays_per_s: f64,
@@ -81,6 +83,8 @@ pub struct BenchRow {
     pub swaps_per_ray: f64,
     /// Any-hit invocations per ray (before merging duplicates).
     pub candidates_per_ray: f64,
+    /// Rays culling re-traced because their N-th hit tied the committed t.
+    pub tied_rays: usize,
     /// Rays whose hits equal the reference's (None when not checked).
     pub exact_percent: Option<f64>,
 }
@@ -141,6 +145,7 @@ fn summarise(
         rays: hits.len(),
         trace_ms: col(|t| t.trace_ms),
         sort_ms: col(|t| t.sort_ms),
+        retrace_ms: col(|t| t.retrace_ms),
         total_ms,
         mrays_per_s: per_s(hits.len() as f64),
         mhits_per_s: per_s(hits.hits.len() as f64),
@@ -153,6 +158,7 @@ fn summarise(
         overflowed_rays: hits.overflowed_rays(),
         swaps_per_ray: sum(|s| s.swaps) / n,
         candidates_per_ray: sum(|s| s.candidates) / n,
+        tied_rays: hits.stats.iter().filter(|s| s.flags & crate::hits::RAY_TIED != 0).count(),
         exact_percent,
     }
 }
@@ -162,11 +168,11 @@ pub fn to_csv(rows: &[BenchRow]) -> String {
     let mut s = String::from(
         "scene,triangles,config,rays,trace_ms,sort_ms,total_ms,total_ms_min,total_ms_max,\
          mrays_per_s,mhits_per_s,hits,hits_per_ray,max_hits_per_ray,overflowed_rays,\
-         swaps_per_ray,candidates_per_ray,exact_percent\n",
+         swaps_per_ray,candidates_per_ray,tied_rays,retrace_ms,exact_percent\n",
     );
     for r in rows {
         s += &format!(
-            "{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{:.4},{:.4},{}\n",
+            "{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{:.4},{:.4},{},{:.4},{}\n",
             r.scene,
             r.triangles,
             r.config,
@@ -184,6 +190,8 @@ pub fn to_csv(rows: &[BenchRow]) -> String {
             r.overflowed_rays,
             r.swaps_per_ray,
             r.candidates_per_ray,
+            r.tied_rays,
+            r.retrace_ms.median,
             r.exact_percent.map_or(String::new(), |e| format!("{e:.3}")),
         );
     }

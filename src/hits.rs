@@ -43,8 +43,17 @@ pub struct RayStats {
     pub swaps: u32,
     /// Any-hit invocations (before merging).
     pub candidates: u32,
+    /// `RAY_TIED`: culling ended with the N-th hit tied to the committed t;
+    /// the tracer re-traced this ray without culling.
+    pub flags: u32,
+    /// Traversals this ray took (1, or more for re-traced rays and the
+    /// multi-pass methods).
+    pub passes: u32,
 }
-const _: () = assert!(std::mem::size_of::<RayStats>() == 16);
+const _: () = assert!(std::mem::size_of::<RayStats>() == 24);
+
+/// See [`RayStats::flags`]; `RAY_TIED` in multihit.glsl.
+pub const RAY_TIED: u32 = 1;
 
 /// The hits of every ray, in CSR form.
 #[derive(Debug, Clone, Default)]
@@ -93,6 +102,8 @@ impl HitList {
                 found: r.len() as u32,
                 swaps: 0,
                 candidates: r.len() as u32,
+                flags: 0,
+                passes: 1,
             });
             hits.extend(r);
             offsets.push(hits.len() as u64);

@@ -16,7 +16,7 @@ pub mod vk;
 
 pub use error::{Error, Result};
 pub use hits::{Hit, HitList, RayStats};
-pub use query::{HitLayout, MaxHits, Method, Query, SortMode};
+pub use query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
 pub use rays::{Ray, Rays};
 pub use scene::Scene;
 pub use tracer::{PassTimes, Tracer};

@@ -35,16 +35,33 @@ pub enum MaxHits {
 /// How hits are found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
 pub enum Method {
-    /// Any-hit gathering (the multi-hit method).
+    /// Any-hit gathering (the multi-hit method): every candidate is recorded
+    /// and ignored, the N closest kept.
     Gather,
+    /// N-closest with node culling (Gribble, Ray Tracing Gems 2019): the
+    /// candidate that becomes the N-th of a full buffer is accepted, so tmax
+    /// shrinks and farther nodes are culled. Needs `MaxHits::N`. Rays whose
+    /// N-th hit ties the committed t are re-traced without culling.
+    Cull,
     /// Baseline: opaque traversal with a closest-hit shader, one hit per ray.
     FirstHit,
+}
+
+/// Which shader form runs the traversal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum Backend {
+    /// Ray tracing pipeline: raygen + any-hit (+ closest-hit, miss).
+    Pipeline,
+    /// Inline ray query in a compute shader (`GL_EXT_ray_query`); needs
+    /// `VK_KHR_ray_query`, which NVIDIA's driver on H100/H200 lacks.
+    RayQuery,
 }
 
 /// A trace request.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Query {
     pub method: Method,
+    pub backend: Backend,
     pub layout: HitLayout,
     pub sort: SortMode,
     pub max_hits: MaxHits,
@@ -64,6 +81,7 @@ impl Default for Query {
     fn default() -> Self {
         Self {
             method: Method::Gather,
+            backend: Backend::Pipeline,
             layout: HitLayout::Aos,
             sort: SortMode::Progressive,
             max_hits: MaxHits::All,
@@ -124,6 +142,16 @@ impl Query {
                 "the first-hit baseline returns one hit per ray: use max hits 1".into(),
             ));
         }
+        if self.method == Method::FirstHit && self.backend != Backend::Pipeline {
+            return Err(Error::Query(
+                "the first-hit baseline runs on the ray tracing pipeline backend only".into(),
+            ));
+        }
+        if self.method == Method::Cull && self.max_hits == MaxHits::All {
+            return Err(Error::Query(
+                "culling keeps the N closest: give a number of max hits, not all".into(),
+            ));
+        }
         let slots = self.slots_per_ray();
         if slots == 0 {
             return Err(Error::Query("capacity must be at least 1".into()));
@@ -143,10 +171,19 @@ impl Query {
         Ok(())
     }
 
-    /// A short name for tables: `aos/progressive/N=4`, `first-hit`.
+    /// A short name for tables: `aos/progressive/N=4`, `first-hit`,
+    /// `rq/cull/soa/post/N=1` (backend and method prefixes only when not
+    /// the defaults).
     pub fn label(&self) -> String {
         if self.method == Method::FirstHit {
             return "first-hit".into();
+        }
+        let mut prefix = String::new();
+        if self.backend == Backend::RayQuery {
+            prefix += "rq/";
+        }
+        if self.method == Method::Cull {
+            prefix += "cull/";
         }
         let layout = match self.layout {
             HitLayout::Aos => "aos",
@@ -161,6 +198,6 @@ impl Query {
             MaxHits::N(n) => format!("N={n}"),
             MaxHits::All => "all".into(),
         };
-        format!("{layout}/{sort}/{n}")
+        format!("{prefix}{layout}/{sort}/{n}")
     }
 }

@@ -3,10 +3,10 @@
 //! test adjacency) and the passes that gather its hits.
 
 use crate::error::{Error, Result};
-use crate::hits::{Hit, HitList, RayStats};
+use crate::hits::{Hit, HitList, RayStats, RAY_TIED};
 use crate::passes::layout::{HitRecord, HitRecordBary, PushConstants, FLAG_MERGE};
-use crate::passes::{FirstHitPass, GatherPass, SortPass};
-use crate::query::{HitLayout, Method, Query, SortMode};
+use crate::passes::{FirstHitPass, GatherPass, QueryGatherPass, SortPass};
+use crate::query::{Backend, HitLayout, Method, Query, SortMode};
 use crate::rays::Rays;
 use crate::scene::Scene;
 use crate::vk::{
@@ -27,13 +27,20 @@ pub struct PassTimes {
     pub trace_ms: f64,
     /// The post-pass sort (0 when none).
     pub sort_ms: f64,
+    /// Culling's re-trace of tied rays (0 when none), measured once and
+    /// charged to every frame.
+    pub retrace_ms: f64,
 }
 
 impl PassTimes {
     pub fn total_ms(&self) -> f64 {
-        self.trace_ms + self.sort_ms
+        self.trace_ms + self.sort_ms + self.retrace_ms
     }
 }
+
+/// Cache key of a traversal pipeline: method, backend, layout,
+/// progressive sort, barycentrics.
+type TraversalKey = (Method, Backend, HitLayout, bool, bool);
 
 /// A scene on the device, ready to trace.
 pub struct Tracer {
@@ -46,8 +53,7 @@ pub struct Tracer {
     tlas: AccelStruct,
     build: BuildStats,
     scale: f64,
-    gathers: Mutex<HashMap<(HitLayout, bool, bool), Arc<GatherPass>>>,
-    first_hits: Mutex<HashMap<(HitLayout, bool), Arc<FirstHitPass>>>,
+    traversals: Mutex<HashMap<TraversalKey, Arc<dyn Traversal>>>,
     sorts: Mutex<HashMap<(HitLayout, bool), Arc<SortPass>>>,
 }
 
@@ -144,8 +150,7 @@ impl Tracer {
             tlas,
             build,
             scale: scene.scale(),
-            gathers: Mutex::default(),
-            first_hits: Mutex::default(),
+            traversals: Mutex::default(),
             sorts: Mutex::default(),
         })
     }
@@ -180,6 +185,46 @@ impl Tracer {
     ) -> Result<(HitList, Vec<PassTimes>)> {
         query.validate()?;
         rays.validate()?;
+        if query.backend == Backend::RayQuery && !self.ctx.info().ray_query {
+            return Err(Error::MissingFeature(format!(
+                "ray queries (VK_KHR_ray_query) on {}: the ray query backend is unavailable \
+                 here; use the pipeline backend",
+                self.ctx.info().name
+            )));
+        }
+        let (mut list, mut times) = self.run(rays, query, warmup, frames)?;
+        if query.method == Method::Cull {
+            // Rays whose N-th hit ties the committed t may have lost an
+            // equal-t candidate to the driver's strict t < tmax: trace those
+            // again, keeping N without culling.
+            let tied: Vec<usize> = (0..list.len())
+                .filter(|&i| list.stats[i].flags & RAY_TIED != 0)
+                .collect();
+            if !tied.is_empty() {
+                let sub = Rays::from_list(tied.iter().map(|&i| rays.rays[i]).collect())?;
+                let keep_n = Query {
+                    method: Method::Gather,
+                    ..query.clone()
+                };
+                let (again, t) = self.run(&sub, &keep_n, 0, 1)?;
+                let retrace_ms = t.first().map_or(0.0, |t| t.total_ms());
+                for f in &mut times {
+                    f.retrace_ms = retrace_ms;
+                }
+                list = splice(list, &tied, &again);
+            }
+        }
+        Ok((list, times))
+    }
+
+    /// One ray set, one configuration: the GPU work and the readback.
+    fn run(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        warmup: u32,
+        frames: u32,
+    ) -> Result<(HitList, Vec<PassTimes>)> {
         let n = rays.len();
         let cap = query.slots_per_ray();
         if n == 0 {
@@ -213,6 +258,7 @@ impl Tracer {
                 query.record_size()
             )));
         }
+        let stats_bytes = n as u64 * std::mem::size_of::<RayStats>() as u64;
         let ray_buf = Buffer::upload(&self.ctx, "rays", &rays.rays, vk::BufferUsageFlags::empty())?;
         let hit_buf = Buffer::new(
             &self.ctx,
@@ -224,11 +270,15 @@ impl Tracer {
         let stats_buf = Buffer::new(
             &self.ctx,
             "ray stats",
-            n as u64 * 16,
+            stats_bytes,
             vk::BufferUsageFlags::empty(),
             MemoryLocation::GpuOnly,
         )?;
-        let width = (n as u32).min(LAUNCH_WIDTH);
+        // Camera rays launch as their image, so 2D tiles are pixel blocks.
+        let width = match rays.image {
+            Some((w, _)) if w <= LAUNCH_WIDTH => w,
+            _ => (n as u32).min(LAUNCH_WIDTH),
+        };
         let height = (n as u32).div_ceil(width);
         let push = PushConstants {
             rays: ray_buf.address(),
@@ -244,29 +294,17 @@ impl Tracer {
             flags: if query.merge { FLAG_MERGE } else { 0 },
             pad: 0,
         };
-        let bary = query.barycentrics;
-        let (gather, first, sort) = match query.method {
-            Method::FirstHit => (None, Some(self.first_hit_pass(query.layout, bary)?), None),
-            Method::Gather => (
-                Some(self.gather_pass(query.layout, query.sort == SortMode::Progressive, bary)?),
-                None,
-                (query.sort == SortMode::PostPass)
-                    .then(|| self.sort_pass(query.layout, bary))
-                    .transpose()?,
-            ),
-        };
+        let traversal = self.traversal(query)?;
+        let sort = (query.method != Method::FirstHit && query.sort == SortMode::PostPass)
+            .then(|| self.sort_pass(query.layout, query.barycentrics))
+            .transpose()?;
         let timestamps = Timestamps::new(&self.ctx, 3)?;
         let mut times = Vec::new();
         for frame in 0..warmup + frames.max(1) {
             self.ctx.submit_and_wait("tracing", |cmd| {
                 timestamps.record_reset(cmd);
                 timestamps.record(cmd, 0);
-                if let Some(p) = &gather {
-                    p.record(cmd, &push, width, height);
-                }
-                if let Some(p) = &first {
-                    p.record(cmd, &push, width, height);
-                }
+                traversal.record(cmd, &push, width, height);
                 shader_barrier(&self.ctx, cmd);
                 timestamps.record(cmd, 1);
                 if let Some(p) = &sort {
@@ -281,42 +319,34 @@ impl Tracer {
                 times.push(PassTimes {
                     trace_ms: (t[1] - t[0]) * 1e-6,
                     sort_ms: (t[2] - t[1]) * 1e-6,
+                    retrace_ms: 0.0,
                 });
             }
         }
-        let stats: Vec<RayStats> = bytemuck::pod_collect_to_vec(&stats_buf.read(0, n as u64 * 16)?);
+        let stats: Vec<RayStats> = bytemuck::pod_collect_to_vec(&stats_buf.read(0, stats_bytes)?);
         let raw = hit_buf.read(0, hit_bytes)?;
         let list = unpack_hits(&raw, &stats, query, cap, slots);
         Ok((list, times))
     }
 
-    fn gather_pass(
-        &self,
-        layout: HitLayout,
-        progressive: bool,
-        bary: bool,
-    ) -> Result<Arc<GatherPass>> {
-        let mut m = self.gathers.lock().expect("pipeline cache poisoned");
-        if let Some(p) = m.get(&(layout, progressive, bary)) {
+    /// The traversal pass for a query, built once and cached.
+    fn traversal(&self, q: &Query) -> Result<Arc<dyn Traversal>> {
+        let key = (q.method, q.backend, q.layout, q.sort == SortMode::Progressive, q.barycentrics);
+        let mut m = self.traversals.lock().expect("pipeline cache poisoned");
+        if let Some(p) = m.get(&key) {
             return Ok(p.clone());
         }
-        let sort = if progressive {
-            SortMode::Progressive
-        } else {
-            SortMode::PostPass
+        let (cull, bary) = (q.method == Method::Cull, q.barycentrics);
+        let p: Arc<dyn Traversal> = match (q.method, q.backend) {
+            (Method::FirstHit, _) => Arc::new(FirstHitPass::new(&self.ctx, &self.tlas, q.layout, bary)?),
+            (_, Backend::Pipeline) => {
+                Arc::new(GatherPass::new(&self.ctx, &self.tlas, q.layout, q.sort, bary, cull)?)
+            }
+            (_, Backend::RayQuery) => Arc::new(QueryGatherPass::new(
+                &self.ctx, &self.tlas, q.layout, q.sort, bary, cull,
+            )?),
         };
-        let p = Arc::new(GatherPass::new(&self.ctx, &self.tlas, layout, sort, bary)?);
-        m.insert((layout, progressive, bary), p.clone());
-        Ok(p)
-    }
-
-    fn first_hit_pass(&self, layout: HitLayout, bary: bool) -> Result<Arc<FirstHitPass>> {
-        let mut m = self.first_hits.lock().expect("pipeline cache poisoned");
-        if let Some(p) = m.get(&(layout, bary)) {
-            return Ok(p.clone());
-        }
-        let p = Arc::new(FirstHitPass::new(&self.ctx, &self.tlas, layout, bary)?);
-        m.insert((layout, bary), p.clone());
+        m.insert(key, p.clone());
         Ok(p)
     }
 
@@ -329,6 +359,48 @@ impl Tracer {
         m.insert((layout, bary), p.clone());
         Ok(p)
     }
+}
+
+/// A pass that traverses every ray once: any of the gather forms or the
+/// first-hit baseline.
+trait Traversal: Send + Sync {
+    fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants, width: u32, height: u32);
+}
+
+impl Traversal for GatherPass {
+    fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants, width: u32, height: u32) {
+        GatherPass::record(self, cmd, push, width, height)
+    }
+}
+
+impl Traversal for QueryGatherPass {
+    fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants, width: u32, height: u32) {
+        QueryGatherPass::record(self, cmd, push, width, height)
+    }
+}
+
+impl Traversal for FirstHitPass {
+    fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants, width: u32, height: u32) {
+        FirstHitPass::record(self, cmd, push, width, height)
+    }
+}
+
+/// Replaces rays `which` of `list` by the rays of `again` (same order),
+/// keeping the flags that say why and counting the extra traversal.
+fn splice(list: HitList, which: &[usize], again: &HitList) -> HitList {
+    let mut rays: Vec<Vec<Hit>> = (0..list.len()).map(|i| list.ray(i).to_vec()).collect();
+    let mut stats = list.stats.clone();
+    for (k, &i) in which.iter().enumerate() {
+        rays[i] = again.ray(k).to_vec();
+        let flags = stats[i].flags;
+        let passes = stats[i].passes + again.stats[k].passes;
+        stats[i] = again.stats[k];
+        stats[i].flags = flags;
+        stats[i].passes = passes;
+    }
+    let mut out = HitList::from_rays(rays, list.capacity, list.max_hits);
+    out.stats = stats;
+    out
 }
 
 /// Reads the hit slots (AoS or SoA) into CSR.

@@ -2,7 +2,7 @@
 //! compare each result with the CPU reference, hit by hit.
 
 use crate::error::Result;
-use crate::query::{HitLayout, MaxHits, Method, Query, SortMode};
+use crate::query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
 use crate::rays::Rays;
 use crate::reference::{compare, CompareOptions, Comparison, Crossing, Reference};
 use crate::scene::Scene;
@@ -12,6 +12,9 @@ use crate::tracer::Tracer;
 /// combination of layout x sort x max hits.
 #[derive(Debug, Clone)]
 pub struct Configurations {
+    pub backends: Vec<Backend>,
+    /// Gather methods (`Gather`, `Cull`); the first-hit baseline is `first_hit`.
+    pub methods: Vec<Method>,
     pub layouts: Vec<HitLayout>,
     pub sorts: Vec<SortMode>,
     pub max_hits: Vec<MaxHits>,
@@ -24,6 +27,8 @@ pub struct Configurations {
 impl Default for Configurations {
     fn default() -> Self {
         Self {
+            backends: vec![Backend::Pipeline],
+            methods: vec![Method::Gather],
             layouts: vec![HitLayout::Aos, HitLayout::Soa],
             sorts: vec![SortMode::Progressive, SortMode::PostPass, SortMode::None],
             max_hits: vec![MaxHits::N(1), MaxHits::N(4), MaxHits::N(16), MaxHits::All],
@@ -43,18 +48,27 @@ impl Configurations {
                 ..Query::first_hit()
             });
         }
-        for &layout in &self.layouts {
-            for &sort in &self.sorts {
-                for &max_hits in &self.max_hits {
-                    out.push(Query {
-                        method: Method::Gather,
-                        layout,
-                        sort,
-                        max_hits,
-                        capacity: self.capacity,
-                        merge: self.merge,
-                        ..Query::default()
-                    });
+        for &backend in &self.backends {
+            for &method in &self.methods {
+                for &layout in &self.layouts {
+                    for &sort in &self.sorts {
+                        for &max_hits in &self.max_hits {
+                            let q = Query {
+                                method,
+                                backend,
+                                layout,
+                                sort,
+                                max_hits,
+                                capacity: self.capacity,
+                                merge: self.merge,
+                                ..Query::default()
+                            };
+                            // Culling needs an N; FirstHit is the baseline above.
+                            if q.validate().is_ok() && method != Method::FirstHit {
+                                out.push(q);
+                            }
+                        }
+                    }
                 }
             }
         }

@@ -3,6 +3,9 @@
 // slots sorted as hits arrive; unsorted gathering appends and leaves the
 // order to the post pass. Both keep the `capacity` closest crossings
 // (replacing the farthest when full) and merge edge/vertex duplicates.
+// Shared by the any-hit shader and the ray-query loop: one body, two entry
+// points. insert_hit returns true when the candidate is now the farthest
+// entry of a full buffer, i.e. the N-th hit, which culling accepts.
 
 // Triangles of one geometry that share a vertex index (vertices are welded
 // on load, so this is also "share a vertex position").
@@ -22,8 +25,8 @@ bool same_crossing(Hit a, Hit b) {
 }
 
 #ifdef SORT_PROGRESSIVE
-// Insertion sort (paper's progressive variant). Returns nothing; state in g.
-void insert_hit(uint ray, inout GatherState g, Hit h) {
+// Insertion sort (paper's progressive variant); state in g.
+bool insert_hit(uint ray, inout GatherState g, Hit h) {
     uint64_t base = slot_of(ray, 0u);
     // Insertion position: after every entry not greater than h.
     uint j = g.count;
@@ -46,7 +49,7 @@ void insert_hit(uint ray, inout GatherState g, Hit h) {
         }
         if (m >= 0) {
             // Keep the lowest primitive id's record; order-independent.
-            if (load_hit(base + uint64_t(m)).prim <= h.prim) return;
+            if (load_hit(base + uint64_t(m)).prim <= h.prim) return false;
             for (uint i = uint(m); i + 1u < g.count; i++) store_hit(base + uint64_t(i), load_hit(base + uint64_t(i + 1u)));
             g.count--;
             g.found--;
@@ -55,7 +58,7 @@ void insert_hit(uint ray, inout GatherState g, Hit h) {
         }
     }
     g.found++;
-    if (j >= pc.capacity) return;  // farther than the N-th of a full buffer
+    if (j >= pc.capacity) return false;  // farther than the N-th of a full buffer
     uint last = min(g.count, pc.capacity - 1u);
     for (uint i = last; i > j; i--) {
         store_hit(base + uint64_t(i), load_hit(base + uint64_t(i - 1u)));
@@ -63,10 +66,31 @@ void insert_hit(uint ray, inout GatherState g, Hit h) {
     }
     store_hit(base + uint64_t(j), h);
     g.count = min(g.count + 1u, pc.capacity);
+    return g.count == pc.capacity && j == pc.capacity - 1u;
 }
+
+// t of the farthest stored hit (slots are sorted).
+float farthest_t(uint ray, uint count) { return load_t(slot_of(ray, count - 1u)); }
 #else
+// Index of the farthest of the first `count` slots.
+uint farthest_slot(uint64_t base, uint count, out Hit fh) {
+    uint far = 0u;
+    fh = load_hit(base);
+    for (uint i = 1u; i < count; i++) {
+        Hit e = load_hit(base + uint64_t(i));
+        if (hit_less(fh, e)) { far = i; fh = e; }
+    }
+    return far;
+}
+
+float farthest_t(uint ray, uint count) {
+    Hit fh;
+    farthest_slot(slot_of(ray, 0u), count, fh);
+    return fh.t;
+}
+
 // Unsorted gathering: append; when full, replace the farthest if closer.
-void insert_hit(uint ray, inout GatherState g, Hit h) {
+bool insert_hit(uint ray, inout GatherState g, Hit h) {
     uint64_t base = slot_of(ray, 0u);
     if ((pc.flags & FLAG_MERGE) != 0u) {
         for (uint i = 0u; i < g.count; i++) {
@@ -74,22 +98,56 @@ void insert_hit(uint ray, inout GatherState g, Hit h) {
             Hit e = load_hit(base + uint64_t(i));
             if (same_crossing(e, h)) {
                 if (h.prim < e.prim) store_hit(base + uint64_t(i), h);
-                return;
+                return false;
             }
         }
     }
     g.found++;
+    Hit fh;
     if (g.count < pc.capacity) {
         store_hit(base + uint64_t(g.count), h);
         g.count++;
-        return;
+        if (g.count < pc.capacity) return false;
+    } else {
+        uint far = farthest_slot(base, g.count, fh);
+        if (!hit_less(h, fh)) return false;
+        store_hit(base + uint64_t(far), h);
     }
-    uint far = 0u;
-    Hit fh = load_hit(base);
-    for (uint i = 1u; i < g.count; i++) {
-        Hit e = load_hit(base + uint64_t(i));
-        if (hit_less(fh, e)) { far = i; fh = e; }
-    }
-    if (hit_less(h, fh)) store_hit(base + uint64_t(far), h);
+#ifdef CULL_ON
+    // Full now: is h the farthest? Only culling needs to know.
+    farthest_slot(base, g.count, fh);
+    return fh == h;
+#else
+    return false;
+#endif
 }
 #endif
+
+// Per ray, before traversal.
+GatherState gather_begin() { return GatherState(0u, 0u, 0u, 0u, 1.0 / 0.0); }
+
+// One triangle candidate; true when it should be accepted (culling).
+bool on_candidate(uint ray, inout GatherState g, Hit h) {
+    g.candidates++;
+    bool nth = insert_hit(ray, g, h);
+#ifdef CULL_ON
+    if (nth) {
+        g.committed = h.t;
+        return true;
+    }
+#endif
+    return false;
+}
+
+// Per ray, after traversal: statistics, and whether culling may have
+// dropped a candidate tied with the N-th hit (see RAY_TIED).
+void gather_end(uint ray, GatherState g) {
+    uint flags = 0u;
+#ifdef CULL_ON
+    if (g.count == pc.capacity && !isinf(g.committed)) {
+        float slack = (pc.flags & FLAG_MERGE) != 0u ? pc.merge_eps : 0.0;
+        if (g.committed - farthest_t(ray, g.count) <= slack) flags |= RAY_TIED;
+    }
+#endif
+    store_stats(ray, RayStats(g.count, g.found, g.swaps, g.candidates, flags, 1u));
+}

@@ -6,6 +6,9 @@
 //   LAYOUT_AOS | LAYOUT_SOA        hit buffer layout (paper section 2.2)
 //   SORT_PROGRESSIVE | SORT_UNSORTED  insertion sort in any-hit, or gather unsorted
 //   BARY_ON | BARY_OFF             record barycentrics
+//   CULL_ON | CULL_OFF             N-closest with node culling: accept the
+//                                  candidate that becomes the N-th of a full
+//                                  buffer so tmax shrinks (Gribble 2019)
 #extension GL_EXT_buffer_reference : require
 #extension GL_EXT_scalar_block_layout : require
 #extension GL_EXT_shader_explicit_arithmetic_types_int64 : require
@@ -31,13 +34,21 @@ struct Hit {
 #endif
 };
 
-// Per-ray statistics, written once per ray: 16 bytes.
+// Per-ray statistics, written once per ray: 24 bytes.
 struct RayStats {
     uint count;  // hits stored for this ray (<= capacity)
     uint found;  // distinct crossings seen (after merging), stored or not
     uint swaps;  // record moves made by the sort (progressive: shifts; post: swaps)
     uint candidates;  // any-hit invocations (before merging)
+    uint flags;  // RAY_TIED
+    uint passes; // traversals this ray took (next-hit and re-trace methods)
 };
+#define STATS_SIZE 24ul
+
+// Culling left the ray's N-th hit within the merge tolerance of the
+// committed t, where the driver may have dropped an equal-t candidate: the
+// host re-traces such rays without culling.
+#define RAY_TIED 1u
 
 // Per-ray state carried in the ray payload while traversal runs.
 struct GatherState {
@@ -45,6 +56,7 @@ struct GatherState {
     uint found;
     uint swaps;
     uint candidates;
+    float committed;  // t of the last accepted candidate (culling), else +inf
 };
 
 // Push constants shared by every pass; 72 bytes.
@@ -86,8 +98,8 @@ uint64_t slot_of(uint ray, uint k) { return uint64_t(ray) * uint64_t(pc.capacity
 
 Ray load_ray(uint ray) { return RayRef(pc.rays + 32ul * uint64_t(ray)).v; }
 
-void store_stats(uint ray, RayStats s) { StatsRef(pc.stats + 16ul * uint64_t(ray)).v = s; }
-RayStats load_stats(uint ray) { return StatsRef(pc.stats + 16ul * uint64_t(ray)).v; }
+void store_stats(uint ray, RayStats s) { StatsRef(pc.stats + STATS_SIZE * uint64_t(ray)).v = s; }
+RayStats load_stats(uint ray) { return StatsRef(pc.stats + STATS_SIZE * uint64_t(ray)).v; }
 
 #ifdef LAYOUT_SOA
 // Structure of arrays: t[slots], prim[slots], geom[slots], inst[slots], (bary[slots]).

@@ -153,7 +153,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
 
 fn print_table(rows: &[BenchRow]) {
     println!(
-        "{:<9} {:<22} {:>9} {:>8} {:>9} {:>9} {:>8} {:>7} {:>9} {:>8}",
+        "{:<9} {:<28} {:>9} {:>8} {:>9} {:>9} {:>8} {:>7} {:>9} {:>8}",
         "scene",
         "config",
         "trace ms",
@@ -167,7 +167,7 @@ fn print_table(rows: &[BenchRow]) {
     );
     for r in rows {
         println!(
-            "{:<9} {:<22} {:>9.2} {:>8.2} {:>9.3} {:>9.3} {:>8.2} {:>7} {:>9.2} {:>8}",
+            "{:<9} {:<28} {:>9.2} {:>8.2} {:>9.3} {:>9.3} {:>8.2} {:>7} {:>9.2} {:>8}",
             r.scene,
             r.config,
             r.trace_ms.median,

@@ -8,7 +8,7 @@ mod verify;
 
 use anyhow::{bail, Context as _, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use multihit::{Context, ContextOptions, HitLayout, MaxHits, Query, Rays, Scene, SortMode};
+use multihit::{Backend, Context, ContextOptions, HitLayout, MaxHits, Method, Query, Rays, Scene, SortMode};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -157,9 +157,34 @@ pub enum SortArg {
     All,
 }
 
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum BackendArg {
+    /// Ray tracing pipeline (raygen + any-hit).
+    Pipeline,
+    /// Inline ray query in a compute shader.
+    Query,
+    /// Every backend the device supports.
+    All,
+}
+
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum MethodArg {
+    /// Record every candidate, ignore it, keep the N closest.
+    Gather,
+    /// N-closest with node culling: accept the N-th of a full buffer so tmax shrinks.
+    Cull,
+    All,
+}
+
 /// The gather configuration, shared by every subcommand.
 #[derive(Args, Clone)]
 pub struct QueryArgs {
+    /// Traversal backend.
+    #[arg(long, value_enum)]
+    pub backend: Option<BackendArg>,
+    /// Multi-hit method.
+    #[arg(long, value_enum)]
+    pub method: Option<MethodArg>,
     /// Hit buffer layout.
     #[arg(long, value_enum)]
     pub layout: Option<LayoutArg>,
@@ -192,6 +217,27 @@ fn parse_max_hits(s: &str) -> std::result::Result<MaxHits, String> {
 }
 
 impl QueryArgs {
+    /// Backends asked for; `all` leaves out those the device lacks.
+    pub fn backends(&self, default: BackendArg, ctx: &Context) -> Vec<Backend> {
+        match self.backend.unwrap_or(default) {
+            BackendArg::Pipeline => vec![Backend::Pipeline],
+            BackendArg::Query => vec![Backend::RayQuery],
+            BackendArg::All if ctx.info().ray_query => vec![Backend::Pipeline, Backend::RayQuery],
+            BackendArg::All => {
+                eprintln!("note: {} has no ray queries; running the pipeline backend only", ctx.info().name);
+                vec![Backend::Pipeline]
+            }
+        }
+    }
+
+    pub fn methods(&self, default: MethodArg) -> Vec<Method> {
+        match self.method.unwrap_or(default) {
+            MethodArg::Gather => vec![Method::Gather],
+            MethodArg::Cull => vec![Method::Cull],
+            MethodArg::All => vec![Method::Gather, Method::Cull],
+        }
+    }
+
     pub fn layouts(&self, default: LayoutArg) -> Vec<HitLayout> {
         match self.layout.unwrap_or(default) {
             LayoutArg::Aos => vec![HitLayout::Aos],

@@ -1,7 +1,7 @@
 //! `multihit verify`: every configuration against the CPU reference.
 
 use super::{
-    load_scene, progress, report_validation, write_file, DeviceArgs, LayoutArg, QueryArgs,
+    load_scene, progress, report_validation, write_file, BackendArg, DeviceArgs, LayoutArg, MethodArg, QueryArgs,
     SceneArgs, SortArg,
 };
 use anyhow::{Context as _, Result};
@@ -33,6 +33,8 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     // Validation is on by default here: a verified run should also be a clean one.
     let ctx = a.device.context(true)?;
     let configs = Configurations {
+        backends: a.query.backends(BackendArg::All, &ctx),
+        methods: a.query.methods(MethodArg::All),
         layouts: a.query.layouts(LayoutArg::All),
         sorts: a.query.sorts(SortArg::All),
         max_hits: a
@@ -138,7 +140,7 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
 
 fn print_table(rows: &[VerifyRow]) {
     println!(
-        "{:<10} {:<18} {:<22} {:>7} {:>9} {:>7} {:>6} {:>6} {:>9} {:>6} {:>8}",
+        "{:<10} {:<18} {:<28} {:>7} {:>9} {:>7} {:>6} {:>6} {:>9} {:>6} {:>8}",
         "scene",
         "rays",
         "config",
@@ -154,7 +156,7 @@ fn print_table(rows: &[VerifyRow]) {
     for r in rows {
         let c = &r.comparison;
         println!(
-            "{:<10} {:<18} {:<22} {:>7} {:>9.3} {:>7} {:>6} {:>6} {:>9.2e} {:>6} {:>8}",
+            "{:<10} {:<18} {:<28} {:>7} {:>9.3} {:>7} {:>6} {:>6} {:>9.2e} {:>6} {:>8}",
             r.scene,
             r.rays,
             r.config,

@@ -3,7 +3,7 @@
 //! (paper section 2), sorting progressively or leaving order to `SortPass`.
 
 use super::layout::PushConstants;
-use super::{bary_define, layout_define, spirv, variants};
+use super::{gather_defines, spirv};
 use crate::error::Result;
 use crate::query::{HitLayout, SortMode};
 use crate::vk::{AccelStruct, Context, RayTracingPipeline, RtShaders};
@@ -21,16 +21,13 @@ impl GatherPass {
         layout: HitLayout,
         sort: SortMode,
         bary: bool,
+        cull: bool,
     ) -> Result<Self> {
-        let (l, b) = (layout_define(layout), bary_define(bary));
-        let s = match sort {
-            SortMode::Progressive => variants::SORT_DEFINES[0],
-            SortMode::PostPass | SortMode::None => variants::SORT_DEFINES[1],
-        };
+        let defs = gather_defines(layout, sort, bary, cull);
         let shaders = RtShaders {
-            raygen: spirv("gather/gather.rgen", &[l, b])?,
+            raygen: spirv("gather/gather.rgen", &defs)?,
             miss: spirv("gather/gather.rmiss", &[])?,
-            any_hit: Some(spirv("gather/gather.rahit", &[l, s, b])?),
+            any_hit: Some(spirv("gather/gather.rahit", &defs)?),
             closest_hit: None,
         };
         let pipeline = RayTracingPipeline::new(

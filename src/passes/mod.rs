@@ -4,15 +4,17 @@
 mod first_hit;
 mod gather;
 pub mod layout;
+mod query_gather;
 mod sort;
 pub mod variants;
 
 pub use first_hit::FirstHitPass;
 pub use gather::GatherPass;
+pub use query_gather::QueryGatherPass;
 pub use sort::SortPass;
 
 use crate::error::{Error, Result};
-use crate::query::HitLayout;
+use crate::query::{HitLayout, SortMode};
 
 static SHADERS: &[(&str, &[u8])] = include!(concat!(env!("OUT_DIR"), "/shaders.rs"));
 
@@ -35,4 +37,13 @@ pub(crate) fn layout_define(l: HitLayout) -> &'static str {
 
 pub(crate) fn bary_define(on: bool) -> &'static str {
     variants::BARY_DEFINES[on as usize]
+}
+
+/// Defines of the shared gather body (`insert.glsl`), in `variants.rs` order.
+pub(crate) fn gather_defines(l: HitLayout, s: SortMode, bary: bool, cull: bool) -> [&'static str; 4] {
+    let sort = match s {
+        SortMode::Progressive => variants::SORT_DEFINES[0],
+        SortMode::PostPass | SortMode::None => variants::SORT_DEFINES[1],
+    };
+    [layout_define(l), sort, bary_define(bary), variants::CULL_DEFINES[cull as usize]]
 }

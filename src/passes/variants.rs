@@ -12,6 +12,8 @@ pub const LAYOUT_DEFINES: [&str; 2] = ["LAYOUT_AOS", "LAYOUT_SOA"];
 pub const SORT_DEFINES: [&str; 2] = ["SORT_PROGRESSIVE", "SORT_UNSORTED"];
 /// Optional record fields.
 pub const BARY_DEFINES: [&str; 2] = ["BARY_OFF", "BARY_ON"];
+/// N-closest with node culling (accept the N-th of a full buffer) or keep-N.
+pub const CULL_DEFINES: [&str; 2] = ["CULL_OFF", "CULL_ON"];
 
 /// One shader to compile: a source under `shaders/`, its stage (by file
 /// extension) and the defines that select the variant.
@@ -49,12 +51,16 @@ pub fn shader_variants() -> Vec<ShaderVariant> {
     push(&mut v, "gather/gather.rmiss", &[]);
     for layout in LAYOUT_DEFINES {
         for bary in BARY_DEFINES {
-            push(&mut v, "gather/gather.rgen", &[layout, bary]);
             push(&mut v, "gather/firsthit.rgen", &[layout, bary]);
             push(&mut v, "gather/firsthit.rchit", &[layout, bary]);
             push(&mut v, "sort/selection_sort.comp", &[layout, bary]);
             for sort in SORT_DEFINES {
-                push(&mut v, "gather/gather.rahit", &[layout, sort, bary]);
+                for cull in CULL_DEFINES {
+                    // One gather body, two entry points: pipeline and ray query.
+                    push(&mut v, "gather/gather.rgen", &[layout, sort, bary, cull]);
+                    push(&mut v, "gather/gather.rahit", &[layout, sort, bary, cull]);
+                    push(&mut v, "query/gather.comp", &[layout, sort, bary, cull]);
+                }
             }
         }
     }

@@ -1,0 +1,39 @@
+#version 460
+// Gathering as an inline ray query: the same insertion, keep-N, merge and
+// culling code as the any-hit shader (insert.glsl), driven by a
+// rayQueryProceedEXT loop that never confirms a candidate, except the N-th
+// of a full buffer when culling.
+//
+// Workgroups are 8x8 tiles of the launch grid. Camera rays are launched
+// with the image width as the grid width, so a tile is an 8x8 pixel block:
+// neighbouring rays, similar BVH paths, less divergence than 64 pixels of
+// one row (the ray tracing pipeline gets the same 2D launch).
+#extension GL_EXT_ray_query : require
+#include "multihit.glsl"
+#include "insert.glsl"
+
+layout(local_size_x = 8, local_size_y = 8) in;
+layout(set = 0, binding = BINDING_TLAS) uniform accelerationStructureEXT tlas;
+
+void main() {
+    uvec2 id = gl_GlobalInvocationID.xy;
+    uint ray = id.y * pc.launch_width + id.x;
+    if (id.x >= pc.launch_width || ray >= pc.ray_count) return;
+    Ray r = load_ray(ray);
+    GatherState g = gather_begin();
+    rayQueryEXT q;
+    rayQueryInitializeEXT(q, tlas, gl_RayFlagsNoOpaqueEXT, 0xFF, r.origin, r.tmin, r.dir, r.tmax);
+    while (rayQueryProceedEXT(q)) {
+        if (rayQueryGetIntersectionTypeEXT(q, false) != gl_RayQueryCandidateIntersectionTriangleEXT) continue;
+        Hit h;
+        h.t = rayQueryGetIntersectionTEXT(q, false);
+        h.prim = uint(rayQueryGetIntersectionPrimitiveIndexEXT(q, false));
+        h.geom = uint(rayQueryGetIntersectionGeometryIndexEXT(q, false));
+        h.inst = uint(rayQueryGetIntersectionInstanceCustomIndexEXT(q, false));
+#ifdef BARY_ON
+        h.bary = rayQueryGetIntersectionBarycentricsEXT(q, false);
+#endif
+        if (on_candidate(ray, g, h)) rayQueryConfirmIntersectionEXT(q);
+    }
+    gather_end(ray, g);
+}
