@@ -4,7 +4,7 @@
 
 use crate::error::Result;
 use crate::hits::HitList;
-use crate::query::{Method, Query, SortMode};
+use crate::query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
 use crate::rays::Rays;
 use crate::reference::{compare, CompareOptions};
 use crate::tracer::{PassTimes, Tracer};
@@ -67,8 +67,8 @@ pub struct BenchRow {
     pub trace_ms: Spread,
     /// The post-pass sort, ms (0 for other modes).
     pub sort_ms: Spread,
-    /// Culling's re-trace of tied rays, ms.
-    pub retrace_ms: Spread,
+    /// Culling's tie probe, ms.
+    pub probe_ms: Spread,
     /// All of them, per frame, ms.
     pub total_ms: Spread,
     /// Rays per second over the median total, in millions.
@@ -83,7 +83,8 @@ pub struct BenchRow {
     pub swaps_per_ray: f64,
     /// Any-hit invocations per ray (before merging duplicates).
     pub candidates_per_ray: f64,
-    /// Rays culling re-traced because their N-th hit tied the committed t.
+    /// Rays the tie probe revisited after culling (N-th hit within the
+    /// merge tolerance of the committed t).
     pub tied_rays: usize,
     /// Rays whose hits equal the reference's (None when not checked).
     pub exact_percent: Option<f64>,
@@ -145,7 +146,7 @@ fn summarise(
         rays: hits.len(),
         trace_ms: col(|t| t.trace_ms),
         sort_ms: col(|t| t.sort_ms),
-        retrace_ms: col(|t| t.retrace_ms),
+        probe_ms: col(|t| t.probe_ms),
         total_ms,
         mrays_per_s: per_s(hits.len() as f64),
         mhits_per_s: per_s(hits.hits.len() as f64),
@@ -158,9 +159,109 @@ fn summarise(
         overflowed_rays: hits.overflowed_rays(),
         swaps_per_ray: sum(|s| s.swaps) / n,
         candidates_per_ray: sum(|s| s.candidates) / n,
-        tied_rays: hits.stats.iter().filter(|s| s.flags & crate::hits::RAY_TIED != 0).count(),
+        tied_rays: hits
+            .stats
+            .iter()
+            .filter(|s| s.flags & crate::hits::RAY_TIED != 0)
+            .count(),
         exact_percent,
     }
+}
+
+/// The default benchmark: the paper's baselines (first-hit, unsorted
+/// all-hit), AoS/SoA x progressive/post-pass x N in {4, all} on the
+/// pipeline, the same on ray queries for AoS, and keep-N vs culling for
+/// N in {1, 4, 16} on each backend.
+pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
+    let mut out = vec![
+        Query::first_hit(),
+        Query {
+            sort: SortMode::None,
+            ..Query::default()
+        },
+    ];
+    let mut push = |q: Query| {
+        if !out.contains(&q) {
+            out.push(q);
+        }
+    };
+    for &backend in backends {
+        let layouts: &[HitLayout] = match backend {
+            Backend::Pipeline => &[HitLayout::Aos, HitLayout::Soa],
+            Backend::RayQuery => &[HitLayout::Aos],
+        };
+        for &layout in layouts {
+            for sort in [SortMode::Progressive, SortMode::PostPass] {
+                for max_hits in [MaxHits::N(4), MaxHits::All] {
+                    push(Query {
+                        backend,
+                        layout,
+                        sort,
+                        max_hits,
+                        ..Query::default()
+                    });
+                }
+            }
+        }
+        for method in [Method::Gather, Method::Cull] {
+            for n in [1, 4, 16] {
+                push(Query {
+                    backend,
+                    method,
+                    max_hits: MaxHits::N(n),
+                    ..Query::default()
+                });
+            }
+        }
+    }
+    out
+}
+
+/// The comparisons the issues ask for, as text: culling vs keep-N per N and
+/// backend, ray query vs pipeline, progressive vs post-pass.
+pub fn summaries(rows: &[BenchRow]) -> String {
+    use std::fmt::Write as _;
+    let mut scenes: Vec<&str> = rows.iter().map(|r| r.scene.as_str()).collect();
+    scenes.dedup();
+    let ms = |scene: &str, label: &str| {
+        rows.iter()
+            .find(|r| r.scene == scene && r.config == label)
+            .map(|r| r.total_ms.median)
+    };
+    let ratio = |scene: &str, slow: &str, fast: &str| match (ms(scene, slow), ms(scene, fast)) {
+        (Some(a), Some(b)) if b > 0.0 => format!("{:>7.2}x", a / b),
+        _ => format!("{:>8}", "-"),
+    };
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "\nspeed-up (ratio of median GPU times; > 1: the second is faster):"
+    );
+    let _ = writeln!(
+        s,
+        "{:<9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "scene", "cull N=1", "N=4", "N=16", "rq cull1", "N=4", "N=16", "rq/pipe", "prog/post"
+    );
+    for sc in scenes {
+        let _ = writeln!(
+            s,
+            "{:<9} {} {} {} {} {} {} {} {}",
+            sc,
+            ratio(sc, "aos/progressive/N=1", "cull/aos/progressive/N=1"),
+            ratio(sc, "aos/progressive/N=4", "cull/aos/progressive/N=4"),
+            ratio(sc, "aos/progressive/N=16", "cull/aos/progressive/N=16"),
+            ratio(sc, "rq/aos/progressive/N=1", "rq/cull/aos/progressive/N=1"),
+            ratio(sc, "rq/aos/progressive/N=4", "rq/cull/aos/progressive/N=4"),
+            ratio(
+                sc,
+                "rq/aos/progressive/N=16",
+                "rq/cull/aos/progressive/N=16"
+            ),
+            ratio(sc, "aos/progressive/all", "rq/aos/progressive/all"),
+            ratio(sc, "aos/post/all", "aos/progressive/all"),
+        );
+    }
+    s
 }
 
 /// CSV header and rows, one line per configuration.
@@ -168,7 +269,7 @@ pub fn to_csv(rows: &[BenchRow]) -> String {
     let mut s = String::from(
         "scene,triangles,config,rays,trace_ms,sort_ms,total_ms,total_ms_min,total_ms_max,\
          mrays_per_s,mhits_per_s,hits,hits_per_ray,max_hits_per_ray,overflowed_rays,\
-         swaps_per_ray,candidates_per_ray,tied_rays,retrace_ms,exact_percent\n",
+         swaps_per_ray,candidates_per_ray,tied_rays,probe_ms,exact_percent\n",
     );
     for r in rows {
         s += &format!(
@@ -191,7 +292,7 @@ pub fn to_csv(rows: &[BenchRow]) -> String {
             r.swaps_per_ray,
             r.candidates_per_ray,
             r.tied_rays,
-            r.retrace_ms.median,
+            r.probe_ms.median,
             r.exact_percent.map_or(String::new(), |e| format!("{e:.3}")),
         );
     }

@@ -32,7 +32,7 @@ impl Hit {
 /// Per-ray counters from the shaders (mirrors `RayStats` in multihit.glsl).
 #[repr(C)]
 #[derive(
-    Debug, Clone, Copy, Default, PartialEq, Eq, bytemuck::Pod, bytemuck::Zeroable, serde::Serialize,
+    Debug, Clone, Copy, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable, serde::Serialize,
 )]
 pub struct RayStats {
     /// Hits stored (and returned) for this ray.
@@ -43,14 +43,16 @@ pub struct RayStats {
     pub swaps: u32,
     /// Any-hit invocations (before merging).
     pub candidates: u32,
-    /// `RAY_TIED`: culling ended with the N-th hit tied to the committed t;
-    /// the tracer re-traced this ray without culling.
+    /// `RAY_TIED`: culling ended with the N-th hit within the merge
+    /// tolerance of the committed t, so the tie probe traced it again.
     pub flags: u32,
-    /// Traversals this ray took (1, or more for re-traced rays and the
-    /// multi-pass methods).
+    /// Traversals this ray took (2 for probed rays).
     pub passes: u32,
+    /// Culling: the final committed t; otherwise +inf (first-hit: the hit's t).
+    pub committed: f32,
+    pub pad: u32,
 }
-const _: () = assert!(std::mem::size_of::<RayStats>() == 24);
+const _: () = assert!(std::mem::size_of::<RayStats>() == 32);
 
 /// See [`RayStats::flags`]; `RAY_TIED` in multihit.glsl.
 pub const RAY_TIED: u32 = 1;
@@ -104,6 +106,8 @@ impl HitList {
                 candidates: r.len() as u32,
                 flags: 0,
                 passes: 1,
+                committed: f32::INFINITY,
+                pad: 0,
             });
             hits.extend(r);
             offsets.push(hits.len() as u64);

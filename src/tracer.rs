@@ -3,9 +3,9 @@
 //! test adjacency) and the passes that gather its hits.
 
 use crate::error::{Error, Result};
-use crate::hits::{Hit, HitList, RayStats, RAY_TIED};
+use crate::hits::{Hit, HitList, RayStats};
 use crate::passes::layout::{HitRecord, HitRecordBary, PushConstants, FLAG_MERGE};
-use crate::passes::{FirstHitPass, GatherPass, QueryGatherPass, SortPass};
+use crate::passes::{FirstHitPass, GatherMode, GatherPass, QueryGatherPass, SortPass};
 use crate::query::{Backend, HitLayout, Method, Query, SortMode};
 use crate::rays::Rays;
 use crate::scene::Scene;
@@ -25,22 +25,21 @@ const LAUNCH_WIDTH: u32 = 4096;
 pub struct PassTimes {
     /// Traversal with gathering (and progressive sorting).
     pub trace_ms: f64,
+    /// Culling's tie probe (0 when none).
+    pub probe_ms: f64,
     /// The post-pass sort (0 when none).
     pub sort_ms: f64,
-    /// Culling's re-trace of tied rays (0 when none), measured once and
-    /// charged to every frame.
-    pub retrace_ms: f64,
 }
 
 impl PassTimes {
     pub fn total_ms(&self) -> f64 {
-        self.trace_ms + self.sort_ms + self.retrace_ms
+        self.trace_ms + self.probe_ms + self.sort_ms
     }
 }
 
-/// Cache key of a traversal pipeline: method, backend, layout,
+/// Cache key of a traversal pipeline: method, gather mode, backend, layout,
 /// progressive sort, barycentrics.
-type TraversalKey = (Method, Backend, HitLayout, bool, bool);
+type TraversalKey = (Method, GatherMode, Backend, HitLayout, bool, bool);
 
 /// A scene on the device, ready to trace.
 pub struct Tracer {
@@ -192,29 +191,7 @@ impl Tracer {
                 self.ctx.info().name
             )));
         }
-        let (mut list, mut times) = self.run(rays, query, warmup, frames)?;
-        if query.method == Method::Cull {
-            // Rays whose N-th hit ties the committed t may have lost an
-            // equal-t candidate to the driver's strict t < tmax: trace those
-            // again, keeping N without culling.
-            let tied: Vec<usize> = (0..list.len())
-                .filter(|&i| list.stats[i].flags & RAY_TIED != 0)
-                .collect();
-            if !tied.is_empty() {
-                let sub = Rays::from_list(tied.iter().map(|&i| rays.rays[i]).collect())?;
-                let keep_n = Query {
-                    method: Method::Gather,
-                    ..query.clone()
-                };
-                let (again, t) = self.run(&sub, &keep_n, 0, 1)?;
-                let retrace_ms = t.first().map_or(0.0, |t| t.total_ms());
-                for f in &mut times {
-                    f.retrace_ms = retrace_ms;
-                }
-                list = splice(list, &tied, &again);
-            }
-        }
-        Ok((list, times))
+        self.run(rays, query, warmup, frames)
     }
 
     /// One ray set, one configuration: the GPU work and the readback.
@@ -294,11 +271,19 @@ impl Tracer {
             flags: if query.merge { FLAG_MERGE } else { 0 },
             pad: 0,
         };
-        let traversal = self.traversal(query)?;
+        let mode = match query.method {
+            Method::Cull => GatherMode::Cull,
+            _ => GatherMode::Keep,
+        };
+        let traversal = self.traversal(query, mode)?;
+        // After culling, the tie probe revisits the rays it flagged.
+        let probe = (mode == GatherMode::Cull)
+            .then(|| self.traversal(query, GatherMode::Probe))
+            .transpose()?;
         let sort = (query.method != Method::FirstHit && query.sort == SortMode::PostPass)
             .then(|| self.sort_pass(query.layout, query.barycentrics))
             .transpose()?;
-        let timestamps = Timestamps::new(&self.ctx, 3)?;
+        let timestamps = Timestamps::new(&self.ctx, 4)?;
         let mut times = Vec::new();
         for frame in 0..warmup + frames.max(1) {
             self.ctx.submit_and_wait("tracing", |cmd| {
@@ -307,19 +292,24 @@ impl Tracer {
                 traversal.record(cmd, &push, width, height);
                 shader_barrier(&self.ctx, cmd);
                 timestamps.record(cmd, 1);
+                if let Some(p) = &probe {
+                    p.record(cmd, &push, width, height);
+                    shader_barrier(&self.ctx, cmd);
+                }
+                timestamps.record(cmd, 2);
                 if let Some(p) = &sort {
                     p.record(cmd, &push);
                     shader_barrier(&self.ctx, cmd);
                 }
-                timestamps.record(cmd, 2);
+                timestamps.record(cmd, 3);
                 Ok(())
             })?;
             if frame >= warmup && info.timestamps {
                 let t = timestamps.read_ns()?;
                 times.push(PassTimes {
                     trace_ms: (t[1] - t[0]) * 1e-6,
-                    sort_ms: (t[2] - t[1]) * 1e-6,
-                    retrace_ms: 0.0,
+                    probe_ms: (t[2] - t[1]) * 1e-6,
+                    sort_ms: (t[3] - t[2]) * 1e-6,
                 });
             }
         }
@@ -330,20 +320,29 @@ impl Tracer {
     }
 
     /// The traversal pass for a query, built once and cached.
-    fn traversal(&self, q: &Query) -> Result<Arc<dyn Traversal>> {
-        let key = (q.method, q.backend, q.layout, q.sort == SortMode::Progressive, q.barycentrics);
+    fn traversal(&self, q: &Query, mode: GatherMode) -> Result<Arc<dyn Traversal>> {
+        let key = (
+            q.method,
+            mode,
+            q.backend,
+            q.layout,
+            q.sort == SortMode::Progressive,
+            q.barycentrics,
+        );
         let mut m = self.traversals.lock().expect("pipeline cache poisoned");
         if let Some(p) = m.get(&key) {
             return Ok(p.clone());
         }
-        let (cull, bary) = (q.method == Method::Cull, q.barycentrics);
+        let bary = q.barycentrics;
         let p: Arc<dyn Traversal> = match (q.method, q.backend) {
-            (Method::FirstHit, _) => Arc::new(FirstHitPass::new(&self.ctx, &self.tlas, q.layout, bary)?),
-            (_, Backend::Pipeline) => {
-                Arc::new(GatherPass::new(&self.ctx, &self.tlas, q.layout, q.sort, bary, cull)?)
+            (Method::FirstHit, _) => {
+                Arc::new(FirstHitPass::new(&self.ctx, &self.tlas, q.layout, bary)?)
             }
+            (_, Backend::Pipeline) => Arc::new(GatherPass::new(
+                &self.ctx, &self.tlas, q.layout, q.sort, bary, mode,
+            )?),
             (_, Backend::RayQuery) => Arc::new(QueryGatherPass::new(
-                &self.ctx, &self.tlas, q.layout, q.sort, bary, cull,
+                &self.ctx, &self.tlas, q.layout, q.sort, bary, mode,
             )?),
         };
         m.insert(key, p.clone());
@@ -383,24 +382,6 @@ impl Traversal for FirstHitPass {
     fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants, width: u32, height: u32) {
         FirstHitPass::record(self, cmd, push, width, height)
     }
-}
-
-/// Replaces rays `which` of `list` by the rays of `again` (same order),
-/// keeping the flags that say why and counting the extra traversal.
-fn splice(list: HitList, which: &[usize], again: &HitList) -> HitList {
-    let mut rays: Vec<Vec<Hit>> = (0..list.len()).map(|i| list.ray(i).to_vec()).collect();
-    let mut stats = list.stats.clone();
-    for (k, &i) in which.iter().enumerate() {
-        rays[i] = again.ray(k).to_vec();
-        let flags = stats[i].flags;
-        let passes = stats[i].passes + again.stats[k].passes;
-        stats[i] = again.stats[k];
-        stats[i].flags = flags;
-        stats[i].passes = passes;
-    }
-    let mut out = HitList::from_rays(rays, list.capacity, list.max_hits);
-    out.stats = stats;
-    out
 }
 
 /// Reads the hit slots (AoS or SoA) into CSR.

@@ -24,10 +24,22 @@ bool same_crossing(Hit a, Hit b) {
         && abs(a.t - b.t) <= pc.merge_eps && triangles_adjacent(a.inst, a.geom, a.prim, b.prim);
 }
 
+// The probe re-reports candidates the first pass already stored.
+bool is_repeat(uint64_t base, GatherState g, Hit h) {
+#ifdef MODE_PROBE
+    for (uint i = 0u; i < g.count; i++) {
+        Hit e = load_hit(base + uint64_t(i));
+        if (e.prim == h.prim && e.geom == h.geom && e.inst == h.inst) return true;
+    }
+#endif
+    return false;
+}
+
 #ifdef SORT_PROGRESSIVE
 // Insertion sort (paper's progressive variant); state in g.
 bool insert_hit(uint ray, inout GatherState g, Hit h) {
     uint64_t base = slot_of(ray, 0u);
+    if (is_repeat(base, g, h)) return false;
     // Insertion position: after every entry not greater than h.
     uint j = g.count;
     while (j > 0u && hit_less(h, load_hit(base + uint64_t(j - 1u)))) j--;
@@ -92,6 +104,7 @@ float farthest_t(uint ray, uint count) {
 // Unsorted gathering: append; when full, replace the farthest if closer.
 bool insert_hit(uint ray, inout GatherState g, Hit h) {
     uint64_t base = slot_of(ray, 0u);
+    if (is_repeat(base, g, h)) return false;
     if ((pc.flags & FLAG_MERGE) != 0u) {
         for (uint i = 0u; i < g.count; i++) {
             if (abs(load_t(base + uint64_t(i)) - h.t) > pc.merge_eps) continue;
@@ -113,7 +126,7 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
         if (!hit_less(h, fh)) return false;
         store_hit(base + uint64_t(far), h);
     }
-#ifdef CULL_ON
+#ifdef MODE_CULL
     // Full now: is h the farthest? Only culling needs to know.
     farthest_slot(base, g.count, fh);
     return fh == h;
@@ -130,7 +143,7 @@ GatherState gather_begin() { return GatherState(0u, 0u, 0u, 0u, 1.0 / 0.0); }
 bool on_candidate(uint ray, inout GatherState g, Hit h) {
     g.candidates++;
     bool nth = insert_hit(ray, g, h);
-#ifdef CULL_ON
+#ifdef MODE_CULL
     if (nth) {
         g.committed = h.t;
         return true;
@@ -139,15 +152,35 @@ bool on_candidate(uint ray, inout GatherState g, Hit h) {
     return false;
 }
 
+float merge_slack() { return (pc.flags & FLAG_MERGE) != 0u ? pc.merge_eps : 0.0; }
+
 // Per ray, after traversal: statistics, and whether culling may have
 // dropped a candidate tied with the N-th hit (see RAY_TIED).
 void gather_end(uint ray, GatherState g) {
     uint flags = 0u;
-#ifdef CULL_ON
+#ifdef MODE_CULL
     if (g.count == pc.capacity && !isinf(g.committed)) {
-        float slack = (pc.flags & FLAG_MERGE) != 0u ? pc.merge_eps : 0.0;
-        if (g.committed - farthest_t(ray, g.count) <= slack) flags |= RAY_TIED;
+        if (g.committed - farthest_t(ray, g.count) <= merge_slack()) flags |= RAY_TIED;
     }
 #endif
-    store_stats(ray, RayStats(g.count, g.found, g.swaps, g.candidates, flags, 1u));
+    store_stats(ray, RayStats(g.count, g.found, g.swaps, g.candidates, flags, 1u, g.committed, 0u));
+}
+
+// The tie probe (MODE_PROBE): false when the ray needs none; else the
+// state culling left and the interval to trace, from just below the
+// committed t to 2 merge tolerances past it.
+bool probe_begin(uint ray, Ray r, out GatherState g, out float lo, out float hi) {
+    RayStats s = load_stats(ray);
+    g = GatherState(s.count, s.found, s.swaps, s.candidates, s.committed);
+    if ((s.flags & RAY_TIED) == 0u) return false;
+    float t = s.committed;
+    lo = max(r.tmin, t > 0.0 ? uintBitsToFloat(floatBitsToUint(t) - 1u) : 0.0);
+    float up = t + 2.0 * merge_slack();
+    hi = min(r.tmax, uintBitsToFloat(floatBitsToUint(up) + 1u));
+    return true;
+}
+
+void probe_end(uint ray, GatherState g) {
+    RayStats s = load_stats(ray);
+    store_stats(ray, RayStats(g.count, g.found, g.swaps, g.candidates, s.flags, s.passes + 1u, s.committed, 0u));
 }

@@ -6,9 +6,12 @@
 //   LAYOUT_AOS | LAYOUT_SOA        hit buffer layout (paper section 2.2)
 //   SORT_PROGRESSIVE | SORT_UNSORTED  insertion sort in any-hit, or gather unsorted
 //   BARY_ON | BARY_OFF             record barycentrics
-//   CULL_ON | CULL_OFF             N-closest with node culling: accept the
-//                                  candidate that becomes the N-th of a full
-//                                  buffer so tmax shrinks (Gribble 2019)
+//   MODE_KEEP | MODE_CULL | MODE_PROBE
+//                                  keep-N (ignore every candidate); N-closest
+//                                  with node culling (accept the candidate that
+//                                  becomes the N-th of a full buffer so tmax
+//                                  shrinks, Gribble 2019); the tie probe that
+//                                  follows culling (see RAY_TIED)
 #extension GL_EXT_buffer_reference : require
 #extension GL_EXT_scalar_block_layout : require
 #extension GL_EXT_shader_explicit_arithmetic_types_int64 : require
@@ -41,13 +44,17 @@ struct RayStats {
     uint swaps;  // record moves made by the sort (progressive: shifts; post: swaps)
     uint candidates;  // any-hit invocations (before merging)
     uint flags;  // RAY_TIED
-    uint passes; // traversals this ray took (next-hit and re-trace methods)
+    uint passes; // traversals this ray took
+    float committed;  // culling: the final committed t (tmax), else +inf
+    uint pad;
 };
-#define STATS_SIZE 24ul
+#define STATS_SIZE 32ul
 
-// Culling left the ray's N-th hit within the merge tolerance of the
-// committed t, where the driver may have dropped an equal-t candidate: the
-// host re-traces such rays without culling.
+// Culling ended with the ray's N-th hit within the merge tolerance of the
+// committed t. The driver drops candidates at t >= the committed t, and one
+// of those may tie the N-th hit (equal t, smaller id) or merge with it, so
+// the probe pass traces such rays again over [committed, committed + 2 eps]
+// only, ignoring everything, and inserts what it finds.
 #define RAY_TIED 1u
 
 // Per-ray state carried in the ray payload while traversal runs.

@@ -20,9 +20,15 @@ void main() {
     uint ray = id.y * pc.launch_width + id.x;
     if (id.x >= pc.launch_width || ray >= pc.ray_count) return;
     Ray r = load_ray(ray);
-    GatherState g = gather_begin();
+    GatherState g;
+    float lo = r.tmin, hi = r.tmax;
+#ifdef MODE_PROBE
+    if (!probe_begin(ray, r, g, lo, hi)) return;
+#else
+    g = gather_begin();
+#endif
     rayQueryEXT q;
-    rayQueryInitializeEXT(q, tlas, gl_RayFlagsNoOpaqueEXT, 0xFF, r.origin, r.tmin, r.dir, r.tmax);
+    rayQueryInitializeEXT(q, tlas, gl_RayFlagsNoOpaqueEXT, 0xFF, r.origin, lo, r.dir, hi);
     while (rayQueryProceedEXT(q)) {
         if (rayQueryGetIntersectionTypeEXT(q, false) != gl_RayQueryCandidateIntersectionTriangleEXT) continue;
         Hit h;
@@ -35,5 +41,9 @@ void main() {
 #endif
         if (on_candidate(ray, g, h)) rayQueryConfirmIntersectionEXT(q);
     }
+#ifdef MODE_PROBE
+    probe_end(ray, g);
+#else
     gather_end(ray, g);
+#endif
 }

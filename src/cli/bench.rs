@@ -2,12 +2,12 @@
 //! variants, timed with GPU timestamps; a table, JSON and CSV.
 
 use super::{
-    load_scene, progress, report_validation, write_file, DeviceArgs, LayoutArg, QueryArgs,
-    SceneArgs, SortArg,
+    load_scene, progress, report_validation, write_file, BackendArg, DeviceArgs, LayoutArg,
+    MethodArg, QueryArgs, SceneArgs, SortArg,
 };
 use anyhow::{Context as _, Result};
 use clap::Args;
-use multihit::bench::{measure, to_csv, BenchRow, Protocol};
+use multihit::bench::{default_queries, measure, summaries, to_csv, BenchRow, Protocol};
 use multihit::scene::builtin_names;
 use multihit::verify::ReferenceRun;
 use multihit::{MaxHits, Query, SortMode, Tracer};
@@ -42,40 +42,11 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         warmup: a.warmup,
         frames: a.frames.max(1),
     };
-    // Baselines (paper Figure 4), then layout x sort x N.
-    let mut queries = vec![
-        Query::first_hit(),
-        Query {
-            sort: SortMode::None,
-            ..Query::default()
-        },
-    ];
-    for layout in a.query.layouts(LayoutArg::All) {
-        // Default: progressive and post-pass (the paper's two); `--sort` picks.
-        let sorts = match a.query.sort {
-            None => vec![SortMode::Progressive, SortMode::PostPass],
-            Some(_) => a.query.sorts(SortArg::Progressive),
-        };
-        for &sort in &sorts {
-            for max_hits in a.query.max_hits(&[MaxHits::N(4), MaxHits::All]) {
-                let q = Query {
-                    layout,
-                    sort,
-                    max_hits,
-                    capacity: a.query.capacity,
-                    merge: !a.query.no_merge,
-                    barycentrics: a.query.barycentrics,
-                    ..Query::default()
-                };
-                if !queries.contains(&q) {
-                    queries.push(q);
-                }
-            }
-        }
-    }
+    let mut queries = select_queries(&a, &ctx);
     for q in &mut queries {
         q.merge = !a.query.no_merge;
         q.capacity = a.query.capacity;
+        q.barycentrics = a.query.barycentrics;
         q.validate()?;
     }
     let names: Vec<String> = builtin_names()
@@ -131,6 +102,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         protocol.frames
     );
     print_table(&rows);
+    print!("{}", summaries(&rows));
     let csv = a.out.join("bench.csv");
     let json = a.out.join("bench.json");
     write_file(&csv, &to_csv(&rows))?;
@@ -180,4 +152,48 @@ fn print_table(rows: &[BenchRow]) {
             r.exact_percent.map_or("-".into(), |e| format!("{e:.2}"))
         );
     }
+}
+
+/// The default set, unless the configuration flags narrow it: then the
+/// baselines plus their cross product.
+fn select_queries(a: &BenchArgs, ctx: &multihit::Context) -> Vec<Query> {
+    let q = &a.query;
+    let narrowed = q.layout.is_some()
+        || q.sort.is_some()
+        || !q.max_hits.is_empty()
+        || q.backend.is_some()
+        || q.method.is_some();
+    let backends = q.backends(BackendArg::All, ctx);
+    if !narrowed {
+        return default_queries(&backends);
+    }
+    let mut out = vec![
+        Query::first_hit(),
+        Query {
+            sort: SortMode::None,
+            ..Query::default()
+        },
+    ];
+    for backend in backends {
+        for method in q.methods(MethodArg::Gather) {
+            for layout in q.layouts(LayoutArg::Aos) {
+                for sort in q.sorts(SortArg::Progressive) {
+                    for max_hits in q.max_hits(&[MaxHits::N(4), MaxHits::All]) {
+                        let c = Query {
+                            method,
+                            backend,
+                            layout,
+                            sort,
+                            max_hits,
+                            ..Query::default()
+                        };
+                        if c.validate().is_ok() && !out.contains(&c) {
+                            out.push(c);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out
 }

@@ -8,7 +8,9 @@ mod verify;
 
 use anyhow::{bail, Context as _, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use multihit::{Backend, Context, ContextOptions, HitLayout, MaxHits, Method, Query, Rays, Scene, SortMode};
+use multihit::{
+    Backend, Context, ContextOptions, HitLayout, MaxHits, Method, Query, Rays, Scene, SortMode,
+};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -224,7 +226,10 @@ impl QueryArgs {
             BackendArg::Query => vec![Backend::RayQuery],
             BackendArg::All if ctx.info().ray_query => vec![Backend::Pipeline, Backend::RayQuery],
             BackendArg::All => {
-                eprintln!("note: {} has no ray queries; running the pipeline backend only", ctx.info().name);
+                eprintln!(
+                    "note: {} has no ray queries; running the pipeline backend only",
+                    ctx.info().name
+                );
                 vec![Backend::Pipeline]
             }
         }

@@ -1,8 +1,8 @@
 //! `multihit verify`: every configuration against the CPU reference.
 
 use super::{
-    load_scene, progress, report_validation, write_file, BackendArg, DeviceArgs, LayoutArg, MethodArg, QueryArgs,
-    SceneArgs, SortArg,
+    load_scene, progress, report_validation, write_file, BackendArg, DeviceArgs, LayoutArg,
+    MethodArg, QueryArgs, SceneArgs, SortArg,
 };
 use anyhow::{Context as _, Result};
 use clap::Args;

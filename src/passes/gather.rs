@@ -3,7 +3,7 @@
 //! (paper section 2), sorting progressively or leaving order to `SortPass`.
 
 use super::layout::PushConstants;
-use super::{gather_defines, spirv};
+use super::{gather_defines, spirv, GatherMode};
 use crate::error::Result;
 use crate::query::{HitLayout, SortMode};
 use crate::vk::{AccelStruct, Context, RayTracingPipeline, RtShaders};
@@ -21,9 +21,9 @@ impl GatherPass {
         layout: HitLayout,
         sort: SortMode,
         bary: bool,
-        cull: bool,
+        mode: GatherMode,
     ) -> Result<Self> {
-        let defs = gather_defines(layout, sort, bary, cull);
+        let defs = gather_defines(layout, sort, bary, mode);
         let shaders = RtShaders {
             raygen: spirv("gather/gather.rgen", &defs)?,
             miss: spirv("gather/gather.rmiss", &[])?,

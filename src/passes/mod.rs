@@ -39,11 +39,29 @@ pub(crate) fn bary_define(on: bool) -> &'static str {
     variants::BARY_DEFINES[on as usize]
 }
 
+/// What a gather pass does with candidates (`MODE_*` in multihit.glsl).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum GatherMode {
+    Keep = 0,
+    Cull = 1,
+    Probe = 2,
+}
+
 /// Defines of the shared gather body (`insert.glsl`), in `variants.rs` order.
-pub(crate) fn gather_defines(l: HitLayout, s: SortMode, bary: bool, cull: bool) -> [&'static str; 4] {
+pub(crate) fn gather_defines(
+    l: HitLayout,
+    s: SortMode,
+    bary: bool,
+    mode: GatherMode,
+) -> [&'static str; 4] {
     let sort = match s {
         SortMode::Progressive => variants::SORT_DEFINES[0],
         SortMode::PostPass | SortMode::None => variants::SORT_DEFINES[1],
     };
-    [layout_define(l), sort, bary_define(bary), variants::CULL_DEFINES[cull as usize]]
+    [
+        layout_define(l),
+        sort,
+        bary_define(bary),
+        variants::MODE_DEFINES[mode as usize],
+    ]
 }

@@ -3,7 +3,7 @@
 //! by a `rayQueryProceedEXT` loop.
 
 use super::layout::PushConstants;
-use super::{gather_defines, spirv};
+use super::{gather_defines, spirv, GatherMode};
 use crate::error::Result;
 use crate::query::{HitLayout, SortMode};
 use crate::vk::{AccelStruct, ComputePipeline, Context};
@@ -24,9 +24,12 @@ impl QueryGatherPass {
         layout: HitLayout,
         sort: SortMode,
         bary: bool,
-        cull: bool,
+        mode: GatherMode,
     ) -> Result<Self> {
-        let code = spirv("query/gather.comp", &gather_defines(layout, sort, bary, cull))?;
+        let code = spirv(
+            "query/gather.comp",
+            &gather_defines(layout, sort, bary, mode),
+        )?;
         let pipeline = ComputePipeline::new(
             ctx,
             code,

@@ -12,8 +12,9 @@ pub const LAYOUT_DEFINES: [&str; 2] = ["LAYOUT_AOS", "LAYOUT_SOA"];
 pub const SORT_DEFINES: [&str; 2] = ["SORT_PROGRESSIVE", "SORT_UNSORTED"];
 /// Optional record fields.
 pub const BARY_DEFINES: [&str; 2] = ["BARY_OFF", "BARY_ON"];
-/// N-closest with node culling (accept the N-th of a full buffer) or keep-N.
-pub const CULL_DEFINES: [&str; 2] = ["CULL_OFF", "CULL_ON"];
+/// Keep-N (ignore every candidate), N-closest with node culling (accept the
+/// N-th of a full buffer), and the tie probe that follows culling.
+pub const MODE_DEFINES: [&str; 3] = ["MODE_KEEP", "MODE_CULL", "MODE_PROBE"];
 
 /// One shader to compile: a source under `shaders/`, its stage (by file
 /// extension) and the defines that select the variant.
@@ -55,11 +56,11 @@ pub fn shader_variants() -> Vec<ShaderVariant> {
             push(&mut v, "gather/firsthit.rchit", &[layout, bary]);
             push(&mut v, "sort/selection_sort.comp", &[layout, bary]);
             for sort in SORT_DEFINES {
-                for cull in CULL_DEFINES {
+                for mode in MODE_DEFINES {
                     // One gather body, two entry points: pipeline and ray query.
-                    push(&mut v, "gather/gather.rgen", &[layout, sort, bary, cull]);
-                    push(&mut v, "gather/gather.rahit", &[layout, sort, bary, cull]);
-                    push(&mut v, "query/gather.comp", &[layout, sort, bary, cull]);
+                    push(&mut v, "gather/gather.rgen", &[layout, sort, bary, mode]);
+                    push(&mut v, "gather/gather.rahit", &[layout, sort, bary, mode]);
+                    push(&mut v, "query/gather.comp", &[layout, sort, bary, mode]);
                 }
             }
         }
