@@ -6,7 +6,7 @@ use common::*;
 use multihit::reference::{compare, Reference};
 use multihit::scene::{builtin_names, grid_stress_rays};
 use multihit::verify::Configurations;
-use multihit::{HitLayout, MaxHits, Query, Ray, Rays, Scene, SortMode, Tracer};
+use multihit::{Backend, HitLayout, MaxHits, Method, Query, Ray, Rays, Scene, SortMode, Tracer};
 
 fn some_configs() -> Vec<Query> {
     vec![
@@ -32,7 +32,39 @@ fn some_configs() -> Vec<Query> {
             max_hits: MaxHits::N(16),
             ..Query::default()
         },
+        Query {
+            method: Method::Cull,
+            max_hits: MaxHits::N(1),
+            ..Query::default()
+        },
+        Query {
+            method: Method::Cull,
+            layout: HitLayout::Soa,
+            sort: SortMode::None,
+            max_hits: MaxHits::N(4),
+            ..Query::default()
+        },
+        Query {
+            backend: Backend::RayQuery,
+            ..Query::default()
+        },
+        Query {
+            backend: Backend::RayQuery,
+            method: Method::Cull,
+            sort: SortMode::PostPass,
+            max_hits: MaxHits::N(2),
+            ..Query::default()
+        },
     ]
+}
+
+/// Ray queries where the device has them (NVIDIA's H100/H200 driver does not).
+fn backends() -> Vec<Backend> {
+    if ctx().info().ray_query {
+        vec![Backend::Pipeline, Backend::RayQuery]
+    } else {
+        vec![Backend::Pipeline]
+    }
 }
 
 #[test]
@@ -44,7 +76,10 @@ fn every_builtin_scene_is_exact() {
         let ctx = ctx();
         let tracer = Tracer::new(&ctx, &scene).unwrap();
         let reference = Reference::new(&scene).trace(&rays);
-        for q in some_configs() {
+        for q in some_configs()
+            .into_iter()
+            .filter(|q| backends().contains(&q.backend))
+        {
             let hits = tracer.trace(&rays, &q).unwrap();
             let c = compare(&hits, &reference, options(&q));
             assert_exact(&format!("{name} {}", q.label()), &c);
@@ -62,6 +97,8 @@ fn grid_stress_rays_every_configuration() {
     let tracer = Tracer::new(&ctx, &scene).unwrap();
     let reference = Reference::new(&scene).trace(&rays);
     let configs = Configurations {
+        backends: backends(),
+        methods: vec![Method::Gather, Method::Cull],
         max_hits: vec![MaxHits::N(1), MaxHits::N(3), MaxHits::All],
         ..Default::default()
     };
@@ -240,6 +277,165 @@ fn hit_buffers_past_max_storage_buffer_range() {
             &format!("capacity {capacity} {}", q.label()),
             &compare(&hits, &reference, options(&q)),
         );
+    }
+    assert_validation_silent(&ctx);
+}
+
+/// Eight coincident copies of one quad (geometries 0..7, identical t), above
+/// two more layers: the N-th hit of N-closest ties with up to seven others.
+fn tie_scene() -> Scene {
+    use multihit::scene::{Geometry, Instance, Mesh};
+    let quad = |z: f32| {
+        Geometry::new(
+            &[
+                [-1.0, -1.0, z],
+                [1.0, -1.0, z],
+                [1.0, 1.0, z],
+                [-1.0, 1.0, z],
+            ],
+            &[[0, 1, 2], [0, 2, 3]],
+        )
+        .unwrap()
+    };
+    let mut geometries: Vec<Geometry> = (0..8).map(|_| quad(0.5)).collect();
+    geometries.insert(0, quad(0.0));
+    geometries.push(quad(1.0));
+    let mesh = Mesh {
+        name: "ties".into(),
+        geometries,
+    };
+    let inst = Instance {
+        name: "ties".into(),
+        mesh: 0,
+        transform: glam::DAffine3::IDENTITY,
+    };
+    Scene::new("ties", vec![mesh], vec![inst]).unwrap()
+}
+
+#[test]
+fn culling_honours_ties_at_the_nth_hit() {
+    let scene = tie_scene();
+    let rays: Vec<Ray> = (0..32 * 32)
+        .map(|i| {
+            let (x, y) = ((i % 32) as f32 / 16.0 - 0.97, (i / 32) as f32 / 16.0 - 0.97);
+            Ray::new([x, y, -1.0], [0.01 * x, 0.02 * y, 1.0])
+        })
+        .collect();
+    let rays = Rays::from_list(rays).unwrap();
+    let ctx = ctx();
+    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    let reference = multihit::reference::Reference::new(&scene).trace(&rays);
+    for backend in backends() {
+        for n in 1..=10 {
+            let keep = Query {
+                backend,
+                max_hits: MaxHits::N(n),
+                ..Query::default()
+            };
+            let cull = Query {
+                method: Method::Cull,
+                ..keep.clone()
+            };
+            let a = tracer.trace(&rays, &keep).unwrap();
+            let b = tracer.trace(&rays, &cull).unwrap();
+            assert_exact(
+                &format!("ties {}", cull.label()),
+                &compare(&b, &reference, options(&cull)),
+            );
+            // Same hits, bit for bit: equal-t hits come out by geometry id.
+            assert_eq!(a.hits, b.hits, "{} vs {}", keep.label(), cull.label());
+            if n >= 2 && n <= 9 {
+                assert!(b.ray(0)[n as usize - 1].geom == n - 1, "{:?}", b.ray(0));
+            }
+        }
+    }
+    assert_validation_silent(&ctx);
+}
+
+#[test]
+fn ray_query_backend_unavailable_is_a_clear_error() {
+    let ctx = ctx();
+    let scene = Scene::load("builtin:grid").unwrap();
+    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    let q = Query {
+        backend: Backend::RayQuery,
+        ..Query::default()
+    };
+    let r = tracer.trace(&Rays::from_list(grid_stress_rays()).unwrap(), &q);
+    if ctx.info().ray_query {
+        assert!(r.is_ok());
+    } else {
+        let e = r.unwrap_err().to_string();
+        assert!(e.contains("ray quer"), "{e}");
+    }
+}
+
+/// Two planes crossing along the line x = 0 at z = 0.5: geometry 0 gently
+/// tilted (its box starts at z = 0.375), geometry 1 steep (box from z = 0).
+/// Front-to-back traversal meets geometry 1 first, so culling commits it and
+/// the driver then drops geometry 0 at the same t: the tie probe must find it.
+fn crossing_scene() -> Scene {
+    use multihit::scene::{Geometry, Instance, Mesh};
+    let plane = |slope: f32| {
+        let z = |x: f32| 0.5 + slope * x;
+        Geometry::new(
+            &[
+                [-1.0, -1.0, z(-1.0)],
+                [1.0, -1.0, z(1.0)],
+                [1.0, 1.0, z(1.0)],
+                [-1.0, 1.0, z(-1.0)],
+            ],
+            &[[0, 1, 2], [0, 2, 3]],
+        )
+        .unwrap()
+    };
+    let mesh = Mesh {
+        name: "crossing".into(),
+        geometries: vec![plane(0.125), plane(-0.5)],
+    };
+    let inst = Instance {
+        name: "crossing".into(),
+        mesh: 0,
+        transform: glam::DAffine3::IDENTITY,
+    };
+    Scene::new("crossing", vec![mesh], vec![inst]).unwrap()
+}
+
+#[test]
+fn culling_finds_the_tie_the_driver_drops() {
+    let scene = crossing_scene();
+    let rays: Vec<Ray> = (1..16)
+        .flat_map(|k| [k as f32 / 32.0, -(k as f32) / 32.0])
+        .map(|y| Ray::new([0.0, y, -1.0], [0.0, 0.0, 1.0]))
+        .collect();
+    let rays = Rays::from_list(rays).unwrap();
+    let ctx = ctx();
+    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    let reference = multihit::reference::Reference::new(&scene).trace(&rays);
+    for backend in backends() {
+        for sort in [SortMode::Progressive, SortMode::None] {
+            let q = Query {
+                backend,
+                sort,
+                method: Method::Cull,
+                max_hits: MaxHits::N(1),
+                ..Query::default()
+            };
+            let hits = tracer.trace(&rays, &q).unwrap();
+            assert_exact(
+                &format!("crossing {}", q.label()),
+                &compare(&hits, &reference, options(&q)),
+            );
+            for i in 0..hits.len() {
+                assert_eq!(hits.ray(i).len(), 1);
+                assert_eq!(
+                    (hits.ray(i)[0].t, hits.ray(i)[0].geom),
+                    (1.5, 0),
+                    "ray {i} {}",
+                    q.label()
+                );
+            }
+        }
     }
     assert_validation_silent(&ctx);
 }
