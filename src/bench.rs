@@ -108,7 +108,7 @@ pub fn measure(
             &r.crossings,
             CompareOptions {
                 merge: query.merge,
-                sorted: query.method == Method::FirstHit || query.sort != SortMode::None,
+                sorted: query.method.always_sorted() || query.sort != SortMode::None,
             },
         )
         .exact_percent()

@@ -43,8 +43,31 @@ pub enum Method {
     /// shrinks and farther nodes are culled. Needs `MaxHits::N`. Rays whose
     /// N-th hit ties the committed t are re-traced without culling.
     Cull,
+    /// Exact next-hit, multi-pass: per hit, a closest-hit search among the
+    /// candidates strictly after the previous hit in the library's order,
+    /// then a one-ulp tie search. Exact, cost grows with N.
+    NextHit,
+    /// Epsilon re-trace (the method the paper calls unusable): closest hit,
+    /// new ray from the hit point moved `retrace_eps` along the ray. Inexact
+    /// by design; measured, not recommended.
+    EpsRetrace,
     /// Baseline: opaque traversal with a closest-hit shader, one hit per ray.
     FirstHit,
+}
+
+impl Method {
+    /// Whether results must equal the reference (all but epsilon re-trace).
+    pub fn is_exact(self) -> bool {
+        self != Method::EpsRetrace
+    }
+
+    /// Methods whose hits come out in ray order whatever the sort mode.
+    pub fn always_sorted(self) -> bool {
+        matches!(
+            self,
+            Method::NextHit | Method::EpsRetrace | Method::FirstHit
+        )
+    }
 }
 
 /// Which shader form runs the traversal.
@@ -75,6 +98,8 @@ pub struct Query {
     pub merge: bool,
     /// Merge tolerance in t; `None` uses the scene's default (scale x 2^-17).
     pub merge_eps: Option<f32>,
+    /// Epsilon re-trace's step past each hit, in t units; `None`: scale x 2^-13.
+    pub retrace_eps: Option<f32>,
 }
 
 impl Default for Query {
@@ -89,6 +114,7 @@ impl Default for Query {
             barycentrics: false,
             merge: true,
             merge_eps: None,
+            retrace_eps: None,
         }
     }
 }
@@ -161,6 +187,13 @@ impl Query {
                 "{slots} hit slots per ray is more than the supported {MAX_SLOTS_PER_RAY}"
             )));
         }
+        if let Some(e) = self.retrace_eps {
+            if !(e.is_finite() && e > 0.0) {
+                return Err(Error::Query(format!(
+                    "re-trace epsilon {e} must be finite and > 0"
+                )));
+            }
+        }
         if let Some(e) = self.merge_eps {
             if !(e.is_finite() && e >= 0.0) {
                 return Err(Error::Query(format!(
@@ -182,8 +215,11 @@ impl Query {
         if self.backend == Backend::RayQuery {
             prefix += "rq/";
         }
-        if self.method == Method::Cull {
-            prefix += "cull/";
+        match self.method {
+            Method::Cull => prefix += "cull/",
+            Method::NextHit => prefix += "next-hit/",
+            Method::EpsRetrace => prefix += "eps-retrace/",
+            _ => {}
         }
         let layout = match self.layout {
             HitLayout::Aos => "aos",
@@ -198,6 +234,10 @@ impl Query {
             MaxHits::N(n) => format!("N={n}"),
             MaxHits::All => "all".into(),
         };
+        if self.method.always_sorted() {
+            // One traversal per hit: the sort mode does not apply.
+            return format!("{prefix}{layout}/{n}");
+        }
         format!("{prefix}{layout}/{sort}/{n}")
     }
 }

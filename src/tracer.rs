@@ -4,9 +4,11 @@
 
 use crate::error::{Error, Result};
 use crate::hits::{Hit, HitList, RayStats};
-use crate::passes::layout::{HitRecord, HitRecordBary, PushConstants, FLAG_MERGE};
-use crate::passes::{FirstHitPass, GatherMode, GatherPass, QueryGatherPass, SortPass};
-use crate::query::{Backend, HitLayout, Method, Query, SortMode};
+use crate::passes::layout::{HitRecord, HitRecordBary, PushConstants, FLAG_ALL_HITS, FLAG_MERGE};
+use crate::passes::{
+    EpsRetracePass, FirstHitPass, GatherMode, GatherPass, Launch, NextHitPass, SortPass,
+};
+use crate::query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
 use crate::rays::Rays;
 use crate::scene::Scene;
 use crate::vk::{
@@ -52,7 +54,7 @@ pub struct Tracer {
     tlas: AccelStruct,
     build: BuildStats,
     scale: f64,
-    traversals: Mutex<HashMap<TraversalKey, Arc<dyn Traversal>>>,
+    traversals: Mutex<HashMap<TraversalKey, Arc<Launch>>>,
     sorts: Mutex<HashMap<(HitLayout, bool), Arc<SortPass>>>,
 }
 
@@ -168,6 +170,11 @@ impl Tracer {
         (self.scale * (-17f64).exp2()) as f32
     }
 
+    /// Epsilon re-trace's step when a query gives none.
+    pub fn default_retrace_eps(&self) -> f32 {
+        (self.scale * (-13f64).exp2()) as f32
+    }
+
     /// Traces `rays` and reads every ray's hits back.
     pub fn trace(&self, rays: &Rays, query: &Query) -> Result<HitList> {
         Ok(self.trace_frames(rays, query, 0, 1)?.0)
@@ -268,8 +275,15 @@ impl Tracer {
             launch_width: width,
             capacity: cap,
             merge_eps: query.merge_eps.unwrap_or_else(|| self.default_merge_eps()),
-            flags: if query.merge { FLAG_MERGE } else { 0 },
-            pad: 0,
+            flags: if query.merge { FLAG_MERGE } else { 0 }
+                | if query.max_hits == MaxHits::All {
+                    FLAG_ALL_HITS
+                } else {
+                    0
+                },
+            retrace_eps: query
+                .retrace_eps
+                .unwrap_or_else(|| self.default_retrace_eps()),
         };
         let mode = match query.method {
             Method::Cull => GatherMode::Cull,
@@ -280,7 +294,8 @@ impl Tracer {
         let probe = (mode == GatherMode::Cull)
             .then(|| self.traversal(query, GatherMode::Probe))
             .transpose()?;
-        let sort = (query.method != Method::FirstHit && query.sort == SortMode::PostPass)
+        let gathers = matches!(query.method, Method::Gather | Method::Cull);
+        let sort = (gathers && query.sort == SortMode::PostPass)
             .then(|| self.sort_pass(query.layout, query.barycentrics))
             .transpose()?;
         let timestamps = Timestamps::new(&self.ctx, 4)?;
@@ -320,7 +335,7 @@ impl Tracer {
     }
 
     /// The traversal pass for a query, built once and cached.
-    fn traversal(&self, q: &Query, mode: GatherMode) -> Result<Arc<dyn Traversal>> {
+    fn traversal(&self, q: &Query, mode: GatherMode) -> Result<Arc<Launch>> {
         let key = (
             q.method,
             mode,
@@ -334,17 +349,15 @@ impl Tracer {
             return Ok(p.clone());
         }
         let bary = q.barycentrics;
-        let p: Arc<dyn Traversal> = match (q.method, q.backend) {
-            (Method::FirstHit, _) => {
-                Arc::new(FirstHitPass::new(&self.ctx, &self.tlas, q.layout, bary)?)
+        let (ctx, tlas, l) = (&self.ctx, &self.tlas, q.layout);
+        let p = Arc::new(match q.method {
+            Method::FirstHit => FirstHitPass::new(ctx, tlas, l, bary)?,
+            Method::Gather | Method::Cull => {
+                GatherPass::new(ctx, tlas, q.backend, l, q.sort, bary, mode)?
             }
-            (_, Backend::Pipeline) => Arc::new(GatherPass::new(
-                &self.ctx, &self.tlas, q.layout, q.sort, bary, mode,
-            )?),
-            (_, Backend::RayQuery) => Arc::new(QueryGatherPass::new(
-                &self.ctx, &self.tlas, q.layout, q.sort, bary, mode,
-            )?),
-        };
+            Method::NextHit => NextHitPass::new(ctx, tlas, q.backend, l, bary)?,
+            Method::EpsRetrace => EpsRetracePass::new(ctx, tlas, q.backend, l, bary)?,
+        });
         m.insert(key, p.clone());
         Ok(p)
     }
@@ -357,30 +370,6 @@ impl Tracer {
         let p = Arc::new(SortPass::new(&self.ctx, layout, bary)?);
         m.insert((layout, bary), p.clone());
         Ok(p)
-    }
-}
-
-/// A pass that traverses every ray once: any of the gather forms or the
-/// first-hit baseline.
-trait Traversal: Send + Sync {
-    fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants, width: u32, height: u32);
-}
-
-impl Traversal for GatherPass {
-    fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants, width: u32, height: u32) {
-        GatherPass::record(self, cmd, push, width, height)
-    }
-}
-
-impl Traversal for QueryGatherPass {
-    fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants, width: u32, height: u32) {
-        QueryGatherPass::record(self, cmd, push, width, height)
-    }
-}
-
-impl Traversal for FirstHitPass {
-    fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants, width: u32, height: u32) {
-        FirstHitPass::record(self, cmd, push, width, height)
     }
 }
 

@@ -22,6 +22,8 @@ pub struct Configurations {
     /// Per-ray slots for `MaxHits::All`.
     pub capacity: u32,
     pub merge: bool,
+    /// Epsilon re-trace's step (None: the tracer's default).
+    pub retrace_eps: Option<f32>,
 }
 
 impl Default for Configurations {
@@ -35,6 +37,7 @@ impl Default for Configurations {
             first_hit: true,
             capacity: Query::default().capacity,
             merge: true,
+            retrace_eps: None,
         }
     }
 }
@@ -61,10 +64,13 @@ impl Configurations {
                                 max_hits,
                                 capacity: self.capacity,
                                 merge: self.merge,
+                                retrace_eps: self.retrace_eps,
                                 ..Query::default()
                             };
-                            // Culling needs an N; FirstHit is the baseline above.
-                            if q.validate().is_ok() && method != Method::FirstHit {
+                            // Culling needs an N; FirstHit is the baseline above;
+                            // one-hit-per-traversal methods have no sort modes.
+                            let dup = out.iter().any(|o: &Query| o.label() == q.label());
+                            if q.validate().is_ok() && method != Method::FirstHit && !dup {
                                 out.push(q);
                             }
                         }
@@ -94,6 +100,11 @@ pub struct VerifyRow {
 impl VerifyRow {
     pub fn exact(&self) -> bool {
         self.comparison.exact()
+    }
+
+    /// Whether this row's method must be exact (epsilon re-trace need not).
+    pub fn must_be_exact(&self) -> bool {
+        self.query.method.is_exact()
     }
 }
 
@@ -130,7 +141,7 @@ pub fn verify_one(
         &reference.crossings,
         CompareOptions {
             merge: query.merge,
-            sorted: query.method == Method::FirstHit || query.sort != SortMode::None,
+            sorted: query.method.always_sorted() || query.sort != SortMode::None,
         },
     ))
 }

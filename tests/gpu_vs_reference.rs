@@ -98,7 +98,7 @@ fn grid_stress_rays_every_configuration() {
     let reference = Reference::new(&scene).trace(&rays);
     let configs = Configurations {
         backends: backends(),
-        methods: vec![Method::Gather, Method::Cull],
+        methods: vec![Method::Gather, Method::Cull, Method::NextHit],
         max_hits: vec![MaxHits::N(1), MaxHits::N(3), MaxHits::All],
         ..Default::default()
     };
@@ -438,4 +438,38 @@ fn culling_finds_the_tie_the_driver_drops() {
         }
     }
     assert_validation_silent(&ctx);
+}
+
+#[test]
+fn epsilon_retrace_fails_where_the_paper_says() {
+    // Shells: nested spheres, hits far apart along a ray. A small epsilon
+    // finds them all; an epsilon larger than the shell spacing skips some.
+    let scene = Scene::load("builtin:shells").unwrap();
+    let rays = Rays::camera(&scene.camera, 16, 16).unwrap();
+    let small = Query {
+        method: Method::EpsRetrace,
+        retrace_eps: Some(1e-3),
+        ..Query::default()
+    };
+    let c = gpu_vs_reference(&scene, &rays, &small);
+    assert!(c.exact_percent() > 90.0, "{:.1}% exact", c.exact_percent());
+    let large = Query {
+        method: Method::EpsRetrace,
+        retrace_eps: Some(0.1),
+        ..Query::default()
+    };
+    let c = gpu_vs_reference(&scene, &rays, &large);
+    assert!(c.missed > 0 && !c.exact(), "epsilon 0.1 skipped nothing");
+    assert_eq!(c.extra, 0);
+    // At shared edges a tiny epsilon re-finds the neighbour triangle of the
+    // same surface: the duplicate the exact methods merge.
+    let grid = Scene::load("builtin:grid").unwrap();
+    let stress = Rays::from_list(grid_stress_rays()).unwrap();
+    let tiny = Query {
+        method: Method::EpsRetrace,
+        retrace_eps: Some(1e-7),
+        ..Query::default()
+    };
+    let c = gpu_vs_reference(&grid, &stress, &tiny);
+    assert!(!c.exact(), "epsilon 1e-7 on shared edges was exact");
 }

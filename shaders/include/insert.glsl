@@ -152,7 +152,10 @@ bool on_candidate(uint ray, inout GatherState g, Hit h) {
     return false;
 }
 
-float merge_slack() { return (pc.flags & FLAG_MERGE) != 0u ? pc.merge_eps : 0.0; }
+// How far from the committed t culling may have lost a hit: merging reaches
+// merge_eps, and the driver's f32 box tests may cull a triangle a few ulps
+// inside tmax; merge_eps (scene scale x 2^-17) covers both.
+float tie_slack(float t) { return max(pc.merge_eps, 4.0 * abs(t) * 1.1920929e-7); }
 
 // Per ray, after traversal: statistics, and whether culling may have
 // dropped a candidate tied with the N-th hit (see RAY_TIED).
@@ -160,23 +163,22 @@ void gather_end(uint ray, GatherState g) {
     uint flags = 0u;
 #ifdef MODE_CULL
     if (g.count == pc.capacity && !isinf(g.committed)) {
-        if (g.committed - farthest_t(ray, g.count) <= merge_slack()) flags |= RAY_TIED;
+        if (g.committed - farthest_t(ray, g.count) <= tie_slack(g.committed)) flags |= RAY_TIED;
     }
 #endif
     store_stats(ray, RayStats(g.count, g.found, g.swaps, g.candidates, flags, 1u, g.committed, 0u));
 }
 
 // The tie probe (MODE_PROBE): false when the ray needs none; else the
-// state culling left and the interval to trace, from just below the
-// committed t to 2 merge tolerances past it.
+// state culling left and the interval to trace, the committed t - slack to
+// + 2 slack (merges may chain once past the N-th).
 bool probe_begin(uint ray, Ray r, out GatherState g, out float lo, out float hi) {
     RayStats s = load_stats(ray);
     g = GatherState(s.count, s.found, s.swaps, s.candidates, s.committed);
     if ((s.flags & RAY_TIED) == 0u) return false;
     float t = s.committed;
-    lo = max(r.tmin, t > 0.0 ? uintBitsToFloat(floatBitsToUint(t) - 1u) : 0.0);
-    float up = t + 2.0 * merge_slack();
-    hi = min(r.tmax, uintBitsToFloat(floatBitsToUint(up) + 1u));
+    lo = max(r.tmin, t - tie_slack(t));
+    hi = min(r.tmax, t + 2.0 * tie_slack(t));
     return true;
 }
 

@@ -50,11 +50,12 @@ struct RayStats {
 };
 #define STATS_SIZE 32ul
 
-// Culling ended with the ray's N-th hit within the merge tolerance of the
-// committed t. The driver drops candidates at t >= the committed t, and one
-// of those may tie the N-th hit (equal t, smaller id) or merge with it, so
-// the probe pass traces such rays again over [committed, committed + 2 eps]
-// only, ignoring everything, and inserts what it finds.
+// Culling ended with the ray's N-th hit within merge_eps of the committed t.
+// The driver drops candidates at t >= the committed t (and its f32 box tests
+// may cull one a few ulps below it), and one of those may tie the N-th hit
+// (equal t, smaller id) or merge with it, so the probe pass traces such rays
+// again over [committed - eps, committed + 2 eps] only, ignoring everything,
+// and inserts what it finds that is not stored yet.
 #define RAY_TIED 1u
 
 // Per-ray state carried in the ray payload while traversal runs.
@@ -79,17 +80,25 @@ layout(push_constant, scalar) uniform PushConstants {
     uint capacity;      // hit slots per ray: N, or the all-hit capacity
     float merge_eps;    // |dt| under which adjacent triangles of one geometry are one crossing
     uint flags;
-    uint pad;
+    float retrace_eps;  // epsilon re-trace: step past each hit, in t units
 } pc;
 
 #define FLAG_MERGE 1u
+#define FLAG_ALL_HITS 2u  // max hits = all: detect overflow past capacity
 
+// Ray tracing stages hand the hit slots from raygen to any-hit and back
+// within one ray: their shaders define HIT_MEMORY as shadercallcoherent
+// before including this header, so those writes are visible across the
+// shader calls (GL_EXT_ray_tracing); compute needs nothing.
+#ifndef HIT_MEMORY
+#define HIT_MEMORY
+#endif
 layout(buffer_reference, scalar, buffer_reference_align = 4) buffer RayRef { Ray v; };
-layout(buffer_reference, scalar, buffer_reference_align = 4) buffer StatsRef { RayStats v; };
-layout(buffer_reference, scalar, buffer_reference_align = 4) buffer FloatRef { float v; };
-layout(buffer_reference, scalar, buffer_reference_align = 4) buffer UintRef { uint v; };
-layout(buffer_reference, scalar, buffer_reference_align = 4) buffer Vec2Ref { vec2 v; };
-layout(buffer_reference, scalar, buffer_reference_align = 4) buffer HitRef { Hit v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer StatsRef { RayStats v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer FloatRef { float v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer UintRef { uint v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer Vec2Ref { vec2 v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer HitRef { Hit v; };
 layout(buffer_reference, scalar, buffer_reference_align = 8) buffer AddrRef { uint64_t v; };
 layout(buffer_reference, scalar, buffer_reference_align = 4) buffer TriRef { uvec3 v; };
 

@@ -11,6 +11,7 @@
 #extension GL_EXT_ray_query : require
 #include "multihit.glsl"
 #include "insert.glsl"
+#include "rayquery.glsl"
 
 layout(local_size_x = 8, local_size_y = 8) in;
 layout(set = 0, binding = BINDING_TLAS) uniform accelerationStructureEXT tlas;
@@ -32,13 +33,7 @@ void main() {
     while (rayQueryProceedEXT(q)) {
         if (rayQueryGetIntersectionTypeEXT(q, false) != gl_RayQueryCandidateIntersectionTriangleEXT) continue;
         Hit h;
-        h.t = rayQueryGetIntersectionTEXT(q, false);
-        h.prim = uint(rayQueryGetIntersectionPrimitiveIndexEXT(q, false));
-        h.geom = uint(rayQueryGetIntersectionGeometryIndexEXT(q, false));
-        h.inst = uint(rayQueryGetIntersectionInstanceCustomIndexEXT(q, false));
-#ifdef BARY_ON
-        h.bary = rayQueryGetIntersectionBarycentricsEXT(q, false);
-#endif
+        RQ_HIT(h, q, false);
         if (on_candidate(ray, g, h)) rayQueryConfirmIntersectionEXT(q);
     }
 #ifdef MODE_PROBE

@@ -175,6 +175,10 @@ pub enum MethodArg {
     Gather,
     /// N-closest with node culling: accept the N-th of a full buffer so tmax shrinks.
     Cull,
+    /// Exact next-hit: one closest-hit search (plus a tie search) per hit.
+    NextHit,
+    /// Closest hit, then again from the hit point + epsilon (inexact; for comparison).
+    EpsRetrace,
     All,
 }
 
@@ -205,6 +209,9 @@ pub struct QueryArgs {
     /// Also record barycentrics.
     #[arg(long)]
     pub barycentrics: bool,
+    /// Epsilon re-trace's step past each hit, in t units (default: scene scale x 2^-13).
+    #[arg(long, value_name = "EPS")]
+    pub retrace_eps: Option<f32>,
 }
 
 fn parse_max_hits(s: &str) -> std::result::Result<MaxHits, String> {
@@ -239,7 +246,14 @@ impl QueryArgs {
         match self.method.unwrap_or(default) {
             MethodArg::Gather => vec![Method::Gather],
             MethodArg::Cull => vec![Method::Cull],
-            MethodArg::All => vec![Method::Gather, Method::Cull],
+            MethodArg::NextHit => vec![Method::NextHit],
+            MethodArg::EpsRetrace => vec![Method::EpsRetrace],
+            MethodArg::All => vec![
+                Method::Gather,
+                Method::Cull,
+                Method::NextHit,
+                Method::EpsRetrace,
+            ],
         }
     }
 
@@ -287,6 +301,7 @@ impl QueryArgs {
             capacity: self.capacity,
             merge: !self.no_merge,
             barycentrics: self.barycentrics,
+            retrace_eps: self.retrace_eps,
             ..Query::default()
         };
         q.validate()?;

@@ -43,6 +43,7 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
         first_hit: true,
         capacity: a.query.capacity,
         merge: !a.query.no_merge,
+        retrace_eps: a.query.retrace_eps,
     };
     let queries = configs.queries();
     let names: Vec<String> = builtin_names()
@@ -103,17 +104,19 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
         }
     }
     let invalid = report_validation(&ctx);
-    let exact = rows.iter().filter(|r| r.exact()).count();
+    let owed: Vec<&VerifyRow> = rows.iter().filter(|r| r.must_be_exact()).collect();
+    let exact = owed.iter().filter(|r| r.exact()).count();
+    let inexact: Vec<&VerifyRow> = rows.iter().filter(|r| !r.must_be_exact()).collect();
     if let Some(p) = &a.json {
         let doc = serde_json::json!({
             "device": ctx.info(),
             "rows": rows,
             "exact": exact,
-            "total": rows.len(),
+            "total": owed.len(),
         });
         write_file(p, &serde_json::to_string_pretty(&doc)?)?;
     }
-    for r in rows.iter().filter(|r| !r.exact()) {
+    for r in owed.iter().filter(|r| !r.exact()) {
         for e in r.comparison.examples.iter().take(2) {
             eprintln!("{} {} {}: {e}", r.scene, r.rays, r.config);
         }
@@ -130,8 +133,18 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     } else {
         println!("validation layer: not installed");
     }
-    println!("verify: {exact}/{} configurations exact", rows.len());
-    Ok(if exact == rows.len() && !invalid {
+    if !inexact.is_empty() {
+        let c = |f: fn(&VerifyRow) -> u64| inexact.iter().map(|r| f(r)).sum::<u64>();
+        println!(
+            "inexact methods (reported, not failed): {} configurations, {} exact, {} missed, {} extra hits",
+            inexact.len(),
+            inexact.iter().filter(|r| r.exact()).count(),
+            c(|r| r.comparison.missed),
+            c(|r| r.comparison.extra),
+        );
+    }
+    println!("verify: {exact}/{} configurations exact", owed.len());
+    Ok(if exact == owed.len() && !invalid {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(1)

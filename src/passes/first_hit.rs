@@ -1,16 +1,12 @@
 //! The first-hit baseline (paper Figure 4): opaque traversal, closest-hit.
 
-use super::layout::PushConstants;
-use super::{bary_define, layout_define, spirv};
+use super::{bary_define, layout_define, spirv, Launch};
 use crate::error::Result;
 use crate::query::HitLayout;
-use crate::vk::{AccelStruct, Context, RayTracingPipeline, RtShaders};
-use ash::vk;
+use crate::vk::{AccelStruct, Context, RtShaders};
 use std::sync::Arc;
 
-pub struct FirstHitPass {
-    pipeline: RayTracingPipeline,
-}
+pub struct FirstHitPass;
 
 impl FirstHitPass {
     pub fn new(
@@ -18,25 +14,17 @@ impl FirstHitPass {
         tlas: &AccelStruct,
         layout: HitLayout,
         bary: bool,
-    ) -> Result<Self> {
-        let (l, b) = (layout_define(layout), bary_define(bary));
-        let shaders = RtShaders {
-            raygen: spirv("gather/firsthit.rgen", &[l, b])?,
-            miss: spirv("gather/gather.rmiss", &[])?,
-            any_hit: None,
-            closest_hit: Some(spirv("gather/firsthit.rchit", &[l, b])?),
-        };
-        let pipeline = RayTracingPipeline::new(
+    ) -> Result<Launch> {
+        let defs = [layout_define(layout), bary_define(bary)];
+        Launch::pipeline(
             ctx,
-            &shaders,
-            std::mem::size_of::<PushConstants>() as u32,
             tlas,
-        )?;
-        Ok(Self { pipeline })
-    }
-
-    pub fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants, width: u32, height: u32) {
-        self.pipeline
-            .record(cmd, bytemuck::bytes_of(push), width, height);
+            &RtShaders {
+                raygen: spirv("gather/firsthit.rgen", &defs)?,
+                miss: spirv("gather/gather.rmiss", &[])?,
+                any_hit: None,
+                closest_hit: Some(spirv("gather/firsthit.rchit", &defs)?),
+            },
+        )
     }
 }

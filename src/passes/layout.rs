@@ -19,12 +19,14 @@ pub struct PushConstants {
     pub capacity: u32,
     pub merge_eps: f32,
     pub flags: u32,
-    pub pad: u32,
+    /// Epsilon re-trace: the step past each hit, in t units.
+    pub retrace_eps: f32,
 }
 const _: () = assert!(std::mem::size_of::<PushConstants>() == 72);
 const _: () = assert!(std::mem::offset_of!(PushConstants, ray_count) == 48);
 
 pub const FLAG_MERGE: u32 = 1;
+pub const FLAG_ALL_HITS: u32 = 2;
 
 /// An AoS hit record without barycentrics.
 #[repr(C)]

@@ -4,17 +4,21 @@
 mod first_hit;
 mod gather;
 pub mod layout;
-mod query_gather;
+mod next_hit;
 mod sort;
 pub mod variants;
 
 pub use first_hit::FirstHitPass;
 pub use gather::GatherPass;
-pub use query_gather::QueryGatherPass;
+pub use next_hit::{EpsRetracePass, NextHitPass};
 pub use sort::SortPass;
 
 use crate::error::{Error, Result};
 use crate::query::{HitLayout, SortMode};
+use crate::vk::{AccelStruct, ComputePipeline, Context, RayTracingPipeline, RtShaders};
+use ash::vk;
+use layout::PushConstants;
+use std::sync::Arc;
 
 static SHADERS: &[(&str, &[u8])] = include!(concat!(env!("OUT_DIR"), "/shaders.rs"));
 
@@ -64,4 +68,49 @@ pub(crate) fn gather_defines(
         bary_define(bary),
         variants::MODE_DEFINES[mode as usize],
     ]
+}
+
+/// Ray-query workgroups are 8x8 tiles of the launch grid
+/// (`local_size_x/y` in shaders/query/*.comp).
+const TILE: u32 = 8;
+
+/// One traversal pass in either form: a ray tracing pipeline launch or a
+/// ray-query compute dispatch over the same 2D ray grid.
+pub enum Launch {
+    Pipeline(RayTracingPipeline),
+    RayQuery(ComputePipeline),
+}
+
+impl Launch {
+    pub(crate) fn pipeline(
+        ctx: &Arc<Context>,
+        tlas: &AccelStruct,
+        shaders: &RtShaders<'_>,
+    ) -> Result<Self> {
+        let size = std::mem::size_of::<PushConstants>() as u32;
+        Ok(Self::Pipeline(RayTracingPipeline::new(
+            ctx, shaders, size, tlas,
+        )?))
+    }
+
+    pub(crate) fn ray_query(ctx: &Arc<Context>, tlas: &AccelStruct, code: &[u8]) -> Result<Self> {
+        let size = std::mem::size_of::<PushConstants>() as u32;
+        Ok(Self::RayQuery(ComputePipeline::new(
+            ctx,
+            code,
+            size,
+            Some(tlas),
+        )?))
+    }
+
+    /// Records the traversal of a `width` x `height` ray grid.
+    pub fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants, width: u32, height: u32) {
+        let bytes = bytemuck::bytes_of(push);
+        match self {
+            Self::Pipeline(p) => p.record(cmd, bytes, width, height),
+            Self::RayQuery(p) => {
+                p.record_2d(cmd, bytes, width.div_ceil(TILE), height.div_ceil(TILE))
+            }
+        }
+    }
 }

@@ -53,6 +53,11 @@ pub fn shader_variants() -> Vec<ShaderVariant> {
     for layout in LAYOUT_DEFINES {
         for bary in BARY_DEFINES {
             push(&mut v, "gather/firsthit.rgen", &[layout, bary]);
+            push(&mut v, "gather/nexthit.rgen", &[layout, bary]);
+            push(&mut v, "gather/nexthit.rahit", &[layout, bary]);
+            push(&mut v, "gather/eps.rgen", &[layout, bary]);
+            push(&mut v, "query/nexthit.comp", &[layout, bary]);
+            push(&mut v, "query/eps.comp", &[layout, bary]);
             push(&mut v, "gather/firsthit.rchit", &[layout, bary]);
             push(&mut v, "sort/selection_sort.comp", &[layout, bary]);
             for sort in SORT_DEFINES {

@@ -28,7 +28,7 @@ pub fn assert_validation_silent(ctx: &Context) {
 pub fn options(q: &Query) -> CompareOptions {
     CompareOptions {
         merge: q.merge,
-        sorted: q.method == Method::FirstHit || q.sort != SortMode::None,
+        sorted: q.method.always_sorted() || q.sort != SortMode::None,
     }
 }
 

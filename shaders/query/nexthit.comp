@@ -1,0 +1,56 @@
+#version 460
+// Exact next-hit as a ray query (see nexthit.glsl): the closest phase
+// confirms the best candidate so far, the tie phase confirms nothing.
+#extension GL_EXT_ray_query : require
+#include "multihit.glsl"
+#include "insert.glsl"
+#include "nexthit.glsl"
+#include "rayquery.glsl"
+
+layout(local_size_x = 8, local_size_y = 8) in;
+layout(set = 0, binding = BINDING_TLAS) uniform accelerationStructureEXT tlas;
+
+void search(inout NextState p, Ray r, float lo, float hi) {
+    rayQueryEXT q;
+    rayQueryInitializeEXT(q, tlas, gl_RayFlagsNoOpaqueEXT, 0xFF, r.origin, lo, r.dir, hi);
+    while (rayQueryProceedEXT(q)) {
+        if (rayQueryGetIntersectionTypeEXT(q, false) != gl_RayQueryCandidateIntersectionTriangleEXT) continue;
+        Hit h;
+        RQ_HIT(h, q, false);
+        if (next_candidate(p, h)) rayQueryConfirmIntersectionEXT(q);
+    }
+}
+
+void main() {
+    uvec2 id = gl_GlobalInvocationID.xy;
+    uint ray = id.y * pc.launch_width + id.x;
+    if (id.x >= pc.launch_width || ray >= pc.ray_count) return;
+    Ray r = load_ray(ray);
+    NextState p;
+    p.last = before_all();
+    p.candidates = 0u;
+    p.ray = ray;
+    p.count = 0u;
+    uint count = 0u, found = 0u, passes = 0u;
+    for (;;) {
+        float lo = count == 0u ? r.tmin : max(r.tmin, p.last.t - tie_window(p.last.t));
+        p.best = no_hit();
+        p.phase = PHASE_CLOSEST;
+        search(p, r, lo, r.tmax);
+        passes++;
+        if (isinf(p.best.t)) break;
+        found++;
+        if (count == pc.capacity) break;
+        float t = p.best.t;
+        p.phase = PHASE_TIES;
+        float w = tie_window(t);
+        search(p, r, max(lo, t - w), min(r.tmax, t + w));
+        passes++;
+        store_hit(slot_of(ray, count), p.best);
+        count++;
+        p.count = count;
+        p.last = p.best;
+        if (count == pc.capacity && (pc.flags & FLAG_ALL_HITS) == 0u) break;
+    }
+    store_stats(ray, RayStats(count, found, 0u, p.candidates, 0u, passes, 1.0 / 0.0, 0u));
+}
