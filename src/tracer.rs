@@ -351,12 +351,12 @@ impl Tracer {
         let bary = q.barycentrics;
         let (ctx, tlas, l) = (&self.ctx, &self.tlas, q.layout);
         let p = Arc::new(match q.method {
-            Method::FirstHit => FirstHitPass::new(ctx, tlas, l, bary)?,
+            Method::FirstHit => FirstHitPass::build(ctx, tlas, l, bary)?,
             Method::Gather | Method::Cull => {
-                GatherPass::new(ctx, tlas, q.backend, l, q.sort, bary, mode)?
+                GatherPass::build(ctx, tlas, q.backend, l, q.sort, bary, mode)?
             }
-            Method::NextHit => NextHitPass::new(ctx, tlas, q.backend, l, bary)?,
-            Method::EpsRetrace => EpsRetracePass::new(ctx, tlas, q.backend, l, bary)?,
+            Method::NextHit => NextHitPass::build(ctx, tlas, q.backend, l, bary)?,
+            Method::EpsRetrace => EpsRetracePass::build(ctx, tlas, q.backend, l, bary)?,
         });
         m.insert(key, p.clone());
         Ok(p)

@@ -9,7 +9,7 @@ use std::sync::Arc;
 pub struct FirstHitPass;
 
 impl FirstHitPass {
-    pub fn new(
+    pub fn build(
         ctx: &Arc<Context>,
         tlas: &AccelStruct,
         layout: HitLayout,

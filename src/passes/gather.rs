@@ -13,7 +13,7 @@ use std::sync::Arc;
 pub struct GatherPass;
 
 impl GatherPass {
-    pub fn new(
+    pub fn build(
         ctx: &Arc<Context>,
         tlas: &AccelStruct,
         backend: Backend,

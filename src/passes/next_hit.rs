@@ -10,7 +10,7 @@ use std::sync::Arc;
 pub struct NextHitPass;
 
 impl NextHitPass {
-    pub fn new(
+    pub fn build(
         ctx: &Arc<Context>,
         tlas: &AccelStruct,
         backend: Backend,
@@ -37,7 +37,7 @@ impl NextHitPass {
 pub struct EpsRetracePass;
 
 impl EpsRetracePass {
-    pub fn new(
+    pub fn build(
         ctx: &Arc<Context>,
         tlas: &AccelStruct,
         backend: Backend,
