@@ -77,7 +77,7 @@ const TILE: u32 = 8;
 /// One traversal pass in either form: a ray tracing pipeline launch or a
 /// ray-query compute dispatch over the same 2D ray grid.
 pub enum Launch {
-    Pipeline(RayTracingPipeline),
+    Pipeline(Box<RayTracingPipeline>),
     RayQuery(ComputePipeline),
 }
 
