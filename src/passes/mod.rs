@@ -88,9 +88,9 @@ impl Launch {
         shaders: &RtShaders<'_>,
     ) -> Result<Self> {
         let size = std::mem::size_of::<PushConstants>() as u32;
-        Ok(Self::Pipeline(RayTracingPipeline::new(
+        Ok(Self::Pipeline(Box::new(RayTracingPipeline::new(
             ctx, shaders, size, tlas,
-        )?))
+        )?)))
     }
 
     pub(crate) fn ray_query(ctx: &Arc<Context>, tlas: &AccelStruct, code: &[u8]) -> Result<Self> {
