@@ -4,7 +4,7 @@
 #![allow(dead_code)]
 
 use multihit::reference::{compare, CompareOptions, Comparison, Reference};
-use multihit::{Context, ContextOptions, Method, Query, Rays, Scene, SortMode, Tracer};
+use multihit::{Context, ContextOptions, Query, Rays, Scene, SortMode, Tracer};
 use std::sync::{Arc, OnceLock};
 
 pub fn ctx() -> Arc<Context> {
