@@ -49,6 +49,17 @@ fn some_configs() -> Vec<Query> {
             ..Query::default()
         },
         Query {
+            method: Method::NextHit,
+            max_hits: MaxHits::N(4),
+            ..Query::default()
+        },
+        Query {
+            method: Method::NextHit,
+            backend: Backend::RayQuery,
+            layout: HitLayout::Soa,
+            ..Query::default()
+        },
+        Query {
             backend: Backend::RayQuery,
             method: Method::Cull,
             sort: SortMode::PostPass,
@@ -332,20 +343,22 @@ fn culling_honours_ties_at_the_nth_hit() {
                 max_hits: MaxHits::N(n),
                 ..Query::default()
             };
-            let cull = Query {
-                method: Method::Cull,
-                ..keep.clone()
-            };
             let a = tracer.trace(&rays, &keep).unwrap();
-            let b = tracer.trace(&rays, &cull).unwrap();
-            assert_exact(
-                &format!("ties {}", cull.label()),
-                &compare(&b, &reference, options(&cull)),
-            );
-            // Same hits, bit for bit: equal-t hits come out by geometry id.
-            assert_eq!(a.hits, b.hits, "{} vs {}", keep.label(), cull.label());
-            if n >= 2 && n <= 9 {
-                assert!(b.ray(0)[n as usize - 1].geom == n - 1, "{:?}", b.ray(0));
+            for method in [Method::Cull, Method::NextHit] {
+                let q = Query {
+                    method,
+                    ..keep.clone()
+                };
+                let b = tracer.trace(&rays, &q).unwrap();
+                assert_exact(
+                    &format!("ties {}", q.label()),
+                    &compare(&b, &reference, options(&q)),
+                );
+                // Same hits, bit for bit: equal-t hits come out by geometry id.
+                assert_eq!(a.hits, b.hits, "{} vs {}", keep.label(), q.label());
+                if (2..=9).contains(&n) {
+                    assert!(b.ray(0)[n as usize - 1].geom == n - 1, "{:?}", b.ray(0));
+                }
             }
         }
     }
@@ -413,11 +426,15 @@ fn culling_finds_the_tie_the_driver_drops() {
     let tracer = Tracer::new(&ctx, &scene).unwrap();
     let reference = multihit::reference::Reference::new(&scene).trace(&rays);
     for backend in backends() {
-        for sort in [SortMode::Progressive, SortMode::None] {
+        for (method, sort) in [
+            (Method::Cull, SortMode::Progressive),
+            (Method::Cull, SortMode::None),
+            (Method::NextHit, SortMode::Progressive),
+        ] {
             let q = Query {
                 backend,
                 sort,
-                method: Method::Cull,
+                method,
                 max_hits: MaxHits::N(1),
                 ..Query::default()
             };
