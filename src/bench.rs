@@ -15,6 +15,10 @@ use crate::verify::ReferenceRun;
 pub struct Protocol {
     pub warmup: u32,
     pub frames: u32,
+    /// A configuration whose first frame takes longer than this (GPU ms) is
+    /// reported from that one frame, so the default run stays short on
+    /// software Vulkan (soup's next-hit on lavapipe takes many seconds).
+    pub slow_ms: f64,
 }
 
 impl Default for Protocol {
@@ -22,6 +26,7 @@ impl Default for Protocol {
         Self {
             warmup: 1,
             frames: 3,
+            slow_ms: 1000.0,
         }
     }
 }
@@ -63,6 +68,8 @@ pub struct BenchRow {
     pub config: String,
     pub query: Query,
     pub rays: usize,
+    /// Timed frames behind the medians (1 for slow configurations).
+    pub frames: usize,
     /// Traversal with gathering (and the progressive sort), ms.
     pub trace_ms: Spread,
     /// The post-pass sort, ms (0 for other modes).
@@ -101,7 +108,12 @@ pub fn measure(
     protocol: Protocol,
     reference: Option<&ReferenceRun>,
 ) -> Result<BenchRow> {
-    let (hits, times) = tracer.trace_frames(rays, query, protocol.warmup, protocol.frames)?;
+    let (mut hits, mut times) = tracer.trace_frames(rays, query, 0, 1)?;
+    let first_ms = times.first().map_or(0.0, |t| t.total_ms());
+    if first_ms <= protocol.slow_ms && protocol.warmup + protocol.frames > 1 {
+        let warmup = protocol.warmup.saturating_sub(1);
+        (hits, times) = tracer.trace_frames(rays, query, warmup, protocol.frames)?;
+    }
     let exact_percent = reference.map(|r| {
         compare(
             &hits,
@@ -144,6 +156,7 @@ fn summarise(
         config: query.label(),
         query: query.clone(),
         rays: hits.len(),
+        frames: times.len(),
         trace_ms: col(|t| t.trace_ms),
         sort_ms: col(|t| t.sort_ms),
         probe_ms: col(|t| t.probe_ms),
@@ -171,7 +184,8 @@ fn summarise(
 /// The default benchmark: the paper's baselines (first-hit, unsorted
 /// all-hit), AoS/SoA x progressive/post-pass x N in {4, all} on the
 /// pipeline, the same on ray queries for AoS, and keep-N vs culling for
-/// N in {1, 4, 16} on each backend.
+/// N in {1, 4, 16} on each backend, exact next-hit for the same N, and
+/// epsilon re-trace for N = 16.
 pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
     let mut out = vec![
         Query::first_hit(),
@@ -203,7 +217,7 @@ pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
                 }
             }
         }
-        for method in [Method::Gather, Method::Cull] {
+        for method in [Method::Gather, Method::Cull, Method::NextHit] {
             for n in [1, 4, 16] {
                 push(Query {
                     backend,
@@ -213,6 +227,12 @@ pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
                 });
             }
         }
+        push(Query {
+            backend,
+            method: Method::EpsRetrace,
+            max_hits: MaxHits::N(16),
+            ..Query::default()
+        });
     }
     out
 }
@@ -242,6 +262,9 @@ pub fn summaries(rows: &[BenchRow]) -> String {
         "{:<9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
         "scene", "cull N=1", "N=4", "N=16", "rq cull1", "N=4", "N=16", "rq/pipe", "prog/post"
     );
+    let mut next = String::new();
+    let _ = writeln!(next, "\nexact next-hit vs keep-N (GPU time ratio; < 1: next-hit is slower):");
+    let _ = writeln!(next, "{:<9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}", "scene", "N=1", "N=4", "N=16", "rq N=1", "N=4", "N=16");
     for sc in scenes {
         let _ = writeln!(
             s,
@@ -260,8 +283,19 @@ pub fn summaries(rows: &[BenchRow]) -> String {
             ratio(sc, "aos/progressive/all", "rq/aos/progressive/all"),
             ratio(sc, "aos/post/all", "aos/progressive/all"),
         );
+        let _ = writeln!(
+            next,
+            "{:<9} {} {} {} {} {} {}",
+            sc,
+            ratio(sc, "aos/progressive/N=1", "next-hit/aos/N=1"),
+            ratio(sc, "aos/progressive/N=4", "next-hit/aos/N=4"),
+            ratio(sc, "aos/progressive/N=16", "next-hit/aos/N=16"),
+            ratio(sc, "rq/aos/progressive/N=1", "rq/next-hit/aos/N=1"),
+            ratio(sc, "rq/aos/progressive/N=4", "rq/next-hit/aos/N=4"),
+            ratio(sc, "rq/aos/progressive/N=16", "rq/next-hit/aos/N=16"),
+        );
     }
-    s
+    s + &next
 }
 
 /// CSV header and rows, one line per configuration.

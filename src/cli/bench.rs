@@ -28,6 +28,9 @@ pub struct BenchArgs {
     /// Untimed repetitions before timing.
     #[arg(long, default_value_t = Protocol::default().warmup)]
     warmup: u32,
+    /// Configurations whose first frame takes longer than this many GPU ms are timed from that frame alone.
+    #[arg(long, default_value_t = Protocol::default().slow_ms, value_name = "MS")]
+    slow_ms: f64,
     /// Skip checking each result against the CPU reference.
     #[arg(long)]
     no_check: bool,
@@ -41,6 +44,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     let protocol = Protocol {
         warmup: a.warmup,
         frames: a.frames.max(1),
+        slow_ms: a.slow_ms,
     };
     let mut queries = select_queries(&a, &ctx);
     for q in &mut queries {
