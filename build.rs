@@ -114,6 +114,64 @@ fn main() {
         )
         .unwrap();
     }
+    for variant in variants::wgsl_variants() {
+        let name = variant.name();
+        let words = compile_wgsl(&root.join(variant.file), &variant.defines, &name);
+        let file_name = name.replace(['/', '+', '.'], "_") + ".spv";
+        let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
+        std::fs::write(out_dir.join(&file_name), bytes).unwrap();
+        writeln!(
+            table,
+            "    ({name:?}, include_bytes!(concat!(env!(\"OUT_DIR\"), \"/{file_name}\"))),"
+        )
+        .unwrap();
+    }
     table.push_str("]\n");
     std::fs::write(out_dir.join("shaders.rs"), table).unwrap();
+}
+
+/// WGSL through naga: parse, validate, fix the `override` constants from the
+/// variant's defines, write SPIR-V 1.5. Any error fails the build.
+fn compile_wgsl(path: &Path, defines: &[&str], name: &str) -> Vec<u32> {
+    use naga::back::spv;
+    use naga::valid::{Capabilities, ValidationFlags, Validator};
+    println!("cargo:rerun-if-changed={}", path.display());
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let module = naga::front::wgsl::parse_str(&text)
+        .unwrap_or_else(|e| panic!("{name}:\n{}", e.emit_to_string(&text)));
+    let mut validator = Validator::new(ValidationFlags::all(), Capabilities::all());
+    let info = validator
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{name}:\n{}", e.emit_to_string(&text)));
+    let mut constants = naga::back::PipelineConstants::default();
+    let on = |d: &str| defines.contains(&d) as u8 as f64;
+    constants.insert("SOA".into(), on("LAYOUT_SOA"));
+    constants.insert("SORTED".into(), on("SORT_PROGRESSIVE"));
+    let mode = ["MODE_KEEP", "MODE_CULL", "MODE_PROBE"]
+        .iter()
+        .position(|m| defines.contains(m))
+        .expect("WGSL variant without a MODE define");
+    constants.insert("MODE".into(), mode as f64);
+    let (module, info) = naga::back::pipeline_constants::process_overrides(
+        &module,
+        &info,
+        Some((naga::ShaderStage::Compute, "main")),
+        &constants,
+    )
+    .unwrap_or_else(|e| panic!("{name}: overrides: {e}"));
+    let options = spv::Options {
+        lang_version: (1, 5),
+        // Same work as the GLSL kernel: no inserted loop counters or
+        // ray-query state tracking, so timings compare the compilers.
+        force_loop_bounding: false,
+        ray_query_initialization_tracking: false,
+        flags: spv::WriterFlags::empty(),
+        ..Default::default()
+    };
+    let pipeline = spv::PipelineOptions {
+        shader_stage: naga::ShaderStage::Compute,
+        entry_point: "main".into(),
+    };
+    spv::write_vec(&module, &info, &options, Some(&pipeline))
+        .unwrap_or_else(|e| panic!("{name}: SPIR-V output: {e}"))
 }

@@ -194,15 +194,16 @@ pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
             ..Query::default()
         },
     ];
+    // Skips what a backend does not implement (WGSL: next-hit, re-trace).
     let mut push = |q: Query| {
-        if !out.contains(&q) {
+        if q.validate().is_ok() && !out.contains(&q) {
             out.push(q);
         }
     };
     for &backend in backends {
         let layouts: &[HitLayout] = match backend {
             Backend::Pipeline => &[HitLayout::Aos, HitLayout::Soa],
-            Backend::RayQuery => &[HitLayout::Aos],
+            Backend::RayQuery | Backend::Wgsl => &[HitLayout::Aos],
         };
         for &layout in layouts {
             for sort in [SortMode::Progressive, SortMode::PostPass] {
@@ -263,8 +264,15 @@ pub fn summaries(rows: &[BenchRow]) -> String {
         "scene", "cull N=1", "N=4", "N=16", "rq cull1", "N=4", "N=16", "rq/pipe", "prog/post"
     );
     let mut next = String::new();
-    let _ = writeln!(next, "\nexact next-hit vs keep-N (GPU time ratio; < 1: next-hit is slower):");
-    let _ = writeln!(next, "{:<9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}", "scene", "N=1", "N=4", "N=16", "rq N=1", "N=4", "N=16");
+    let _ = writeln!(
+        next,
+        "\nexact next-hit vs keep-N (GPU time ratio; < 1: next-hit is slower):"
+    );
+    let _ = writeln!(
+        next,
+        "{:<9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "scene", "N=1", "N=4", "N=16", "rq N=1", "N=4", "N=16"
+    );
     for sc in scenes {
         let _ = writeln!(
             s,

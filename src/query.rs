@@ -78,6 +78,16 @@ pub enum Backend {
     /// Inline ray query in a compute shader (`GL_EXT_ray_query`); needs
     /// `VK_KHR_ray_query`, which NVIDIA's driver on H100/H200 lacks.
     RayQuery,
+    /// The same ray-query gather written in WGSL (`shaders/wgsl/gather.wgsl`)
+    /// and compiled by naga; keep-N and culling, no barycentrics, hit
+    /// buffers within maxStorageBufferRange (WGSL has no device addresses).
+    Wgsl,
+}
+
+impl Backend {
+    pub fn uses_ray_query(self) -> bool {
+        self != Backend::Pipeline
+    }
 }
 
 /// A trace request.
@@ -173,6 +183,18 @@ impl Query {
                 "the first-hit baseline runs on the ray tracing pipeline backend only".into(),
             ));
         }
+        if self.backend == Backend::Wgsl {
+            if !matches!(self.method, Method::Gather | Method::Cull) {
+                return Err(Error::Query(
+                    "the WGSL kernel implements keep-N gathering and culling only".into(),
+                ));
+            }
+            if self.barycentrics {
+                return Err(Error::Query(
+                    "the WGSL kernel records no barycentrics".into(),
+                ));
+            }
+        }
         if self.method == Method::Cull && self.max_hits == MaxHits::All {
             return Err(Error::Query(
                 "culling keeps the N closest: give a number of max hits, not all".into(),
@@ -212,8 +234,10 @@ impl Query {
             return "first-hit".into();
         }
         let mut prefix = String::new();
-        if self.backend == Backend::RayQuery {
-            prefix += "rq/";
+        match self.backend {
+            Backend::RayQuery => prefix += "rq/",
+            Backend::Wgsl => prefix += "wgsl/",
+            Backend::Pipeline => {}
         }
         match self.method {
             Method::Cull => prefix += "cull/",

@@ -6,14 +6,14 @@ use crate::error::{Error, Result};
 use crate::hits::{Hit, HitList, RayStats};
 use crate::passes::layout::{HitRecord, HitRecordBary, PushConstants, FLAG_ALL_HITS, FLAG_MERGE};
 use crate::passes::{
-    EpsRetracePass, FirstHitPass, GatherMode, GatherPass, Launch, NextHitPass, SortPass,
+    EpsRetracePass, FirstHitPass, GatherMode, GatherPass, Launch, NextHitPass, SortPass, WgslParams,
 };
 use crate::query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
 use crate::rays::Rays;
 use crate::scene::Scene;
 use crate::vk::{
     build_blases, build_tlas, shader_barrier, AccelStruct, BlasGeometry, Buffer, BuildStats,
-    Context, MemoryLocation, Timestamps, TlasInstance,
+    Context, DescriptorSet, MemoryLocation, Timestamps, TlasInstance,
 };
 use ash::vk;
 use std::collections::HashMap;
@@ -49,6 +49,8 @@ pub struct Tracer {
     _vertices: Buffer,
     _indices: Buffer,
     geometry_table: Buffer,
+    /// Per geometry-table entry, its first index word (WGSL kernel).
+    geometry_words: Buffer,
     instance_table: Buffer,
     _blases: Vec<AccelStruct>,
     tlas: AccelStruct,
@@ -105,6 +107,7 @@ impl Tracer {
         let vbuf = Buffer::upload(ctx, "scene vertices", &vertices, input)?;
         let ibuf = Buffer::upload(ctx, "scene indices", &indices, input)?;
         let mut geometry_table: Vec<u64> = Vec::with_capacity(table_len as usize);
+        let mut geometry_words: Vec<u32> = Vec::with_capacity(table_len as usize);
         let mut blas_inputs = Vec::new();
         let mut blas_of_mesh = Vec::with_capacity(scene.meshes.len());
         for (_, geoms) in &layout {
@@ -118,6 +121,7 @@ impl Tracer {
                 })
                 .collect();
             geometry_table.extend(blas.iter().map(|g| g.index_address));
+            geometry_words.extend(geoms.iter().map(|&(_, _, io, _)| 3 * io as u32));
             if blas.is_empty() {
                 blas_of_mesh.push(None);
             } else {
@@ -144,6 +148,7 @@ impl Tracer {
         Ok(Self {
             ctx: ctx.clone(),
             geometry_table: Buffer::upload(ctx, "geometry table", &geometry_table, storage)?,
+            geometry_words: Buffer::upload(ctx, "geometry index words", &geometry_words, storage)?,
             instance_table: Buffer::upload(ctx, "instance table", &instance_table, storage)?,
             _vertices: vbuf,
             _indices: ibuf,
@@ -191,7 +196,7 @@ impl Tracer {
     ) -> Result<(HitList, Vec<PassTimes>)> {
         query.validate()?;
         rays.validate()?;
-        if query.backend == Backend::RayQuery && !self.ctx.info().ray_query {
+        if query.backend.uses_ray_query() && !self.ctx.info().ray_query {
             return Err(Error::MissingFeature(format!(
                 "ray queries (VK_KHR_ray_query) on {}: the ray query backend is unavailable \
                  here; use the pipeline backend",
@@ -298,17 +303,60 @@ impl Tracer {
         let sort = (gathers && query.sort == SortMode::PostPass)
             .then(|| self.sort_pass(query.layout, query.barycentrics))
             .transpose()?;
+        // WGSL has no device addresses: its buffers are bound.
+        let wgsl_params;
+        let wgsl_set = if query.backend == Backend::Wgsl {
+            if hit_bytes > info.max_storage_buffer_range as u64 || slots * 4 > u32::MAX as u64 {
+                return Err(Error::Limit(format!(
+                    "{hit_bytes} bytes of hit slots: the WGSL kernel binds them as one storage \
+                     buffer, at most maxStorageBufferRange ({} bytes); use another backend or \
+                     fewer rays or slots",
+                    info.max_storage_buffer_range
+                )));
+            }
+            let params = WgslParams {
+                ray_count: n as u32,
+                launch_width: width,
+                capacity: cap,
+                merge_eps: push.merge_eps,
+                flags: push.flags,
+                slots: slots as u32,
+                pad: [0; 2],
+            };
+            wgsl_params = Buffer::upload(
+                &self.ctx,
+                "WGSL params",
+                &[params],
+                vk::BufferUsageFlags::empty(),
+            )?;
+            Some(DescriptorSet::new(
+                &self.ctx,
+                vk::ShaderStageFlags::COMPUTE,
+                &self.tlas,
+                &[
+                    &wgsl_params,
+                    &ray_buf,
+                    &hit_buf,
+                    &stats_buf,
+                    &self._indices,
+                    &self.geometry_words,
+                    &self.instance_table,
+                ],
+            )?)
+        } else {
+            None
+        };
         let timestamps = Timestamps::new(&self.ctx, 4)?;
         let mut times = Vec::new();
         for frame in 0..warmup + frames.max(1) {
             self.ctx.submit_and_wait("tracing", |cmd| {
                 timestamps.record_reset(cmd);
                 timestamps.record(cmd, 0);
-                traversal.record(cmd, &push, width, height);
+                traversal.record(cmd, &push, wgsl_set.as_ref(), width, height);
                 shader_barrier(&self.ctx, cmd);
                 timestamps.record(cmd, 1);
                 if let Some(p) = &probe {
-                    p.record(cmd, &push, width, height);
+                    p.record(cmd, &push, wgsl_set.as_ref(), width, height);
                     shader_barrier(&self.ctx, cmd);
                 }
                 timestamps.record(cmd, 2);

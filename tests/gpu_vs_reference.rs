@@ -66,13 +66,25 @@ fn some_configs() -> Vec<Query> {
             max_hits: MaxHits::N(2),
             ..Query::default()
         },
+        Query {
+            backend: Backend::Wgsl,
+            layout: HitLayout::Soa,
+            ..Query::default()
+        },
+        Query {
+            backend: Backend::Wgsl,
+            method: Method::Cull,
+            sort: SortMode::None,
+            max_hits: MaxHits::N(3),
+            ..Query::default()
+        },
     ]
 }
 
 /// Ray queries where the device has them (NVIDIA's H100/H200 driver does not).
 fn backends() -> Vec<Backend> {
     if ctx().info().ray_query {
-        vec![Backend::Pipeline, Backend::RayQuery]
+        vec![Backend::Pipeline, Backend::RayQuery, Backend::Wgsl]
     } else {
         vec![Backend::Pipeline]
     }
@@ -349,6 +361,9 @@ fn culling_honours_ties_at_the_nth_hit() {
                     method,
                     ..keep.clone()
                 };
+                if q.validate().is_err() {
+                    continue; // WGSL: no next-hit kernel
+                }
                 let b = tracer.trace(&rays, &q).unwrap();
                 assert_exact(
                     &format!("ties {}", q.label()),
@@ -370,16 +385,33 @@ fn ray_query_backend_unavailable_is_a_clear_error() {
     let ctx = ctx();
     let scene = Scene::load("builtin:grid").unwrap();
     let tracer = Tracer::new(&ctx, &scene).unwrap();
-    let q = Query {
-        backend: Backend::RayQuery,
-        ..Query::default()
-    };
-    let r = tracer.trace(&Rays::from_list(grid_stress_rays()).unwrap(), &q);
-    if ctx.info().ray_query {
-        assert!(r.is_ok());
-    } else {
-        let e = r.unwrap_err().to_string();
-        assert!(e.contains("ray quer"), "{e}");
+    for backend in [Backend::RayQuery, Backend::Wgsl] {
+        let q = Query {
+            backend,
+            ..Query::default()
+        };
+        let r = tracer.trace(&Rays::from_list(grid_stress_rays()).unwrap(), &q);
+        if ctx.info().ray_query {
+            assert!(r.is_ok());
+        } else {
+            let e = r.unwrap_err().to_string();
+            assert!(e.contains("ray quer"), "{e}");
+        }
+    }
+    // What the WGSL kernel does not do is refused up front, not traced wrong.
+    for q in [
+        Query {
+            backend: Backend::Wgsl,
+            method: Method::NextHit,
+            ..Query::default()
+        },
+        Query {
+            backend: Backend::Wgsl,
+            barycentrics: true,
+            ..Query::default()
+        },
+    ] {
+        assert!(q.validate().is_err());
     }
 }
 
@@ -438,6 +470,9 @@ fn culling_finds_the_tie_the_driver_drops() {
                 max_hits: MaxHits::N(1),
                 ..Query::default()
             };
+            if q.validate().is_err() {
+                continue;
+            }
             let hits = tracer.trace(&rays, &q).unwrap();
             assert_exact(
                 &format!("crossing {}", q.label()),

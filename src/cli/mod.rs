@@ -163,8 +163,10 @@ pub enum SortArg {
 pub enum BackendArg {
     /// Ray tracing pipeline (raygen + any-hit).
     Pipeline,
-    /// Inline ray query in a compute shader.
+    /// Inline ray query in a compute shader (GLSL).
     Query,
+    /// The same ray-query gather in WGSL, compiled by naga.
+    Wgsl,
     /// Every backend the device supports.
     All,
 }
@@ -231,7 +233,10 @@ impl QueryArgs {
         match self.backend.unwrap_or(default) {
             BackendArg::Pipeline => vec![Backend::Pipeline],
             BackendArg::Query => vec![Backend::RayQuery],
-            BackendArg::All if ctx.info().ray_query => vec![Backend::Pipeline, Backend::RayQuery],
+            BackendArg::Wgsl => vec![Backend::Wgsl],
+            BackendArg::All if ctx.info().ray_query => {
+                vec![Backend::Pipeline, Backend::RayQuery, Backend::Wgsl]
+            }
             BackendArg::All => {
                 eprintln!(
                     "note: {} has no ray queries; running the pipeline backend only",

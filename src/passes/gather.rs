@@ -2,7 +2,8 @@
 //! and ignored, sorting progressively or leaving order to `SortPass`; with
 //! culling, the N-th of a full buffer is accepted; the probe after culling.
 //! One GLSL body (`insert.glsl`) behind two entry points: the ray tracing
-//! pipeline (raygen + any-hit) and an inline ray query (compute).
+//! pipeline (raygen + any-hit) and an inline ray query (compute); and the
+//! same algorithm in WGSL (shaders/wgsl/gather.wgsl) through naga.
 
 use super::{gather_defines, spirv, GatherMode, Launch};
 use crate::error::Result;
@@ -35,6 +36,7 @@ impl GatherPass {
                 },
             ),
             Backend::RayQuery => Launch::ray_query(ctx, tlas, spirv("query/gather.comp", &defs)?),
+            Backend::Wgsl => Launch::wgsl(ctx, spirv("wgsl/gather.wgsl", &defs)?),
         }
     }
 }

@@ -15,7 +15,10 @@ pub use sort::SortPass;
 
 use crate::error::{Error, Result};
 use crate::query::{HitLayout, SortMode};
-use crate::vk::{AccelStruct, ComputePipeline, Context, RayTracingPipeline, RtShaders};
+use crate::vk::{
+    AccelStruct, BindingComputePipeline, ComputePipeline, Context, DescriptorSet,
+    RayTracingPipeline, RtShaders,
+};
 use ash::vk;
 use layout::PushConstants;
 use std::sync::Arc;
@@ -70,6 +73,25 @@ pub(crate) fn gather_defines(
     ]
 }
 
+/// Storage buffers of the WGSL kernel after the TLAS (bindings 1..=7 in
+/// shaders/wgsl/gather.wgsl): params, rays, hits, stats, indices, geometry
+/// first words, instance first geometries.
+pub const WGSL_BUFFERS: u32 = 7;
+
+/// The WGSL kernel's `Params` (binding 1).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct WgslParams {
+    pub ray_count: u32,
+    pub launch_width: u32,
+    pub capacity: u32,
+    pub merge_eps: f32,
+    pub flags: u32,
+    pub slots: u32,
+    pub pad: [u32; 2],
+}
+const _: () = assert!(std::mem::size_of::<WgslParams>() == 32);
+
 /// Ray-query workgroups are 8x8 tiles of the launch grid
 /// (`local_size_x/y` in shaders/query/*.comp).
 const TILE: u32 = 8;
@@ -79,6 +101,8 @@ const TILE: u32 = 8;
 pub enum Launch {
     Pipeline(Box<RayTracingPipeline>),
     RayQuery(ComputePipeline),
+    /// WGSL: buffers bound per trace through a descriptor set.
+    Wgsl(BindingComputePipeline),
 }
 
 impl Launch {
@@ -103,10 +127,30 @@ impl Launch {
         )?))
     }
 
-    /// Records the traversal of a `width` x `height` ray grid.
-    pub fn record(&self, cmd: vk::CommandBuffer, push: &PushConstants, width: u32, height: u32) {
+    pub(crate) fn wgsl(ctx: &Arc<Context>, code: &[u8]) -> Result<Self> {
+        Ok(Self::Wgsl(BindingComputePipeline::new(
+            ctx,
+            code,
+            WGSL_BUFFERS,
+        )?))
+    }
+
+    /// Records the traversal of a `width` x `height` ray grid; `set` holds
+    /// the WGSL kernel's buffers (see [`WGSL_BUFFERS`]).
+    pub fn record(
+        &self,
+        cmd: vk::CommandBuffer,
+        push: &PushConstants,
+        set: Option<&DescriptorSet>,
+        width: u32,
+        height: u32,
+    ) {
         let bytes = bytemuck::bytes_of(push);
         match self {
+            Self::Wgsl(p) => {
+                let set = set.expect("the WGSL kernel needs its descriptor set");
+                p.record_2d(cmd, set, width.div_ceil(TILE), height.div_ceil(TILE))
+            }
             Self::Pipeline(p) => p.record(cmd, bytes, width, height),
             Self::RayQuery(p) => {
                 p.record_2d(cmd, bytes, width.div_ceil(TILE), height.div_ceil(TILE))

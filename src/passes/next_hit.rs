@@ -2,7 +2,7 @@
 //! hits one traversal at a time (`nexthit.glsl`, `gather/eps.rgen`).
 
 use super::{bary_define, layout_define, spirv, Launch};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::query::{Backend, HitLayout};
 use crate::vk::{AccelStruct, Context, RtShaders};
 use std::sync::Arc;
@@ -30,6 +30,7 @@ impl NextHitPass {
                 },
             ),
             Backend::RayQuery => Launch::ray_query(ctx, tlas, spirv("query/nexthit.comp", &defs)?),
+            Backend::Wgsl => Err(Error::Query("next-hit has no WGSL kernel".into())),
         }
     }
 }
@@ -57,6 +58,7 @@ impl EpsRetracePass {
                 },
             ),
             Backend::RayQuery => Launch::ray_query(ctx, tlas, spirv("query/eps.comp", &defs)?),
+            Backend::Wgsl => Err(Error::Query("epsilon re-trace has no WGSL kernel".into())),
         }
     }
 }

@@ -72,3 +72,21 @@ pub fn shader_variants() -> Vec<ShaderVariant> {
     }
     v
 }
+
+/// The WGSL ray-query gather kernel's variants (`shaders/wgsl/gather.wgsl`),
+/// named with the same defines as the GLSL body; build.rs turns them into
+/// naga `override` values. No barycentrics in the WGSL kernel.
+pub fn wgsl_variants() -> Vec<ShaderVariant> {
+    let mut v = Vec::new();
+    for layout in LAYOUT_DEFINES {
+        for sort in SORT_DEFINES {
+            for mode in MODE_DEFINES {
+                v.push(ShaderVariant {
+                    file: "wgsl/gather.wgsl",
+                    defines: vec![layout, sort, BARY_DEFINES[0], mode],
+                });
+            }
+        }
+    }
+    v
+}

@@ -10,4 +10,7 @@ pub use accel::{build_blases, build_tlas, AccelStruct, BlasGeometry, BuildStats,
 pub use buffer::Buffer;
 pub use context::{Context, ContextOptions, DeviceInfo};
 pub use gpu_allocator::MemoryLocation;
-pub use pipeline::{shader_barrier, ComputePipeline, RayTracingPipeline, RtShaders, Timestamps};
+pub use pipeline::{
+    shader_barrier, BindingComputePipeline, ComputePipeline, DescriptorSet, RayTracingPipeline,
+    RtShaders, Timestamps,
+};

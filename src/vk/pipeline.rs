@@ -33,24 +33,48 @@ const RT_STAGES: vk::ShaderStageFlags = vk::ShaderStageFlags::from_raw(
         | vk::ShaderStageFlags::MISS_KHR.as_raw(),
 );
 
-/// A descriptor set with one TLAS at binding 0 (`BINDING_TLAS` in
-/// multihit.glsl), shared by the ray tracing and ray query pipelines.
-struct TlasSet {
+/// A descriptor set with the TLAS at binding 0 (`BINDING_TLAS` in
+/// multihit.glsl) and `buffers.len()` storage buffers at bindings 1.., used
+/// by the ray tracing, ray query and WGSL pipelines.
+pub struct DescriptorSet {
     ctx: Arc<Context>,
     layout: vk::DescriptorSetLayout,
     pool: vk::DescriptorPool,
     set: vk::DescriptorSet,
 }
 
-impl TlasSet {
-    fn new(ctx: &Arc<Context>, tlas: &AccelStruct, stages: vk::ShaderStageFlags) -> Result<Self> {
+/// The set layout: TLAS at 0, then `storage` storage buffers.
+fn set_layout_bindings(
+    stages: vk::ShaderStageFlags,
+    storage: u32,
+) -> Vec<vk::DescriptorSetLayoutBinding<'static>> {
+    let mut b = vec![vk::DescriptorSetLayoutBinding::default()
+        .binding(0)
+        .descriptor_type(vk::DescriptorType::ACCELERATION_STRUCTURE_KHR)
+        .descriptor_count(1)
+        .stage_flags(stages)];
+    for i in 0..storage {
+        b.push(
+            vk::DescriptorSetLayoutBinding::default()
+                .binding(1 + i)
+                .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
+                .descriptor_count(1)
+                .stage_flags(stages),
+        );
+    }
+    b
+}
+
+impl DescriptorSet {
+    pub fn new(
+        ctx: &Arc<Context>,
+        stages: vk::ShaderStageFlags,
+        tlas: &AccelStruct,
+        buffers: &[&Buffer],
+    ) -> Result<Self> {
         let d = &ctx.device;
-        let binding = [vk::DescriptorSetLayoutBinding::default()
-            .binding(0)
-            .descriptor_type(vk::DescriptorType::ACCELERATION_STRUCTURE_KHR)
-            .descriptor_count(1)
-            .stage_flags(stages)];
-        let sli = vk::DescriptorSetLayoutCreateInfo::default().bindings(&binding);
+        let bindings = set_layout_bindings(stages, buffers.len() as u32);
+        let sli = vk::DescriptorSetLayoutCreateInfo::default().bindings(&bindings);
         // SAFETY (this function): handles are owned by the returned value, or
         // destroyed by Drop of the partially built value on error.
         let layout =
@@ -61,10 +85,16 @@ impl TlasSet {
             pool: vk::DescriptorPool::null(),
             set: vk::DescriptorSet::null(),
         };
-        let sizes = [vk::DescriptorPoolSize {
+        let mut sizes = vec![vk::DescriptorPoolSize {
             ty: vk::DescriptorType::ACCELERATION_STRUCTURE_KHR,
             descriptor_count: 1,
         }];
+        if !buffers.is_empty() {
+            sizes.push(vk::DescriptorPoolSize {
+                ty: vk::DescriptorType::STORAGE_BUFFER,
+                descriptor_count: buffers.len() as u32,
+            });
+        }
         let pi = vk::DescriptorPoolCreateInfo::default()
             .max_sets(1)
             .pool_sizes(&sizes);
@@ -85,18 +115,119 @@ impl TlasSet {
             .push_next(&mut as_write);
         // ash does not derive the count from a pushed-next write.
         write.descriptor_count = 1;
-        unsafe { d.update_descriptor_sets(&[write], &[]) };
+        let infos: Vec<[vk::DescriptorBufferInfo; 1]> = buffers
+            .iter()
+            .map(|b| {
+                [vk::DescriptorBufferInfo {
+                    buffer: b.raw,
+                    offset: 0,
+                    range: vk::WHOLE_SIZE,
+                }]
+            })
+            .collect();
+        let mut writes = vec![write];
+        for (i, info) in infos.iter().enumerate() {
+            writes.push(
+                vk::WriteDescriptorSet::default()
+                    .dst_set(this.set)
+                    .dst_binding(1 + i as u32)
+                    .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
+                    .buffer_info(info),
+            );
+        }
+        unsafe { d.update_descriptor_sets(&writes, &[]) };
         Ok(this)
     }
 }
 
-impl Drop for TlasSet {
+impl Drop for DescriptorSet {
     fn drop(&mut self) {
         let d = &self.ctx.device;
         // SAFETY: no pending GPU work uses the set; null handles are ignored.
         unsafe {
             d.destroy_descriptor_pool(self.pool, None);
             d.destroy_descriptor_set_layout(self.layout, None);
+        }
+    }
+}
+
+/// A compute pipeline whose set (TLAS + storage buffers) is bound per
+/// dispatch, for kernels without buffer device addresses (WGSL). No push
+/// constants.
+pub struct BindingComputePipeline {
+    ctx: Arc<Context>,
+    raw: vk::Pipeline,
+    layout: vk::PipelineLayout,
+    set_layout: vk::DescriptorSetLayout,
+    /// Storage buffers after the TLAS.
+    pub buffers: u32,
+}
+
+impl BindingComputePipeline {
+    pub fn new(ctx: &Arc<Context>, spirv: &[u8], buffers: u32) -> Result<Self> {
+        let d = &ctx.device;
+        let bindings = set_layout_bindings(vk::ShaderStageFlags::COMPUTE, buffers);
+        let sli = vk::DescriptorSetLayoutCreateInfo::default().bindings(&bindings);
+        // SAFETY (this function): handles are owned by the returned value.
+        let set_layout =
+            unsafe { d.create_descriptor_set_layout(&sli, None) }.vk("creating a set layout")?;
+        let mut this = Self {
+            ctx: ctx.clone(),
+            raw: vk::Pipeline::null(),
+            layout: vk::PipelineLayout::null(),
+            set_layout,
+            buffers,
+        };
+        let layouts = [set_layout];
+        let li = vk::PipelineLayoutCreateInfo::default().set_layouts(&layouts);
+        this.layout =
+            unsafe { d.create_pipeline_layout(&li, None) }.vk("creating a pipeline layout")?;
+        let module = shader_module(ctx, spirv)?;
+        let stage = vk::PipelineShaderStageCreateInfo::default()
+            .stage(vk::ShaderStageFlags::COMPUTE)
+            .module(module)
+            .name(c"main");
+        let ci = vk::ComputePipelineCreateInfo::default()
+            .stage(stage)
+            .layout(this.layout);
+        let created = unsafe { d.create_compute_pipelines(vk::PipelineCache::null(), &[ci], None) };
+        unsafe { d.destroy_shader_module(module, None) };
+        this.raw = created.map_err(|(_, r)| Error::Vulkan {
+            what: "creating a compute pipeline",
+            result: r,
+        })?[0];
+        Ok(this)
+    }
+
+    /// Records an `x` x `y` workgroup dispatch with `set` (made for this
+    /// pipeline's layout: same TLAS + buffer count).
+    pub fn record_2d(&self, cmd: vk::CommandBuffer, set: &DescriptorSet, x: u32, y: u32) {
+        let d = &self.ctx.device;
+        // SAFETY: the pipeline and the set outlive the command buffer's execution
+        // (the tracer waits for it before dropping either).
+        unsafe {
+            d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, self.raw);
+            d.cmd_bind_descriptor_sets(
+                cmd,
+                vk::PipelineBindPoint::COMPUTE,
+                self.layout,
+                0,
+                &[set.set],
+                &[],
+            );
+            d.cmd_dispatch(cmd, x, y, 1);
+        }
+    }
+}
+
+impl Drop for BindingComputePipeline {
+    fn drop(&mut self) {
+        let d = &self.ctx.device;
+        // SAFETY: no pending GPU work uses the pipeline; null handles are ignored.
+        unsafe {
+            d.destroy_pipeline(self.raw, None);
+            d.destroy_pipeline_layout(self.layout, None);
+            d.destroy_descriptor_set_layout(self.set_layout, None);
         }
     }
 }
@@ -115,7 +246,7 @@ pub struct RayTracingPipeline {
     ctx: Arc<Context>,
     raw: vk::Pipeline,
     layout: vk::PipelineLayout,
-    tlas_set: TlasSet,
+    tlas_set: DescriptorSet,
     _sbt: Buffer,
     regions: [vk::StridedDeviceAddressRegionKHR; 4],
 }
@@ -128,7 +259,7 @@ impl RayTracingPipeline {
         tlas: &AccelStruct,
     ) -> Result<Self> {
         let d = &ctx.device;
-        let tlas_set = TlasSet::new(ctx, tlas, vk::ShaderStageFlags::RAYGEN_KHR)?;
+        let tlas_set = DescriptorSet::new(ctx, vk::ShaderStageFlags::RAYGEN_KHR, tlas, &[])?;
         // SAFETY (this function): every handle created is owned by the returned
         // value, or destroyed by Drop of a partially built value on error.
         let mut this = Self {
@@ -313,7 +444,7 @@ pub struct ComputePipeline {
     ctx: Arc<Context>,
     raw: vk::Pipeline,
     layout: vk::PipelineLayout,
-    tlas_set: Option<TlasSet>,
+    tlas_set: Option<DescriptorSet>,
 }
 
 impl ComputePipeline {
@@ -325,7 +456,7 @@ impl ComputePipeline {
     ) -> Result<Self> {
         let d = &ctx.device;
         let tlas_set = tlas
-            .map(|t| TlasSet::new(ctx, t, vk::ShaderStageFlags::COMPUTE))
+            .map(|t| DescriptorSet::new(ctx, vk::ShaderStageFlags::COMPUTE, t, &[]))
             .transpose()?;
         let set_layouts: Vec<_> = tlas_set.iter().map(|s| s.layout).collect();
         let ranges = push_range(vk::ShaderStageFlags::COMPUTE, push_size);

@@ -1,0 +1,302 @@
+// multihit's gather kernel in WGSL: the N closest hits of every ray through
+// an inline ray query, for wgpu applications (native, `Features::
+// EXPERIMENTAL_RAY_QUERY`) and run by multihit itself as backend `wgsl`
+// (naga compiles it to SPIR-V in build.rs). The same algorithm as the GLSL
+// gather body (shaders/include/insert.glsl): every triangle candidate is
+// recorded and never confirmed (keep-N), or, with MODE = 1, the candidate
+// that becomes the N-th of a full buffer is confirmed so tmax shrinks
+// (N-closest with node culling), followed by the MODE = 2 tie probe over
+// [committed t - eps, committed t + 2 eps] for the rays it flags. Same
+// order (t, instance, geometry, primitive), same merging of the driver's
+// duplicate reports at shared edges and vertices (same instance and
+// geometry, triangles sharing a vertex index, |dt| <= merge_eps; the lowest
+// primitive id is kept), same overflow rule (keep the closest `capacity`).
+//
+// Pipeline-overridable constants (naga `override`, SPIR-V-free at run time:
+// multihit fixes them at build time):
+//   SOA     hit slots as structure of arrays (t[], prim[], geom[], inst[])
+//           instead of 16-byte records
+//   SORTED  insertion sort as hits arrive (progressive); false: unsorted
+//           (append, replace the farthest when full), for a post-pass sort
+//   MODE    0 keep-N, 1 cull, 2 tie probe
+//
+// Bindings (group 0), all storage buffers of 32-bit words unless noted:
+//   0  acceleration_structure      the TLAS; instance custom index = the
+//                                  scene's instance index
+//   1  Params (read)               see below
+//   2  array<Ray> (read)           32 bytes each: origin, tmin, dir, tmax
+//   3  array<u32> (read_write)     hit slots, ray_count * capacity hits
+//   4  array<RayStats> (read_write) 32 bytes per ray
+//   5  array<u32> (read)           every geometry's triangle indices, 3 per
+//                                  triangle, all geometries back to back
+//   6  array<u32> (read)           per geometry: index of its first word in 5
+//   7  array<u32> (read)           per instance: its mesh's first entry in 6
+// Workgroups are 8x8 tiles of a launch grid `launch_width` rays wide.
+
+enable wgpu_ray_query;
+
+override SOA: bool = false;
+override SORTED: bool = true;
+override MODE: u32 = 0u;
+
+struct Params {
+    ray_count: u32,
+    launch_width: u32,
+    capacity: u32,      // hit slots per ray (N, or the all-hit capacity)
+    merge_eps: f32,
+    flags: u32,         // 1: merge duplicates
+    slots: u32,         // ray_count * capacity (SoA array length)
+    pad0: u32,
+    pad1: u32,
+}
+
+struct Ray {
+    origin: vec3<f32>,
+    tmin: f32,
+    dir: vec3<f32>,
+    tmax: f32,
+}
+
+struct RayStats {
+    count: u32,       // hits stored
+    found: u32,       // distinct crossings seen
+    swaps: u32,       // record moves by the sort
+    candidates: u32,  // candidates offered
+    flags: u32,       // 1: culling flagged the ray for the tie probe
+    passes: u32,
+    committed: f32,   // culling: final committed t; else +inf
+    pad: u32,
+}
+
+struct Hit {
+    t: f32,
+    prim: u32,
+    geom: u32,
+    inst: u32,
+}
+
+struct State {
+    count: u32,
+    found: u32,
+    swaps: u32,
+    candidates: u32,
+    committed: f32,
+}
+
+@group(0) @binding(0) var tlas: acceleration_structure;
+@group(0) @binding(1) var<storage, read> params: Params;
+@group(0) @binding(2) var<storage, read> rays: array<Ray>;
+@group(0) @binding(3) var<storage, read_write> hits: array<u32>;
+@group(0) @binding(4) var<storage, read_write> stats: array<RayStats>;
+@group(0) @binding(5) var<storage, read> indices: array<u32>;
+@group(0) @binding(6) var<storage, read> geom_first: array<u32>;
+@group(0) @binding(7) var<storage, read> inst_geoms: array<u32>;
+
+const FLAG_MERGE: u32 = 1u;
+const RAY_TIED: u32 = 1u;
+fn inf() -> f32 { return bitcast<f32>(0x7f800000u); }
+
+fn load_hit(s: u32) -> Hit {
+    if SOA {
+        let n = params.slots;
+        return Hit(bitcast<f32>(hits[s]), hits[n + s], hits[2u * n + s], hits[3u * n + s]);
+    }
+    let w = 4u * s;
+    return Hit(bitcast<f32>(hits[w]), hits[w + 1u], hits[w + 2u], hits[w + 3u]);
+}
+
+fn store_hit(s: u32, h: Hit) {
+    if SOA {
+        let n = params.slots;
+        hits[s] = bitcast<u32>(h.t);
+        hits[n + s] = h.prim;
+        hits[2u * n + s] = h.geom;
+        hits[3u * n + s] = h.inst;
+        return;
+    }
+    let w = 4u * s;
+    hits[w] = bitcast<u32>(h.t);
+    hits[w + 1u] = h.prim;
+    hits[w + 2u] = h.geom;
+    hits[w + 3u] = h.inst;
+}
+
+// The library's order: t, then instance, geometry, primitive.
+fn hit_less(a: Hit, b: Hit) -> bool {
+    if a.t != b.t { return a.t < b.t; }
+    if a.inst != b.inst { return a.inst < b.inst; }
+    if a.geom != b.geom { return a.geom < b.geom; }
+    return a.prim < b.prim;
+}
+
+fn same_hit(a: Hit, b: Hit) -> bool {
+    return a.t == b.t && a.prim == b.prim && a.geom == b.geom && a.inst == b.inst;
+}
+
+fn triangle(base: u32, p: u32) -> vec3<u32> {
+    let w = base + 3u * p;
+    return vec3<u32>(indices[w], indices[w + 1u], indices[w + 2u]);
+}
+
+// Triangles of one geometry sharing a vertex index (vertices are welded).
+fn triangles_adjacent(inst: u32, geom: u32, pa: u32, pb: u32) -> bool {
+    let base = geom_first[inst_geoms[inst] + geom];
+    let a = triangle(base, pa);
+    let b = triangle(base, pb);
+    return any(a == vec3<u32>(b.x)) || any(a == vec3<u32>(b.y)) || any(a == vec3<u32>(b.z));
+}
+
+fn same_crossing(a: Hit, b: Hit) -> bool {
+    return (params.flags & FLAG_MERGE) != 0u && a.inst == b.inst && a.geom == b.geom
+        && abs(a.t - b.t) <= params.merge_eps && triangles_adjacent(a.inst, a.geom, a.prim, b.prim);
+}
+
+// The probe re-reports candidates the first pass already stored.
+fn is_repeat(base: u32, count: u32, h: Hit) -> bool {
+    if MODE != 2u { return false; }
+    for (var i = 0u; i < count; i++) {
+        let e = load_hit(base + i);
+        if e.prim == h.prim && e.geom == h.geom && e.inst == h.inst { return true; }
+    }
+    return false;
+}
+
+fn insertion_point(base: u32, count: u32, h: Hit) -> u32 {
+    var j = count;
+    while j > 0u && hit_less(h, load_hit(base + j - 1u)) { j--; }
+    return j;
+}
+
+// Progressive insertion; true when h is now the N-th of a full buffer.
+fn insert_sorted(base: u32, g: ptr<function, State>, h: Hit) -> bool {
+    if is_repeat(base, (*g).count, h) { return false; }
+    var j = insertion_point(base, (*g).count, h);
+    if (params.flags & FLAG_MERGE) != 0u {
+        var m = -1;
+        for (var i = i32(j) - 1; i >= 0; i--) {
+            let e = load_hit(base + u32(i));
+            if e.t < h.t - params.merge_eps { break; }
+            if same_crossing(e, h) { m = i; break; }
+        }
+        if m < 0 {
+            for (var i = j; i < (*g).count; i++) {
+                let e = load_hit(base + i);
+                if e.t > h.t + params.merge_eps { break; }
+                if same_crossing(e, h) { m = i32(i); break; }
+            }
+        }
+        if m >= 0 {
+            if load_hit(base + u32(m)).prim <= h.prim { return false; }
+            for (var i = u32(m); i + 1u < (*g).count; i++) {
+                store_hit(base + i, load_hit(base + i + 1u));
+            }
+            (*g).count--;
+            (*g).found--;
+            j = insertion_point(base, (*g).count, h);
+        }
+    }
+    (*g).found++;
+    if j >= params.capacity { return false; }
+    let last = min((*g).count, params.capacity - 1u);
+    for (var i = last; i > j; i--) {
+        store_hit(base + i, load_hit(base + i - 1u));
+        (*g).swaps++;
+    }
+    store_hit(base + j, h);
+    (*g).count = min((*g).count + 1u, params.capacity);
+    return (*g).count == params.capacity && j == params.capacity - 1u;
+}
+
+fn farthest_slot(base: u32, count: u32) -> u32 {
+    var far = 0u;
+    var fh = load_hit(base);
+    for (var i = 1u; i < count; i++) {
+        let e = load_hit(base + i);
+        if hit_less(fh, e) { far = i; fh = e; }
+    }
+    return far;
+}
+
+// Unsorted gathering: append; when full, replace the farthest if closer.
+fn insert_unsorted(base: u32, g: ptr<function, State>, h: Hit) -> bool {
+    if is_repeat(base, (*g).count, h) { return false; }
+    if (params.flags & FLAG_MERGE) != 0u {
+        for (var i = 0u; i < (*g).count; i++) {
+            let e = load_hit(base + i);
+            if abs(e.t - h.t) > params.merge_eps { continue; }
+            if same_crossing(e, h) {
+                if h.prim < e.prim { store_hit(base + i, h); }
+                return false;
+            }
+        }
+    }
+    (*g).found++;
+    if (*g).count < params.capacity {
+        store_hit(base + (*g).count, h);
+        (*g).count++;
+        if (*g).count < params.capacity { return false; }
+    } else {
+        let far = farthest_slot(base, (*g).count);
+        if !hit_less(h, load_hit(base + far)) { return false; }
+        store_hit(base + far, h);
+    }
+    if MODE != 1u { return false; }
+    return same_hit(load_hit(base + farthest_slot(base, (*g).count)), h);
+}
+
+fn farthest_t(base: u32, count: u32) -> f32 {
+    if SORTED { return load_hit(base + count - 1u).t; }
+    return load_hit(base + farthest_slot(base, count)).t;
+}
+
+// How far from the committed t culling may have lost a hit (see RAY_TIED
+// in shaders/include/multihit.glsl).
+fn tie_slack(t: f32) -> f32 {
+    return max(params.merge_eps, 4.0 * abs(t) * 1.1920929e-7);
+}
+
+@compute @workgroup_size(8, 8)
+fn main(@builtin(global_invocation_id) id: vec3<u32>) {
+    let ray = id.y * params.launch_width + id.x;
+    if id.x >= params.launch_width || ray >= params.ray_count { return; }
+    let r = rays[ray];
+    let base = ray * params.capacity;
+    var g = State(0u, 0u, 0u, 0u, inf());
+    var lo = r.tmin;
+    var hi = r.tmax;
+    if MODE == 2u {
+        let s = stats[ray];
+        if (s.flags & RAY_TIED) == 0u { return; }
+        g = State(s.count, s.found, s.swaps, s.candidates, s.committed);
+        lo = max(r.tmin, s.committed - tie_slack(s.committed));
+        hi = min(r.tmax, s.committed + 2.0 * tie_slack(s.committed));
+    }
+    var rq: ray_query;
+    rayQueryInitialize(&rq, tlas, RayDesc(RAY_FLAG_FORCE_NO_OPAQUE, 0xFFu, lo, hi, r.origin, r.dir));
+    while rayQueryProceed(&rq) {
+        let c = rayQueryGetCandidateIntersection(&rq);
+        if c.kind != RAY_QUERY_INTERSECTION_TRIANGLE { continue; }
+        let h = Hit(c.t, c.primitive_index, c.geometry_index, c.instance_custom_data);
+        g.candidates++;
+        var nth: bool;
+        if SORTED {
+            nth = insert_sorted(base, &g, h);
+        } else {
+            nth = insert_unsorted(base, &g, h);
+        }
+        if MODE == 1u && nth {
+            g.committed = h.t;
+            rayQueryConfirmIntersection(&rq);
+        }
+    }
+    if MODE == 2u {
+        let s = stats[ray];
+        stats[ray] = RayStats(g.count, g.found, g.swaps, g.candidates, s.flags, s.passes + 1u, s.committed, 0u);
+        return;
+    }
+    var flags = 0u;
+    if MODE == 1u && g.count == params.capacity && g.committed < inf() {
+        if g.committed - farthest_t(base, g.count) <= tie_slack(g.committed) { flags = RAY_TIED; }
+    }
+    stats[ray] = RayStats(g.count, g.found, g.swaps, g.candidates, flags, 1u, g.committed, 0u);
+}
