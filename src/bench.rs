@@ -260,8 +260,18 @@ pub fn summaries(rows: &[BenchRow]) -> String {
     );
     let _ = writeln!(
         s,
-        "{:<9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
-        "scene", "cull N=1", "N=4", "N=16", "rq cull1", "N=4", "N=16", "rq/pipe", "prog/post"
+        "{:<9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}",
+        "scene",
+        "cull N=1",
+        "N=4",
+        "N=16",
+        "rq cull1",
+        "N=4",
+        "N=16",
+        "rq/pipe",
+        "prog/post",
+        "wgsl/rq",
+        "wgsl cl1"
     );
     let mut next = String::new();
     let _ = writeln!(
@@ -276,7 +286,7 @@ pub fn summaries(rows: &[BenchRow]) -> String {
     for sc in scenes {
         let _ = writeln!(
             s,
-            "{:<9} {} {} {} {} {} {} {} {}",
+            "{:<9} {} {} {} {} {} {} {} {} {} {}",
             sc,
             ratio(sc, "aos/progressive/N=1", "cull/aos/progressive/N=1"),
             ratio(sc, "aos/progressive/N=4", "cull/aos/progressive/N=4"),
@@ -290,6 +300,13 @@ pub fn summaries(rows: &[BenchRow]) -> String {
             ),
             ratio(sc, "aos/progressive/all", "rq/aos/progressive/all"),
             ratio(sc, "aos/post/all", "aos/progressive/all"),
+            // > 1: WGSL (naga) faster than the GLSL ray query, same algorithm.
+            ratio(sc, "rq/aos/progressive/all", "wgsl/aos/progressive/all"),
+            ratio(
+                sc,
+                "rq/cull/aos/progressive/N=1",
+                "wgsl/cull/aos/progressive/N=1"
+            ),
         );
         let _ = writeln!(
             next,
