@@ -201,6 +201,10 @@ fn verify_reports_and_exits_zero_when_exact() {
             "16x16",
             "--max-hits",
             "1,all",
+            "--backend",
+            "pipeline",
+            "--method",
+            "gather",
             "--validation",
         ])
         .output()
@@ -216,6 +220,44 @@ fn verify_reports_and_exits_zero_when_exact() {
     assert_eq!(
         stdout.lines().last(),
         Some("verify: 13/13 configurations exact"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn verify_reports_inexact_methods_without_failing() {
+    let out = Command::new(env!("CARGO_BIN_EXE_multihit"))
+        .args([
+            "verify",
+            "--scene",
+            "builtin:shells",
+            "--res",
+            "16x16",
+            "--max-hits",
+            "4",
+            "--layout",
+            "aos",
+        ])
+        .args([
+            "--sort",
+            "progressive",
+            "--method",
+            "eps-retrace",
+            "--retrace-eps",
+            "0.1",
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{stdout}");
+    assert!(
+        stdout.contains("inexact methods (reported, not failed)"),
+        "{stdout}"
+    );
+    // Only the first-hit baseline is owed exactness here.
+    assert_eq!(
+        stdout.lines().last(),
+        Some("verify: 1/1 configurations exact"),
         "{stdout}"
     );
 }

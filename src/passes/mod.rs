@@ -16,8 +16,7 @@ pub use sort::SortPass;
 use crate::error::{Error, Result};
 use crate::query::{HitLayout, SortMode};
 use crate::vk::{
-    AccelStruct, BindingComputePipeline, ComputePipeline, Context, DescriptorSet,
-    RayTracingPipeline, RtShaders,
+    AccelStruct, ComputePipeline, Context, DescriptorSet, RayTracingPipeline, RtShaders,
 };
 use ash::vk;
 use layout::PushConstants;
@@ -102,7 +101,7 @@ pub enum Launch {
     Pipeline(Box<RayTracingPipeline>),
     RayQuery(ComputePipeline),
     /// WGSL: buffers bound per trace through a descriptor set.
-    Wgsl(BindingComputePipeline),
+    Wgsl(ComputePipeline),
 }
 
 impl Launch {
@@ -128,7 +127,7 @@ impl Launch {
     }
 
     pub(crate) fn wgsl(ctx: &Arc<Context>, code: &[u8]) -> Result<Self> {
-        Ok(Self::Wgsl(BindingComputePipeline::new(
+        Ok(Self::Wgsl(ComputePipeline::with_bindings(
             ctx,
             code,
             WGSL_BUFFERS,
@@ -149,7 +148,7 @@ impl Launch {
         match self {
             Self::Wgsl(p) => {
                 let set = set.expect("the WGSL kernel needs its descriptor set");
-                p.record_2d(cmd, set, width.div_ceil(TILE), height.div_ceil(TILE))
+                p.record_bound(cmd, set, width.div_ceil(TILE), height.div_ceil(TILE))
             }
             Self::Pipeline(p) => p.record(cmd, bytes, width, height),
             Self::RayQuery(p) => {

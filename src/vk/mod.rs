@@ -11,6 +11,5 @@ pub use buffer::Buffer;
 pub use context::{Context, ContextOptions, DeviceInfo};
 pub use gpu_allocator::MemoryLocation;
 pub use pipeline::{
-    shader_barrier, BindingComputePipeline, ComputePipeline, DescriptorSet, RayTracingPipeline,
-    RtShaders, Timestamps,
+    shader_barrier, ComputePipeline, DescriptorSet, RayTracingPipeline, RtShaders, Timestamps,
 };

@@ -65,6 +65,18 @@ fn set_layout_bindings(
     b
 }
 
+/// Creates the layout of a [`DescriptorSet`]; the caller destroys it.
+fn create_set_layout(
+    ctx: &Context,
+    stages: vk::ShaderStageFlags,
+    storage: u32,
+) -> Result<vk::DescriptorSetLayout> {
+    let bindings = set_layout_bindings(stages, storage);
+    let sli = vk::DescriptorSetLayoutCreateInfo::default().bindings(&bindings);
+    // SAFETY: plain creation from a filled-in create info.
+    unsafe { ctx.device.create_descriptor_set_layout(&sli, None) }.vk("creating a set layout")
+}
+
 impl DescriptorSet {
     pub fn new(
         ctx: &Arc<Context>,
@@ -73,12 +85,9 @@ impl DescriptorSet {
         buffers: &[&Buffer],
     ) -> Result<Self> {
         let d = &ctx.device;
-        let bindings = set_layout_bindings(stages, buffers.len() as u32);
-        let sli = vk::DescriptorSetLayoutCreateInfo::default().bindings(&bindings);
         // SAFETY (this function): handles are owned by the returned value, or
         // destroyed by Drop of the partially built value on error.
-        let layout =
-            unsafe { d.create_descriptor_set_layout(&sli, None) }.vk("creating a set layout")?;
+        let layout = create_set_layout(ctx, stages, buffers.len() as u32)?;
         let mut this = Self {
             ctx: ctx.clone(),
             layout,
@@ -147,87 +156,6 @@ impl Drop for DescriptorSet {
         unsafe {
             d.destroy_descriptor_pool(self.pool, None);
             d.destroy_descriptor_set_layout(self.layout, None);
-        }
-    }
-}
-
-/// A compute pipeline whose set (TLAS + storage buffers) is bound per
-/// dispatch, for kernels without buffer device addresses (WGSL). No push
-/// constants.
-pub struct BindingComputePipeline {
-    ctx: Arc<Context>,
-    raw: vk::Pipeline,
-    layout: vk::PipelineLayout,
-    set_layout: vk::DescriptorSetLayout,
-    /// Storage buffers after the TLAS.
-    pub buffers: u32,
-}
-
-impl BindingComputePipeline {
-    pub fn new(ctx: &Arc<Context>, spirv: &[u8], buffers: u32) -> Result<Self> {
-        let d = &ctx.device;
-        let bindings = set_layout_bindings(vk::ShaderStageFlags::COMPUTE, buffers);
-        let sli = vk::DescriptorSetLayoutCreateInfo::default().bindings(&bindings);
-        // SAFETY (this function): handles are owned by the returned value.
-        let set_layout =
-            unsafe { d.create_descriptor_set_layout(&sli, None) }.vk("creating a set layout")?;
-        let mut this = Self {
-            ctx: ctx.clone(),
-            raw: vk::Pipeline::null(),
-            layout: vk::PipelineLayout::null(),
-            set_layout,
-            buffers,
-        };
-        let layouts = [set_layout];
-        let li = vk::PipelineLayoutCreateInfo::default().set_layouts(&layouts);
-        this.layout =
-            unsafe { d.create_pipeline_layout(&li, None) }.vk("creating a pipeline layout")?;
-        let module = shader_module(ctx, spirv)?;
-        let stage = vk::PipelineShaderStageCreateInfo::default()
-            .stage(vk::ShaderStageFlags::COMPUTE)
-            .module(module)
-            .name(c"main");
-        let ci = vk::ComputePipelineCreateInfo::default()
-            .stage(stage)
-            .layout(this.layout);
-        let created = unsafe { d.create_compute_pipelines(vk::PipelineCache::null(), &[ci], None) };
-        unsafe { d.destroy_shader_module(module, None) };
-        this.raw = created.map_err(|(_, r)| Error::Vulkan {
-            what: "creating a compute pipeline",
-            result: r,
-        })?[0];
-        Ok(this)
-    }
-
-    /// Records an `x` x `y` workgroup dispatch with `set` (made for this
-    /// pipeline's layout: same TLAS + buffer count).
-    pub fn record_2d(&self, cmd: vk::CommandBuffer, set: &DescriptorSet, x: u32, y: u32) {
-        let d = &self.ctx.device;
-        // SAFETY: the pipeline and the set outlive the command buffer's execution
-        // (the tracer waits for it before dropping either).
-        unsafe {
-            d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, self.raw);
-            d.cmd_bind_descriptor_sets(
-                cmd,
-                vk::PipelineBindPoint::COMPUTE,
-                self.layout,
-                0,
-                &[set.set],
-                &[],
-            );
-            d.cmd_dispatch(cmd, x, y, 1);
-        }
-    }
-}
-
-impl Drop for BindingComputePipeline {
-    fn drop(&mut self) {
-        let d = &self.ctx.device;
-        // SAFETY: no pending GPU work uses the pipeline; null handles are ignored.
-        unsafe {
-            d.destroy_pipeline(self.raw, None);
-            d.destroy_pipeline_layout(self.layout, None);
-            d.destroy_descriptor_set_layout(self.set_layout, None);
         }
     }
 }
@@ -439,12 +367,16 @@ impl Drop for RayTracingPipeline {
     }
 }
 
-/// A compute pipeline with push constants and, for ray queries, the TLAS.
+/// A compute pipeline with push constants and, for ray queries, the TLAS
+/// (`with_tlas`), or a set of TLAS + storage buffers bound per dispatch
+/// (`with_bindings`, for kernels without buffer device addresses: WGSL).
 pub struct ComputePipeline {
     ctx: Arc<Context>,
     raw: vk::Pipeline,
     layout: vk::PipelineLayout,
     tlas_set: Option<DescriptorSet>,
+    /// The layout sets passed to `record_bound` must have.
+    bound_layout: vk::DescriptorSetLayout,
 }
 
 impl ComputePipeline {
@@ -454,39 +386,85 @@ impl ComputePipeline {
         push_size: u32,
         tlas: Option<&AccelStruct>,
     ) -> Result<Self> {
-        let d = &ctx.device;
         let tlas_set = tlas
             .map(|t| DescriptorSet::new(ctx, vk::ShaderStageFlags::COMPUTE, t, &[]))
             .transpose()?;
         let set_layouts: Vec<_> = tlas_set.iter().map(|s| s.layout).collect();
-        let ranges = push_range(vk::ShaderStageFlags::COMPUTE, push_size);
-        let li = vk::PipelineLayoutCreateInfo::default()
-            .set_layouts(&set_layouts)
-            .push_constant_ranges(&ranges);
-        // SAFETY: handles are owned by the returned value.
-        let layout =
-            unsafe { d.create_pipeline_layout(&li, None) }.vk("creating a pipeline layout")?;
         let mut this = Self {
             ctx: ctx.clone(),
             raw: vk::Pipeline::null(),
-            layout,
+            layout: vk::PipelineLayout::null(),
             tlas_set,
+            bound_layout: vk::DescriptorSetLayout::null(),
         };
-        let module = shader_module(ctx, spirv)?;
+        this.create(spirv, push_size, &set_layouts)?;
+        Ok(this)
+    }
+
+    /// No push constants; the TLAS and `buffers` storage buffers come in a
+    /// [`DescriptorSet`] per dispatch.
+    pub fn with_bindings(ctx: &Arc<Context>, spirv: &[u8], buffers: u32) -> Result<Self> {
+        let mut this = Self {
+            ctx: ctx.clone(),
+            raw: vk::Pipeline::null(),
+            layout: vk::PipelineLayout::null(),
+            tlas_set: None,
+            bound_layout: create_set_layout(ctx, vk::ShaderStageFlags::COMPUTE, buffers)?,
+        };
+        let layouts = [this.bound_layout];
+        this.create(spirv, 0, &layouts)?;
+        Ok(this)
+    }
+
+    fn create(
+        &mut self,
+        spirv: &[u8],
+        push_size: u32,
+        set_layouts: &[vk::DescriptorSetLayout],
+    ) -> Result<()> {
+        let d = &self.ctx.device;
+        let ranges = push_range(vk::ShaderStageFlags::COMPUTE, push_size);
+        let li = vk::PipelineLayoutCreateInfo::default()
+            .set_layouts(set_layouts)
+            .push_constant_ranges(if push_size > 0 { &ranges[..] } else { &[] });
+        // SAFETY: handles are owned by self and destroyed by Drop.
+        self.layout =
+            unsafe { d.create_pipeline_layout(&li, None) }.vk("creating a pipeline layout")?;
+        let module = shader_module(&self.ctx, spirv)?;
         let stage = vk::PipelineShaderStageCreateInfo::default()
             .stage(vk::ShaderStageFlags::COMPUTE)
             .module(module)
             .name(c"main");
         let ci = vk::ComputePipelineCreateInfo::default()
             .stage(stage)
-            .layout(layout);
+            .layout(self.layout);
         let created = unsafe { d.create_compute_pipelines(vk::PipelineCache::null(), &[ci], None) };
         unsafe { d.destroy_shader_module(module, None) };
-        this.raw = created.map_err(|(_, r)| Error::Vulkan {
+        self.raw = created.map_err(|(_, r)| Error::Vulkan {
             what: "creating a compute pipeline",
             result: r,
         })?[0];
-        Ok(this)
+        Ok(())
+    }
+
+    /// Records an `x` x `y` workgroup dispatch with `set` (made with this
+    /// pipeline's binding count; see `with_bindings`).
+    pub fn record_bound(&self, cmd: vk::CommandBuffer, set: &DescriptorSet, x: u32, y: u32) {
+        let d = &self.ctx.device;
+        // SAFETY: the pipeline and the set outlive the command buffer's
+        // execution (the tracer waits for it before dropping either).
+        unsafe {
+            d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, self.raw);
+            d.cmd_bind_descriptor_sets(
+                cmd,
+                vk::PipelineBindPoint::COMPUTE,
+                self.layout,
+                0,
+                &[set.set],
+                &[],
+            );
+            d.cmd_dispatch(cmd, x, y, 1);
+        }
     }
 
     /// Records a dispatch of `groups` workgroups, spread over x and y so no
@@ -526,6 +504,9 @@ impl Drop for ComputePipeline {
         unsafe {
             self.ctx.device.destroy_pipeline(self.raw, None);
             self.ctx.device.destroy_pipeline_layout(self.layout, None);
+            self.ctx
+                .device
+                .destroy_descriptor_set_layout(self.bound_layout, None);
         }
     }
 }
