@@ -10,7 +10,7 @@ use clap::Args;
 use multihit::bench::{default_queries, measure, summaries, to_csv, BenchRow, Protocol};
 use multihit::scene::builtin_names;
 use multihit::verify::ReferenceRun;
-use multihit::{MaxHits, Query, SortMode, Tracer};
+use multihit::{MaxHits, Method, Query, SortMode, Tracer};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -106,6 +106,9 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         protocol.frames
     );
     print_table(&rows);
+    println!(
+        "(Mrays/s and Mhits/s over trace + probe + sort; probe: culling's re-trace of tied rays)"
+    );
     print!("{}", summaries(&rows));
     let csv = a.out.join("bench.csv");
     let json = a.out.join("bench.json");
@@ -129,10 +132,11 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
 
 fn print_table(rows: &[BenchRow]) {
     println!(
-        "{:<9} {:<28} {:>9} {:>8} {:>9} {:>9} {:>8} {:>7} {:>9} {:>8}",
+        "{:<9} {:<28} {:>9} {:>8} {:>8} {:>9} {:>9} {:>8} {:>7} {:>9} {:>8}",
         "scene",
         "config",
         "trace ms",
+        "probe ms",
         "sort ms",
         "Mrays/s",
         "Mhits/s",
@@ -143,10 +147,15 @@ fn print_table(rows: &[BenchRow]) {
     );
     for r in rows {
         println!(
-            "{:<9} {:<28} {:>9.2} {:>8.2} {:>9.3} {:>9.3} {:>8.2} {:>7} {:>9.2} {:>8}",
+            "{:<9} {:<28} {:>9.2} {:>8} {:>8.2} {:>9.3} {:>9.3} {:>8.2} {:>7} {:>9.2} {:>8}",
             r.scene,
             r.config,
             r.trace_ms.median,
+            if r.query.method == Method::Cull {
+                format!("{:.2}", r.probe_ms.median)
+            } else {
+                "-".into()
+            },
             r.sort_ms.median,
             r.mrays_per_s,
             r.mhits_per_s,
