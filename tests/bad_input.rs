@@ -261,3 +261,44 @@ fn verify_reports_inexact_methods_without_failing() {
         "{stdout}"
     );
 }
+
+#[test]
+fn trace_takes_one_configuration_and_honours_it() {
+    assert_fails(
+        &["trace", "--scene", "builtin:grid", "--backend", "all"],
+        "one configuration",
+    );
+    assert_fails(
+        &["trace", "--scene", "builtin:grid", "--method", "all"],
+        "one configuration",
+    );
+    assert_fails(
+        &["trace", "--scene", "builtin:grid", "--method", "cull"],
+        "N closest",
+    );
+    assert_fails(
+        &[
+            "trace",
+            "--scene",
+            "builtin:grid",
+            "--backend",
+            "wgsl",
+            "--method",
+            "next-hit",
+        ],
+        "WGSL",
+    );
+    let (code, err) = multihit(&[
+        "trace",
+        "--scene",
+        "builtin:grid",
+        "--res",
+        "8x8",
+        "--method",
+        "cull",
+        "--max-hits",
+        "2",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("cull/aos/progressive/N=2"), "{err}");
+}

@@ -51,6 +51,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         q.merge = !a.query.no_merge;
         q.capacity = a.query.capacity;
         q.barycentrics = a.query.barycentrics;
+        q.retrace_eps = a.query.retrace_eps;
         q.validate()?;
     }
     let names: Vec<String> = builtin_names()

@@ -289,17 +289,30 @@ impl QueryArgs {
 
     /// Exactly one configuration (for `trace`).
     pub fn single(&self) -> Result<Query> {
-        let (l, s, n) = (
+        let (l, s, n, m) = (
             self.layouts(LayoutArg::Aos),
             self.sorts(SortArg::Progressive),
             self.max_hits(&[MaxHits::All]),
+            self.methods(MethodArg::Gather),
         );
-        if l.len() != 1 || s.len() != 1 || n.len() != 1 {
+        if l.len() != 1
+            || s.len() != 1
+            || n.len() != 1
+            || m.len() != 1
+            || self.backend == Some(BackendArg::All)
+        {
             bail!(
-                "this command traces one configuration: give one --layout, --sort and --max-hits"
+                "this command traces one configuration: give one --backend, --method, \
+                 --layout, --sort and --max-hits"
             );
         }
         let q = Query {
+            method: m[0],
+            backend: match self.backend {
+                Some(BackendArg::Query) => Backend::RayQuery,
+                Some(BackendArg::Wgsl) => Backend::Wgsl,
+                _ => Backend::Pipeline,
+            },
             layout: l[0],
             sort: s[0],
             max_hits: n[0],
