@@ -105,29 +105,27 @@ fn main() {
             panic!("{name}: glslang warnings (treated as errors):\n{log}");
         }
         let words = shader.compile().unwrap_or_else(|e| panic!("{name}: {e}"));
-        let file_name = name.replace(['/', '+'], "_") + ".spv";
-        let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
-        std::fs::write(out_dir.join(&file_name), bytes).unwrap();
-        writeln!(
-            table,
-            "    ({name:?}, include_bytes!(concat!(env!(\"OUT_DIR\"), \"/{file_name}\"))),"
-        )
-        .unwrap();
+        emit(&mut table, &out_dir, &name, &words);
     }
     for variant in variants::wgsl_variants() {
         let name = variant.name();
         let words = compile_wgsl(&root.join(variant.file), &variant.defines, &name);
-        let file_name = name.replace(['/', '+', '.'], "_") + ".spv";
-        let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
-        std::fs::write(out_dir.join(&file_name), bytes).unwrap();
-        writeln!(
-            table,
-            "    ({name:?}, include_bytes!(concat!(env!(\"OUT_DIR\"), \"/{file_name}\"))),"
-        )
-        .unwrap();
+        emit(&mut table, &out_dir, &name, &words);
     }
     table.push_str("]\n");
     std::fs::write(out_dir.join("shaders.rs"), table).unwrap();
+}
+
+/// Writes one variant's SPIR-V to OUT_DIR and its entry in the table.
+fn emit(table: &mut String, out_dir: &Path, name: &str, words: &[u32]) {
+    let file_name = name.replace(['/', '+', '.'], "_") + ".spv";
+    let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
+    std::fs::write(out_dir.join(&file_name), bytes).unwrap();
+    writeln!(
+        table,
+        "    ({name:?}, include_bytes!(concat!(env!(\"OUT_DIR\"), \"/{file_name}\"))),"
+    )
+    .unwrap();
 }
 
 /// WGSL through naga: parse, validate, fix the `override` constants from the

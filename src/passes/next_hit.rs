@@ -7,6 +7,40 @@ use crate::query::{Backend, HitLayout};
 use crate::vk::{AccelStruct, Context, RtShaders};
 use std::sync::Arc;
 
+/// The shaders of a one-hit-per-traversal method in both forms.
+struct OneHitShaders {
+    what: &'static str,
+    raygen: &'static str,
+    any_hit: Option<&'static str>,
+    closest_hit: Option<&'static str>,
+    compute: &'static str,
+}
+
+fn build(
+    ctx: &Arc<Context>,
+    tlas: &AccelStruct,
+    backend: Backend,
+    layout: HitLayout,
+    bary: bool,
+    s: OneHitShaders,
+) -> Result<Launch> {
+    let defs = [layout_define(layout), bary_define(bary)];
+    match backend {
+        Backend::Pipeline => Launch::pipeline(
+            ctx,
+            tlas,
+            &RtShaders {
+                raygen: spirv(s.raygen, &defs)?,
+                miss: spirv("gather/gather.rmiss", &[])?,
+                any_hit: s.any_hit.map(|f| spirv(f, &defs)).transpose()?,
+                closest_hit: s.closest_hit.map(|f| spirv(f, &defs)).transpose()?,
+            },
+        ),
+        Backend::RayQuery => Launch::ray_query(ctx, tlas, spirv(s.compute, &defs)?),
+        Backend::Wgsl => Err(Error::Query(format!("{} has no WGSL kernel", s.what))),
+    }
+}
+
 pub struct NextHitPass;
 
 impl NextHitPass {
@@ -17,21 +51,14 @@ impl NextHitPass {
         layout: HitLayout,
         bary: bool,
     ) -> Result<Launch> {
-        let defs = [layout_define(layout), bary_define(bary)];
-        match backend {
-            Backend::Pipeline => Launch::pipeline(
-                ctx,
-                tlas,
-                &RtShaders {
-                    raygen: spirv("gather/nexthit.rgen", &defs)?,
-                    miss: spirv("gather/gather.rmiss", &[])?,
-                    any_hit: Some(spirv("gather/nexthit.rahit", &defs)?),
-                    closest_hit: None,
-                },
-            ),
-            Backend::RayQuery => Launch::ray_query(ctx, tlas, spirv("query/nexthit.comp", &defs)?),
-            Backend::Wgsl => Err(Error::Query("next-hit has no WGSL kernel".into())),
-        }
+        let shaders = OneHitShaders {
+            what: "next-hit",
+            raygen: "gather/nexthit.rgen",
+            any_hit: Some("gather/nexthit.rahit"),
+            closest_hit: None,
+            compute: "query/nexthit.comp",
+        };
+        build(ctx, tlas, backend, layout, bary, shaders)
     }
 }
 
@@ -45,20 +72,13 @@ impl EpsRetracePass {
         layout: HitLayout,
         bary: bool,
     ) -> Result<Launch> {
-        let defs = [layout_define(layout), bary_define(bary)];
-        match backend {
-            Backend::Pipeline => Launch::pipeline(
-                ctx,
-                tlas,
-                &RtShaders {
-                    raygen: spirv("gather/eps.rgen", &defs)?,
-                    miss: spirv("gather/gather.rmiss", &[])?,
-                    any_hit: None,
-                    closest_hit: Some(spirv("gather/firsthit.rchit", &defs)?),
-                },
-            ),
-            Backend::RayQuery => Launch::ray_query(ctx, tlas, spirv("query/eps.comp", &defs)?),
-            Backend::Wgsl => Err(Error::Query("epsilon re-trace has no WGSL kernel".into())),
-        }
+        let shaders = OneHitShaders {
+            what: "epsilon re-trace",
+            raygen: "gather/eps.rgen",
+            any_hit: None,
+            closest_hit: Some("gather/firsthit.rchit"),
+            compute: "query/eps.comp",
+        };
+        build(ctx, tlas, backend, layout, bary, shaders)
     }
 }
