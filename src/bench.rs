@@ -3,15 +3,16 @@
 //! scene, ray set and configuration.
 
 use crate::error::Result;
-use crate::hits::HitList;
+use crate::hits::{HitList, RayStats};
 use crate::query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
 use crate::rays::Rays;
 use crate::reference::{compare, CompareOptions};
+use crate::scene::Scene;
 use crate::tracer::{PassTimes, Tracer};
 use crate::verify::ReferenceRun;
 
 /// How long and how often to measure.
-#[derive(Debug, Clone, Copy, serde::Serialize)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct Protocol {
     pub warmup: u32,
     pub frames: u32,
@@ -23,16 +24,57 @@ pub struct Protocol {
 
 impl Default for Protocol {
     fn default() -> Self {
-        Self {
-            warmup: 1,
-            frames: 3,
-            slow_ms: 1000.0,
+        Profile::Quick.protocol()
+    }
+}
+
+/// Named benchmark settings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Profile {
+    /// Every built-in scene at 64x64, 1 warm-up + 3 frames: minutes on
+    /// lavapipe with 2 cores.
+    Quick,
+    /// The paper's protocol: 1024x1024, one ray per pixel, 100 frames,
+    /// every scene.
+    Paper,
+}
+
+impl Profile {
+    pub fn protocol(self) -> Protocol {
+        match self {
+            Self::Quick => Protocol {
+                warmup: 1,
+                frames: 3,
+                slow_ms: 1000.0,
+            },
+            Self::Paper => Protocol {
+                warmup: 3,
+                frames: 100,
+                // Every frame timed (finite: JSON has no infinity).
+                slow_ms: 1e12,
+            },
+        }
+    }
+
+    pub fn resolution(self) -> (u32, u32) {
+        match self {
+            Self::Quick => (64, 64),
+            Self::Paper => (1024, 1024),
+        }
+    }
+
+    /// Rays checked against the CPU reference (an even sample beyond this).
+    pub fn reference_rays(self) -> usize {
+        match self {
+            Self::Quick => 1 << 14,
+            Self::Paper => 1 << 15,
         }
     }
 }
 
 /// Median, minimum and maximum of a sample.
-#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 pub struct Spread {
     pub median: f64,
     pub min: f64,
@@ -60,8 +102,90 @@ impl Spread {
     }
 }
 
+/// How a result compares with the CPU reference on the checked rays.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
+pub struct Accuracy {
+    /// Rays compared (all, or an even sample; see [`ReferenceSample`]).
+    pub checked_rays: usize,
+    /// Rays whose hit list equals the reference's exactly.
+    pub exact_percent: f64,
+    /// Required crossings missing, hits the reference does not have, hits
+    /// out of order, over the checked rays.
+    pub missed: u64,
+    pub extra: u64,
+    pub out_of_order: u64,
+    /// Largest |t - t_ref| of a matched hit.
+    pub max_dt: f64,
+}
+
+/// The CPU reference for a scene's rays, on all of them or an even sample.
+pub struct ReferenceSample {
+    /// The checked rays' indices; `None`: every ray.
+    pub indices: Option<Vec<usize>>,
+    pub run: ReferenceRun,
+}
+
+impl ReferenceSample {
+    /// Traces the reference for at most `max_rays` rays, evenly spaced.
+    pub fn new(scene: &Scene, rays: &Rays, max_rays: usize) -> Self {
+        let n = rays.len();
+        if n <= max_rays.max(1) {
+            return Self {
+                indices: None,
+                run: ReferenceRun::new(scene, rays),
+            };
+        }
+        let k = max_rays.max(1);
+        let indices: Vec<usize> = (0..k).map(|i| i * n / k).collect();
+        let sample = Rays {
+            rays: indices.iter().map(|&i| rays.rays[i]).collect(),
+            image: None,
+        };
+        Self {
+            run: ReferenceRun::new(scene, &sample),
+            indices: Some(indices),
+        }
+    }
+
+    pub fn checked_rays(&self) -> usize {
+        self.run.crossings.len()
+    }
+
+    /// Largest number of reference crossings of a checked ray.
+    pub fn max_crossings(&self) -> usize {
+        self.run.crossings.iter().map(Vec::len).max().unwrap_or(0)
+    }
+
+    /// Compares with every crossing: for all-hit queries a ray that
+    /// overflowed its buffer counts the dropped hits as missed (the
+    /// library's overflow rule keeps the closest, but the question here is
+    /// what the caller got against what is there).
+    pub fn check(&self, hits: &HitList, query: &Query) -> Accuracy {
+        let opts = CompareOptions {
+            merge: query.merge,
+            sorted: query.method.always_sorted() || query.sort != SortMode::None,
+        };
+        let mut checked = match &self.indices {
+            None => hits.clone(),
+            Some(ix) => hits.select(ix),
+        };
+        if checked.max_hits == Some(MaxHits::All) {
+            checked.capacity = u32::MAX;
+        }
+        let c = compare(&checked, &self.run.crossings, opts);
+        Accuracy {
+            checked_rays: c.rays,
+            exact_percent: c.exact_percent(),
+            missed: c.missed,
+            extra: c.extra,
+            out_of_order: c.order_errors,
+            max_dt: c.max_dt,
+        }
+    }
+}
+
 /// One measured configuration.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct BenchRow {
     pub scene: String,
     pub triangles: usize,
@@ -76,7 +200,8 @@ pub struct BenchRow {
     pub sort_ms: Spread,
     /// Culling's tie probe, ms.
     pub probe_ms: Spread,
-    /// All of them, per frame, ms.
+    /// All of them, per frame, ms (readback is not timed: it is a copy
+    /// after the last timestamp).
     pub total_ms: Spread,
     /// Rays per second over the median total, in millions.
     pub mrays_per_s: f64,
@@ -88,51 +213,70 @@ pub struct BenchRow {
     pub overflowed_rays: usize,
     /// Record moves by the sort, per ray.
     pub swaps_per_ray: f64,
+    /// Iterations of the sort's loops, per ray.
+    pub sort_steps_per_ray: f64,
+    /// Active lanes / subgroup size while sorting (subgroup ballots); None
+    /// where the sort ran in a stage without ballots or did not run.
+    pub sort_simd: Option<f64>,
     /// Any-hit invocations per ray (before merging duplicates).
     pub candidates_per_ray: f64,
     /// Rays the tie probe revisited after culling (N-th hit within the
     /// merge tolerance of the committed t).
     pub tied_rays: usize,
-    /// Rays whose hits equal the reference's (None when not checked).
-    pub exact_percent: Option<f64>,
+    /// Epsilon re-trace's step as a fraction of the scene's diagonal.
+    pub retrace_eps_rel: Option<f64>,
+    /// Against the CPU reference (None when not checked).
+    pub accuracy: Option<Accuracy>,
 }
 
-/// Traces `rays` with `query` under `protocol` and summarises it. With a
-/// reference, the last frame's result is also checked against it.
+impl BenchRow {
+    pub fn exact_percent(&self) -> Option<f64> {
+        self.accuracy.map(|a| a.exact_percent)
+    }
+}
+
+/// Traces `rays` with `query` under `protocol` and summarises it; returns
+/// the last frame's hits too (for heatmaps). With a reference, that frame
+/// is also checked against it.
 pub fn measure(
-    scene_name: &str,
-    triangles: usize,
+    scene: &Scene,
     tracer: &Tracer,
     rays: &Rays,
     query: &Query,
     protocol: Protocol,
-    reference: Option<&ReferenceRun>,
-) -> Result<BenchRow> {
+    reference: Option<&ReferenceSample>,
+) -> Result<(BenchRow, HitList)> {
+    // The first frame is a warm-up (lavapipe compiles some shaders on first
+    // use); a slow configuration is then timed from one more frame.
     let (mut hits, mut times) = tracer.trace_frames(rays, query, 0, 1)?;
     let first_ms = times.first().map_or(0.0, |t| t.total_ms());
-    if first_ms <= protocol.slow_ms && protocol.warmup + protocol.frames > 1 {
+    if first_ms > protocol.slow_ms {
+        (hits, times) = tracer.trace_frames(rays, query, 0, 1)?;
+    } else if protocol.warmup + protocol.frames > 1 {
         let warmup = protocol.warmup.saturating_sub(1);
         (hits, times) = tracer.trace_frames(rays, query, warmup, protocol.frames)?;
     }
-    let exact_percent = reference.map(|r| {
-        compare(
-            &hits,
-            &r.crossings,
-            CompareOptions {
-                merge: query.merge,
-                sorted: query.method.always_sorted() || query.sort != SortMode::None,
-            },
-        )
-        .exact_percent()
-    });
-    Ok(summarise(
-        scene_name,
-        triangles,
+    let accuracy = reference.map(|r| r.check(&hits, query));
+    let mut row = summarise(
+        &scene.name,
+        scene.instance_triangle_count(),
         query,
         &hits,
         &times,
-        exact_percent,
-    ))
+    );
+    row.accuracy = accuracy;
+    if let (Method::EpsRetrace, Some(e)) = (query.method, query.retrace_eps) {
+        let (lo, hi) = scene.bounds();
+        row.retrace_eps_rel = Some(e as f64 / (hi - lo).length().max(f64::MIN_POSITIVE));
+    }
+    Ok((row, hits))
+}
+
+/// The sort's SIMD utilisation over a set of rays (see `SortSimd`).
+pub fn sort_simd(stats: &[RayStats]) -> Option<f64> {
+    let groups: f64 = stats.iter().map(|s| s.simd.groups as f64).sum();
+    let full: f64 = stats.iter().map(|s| s.simd.full as f64).sum();
+    (groups > 0.0).then(|| full / groups)
 }
 
 fn summarise(
@@ -141,13 +285,11 @@ fn summarise(
     query: &Query,
     hits: &HitList,
     times: &[PassTimes],
-    exact_percent: Option<f64>,
 ) -> BenchRow {
     let col = |f: fn(&PassTimes) -> f64| Spread::of(&times.iter().map(f).collect::<Vec<_>>());
     let total_ms = col(PassTimes::total_ms);
     let n = hits.len().max(1) as f64;
-    let sum =
-        |f: fn(&crate::hits::RayStats) -> u32| hits.stats.iter().map(|s| f(s) as f64).sum::<f64>();
+    let sum = |f: fn(&RayStats) -> u32| hits.stats.iter().map(|s| f(s) as f64).sum::<f64>();
     let secs = total_ms.median * 1e-3;
     let per_s = |x: f64| if secs > 0.0 { x / secs * 1e-6 } else { 0.0 };
     BenchRow {
@@ -171,13 +313,16 @@ fn summarise(
             .unwrap_or(0),
         overflowed_rays: hits.overflowed_rays(),
         swaps_per_ray: sum(|s| s.swaps) / n,
+        sort_steps_per_ray: sum(|s| s.simd.steps) / n,
+        sort_simd: sort_simd(&hits.stats),
         candidates_per_ray: sum(|s| s.candidates) / n,
         tied_rays: hits
             .stats
             .iter()
             .filter(|s| s.flags & crate::hits::RAY_TIED != 0)
             .count(),
-        exact_percent,
+        retrace_eps_rel: None,
+        accuracy: None,
     }
 }
 
@@ -237,6 +382,82 @@ pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
     }
     out
 }
+
+/// Re-trace epsilons of the speed-against-accuracy sweep, as fractions of
+/// the scene's diagonal.
+pub const RETRACE_EPS_SWEEP: [f64; 6] = [1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7];
+
+/// The inexact settings of the speed-against-accuracy chart, for one
+/// scene: epsilon re-trace (N = 16) at every [`RETRACE_EPS_SWEEP`] step
+/// on `backend`, and all-hit gathering into buffers capped below the
+/// scene's deepest ray (`max_hits` crossings), which drop the farthest hits.
+pub fn accuracy_queries(backend: Backend, diagonal: f64, max_hits: usize) -> Vec<Query> {
+    let mut out = Vec::new();
+    for frac in RETRACE_EPS_SWEEP {
+        out.push(Query {
+            backend,
+            method: Method::EpsRetrace,
+            max_hits: MaxHits::N(16),
+            retrace_eps: Some((frac * diagonal) as f32),
+            ..Query::default()
+        });
+    }
+    let mut caps: Vec<u32> = [max_hits / 2, max_hits / 4]
+        .iter()
+        .map(|&k| k.max(1) as u32)
+        .filter(|&k| (k as usize) < max_hits)
+        .collect();
+    caps.dedup();
+    for capacity in caps {
+        out.push(Query {
+            backend,
+            capacity,
+            ..Query::default()
+        });
+    }
+    out.retain(|q| q.validate().is_ok());
+    out
+}
+
+/// Everything a benchmark run measured: `results.json`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct BenchDoc {
+    pub multihit_version: String,
+    pub device: crate::vk::DeviceInfo,
+    pub profile: Option<Profile>,
+    pub protocol: Protocol,
+    /// Camera resolution (one ray per pixel), or the ray file traced.
+    pub resolution: Option<(u32, u32)>,
+    pub rays_file: Option<String>,
+    /// At most this many rays per scene were checked against the reference
+    /// (an even sample of larger traces); each row says how many it had.
+    pub reference_rays: Option<usize>,
+    /// Which backend's sort the SIMD heatmaps show (the first whose sort
+    /// stage has subgroup ballots).
+    pub heatmap_backend: Option<crate::query::Backend>,
+    /// Wall-clock seconds of the whole run.
+    pub seconds: f64,
+    pub rows: Vec<BenchRow>,
+    /// Files written next to results.json, relative to it.
+    pub charts: Vec<String>,
+    pub heatmaps: Vec<String>,
+}
+
+impl BenchDoc {
+    pub fn read(path: &std::path::Path) -> Result<Self> {
+        let io = |message: String| crate::Error::Io {
+            path: path.display().to_string(),
+            message,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| io(e.to_string()))?;
+        serde_json::from_str(&text).map_err(|e| io(format!("not a multihit results.json: {e}")))
+    }
+}
+
+/// What the timings cover, for reports.
+pub const TIMED: &str = "GPU timestamps around each pass of a frame: traversal with gathering \
+(and the progressive sort), culling's tie probe, the post-pass sort; total = their sum. \
+Uploads, acceleration structure builds and the readback copy are outside the timed span.";
 
 /// The comparisons the issues ask for, as text: culling vs keep-N per N and
 /// backend, ray query vs pipeline, progressive vs post-pass.
@@ -323,37 +544,69 @@ pub fn summaries(rows: &[BenchRow]) -> String {
     s + &next
 }
 
-/// CSV header and rows, one line per configuration.
+/// CSV header and rows, one line per configuration (empty cells: not
+/// measured).
 pub fn to_csv(rows: &[BenchRow]) -> String {
-    let mut s = String::from(
-        "scene,triangles,config,rays,trace_ms,sort_ms,total_ms,total_ms_min,total_ms_max,\
-         mrays_per_s,mhits_per_s,hits,hits_per_ray,max_hits_per_ray,overflowed_rays,\
-         swaps_per_ray,candidates_per_ray,tied_rays,probe_ms,exact_percent\n",
-    );
+    type Col = (&'static str, fn(&BenchRow) -> String);
+    let cols: &[Col] = &[
+        ("scene", |r| r.scene.clone()),
+        ("triangles", |r| r.triangles.to_string()),
+        ("config", |r| r.config.clone()),
+        ("backend", |r| format!("{:?}", r.query.backend)),
+        ("method", |r| format!("{:?}", r.query.method)),
+        ("rays", |r| r.rays.to_string()),
+        ("frames", |r| r.frames.to_string()),
+        ("trace_ms", |r| format!("{:.4}", r.trace_ms.median)),
+        ("probe_ms", |r| format!("{:.4}", r.probe_ms.median)),
+        ("sort_ms", |r| format!("{:.4}", r.sort_ms.median)),
+        ("total_ms", |r| format!("{:.4}", r.total_ms.median)),
+        ("total_ms_min", |r| format!("{:.4}", r.total_ms.min)),
+        ("total_ms_max", |r| format!("{:.4}", r.total_ms.max)),
+        ("mrays_per_s", |r| format!("{:.4}", r.mrays_per_s)),
+        ("mhits_per_s", |r| format!("{:.4}", r.mhits_per_s)),
+        ("hits", |r| r.hits.to_string()),
+        ("hits_per_ray", |r| format!("{:.4}", r.hits_per_ray)),
+        ("max_hits_per_ray", |r| r.max_hits_per_ray.to_string()),
+        ("overflowed_rays", |r| r.overflowed_rays.to_string()),
+        ("swaps_per_ray", |r| format!("{:.4}", r.swaps_per_ray)),
+        ("sort_steps_per_ray", |r| {
+            format!("{:.4}", r.sort_steps_per_ray)
+        }),
+        ("sort_simd", |r| {
+            r.sort_simd.map_or(String::new(), |x| format!("{x:.4}"))
+        }),
+        ("candidates_per_ray", |r| {
+            format!("{:.4}", r.candidates_per_ray)
+        }),
+        ("tied_rays", |r| r.tied_rays.to_string()),
+        ("retrace_eps_rel", |r| {
+            r.retrace_eps_rel
+                .map_or(String::new(), |x| format!("{x:.1e}"))
+        }),
+        ("checked_rays", |r| {
+            r.accuracy
+                .map_or(String::new(), |a| a.checked_rays.to_string())
+        }),
+        ("exact_percent", |r| {
+            r.accuracy
+                .map_or(String::new(), |a| format!("{:.3}", a.exact_percent))
+        }),
+        ("missed", |r| {
+            r.accuracy.map_or(String::new(), |a| a.missed.to_string())
+        }),
+        ("extra", |r| {
+            r.accuracy.map_or(String::new(), |a| a.extra.to_string())
+        }),
+        ("out_of_order", |r| {
+            r.accuracy
+                .map_or(String::new(), |a| a.out_of_order.to_string())
+        }),
+    ];
+    let mut s = cols.iter().map(|c| c.0).collect::<Vec<_>>().join(",");
+    s.push('\n');
     for r in rows {
-        s += &format!(
-            "{},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.4},{},{},{:.4},{:.4},{},{:.4},{}\n",
-            r.scene,
-            r.triangles,
-            r.config,
-            r.rays,
-            r.trace_ms.median,
-            r.sort_ms.median,
-            r.total_ms.median,
-            r.total_ms.min,
-            r.total_ms.max,
-            r.mrays_per_s,
-            r.mhits_per_s,
-            r.hits,
-            r.hits_per_ray,
-            r.max_hits_per_ray,
-            r.overflowed_rays,
-            r.swaps_per_ray,
-            r.candidates_per_ray,
-            r.tied_rays,
-            r.probe_ms.median,
-            r.exact_percent.map_or(String::new(), |e| format!("{e:.3}")),
-        );
+        s += &cols.iter().map(|c| (c.1)(r)).collect::<Vec<_>>().join(",");
+        s.push('\n');
     }
     s
 }

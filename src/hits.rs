@@ -50,9 +50,34 @@ pub struct RayStats {
     pub passes: u32,
     /// Culling: the final committed t; otherwise +inf (first-hit: the hit's t).
     pub committed: f32,
-    pub pad: u32,
+    /// The sort's SIMD utilisation counters (`SortSimd` in multihit.glsl).
+    pub simd: SortSimd,
 }
-const _: () = assert!(std::mem::size_of::<RayStats>() == 32);
+const _: () = assert!(std::mem::size_of::<RayStats>() == 40);
+
+/// Per-ray sort steps and the two sums that give the sort's SIMD
+/// utilisation over any set of rays: `sum(full) / sum(groups)` (see
+/// `SortSimd` in multihit.glsl). `groups` is 0 where the stage had no
+/// subgroup ballots.
+#[repr(C)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable, serde::Serialize,
+)]
+pub struct SortSimd {
+    /// Iterations of the sort's loops this ray ran.
+    pub steps: u32,
+    /// Sum over those steps of 1 / (active lanes of the subgroup).
+    pub groups: f32,
+    /// Sum over those steps of 1 / (subgroup size).
+    pub full: f32,
+}
+
+impl SortSimd {
+    /// Active lanes / subgroup size over this ray's sort steps, when measured.
+    pub fn utilisation(&self) -> Option<f64> {
+        (self.groups > 0.0).then(|| self.full as f64 / self.groups as f64)
+    }
+}
 
 /// See [`RayStats::flags`]; `RAY_TIED` in multihit.glsl.
 pub const RAY_TIED: u32 = 1;
@@ -93,6 +118,26 @@ impl HitList {
         (0..self.len()).filter(|&i| self.overflowed(i)).count()
     }
 
+    /// The rays at `indices`, in that order (reference checks on a sample).
+    pub fn select(&self, indices: &[usize]) -> Self {
+        let mut offsets = Vec::with_capacity(indices.len() + 1);
+        offsets.push(0u64);
+        let mut hits = Vec::new();
+        let mut stats = Vec::with_capacity(indices.len());
+        for &i in indices {
+            hits.extend_from_slice(self.ray(i));
+            offsets.push(hits.len() as u64);
+            stats.push(self.stats[i]);
+        }
+        Self {
+            offsets,
+            hits,
+            stats,
+            capacity: self.capacity,
+            max_hits: self.max_hits,
+        }
+    }
+
     /// Builds a list from per-ray hit vectors (tests and tools).
     pub fn from_rays(rays: Vec<Vec<Hit>>, capacity: u32, max_hits: Option<MaxHits>) -> Self {
         let mut offsets = vec![0u64];
@@ -107,7 +152,7 @@ impl HitList {
                 flags: 0,
                 passes: 1,
                 committed: f32::INFINITY,
-                pad: 0,
+                simd: SortSimd::default(),
             });
             hits.extend(r);
             offsets.push(hits.len() as u64);

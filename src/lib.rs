@@ -9,13 +9,14 @@ pub mod passes;
 pub mod query;
 pub mod rays;
 pub mod reference;
+pub mod report;
 pub mod scene;
 pub mod tracer;
 pub mod verify;
 pub mod vk;
 
 pub use error::{Error, Result};
-pub use hits::{Hit, HitList, RayStats};
+pub use hits::{Hit, HitList, RayStats, SortSimd};
 pub use query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
 pub use rays::{Ray, Rays};
 pub use scene::Scene;

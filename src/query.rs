@@ -4,7 +4,7 @@
 use crate::error::{Error, Result};
 
 /// Hit buffer layout on the GPU (paper section 2.2).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum HitLayout {
     /// Array of structures: one record per slot.
     Aos,
@@ -13,7 +13,7 @@ pub enum HitLayout {
 }
 
 /// When hits are put in ray order (paper section 2.2).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum SortMode {
     /// Insertion sort inside the any-hit shader as hits arrive.
     Progressive,
@@ -24,7 +24,7 @@ pub enum SortMode {
 }
 
 /// How many hits per ray.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum MaxHits {
     /// The N closest.
     N(u32),
@@ -33,7 +33,7 @@ pub enum MaxHits {
 }
 
 /// How hits are found.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum Method {
     /// Any-hit gathering (the multi-hit method): every candidate is recorded
     /// and ignored, the N closest kept.
@@ -71,7 +71,7 @@ impl Method {
 }
 
 /// Which shader form runs the traversal.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum Backend {
     /// Ray tracing pipeline: raygen + any-hit (+ closest-hit, miss).
     Pipeline,
@@ -91,7 +91,7 @@ impl Backend {
 }
 
 /// A trace request.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Query {
     pub method: Method,
     pub backend: Backend,
@@ -258,10 +258,19 @@ impl Query {
             MaxHits::N(n) => format!("N={n}"),
             MaxHits::All => "all".into(),
         };
+        // Settings away from the defaults: a capped all-hit buffer, an
+        // explicit re-trace epsilon.
+        let mut suffix = String::new();
+        if self.max_hits == MaxHits::All && self.capacity != Query::default().capacity {
+            suffix += &format!("/cap={}", self.capacity);
+        }
+        if let (Method::EpsRetrace, Some(e)) = (self.method, self.retrace_eps) {
+            suffix += &format!("/eps={e:.1e}");
+        }
         if self.method.always_sorted() {
             // One traversal per hit: the sort mode does not apply.
-            return format!("{prefix}{layout}/{n}");
+            return format!("{prefix}{layout}/{n}{suffix}");
         }
-        format!("{prefix}{layout}/{sort}/{n}")
+        format!("{prefix}{layout}/{sort}/{n}{suffix}")
     }
 }

@@ -42,7 +42,7 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
     if (is_repeat(base, g, h)) return false;
     // Insertion position: after every entry not greater than h.
     uint j = g.count;
-    while (j > 0u && hit_less(h, load_hit(base + uint64_t(j - 1u)))) j--;
+    while (j > 0u && hit_less(h, load_hit(base + uint64_t(j - 1u)))) { SORT_STEP(g.simd); j--; }
     // A duplicate of an existing crossing lies within merge_eps in t, so it
     // is next to j in the sorted slots.
     if ((pc.flags & FLAG_MERGE) != 0u) {
@@ -66,16 +66,18 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
             g.count--;
             g.found--;
             j = g.count;
-            while (j > 0u && hit_less(h, load_hit(base + uint64_t(j - 1u)))) j--;
+            while (j > 0u && hit_less(h, load_hit(base + uint64_t(j - 1u)))) { SORT_STEP(g.simd); j--; }
         }
     }
     g.found++;
     if (j >= pc.capacity) return false;  // farther than the N-th of a full buffer
     uint last = min(g.count, pc.capacity - 1u);
     for (uint i = last; i > j; i--) {
+        SORT_STEP(g.simd);
         store_hit(base + uint64_t(i), load_hit(base + uint64_t(i - 1u)));
         g.swaps++;
     }
+    SORT_STEP(g.simd);  // the insertion itself: hits in order still sort
     store_hit(base + uint64_t(j), h);
     g.count = min(g.count + 1u, pc.capacity);
     return g.count == pc.capacity && j == pc.capacity - 1u;
@@ -137,7 +139,7 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
 #endif
 
 // Per ray, before traversal.
-GatherState gather_begin() { return GatherState(0u, 0u, 0u, 0u, 1.0 / 0.0); }
+GatherState gather_begin() { return GatherState(0u, 0u, 0u, 0u, 1.0 / 0.0, NO_SIMD); }
 
 // One triangle candidate; true when it should be accepted (culling).
 bool on_candidate(uint ray, inout GatherState g, Hit h) {
@@ -166,7 +168,7 @@ void gather_end(uint ray, GatherState g) {
         if (g.committed - farthest_t(ray, g.count) <= tie_slack(g.committed)) flags |= RAY_TIED;
     }
 #endif
-    store_stats(ray, RayStats(g.count, g.found, g.swaps, g.candidates, flags, 1u, g.committed, 0u));
+    store_stats(ray, RayStats(g.count, g.found, g.swaps, g.candidates, flags, 1u, g.committed, g.simd));
 }
 
 // The tie probe (MODE_PROBE): false when the ray needs none; else the
@@ -174,7 +176,7 @@ void gather_end(uint ray, GatherState g) {
 // + 2 slack (merges may chain once past the N-th).
 bool probe_begin(uint ray, Ray r, out GatherState g, out float lo, out float hi) {
     RayStats s = load_stats(ray);
-    g = GatherState(s.count, s.found, s.swaps, s.candidates, s.committed);
+    g = GatherState(s.count, s.found, s.swaps, s.candidates, s.committed, s.simd);
     if ((s.flags & RAY_TIED) == 0u) return false;
     float t = s.committed;
     lo = max(r.tmin, t - tie_slack(t));
@@ -184,5 +186,5 @@ bool probe_begin(uint ray, Ray r, out GatherState g, out float lo, out float hi)
 
 void probe_end(uint ray, GatherState g) {
     RayStats s = load_stats(ray);
-    store_stats(ray, RayStats(g.count, g.found, g.swaps, g.candidates, s.flags, s.passes + 1u, s.committed, 0u));
+    store_stats(ray, RayStats(g.count, g.found, g.swaps, g.candidates, s.flags, s.passes + 1u, s.committed, g.simd));
 }

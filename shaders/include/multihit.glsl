@@ -15,6 +15,11 @@
 #extension GL_EXT_buffer_reference : require
 #extension GL_EXT_scalar_block_layout : require
 #extension GL_EXT_shader_explicit_arithmetic_types_int64 : require
+#ifdef SIMD_ON
+// Sort SIMD utilisation (SORT_STEP): where the device has subgroup ballots
+// in this stage (src/vk/context.rs decides per stage).
+#extension GL_KHR_shader_subgroup_ballot : require
+#endif
 
 #define BINDING_TLAS 0
 
@@ -37,7 +42,26 @@ struct Hit {
 #endif
 };
 
-// Per-ray statistics, written once per ray: 24 bytes.
+// SIMD utilisation of the sort (paper Table 1, Figure 5). Every iteration of
+// a sort loop is a step; at each step a lane adds 1/a, a = the lanes of its
+// subgroup in that loop (a ballot), and 1/S, S = the subgroup size. Summed
+// over the lanes of one subgroup iteration both give 1 and a/S, so over any
+// set of rays utilisation = sum(full) / sum(groups): the mean share of
+// active lanes per subgroup iteration of the sort. Without ballots in the
+// stage (SIMD_OFF) only steps are counted and groups stays 0.
+struct SortSimd {
+    uint steps;
+    float groups;  // sum of 1/a
+    float full;    // sum of 1/S
+};
+#ifdef SIMD_ON
+#define SORT_STEP(s) { s.steps++; s.groups += 1.0 / float(subgroupBallotBitCount(subgroupBallot(true))); s.full += 1.0 / float(gl_SubgroupSize); }
+#else
+#define SORT_STEP(s) { s.steps++; }
+#endif
+#define NO_SIMD SortSimd(0u, 0.0, 0.0)
+
+// Per-ray statistics, written once per ray: 40 bytes.
 struct RayStats {
     uint count;  // hits stored for this ray (<= capacity)
     uint found;  // distinct crossings seen (after merging), stored or not
@@ -46,9 +70,9 @@ struct RayStats {
     uint flags;  // RAY_TIED
     uint passes; // traversals this ray took
     float committed;  // culling: the final committed t (tmax), else +inf
-    uint pad;
+    SortSimd simd;  // see SORT_STEP
 };
-#define STATS_SIZE 32ul
+#define STATS_SIZE 40ul
 
 // Culling ended with the ray's N-th hit within merge_eps of the committed t.
 // The driver drops candidates at t >= the committed t (and its f32 box tests
@@ -65,6 +89,7 @@ struct GatherState {
     uint swaps;
     uint candidates;
     float committed;  // t of the last accepted candidate (culling), else +inf
+    SortSimd simd;
 };
 
 // Push constants shared by every pass; 72 bytes.

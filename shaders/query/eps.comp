@@ -36,5 +36,5 @@ void main() {
         o += step * r.dir;
         base += step;
     }
-    store_stats(ray, RayStats(count, found, 0u, found, 0u, passes, 1.0 / 0.0, 0u));
+    store_stats(ray, RayStats(count, found, 0u, found, 0u, passes, 1.0 / 0.0, NO_SIMD));
 }

@@ -52,5 +52,5 @@ void main() {
         p.last = p.best;
         if (count == pc.capacity && (pc.flags & FLAG_ALL_HITS) == 0u) break;
     }
-    store_stats(ray, RayStats(count, found, 0u, p.candidates, 0u, passes, 1.0 / 0.0, 0u));
+    store_stats(ray, RayStats(count, found, 0u, p.candidates, 0u, passes, 1.0 / 0.0, NO_SIMD));
 }

@@ -17,6 +17,7 @@ void main() {
         uint m = i;
         Hit mh = load_hit(base + uint64_t(i));
         for (uint j = i + 1u; j < s.count; j++) {
+            SORT_STEP(s.simd);
             Hit e = load_hit(base + uint64_t(j));
             if (hit_less(e, mh)) { m = j; mh = e; }
         }

@@ -26,7 +26,7 @@
 //   1  Params (read)               see below
 //   2  array<Ray> (read)           32 bytes each: origin, tmin, dir, tmax
 //   3  array<u32> (read_write)     hit slots, ray_count * capacity hits
-//   4  array<RayStats> (read_write) 32 bytes per ray
+//   4  array<RayStats> (read_write) 40 bytes per ray
 //   5  array<u32> (read)           every geometry's triangle indices, 3 per
 //                                  triangle, all geometries back to back
 //   6  array<u32> (read)           per geometry: index of its first word in 5
@@ -65,7 +65,9 @@ struct RayStats {
     flags: u32,       // 1: culling flagged the ray for the tie probe
     passes: u32,
     committed: f32,   // culling: final committed t; else +inf
-    pad: u32,
+    sort_steps: u32,  // iterations of the sort's loops
+    sort_groups: f32, // SIMD utilisation sums: 0 here, this kernel uses no
+    sort_full: f32,   // subgroup ops (wgpu's SUBGROUP feature is optional)
 }
 
 struct Hit {
@@ -81,6 +83,7 @@ struct State {
     swaps: u32,
     candidates: u32,
     committed: f32,
+    steps: u32,
 }
 
 @group(0) @binding(0) var tlas: acceleration_structure;
@@ -161,16 +164,16 @@ fn is_repeat(base: u32, count: u32, h: Hit) -> bool {
     return false;
 }
 
-fn insertion_point(base: u32, count: u32, h: Hit) -> u32 {
-    var j = count;
-    while j > 0u && hit_less(h, load_hit(base + j - 1u)) { j--; }
+fn insertion_point(base: u32, g: ptr<function, State>, h: Hit) -> u32 {
+    var j = (*g).count;
+    while j > 0u && hit_less(h, load_hit(base + j - 1u)) { j--; (*g).steps++; }
     return j;
 }
 
 // Progressive insertion; true when h is now the N-th of a full buffer.
 fn insert_sorted(base: u32, g: ptr<function, State>, h: Hit) -> bool {
     if is_repeat(base, (*g).count, h) { return false; }
-    var j = insertion_point(base, (*g).count, h);
+    var j = insertion_point(base, g, h);
     if (params.flags & FLAG_MERGE) != 0u {
         var m = -1;
         for (var i = i32(j) - 1; i >= 0; i--) {
@@ -192,7 +195,7 @@ fn insert_sorted(base: u32, g: ptr<function, State>, h: Hit) -> bool {
             }
             (*g).count--;
             (*g).found--;
-            j = insertion_point(base, (*g).count, h);
+            j = insertion_point(base, g, h);
         }
     }
     (*g).found++;
@@ -201,7 +204,9 @@ fn insert_sorted(base: u32, g: ptr<function, State>, h: Hit) -> bool {
     for (var i = last; i > j; i--) {
         store_hit(base + i, load_hit(base + i - 1u));
         (*g).swaps++;
+        (*g).steps++;
     }
+    (*g).steps++;
     store_hit(base + j, h);
     (*g).count = min((*g).count + 1u, params.capacity);
     return (*g).count == params.capacity && j == params.capacity - 1u;
@@ -261,13 +266,13 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     if id.x >= params.launch_width || ray >= params.ray_count { return; }
     let r = rays[ray];
     let base = ray * params.capacity;
-    var g = State(0u, 0u, 0u, 0u, inf());
+    var g = State(0u, 0u, 0u, 0u, inf(), 0u);
     var lo = r.tmin;
     var hi = r.tmax;
     if MODE == 2u {
         let s = stats[ray];
         if (s.flags & RAY_TIED) == 0u { return; }
-        g = State(s.count, s.found, s.swaps, s.candidates, s.committed);
+        g = State(s.count, s.found, s.swaps, s.candidates, s.committed, s.sort_steps);
         lo = max(r.tmin, s.committed - tie_slack(s.committed));
         hi = min(r.tmax, s.committed + 2.0 * tie_slack(s.committed));
     }
@@ -291,12 +296,12 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     }
     if MODE == 2u {
         let s = stats[ray];
-        stats[ray] = RayStats(g.count, g.found, g.swaps, g.candidates, s.flags, s.passes + 1u, s.committed, 0u);
+        stats[ray] = RayStats(g.count, g.found, g.swaps, g.candidates, s.flags, s.passes + 1u, s.committed, g.steps, 0.0, 0.0);
         return;
     }
     var flags = 0u;
     if MODE == 1u && g.count == params.capacity && g.committed < inf() {
         if g.committed - farthest_t(base, g.count) <= tie_slack(g.committed) { flags = RAY_TIED; }
     }
-    stats[ray] = RayStats(g.count, g.found, g.swaps, g.candidates, flags, 1u, g.committed, 0u);
+    stats[ray] = RayStats(g.count, g.found, g.swaps, g.candidates, flags, 1u, g.committed, g.steps, 0.0, 0.0);
 }

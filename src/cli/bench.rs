@@ -1,129 +1,250 @@
-//! `multihit bench`: the main job. Every scene, the baselines and the gather
-//! variants, timed with GPU timestamps; a table, JSON and CSV.
+//! `multihit bench`: the main job. Every scene under a profile, the paper's
+//! configurations plus the speed-against-accuracy sweep, timed with GPU
+//! timestamps and checked against the CPU reference; tables on the
+//! terminal, and results.json, results.csv, report.md, charts/ and
+//! heatmaps/ in the output folder.
 
 use super::{
     load_scene, progress, report_validation, write_file, BackendArg, DeviceArgs, LayoutArg,
     MethodArg, QueryArgs, SceneArgs, SortArg,
 };
-use anyhow::{Context as _, Result};
-use clap::Args;
-use multihit::bench::{default_queries, measure, summaries, to_csv, BenchRow, Protocol};
+use anyhow::{bail, Context as _, Result};
+use clap::{Args, ValueEnum};
+use multihit::bench::{
+    accuracy_queries, default_queries, measure, summaries, to_csv, BenchDoc, BenchRow, Profile,
+    Protocol, ReferenceSample,
+};
+use multihit::report::heatmap::{self, Metric};
+use multihit::report::{charts, tables};
 use multihit::scene::builtin_names;
-use multihit::verify::ReferenceRun;
-use multihit::{MaxHits, Method, Query, SortMode, Tracer};
-use std::path::PathBuf;
+use multihit::{Backend, HitList, MaxHits, Method, Query, SortMode, Tracer};
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum ProfileArg {
+    /// Every built-in scene at 64x64, 1 warm-up + 3 frames (minutes on lavapipe).
+    Quick,
+    /// The paper's protocol: 1024x1024, 100 frames, every scene.
+    Paper,
+}
 
 #[derive(Args)]
 pub struct BenchArgs {
+    /// Resolution, frames and reference sample size: `quick` or `paper`.
+    #[arg(long, value_enum, default_value = "quick")]
+    profile: ProfileArg,
     #[command(flatten)]
     scene: SceneArgs,
     #[command(flatten)]
     query: QueryArgs,
     #[command(flatten)]
     device: DeviceArgs,
-    /// Timed repetitions per configuration (the median is reported).
-    #[arg(long, default_value_t = Protocol::default().frames)]
-    frames: u32,
-    /// Untimed repetitions before timing.
-    #[arg(long, default_value_t = Protocol::default().warmup)]
-    warmup: u32,
-    /// Configurations whose first frame takes longer than this many GPU ms are timed from that frame alone.
-    #[arg(long, default_value_t = Protocol::default().slow_ms, value_name = "MS")]
-    slow_ms: f64,
+    /// Timed repetitions per configuration (the median is reported) [default: the profile's].
+    #[arg(long)]
+    frames: Option<u32>,
+    /// Untimed repetitions before timing [default: the profile's].
+    #[arg(long)]
+    warmup: Option<u32>,
+    /// Configurations whose first frame takes longer than this many GPU ms are timed from that frame alone [default: the profile's].
+    #[arg(long, value_name = "MS")]
+    slow_ms: Option<f64>,
     /// Skip checking each result against the CPU reference.
     #[arg(long)]
     no_check: bool,
-    /// Folder for bench.json and bench.csv.
-    #[arg(long, default_value = "out/bench", value_name = "DIR")]
-    out: PathBuf,
+    /// Check at most this many rays per scene against the reference (an even sample) [default: the profile's].
+    #[arg(long, value_name = "RAYS")]
+    reference_rays: Option<usize>,
+    /// Leave out the speed-against-accuracy sweep (re-trace epsilons, capped buffers).
+    #[arg(long)]
+    no_sweep: bool,
+    /// Output folder [default: bench-results/<UTC timestamp>].
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Compare two earlier runs instead of measuring: A/results.json B/results.json.
+    #[arg(long, num_args = 2, value_names = ["A", "B"])]
+    compare: Vec<PathBuf>,
 }
 
 pub fn run(a: BenchArgs) -> Result<ExitCode> {
-    let ctx = a.device.context(false)?;
-    let protocol = Protocol {
-        warmup: a.warmup,
-        frames: a.frames.max(1),
-        slow_ms: a.slow_ms,
+    if !a.compare.is_empty() {
+        return compare(&a.compare[0], &a.compare[1]);
+    }
+    let profile = match a.profile {
+        ProfileArg::Quick => Profile::Quick,
+        ProfileArg::Paper => Profile::Paper,
     };
-    let mut queries = select_queries(&a, &ctx);
+    let base = profile.protocol();
+    let protocol = Protocol {
+        warmup: a.warmup.unwrap_or(base.warmup),
+        frames: a.frames.unwrap_or(base.frames).max(1),
+        slow_ms: a.slow_ms.unwrap_or(base.slow_ms),
+    };
+    let res = a.scene.res_or(profile.resolution());
+    let reference_rays = a.reference_rays.unwrap_or(profile.reference_rays());
+    let out = a.out.clone().unwrap_or_else(default_out);
+    let ctx = a.device.context(false)?;
+    let info = ctx.info().clone();
+    let (mut queries, narrowed) = select_queries(&a, &ctx);
     for q in &mut queries {
-        q.merge = !a.query.no_merge;
-        q.capacity = a.query.capacity;
-        q.barycentrics = a.query.barycentrics;
-        q.retrace_eps = a.query.retrace_eps;
+        apply_flags(q, &a.query);
         q.validate()?;
     }
+    let backends = a.query.backends(BackendArg::All, &ctx);
+    // SIMD heatmaps need a sort stage with subgroup ballots.
+    let heat_backend = if info.ballot_any_hit {
+        Some(Backend::Pipeline)
+    } else if info.ballot_compute && backends.contains(&Backend::RayQuery) {
+        Some(Backend::RayQuery)
+    } else {
+        backends.first().copied()
+    };
+    let sweep_backend = if backends.contains(&Backend::RayQuery) {
+        Backend::RayQuery
+    } else {
+        Backend::Pipeline
+    };
+    let sweep = !a.no_sweep && !narrowed;
     let names: Vec<String> = builtin_names()
         .iter()
         .map(|n| format!("builtin:{n}"))
         .collect();
     let names: Vec<&str> = names.iter().map(String::as_str).collect();
     let specs = a.scene.scene_list(&names);
-    let pb = progress((specs.len() * queries.len()) as u64, "bench");
+    let per_scene = queries.len() + if sweep { 8 } else { 0 };
+    let pb = progress((specs.len() * per_scene) as u64, "bench");
     let mut rows: Vec<BenchRow> = Vec::new();
+    let mut charts_written = Vec::new();
+    let mut heatmaps_written = Vec::new();
     let started = std::time::Instant::now();
     for spec in &specs {
         let scene = load_scene(spec)?;
         pb.set_message(format!("{} build", scene.name));
         let tracer = Tracer::new(&ctx, &scene).with_context(|| format!("uploading {spec}"))?;
-        let (rays, _) = a.scene.rays_for(&scene)?;
+        let (rays, _) = a.scene.rays_at(&scene, res)?;
         let reference = (!a.no_check).then(|| {
             pb.set_message(format!("{} reference", scene.name));
-            ReferenceRun::new(&scene, &rays)
+            ReferenceSample::new(&scene, &rays, reference_rays)
         });
-        let tris = scene.instance_triangle_count();
-        for q in &queries {
+        let mut scene_queries = queries.clone();
+        let first = rows.len();
+        let mut heat: Vec<(String, HitList)> = Vec::new();
+        let mut k = 0;
+        while k < scene_queries.len() {
+            let q = scene_queries[k].clone();
             pb.set_message(format!("{} {}", scene.name, q.label()));
-            rows.push(
-                measure(
-                    &scene.name,
-                    tris,
-                    &tracer,
-                    &rays,
-                    q,
-                    protocol,
-                    reference.as_ref(),
-                )
-                .with_context(|| format!("{} {}", scene.name, q.label()))?,
-            );
+            let (row, hits) = measure(&scene, &tracer, &rays, &q, protocol, reference.as_ref())
+                .with_context(|| format!("{} {}", scene.name, q.label()))?;
+            if Some(q.backend) == heat_backend
+                && q.method == Method::Gather
+                && q.max_hits == MaxHits::All
+                && q.capacity == Query::default().capacity
+                && q.layout == multihit::HitLayout::Aos
+                && q.sort != SortMode::None
+            {
+                heat.push((row.config.clone(), hits));
+            }
+            rows.push(row);
             pb.inc(1);
+            k += 1;
+            if k == queries.len() && sweep {
+                // The sweep's capped buffers sit below this scene's deepest ray.
+                let deepest = reference
+                    .as_ref()
+                    .map(|r| r.max_crossings())
+                    .unwrap_or(0)
+                    .max(
+                        rows[first..]
+                            .iter()
+                            .map(|r| r.max_hits_per_ray as usize)
+                            .max()
+                            .unwrap_or(0),
+                    );
+                let (lo, hi) = scene.bounds();
+                for mut q in accuracy_queries(sweep_backend, (hi - lo).length(), deepest) {
+                    apply_flags(&mut q, &a.query);
+                    q.retrace_eps = q.retrace_eps.or(a.query.retrace_eps);
+                    if !scene_queries.contains(&q) {
+                        scene_queries.push(q);
+                    }
+                }
+                pb.inc_length((scene_queries.len() - queries.len()) as u64);
+                pb.dec_length(8);
+            }
+        }
+        let mine: Vec<&BenchRow> = rows[first..].iter().collect();
+        let chart_dir = out.join("charts");
+        let bars = chart_dir.join(format!("{}-mhits.png", scene.name));
+        charts::mhits_bars(&bars, &scene.name, &mine)?;
+        charts_written.push(bars);
+        if reference.is_some() {
+            let acc = chart_dir.join(format!("{}-accuracy.png", scene.name));
+            charts::speed_accuracy(&acc, &scene.name, &mine)?;
+            charts_written.push(acc);
+        }
+        if rays.image.is_some() && !heat.is_empty() {
+            let traces: Vec<(&str, &HitList)> = heat.iter().map(|(n, h)| (n.as_str(), h)).collect();
+            for metric in [Metric::Hits, Metric::Swaps, Metric::Simd] {
+                let path =
+                    out.join("heatmaps")
+                        .join(format!("{}-{}.png", scene.name, metric.file_stem()));
+                let title = format!("{}: {} ({}x{})", scene.name, metric.name(), res.0, res.1);
+                heatmap::draw_traces(&path, &title, metric, rays.image, &traces)?;
+                heatmaps_written.push(path);
+            }
         }
     }
     pb.finish_and_clear();
-    let info = ctx.info();
+    let rel = |v: &[PathBuf]| -> Vec<String> {
+        v.iter()
+            .map(|p| p.strip_prefix(&out).unwrap_or(p).display().to_string())
+            .collect()
+    };
+    let doc = BenchDoc {
+        multihit_version: env!("CARGO_PKG_VERSION").into(),
+        device: info.clone(),
+        profile: Some(profile),
+        protocol,
+        resolution: a.scene.rays.is_none().then_some(res),
+        rays_file: a.scene.rays.as_ref().map(|p| p.display().to_string()),
+        reference_rays: (!a.no_check).then_some(reference_rays),
+        heatmap_backend: heat_backend,
+        seconds: started.elapsed().as_secs_f64(),
+        rows,
+        charts: rel(&charts_written),
+        heatmaps: rel(&heatmaps_written),
+    };
     println!(
-        "device: {} ({} {}); rays: {}; {} warm-up + {} timed frames, median GPU time (timestamps)",
+        "device: {} ({} {}), subgroup size {}; rays: {}; {} warm-up + {} timed frames; median GPU time (timestamps)",
         info.name,
         info.driver_name,
         info.driver_info,
-        a.scene
-            .rays
-            .as_ref()
-            .map_or(format!("camera {}x{}", a.scene.res.0, a.scene.res.1), |p| p
-                .display()
-                .to_string()),
+        info.subgroup_size,
+        doc.rays_file.clone().unwrap_or(format!("camera {}x{}", res.0, res.1)),
         protocol.warmup,
         protocol.frames
     );
-    print_table(&rows);
+    print!("{}", tables::results(&doc.rows).to_text());
+    for t in tables::paper(&doc.rows) {
+        print!("{}", t.to_text());
+    }
+    if !a.no_check {
+        print!("{}", tables::accuracy(&doc.rows).to_text());
+    }
+    print!("{}", summaries(&doc.rows));
+    write_file(&out.join("results.csv"), &to_csv(&doc.rows))?;
+    write_file(
+        &out.join("results.json"),
+        &serde_json::to_string_pretty(&doc)?,
+    )?;
+    write_file(&out.join("report.md"), &multihit::report::markdown(&doc))?;
     println!(
-        "(Mrays/s and Mhits/s over trace + probe + sort; probe: culling's re-trace of tied rays)"
+        "\nwrote {0}/results.json, results.csv, report.md, {1} charts and {2} heatmaps ({0}/charts, {0}/heatmaps) in {3:.0} s",
+        out.display(),
+        doc.charts.len(),
+        doc.heatmaps.len(),
+        doc.seconds
     );
-    print!("{}", summaries(&rows));
-    let csv = a.out.join("bench.csv");
-    let json = a.out.join("bench.json");
-    write_file(&csv, &to_csv(&rows))?;
-    let doc = serde_json::json!({
-        "device": info,
-        "protocol": protocol,
-        "resolution": a.scene.res,
-        "rays_file": a.scene.rays,
-        "seconds": started.elapsed().as_secs_f64(),
-        "rows": rows,
-    });
-    write_file(&json, &serde_json::to_string_pretty(&doc)?)?;
-    println!("wrote {} and {}", csv.display(), json.display());
     Ok(if report_validation(&ctx) {
         ExitCode::from(1)
     } else {
@@ -131,55 +252,62 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     })
 }
 
-fn print_table(rows: &[BenchRow]) {
-    println!(
-        "{:<9} {:<28} {:>9} {:>8} {:>8} {:>9} {:>9} {:>8} {:>7} {:>9} {:>8}",
-        "scene",
-        "config",
-        "trace ms",
-        "probe ms",
-        "sort ms",
-        "Mrays/s",
-        "Mhits/s",
-        "hits/ray",
-        "max",
-        "swaps/ray",
-        "exact %"
-    );
-    for r in rows {
-        println!(
-            "{:<9} {:<28} {:>9.2} {:>8} {:>8.2} {:>9.3} {:>9.3} {:>8.2} {:>7} {:>9.2} {:>8}",
-            r.scene,
-            r.config,
-            r.trace_ms.median,
-            if r.query.method == Method::Cull {
-                format!("{:.2}", r.probe_ms.median)
-            } else {
-                "-".into()
-            },
-            r.sort_ms.median,
-            r.mrays_per_s,
-            r.mhits_per_s,
-            r.hits_per_ray,
-            r.max_hits_per_ray,
-            r.swaps_per_ray,
-            r.exact_percent.map_or("-".into(), |e| format!("{e:.2}"))
-        );
+fn apply_flags(q: &mut Query, a: &QueryArgs) {
+    q.merge = !a.no_merge;
+    if q.capacity == Query::default().capacity {
+        q.capacity = a.capacity;
+    }
+    q.barycentrics = a.barycentrics;
+    if q.retrace_eps.is_none() {
+        q.retrace_eps = a.retrace_eps;
     }
 }
 
+/// `bench-results/<UTC time>`, sortable and free of characters that need quoting.
+fn default_out() -> PathBuf {
+    let t = humantime::format_rfc3339_seconds(std::time::SystemTime::now()).to_string();
+    PathBuf::from("bench-results").join(t.replace(':', "").trim_end_matches('Z'))
+}
+
+fn compare(a: &Path, b: &Path) -> Result<ExitCode> {
+    let da = BenchDoc::read(a)?;
+    let db = BenchDoc::read(b)?;
+    let t = tables::compare(&da.rows, &db.rows, "A", "B");
+    if t.rows.is_empty() {
+        bail!(
+            "{} and {} have no (scene, configuration) in common",
+            a.display(),
+            b.display()
+        );
+    }
+    println!(
+        "A: {} ({}), {}",
+        a.display(),
+        da.device.name,
+        da.device.driver_info
+    );
+    println!(
+        "B: {} ({}), {}",
+        b.display(),
+        db.device.name,
+        db.device.driver_info
+    );
+    print!("{}", t.to_text());
+    Ok(ExitCode::SUCCESS)
+}
+
 /// The default set, unless the configuration flags narrow it: then the
-/// baselines plus their cross product.
-fn select_queries(a: &BenchArgs, ctx: &multihit::Context) -> Vec<Query> {
+/// baselines plus their cross product. Also says whether it was narrowed.
+fn select_queries(a: &BenchArgs, ctx: &multihit::Context) -> (Vec<Query>, bool) {
     let q = &a.query;
     let narrowed = q.layout.is_some()
         || q.sort.is_some()
         || !q.max_hits.is_empty()
         || q.backend.is_some()
-        || q.method.is_some();
+        || !q.method.is_empty();
     let backends = q.backends(BackendArg::All, ctx);
     if !narrowed {
-        return default_queries(&backends);
+        return (default_queries(&backends), false);
     }
     let mut out = vec![
         Query::first_hit(),
@@ -209,5 +337,5 @@ fn select_queries(a: &BenchArgs, ctx: &multihit::Context) -> Vec<Query> {
             }
         }
     }
-    out
+    (out, true)
 }

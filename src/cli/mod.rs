@@ -89,9 +89,10 @@ pub struct SceneArgs {
     /// Scene: `builtin:NAME` or a .glb/.gltf path; repeatable (default depends on the command).
     #[arg(long = "scene", value_name = "SCENE")]
     pub scenes: Vec<String>,
-    /// Camera resolution, WIDTHxHEIGHT: one ray per pixel from the scene's default camera.
-    #[arg(long, default_value = "128x128", value_parser = parse_res)]
-    pub res: (u32, u32),
+    /// Camera resolution, WIDTHxHEIGHT: one ray per pixel from the scene's default camera
+    /// [default: 128x128; bench: the profile's].
+    #[arg(long, value_parser = parse_res)]
+    pub res: Option<(u32, u32)>,
     /// Trace rays from FILE instead of the camera (binary RAY1 or CSV ox,oy,oz,dx,dy,dz[,tmin,tmax]).
     #[arg(long, value_name = "FILE")]
     pub rays: Option<PathBuf>,
@@ -106,13 +107,23 @@ impl SceneArgs {
         }
     }
 
+    /// The camera resolution, or `default` when not given.
+    pub fn res_or(&self, default: (u32, u32)) -> (u32, u32) {
+        self.res.unwrap_or(default)
+    }
+
     /// The rays for `scene` and a description of them.
     pub fn rays_for(&self, scene: &Scene) -> Result<(Rays, String)> {
+        self.rays_at(scene, self.res_or(DEFAULT_RES))
+    }
+
+    /// As `rays_for`, with camera rays at `res`.
+    pub fn rays_at(&self, scene: &Scene, res: (u32, u32)) -> Result<(Rays, String)> {
         if let Some(p) = &self.rays {
             let r = Rays::read_file(p)?;
             Ok((r, p.display().to_string()))
         } else {
-            let (w, h) = self.res;
+            let (w, h) = res;
             Ok((
                 Rays::camera(&scene.camera, w, h)?,
                 format!("camera {w}x{h}"),
@@ -120,6 +131,9 @@ impl SceneArgs {
         }
     }
 }
+
+/// Camera resolution of every command but `bench` (which uses its profile's).
+pub const DEFAULT_RES: (u32, u32) = (128, 128);
 
 pub fn load_scene(spec: &str) -> Result<Scene> {
     Scene::load(spec).with_context(|| format!("loading scene {spec}"))
@@ -190,9 +204,9 @@ pub struct QueryArgs {
     /// Traversal backend.
     #[arg(long, value_enum)]
     pub backend: Option<BackendArg>,
-    /// Multi-hit method.
-    #[arg(long, value_enum)]
-    pub method: Option<MethodArg>,
+    /// Multi-hit method; a comma list where a command runs several (bench, verify).
+    #[arg(long, alias = "methods", value_enum, value_delimiter = ',')]
+    pub method: Vec<MethodArg>,
     /// Hit buffer layout.
     #[arg(long, value_enum)]
     pub layout: Option<LayoutArg>,
@@ -248,18 +262,32 @@ impl QueryArgs {
     }
 
     pub fn methods(&self, default: MethodArg) -> Vec<Method> {
-        match self.method.unwrap_or(default) {
-            MethodArg::Gather => vec![Method::Gather],
-            MethodArg::Cull => vec![Method::Cull],
-            MethodArg::NextHit => vec![Method::NextHit],
-            MethodArg::EpsRetrace => vec![Method::EpsRetrace],
-            MethodArg::All => vec![
-                Method::Gather,
-                Method::Cull,
-                Method::NextHit,
-                Method::EpsRetrace,
-            ],
+        let asked = if self.method.is_empty() {
+            vec![default]
+        } else {
+            self.method.clone()
+        };
+        let mut out = Vec::new();
+        for m in asked {
+            let these: &[Method] = match m {
+                MethodArg::Gather => &[Method::Gather],
+                MethodArg::Cull => &[Method::Cull],
+                MethodArg::NextHit => &[Method::NextHit],
+                MethodArg::EpsRetrace => &[Method::EpsRetrace],
+                MethodArg::All => &[
+                    Method::Gather,
+                    Method::Cull,
+                    Method::NextHit,
+                    Method::EpsRetrace,
+                ],
+            };
+            for &x in these {
+                if !out.contains(&x) {
+                    out.push(x);
+                }
+            }
         }
+        out
     }
 
     pub fn layouts(&self, default: LayoutArg) -> Vec<HitLayout> {

@@ -5,7 +5,7 @@
 //! pipeline (raygen + any-hit) and an inline ray query (compute); and the
 //! same algorithm in WGSL (shaders/wgsl/gather.wgsl) through naga.
 
-use super::{gather_defines, spirv, GatherMode, Launch};
+use super::{gather_defines, simd_define, spirv, GatherMode, Launch};
 use crate::error::Result;
 use crate::query::{Backend, HitLayout, SortMode};
 use crate::vk::{AccelStruct, Context, RtShaders};
@@ -24,6 +24,12 @@ impl GatherPass {
         mode: GatherMode,
     ) -> Result<Launch> {
         let defs = gather_defines(layout, sort, bary, mode);
+        let info = ctx.info();
+        let with_simd = |ballot: bool| {
+            let mut d = defs.to_vec();
+            d.push(simd_define(ballot));
+            d
+        };
         match backend {
             Backend::Pipeline => Launch::pipeline(
                 ctx,
@@ -31,11 +37,18 @@ impl GatherPass {
                 &RtShaders {
                     raygen: spirv("gather/gather.rgen", &defs)?,
                     miss: spirv("gather/gather.rmiss", &[])?,
-                    any_hit: Some(spirv("gather/gather.rahit", &defs)?),
+                    any_hit: Some(spirv(
+                        "gather/gather.rahit",
+                        &with_simd(info.ballot_any_hit),
+                    )?),
                     closest_hit: None,
                 },
             ),
-            Backend::RayQuery => Launch::ray_query(ctx, tlas, spirv("query/gather.comp", &defs)?),
+            Backend::RayQuery => Launch::ray_query(
+                ctx,
+                tlas,
+                spirv("query/gather.comp", &with_simd(info.ballot_compute))?,
+            ),
             Backend::Wgsl => Launch::wgsl(ctx, spirv("wgsl/gather.wgsl", &defs)?),
         }
     }

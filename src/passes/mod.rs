@@ -45,6 +45,10 @@ pub(crate) fn bary_define(on: bool) -> &'static str {
     variants::BARY_DEFINES[on as usize]
 }
 
+pub(crate) fn simd_define(ballot: bool) -> &'static str {
+    variants::SIMD_DEFINES[ballot as usize]
+}
+
 /// What a gather pass does with candidates (`MODE_*` in multihit.glsl).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum GatherMode {

@@ -1,7 +1,7 @@
 //! Post-traversal selection sort (paper section 2.2), one invocation per ray.
 
 use super::layout::PushConstants;
-use super::{bary_define, layout_define, spirv};
+use super::{bary_define, layout_define, simd_define, spirv};
 use crate::error::Result;
 use crate::query::HitLayout;
 use crate::vk::{ComputePipeline, Context};
@@ -19,7 +19,11 @@ impl SortPass {
     pub fn new(ctx: &Arc<Context>, layout: HitLayout, bary: bool) -> Result<Self> {
         let code = spirv(
             "sort/selection_sort.comp",
-            &[layout_define(layout), bary_define(bary)],
+            &[
+                layout_define(layout),
+                bary_define(bary),
+                simd_define(ctx.info().ballot_compute),
+            ],
         )?;
         let pipeline =
             ComputePipeline::new(ctx, code, std::mem::size_of::<PushConstants>() as u32, None)?;

@@ -16,6 +16,10 @@ pub const BARY_DEFINES: [&str; 2] = ["BARY_OFF", "BARY_ON"];
 /// N-th of a full buffer), and the tie probe that follows culling.
 pub const MODE_DEFINES: [&str; 3] = ["MODE_KEEP", "MODE_CULL", "MODE_PROBE"];
 
+/// Whether a sort measures its SIMD utilisation with subgroup ballots
+/// (`SORT_STEP` in multihit.glsl); on where the device has ballots in the stage.
+pub const SIMD_DEFINES: [&str; 2] = ["SIMD_OFF", "SIMD_ON"];
+
 /// One shader to compile: a source under `shaders/`, its stage (by file
 /// extension) and the defines that select the variant.
 #[derive(Debug, Clone)]
@@ -59,13 +63,25 @@ pub fn shader_variants() -> Vec<ShaderVariant> {
             push(&mut v, "query/nexthit.comp", &[layout, bary]);
             push(&mut v, "query/eps.comp", &[layout, bary]);
             push(&mut v, "gather/firsthit.rchit", &[layout, bary]);
-            push(&mut v, "sort/selection_sort.comp", &[layout, bary]);
+            for simd in SIMD_DEFINES {
+                push(&mut v, "sort/selection_sort.comp", &[layout, bary, simd]);
+            }
             for sort in SORT_DEFINES {
                 for mode in MODE_DEFINES {
                     // One gather body, two entry points: pipeline and ray query.
                     push(&mut v, "gather/gather.rgen", &[layout, sort, bary, mode]);
-                    push(&mut v, "gather/gather.rahit", &[layout, sort, bary, mode]);
-                    push(&mut v, "query/gather.comp", &[layout, sort, bary, mode]);
+                    for simd in SIMD_DEFINES {
+                        push(
+                            &mut v,
+                            "gather/gather.rahit",
+                            &[layout, sort, bary, mode, simd],
+                        );
+                        push(
+                            &mut v,
+                            "query/gather.comp",
+                            &[layout, sort, bary, mode, simd],
+                        );
+                    }
                 }
             }
         }

@@ -23,7 +23,7 @@ pub struct ContextOptions {
 }
 
 /// What the chosen device is and the limits that matter for multi-hit.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct DeviceInfo {
     pub name: String,
     pub device_type: String,
@@ -36,6 +36,12 @@ pub struct DeviceInfo {
     pub max_buffer_size: Option<u64>,
     pub max_memory_allocation_size: u64,
     pub subgroup_size: u32,
+    /// Subgroup ballots in compute shaders: the ray-query gather and the
+    /// post-pass sort measure their sort's SIMD utilisation.
+    pub ballot_compute: bool,
+    /// Subgroup ballots in any-hit shaders (not on lavapipe): the
+    /// pipeline's progressive sort measures its SIMD utilisation.
+    pub ballot_any_hit: bool,
     pub shader_group_handle_size: u32,
     pub shader_group_handle_alignment: u32,
     pub shader_group_base_alignment: u32,
@@ -539,6 +545,9 @@ fn query_info(
     let mut m3 = vk::PhysicalDeviceMaintenance3Properties::default();
     let mut p2b = vk::PhysicalDeviceProperties2::default().push_next(&mut m3);
     unsafe { instance.get_physical_device_properties2(pd, &mut p2b) };
+    let ballot = sg
+        .supported_operations
+        .contains(vk::SubgroupFeatureFlags::BALLOT);
     let families = unsafe { instance.get_physical_device_queue_family_properties(pd) };
     let ts_bits = families
         .iter()
@@ -560,6 +569,11 @@ fn query_info(
         max_buffer_size: has13.then_some(m4.max_buffer_size),
         max_memory_allocation_size: m3.max_memory_allocation_size,
         subgroup_size: sg.subgroup_size,
+        ballot_compute: ballot && sg.supported_stages.contains(vk::ShaderStageFlags::COMPUTE),
+        ballot_any_hit: ballot
+            && sg
+                .supported_stages
+                .contains(vk::ShaderStageFlags::ANY_HIT_KHR),
         shader_group_handle_size: rt.shader_group_handle_size,
         shader_group_handle_alignment: rt.shader_group_handle_alignment,
         shader_group_base_alignment: rt.shader_group_base_alignment,

@@ -1,0 +1,316 @@
+//! The benchmark's tables, as fixed-width text for the terminal and as
+//! Markdown for report.md: the full results, the paper's comparisons
+//! (Figure 4, Table 1, Figures 6-8), accuracy, and two runs side by side.
+
+use crate::bench::BenchRow;
+use crate::query::{Method, SortMode};
+
+/// A table of strings; the first column is left-aligned, the rest right.
+#[derive(Debug, Clone, Default)]
+pub struct Table {
+    pub title: String,
+    pub header: Vec<String>,
+    pub rows: Vec<Vec<String>>,
+}
+
+impl Table {
+    fn new(title: &str, header: &[&str]) -> Self {
+        Self {
+            title: title.to_string(),
+            header: header.iter().map(|s| s.to_string()).collect(),
+            rows: Vec::new(),
+        }
+    }
+
+    pub fn to_text(&self) -> String {
+        let widths: Vec<usize> = (0..self.header.len())
+            .map(|c| {
+                self.rows
+                    .iter()
+                    .map(|r| r[c].len())
+                    .chain([self.header[c].len()])
+                    .max()
+                    .unwrap_or(0)
+            })
+            .collect();
+        let line = |cells: &[String]| {
+            let mut s = String::new();
+            for (c, cell) in cells.iter().enumerate() {
+                if c == 0 || c == 1 && self.header[1] == "config" {
+                    s += &format!("{cell:<w$} ", w = widths[c]);
+                } else {
+                    s += &format!("{cell:>w$} ", w = widths[c]);
+                }
+            }
+            s.trim_end().to_string() + "\n"
+        };
+        let mut s = format!("\n{}\n", self.title);
+        s += &line(&self.header);
+        for r in &self.rows {
+            s += &line(r);
+        }
+        s
+    }
+
+    pub fn to_markdown(&self) -> String {
+        let mut s = format!("\n### {}\n\n", self.title);
+        s += &format!("| {} |\n", self.header.join(" | "));
+        s += &format!(
+            "|{}\n",
+            self.header
+                .iter()
+                .enumerate()
+                .map(|(i, _)| if i == 0 { ":---|" } else { "---:|" })
+                .collect::<String>()
+        );
+        for r in &self.rows {
+            s += &format!("| {} |\n", r.join(" | "));
+        }
+        s
+    }
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".into(), |x| format!("{x:.digits$}"))
+}
+
+/// Every row: times, rates, counts, the sort's figures and accuracy.
+pub fn results(rows: &[BenchRow]) -> Table {
+    let mut t = Table::new(
+        "Results (GPU timestamps: median of the timed frames; total = trace + probe + sort)",
+        &[
+            "scene",
+            "config",
+            "trace ms",
+            "probe ms",
+            "sort ms",
+            "total ms",
+            "spread",
+            "Mrays/s",
+            "Mhits/s",
+            "hits/ray",
+            "max",
+            "ovfl",
+            "swaps/ray",
+            "SIMD",
+            "exact %",
+        ],
+    );
+    for r in rows {
+        t.rows.push(vec![
+            r.scene.clone(),
+            r.config.clone(),
+            format!("{:.2}", r.trace_ms.median),
+            if r.query.method == Method::Cull {
+                format!("{:.2}", r.probe_ms.median)
+            } else {
+                "-".into()
+            },
+            format!("{:.2}", r.sort_ms.median),
+            format!("{:.2}", r.total_ms.median),
+            format!("{:.2}-{:.2}", r.total_ms.min, r.total_ms.max),
+            format!("{:.3}", r.mrays_per_s),
+            format!("{:.3}", r.mhits_per_s),
+            format!("{:.2}", r.hits_per_ray),
+            r.max_hits_per_ray.to_string(),
+            r.overflowed_rays.to_string(),
+            format!("{:.2}", r.swaps_per_ray),
+            opt(r.sort_simd, 3),
+            opt(r.exact_percent(), 2),
+        ]);
+    }
+    t
+}
+
+fn scenes(rows: &[BenchRow]) -> Vec<&str> {
+    let mut v: Vec<&str> = Vec::new();
+    for r in rows {
+        if !v.contains(&r.scene.as_str()) {
+            v.push(&r.scene);
+        }
+    }
+    v
+}
+
+fn find<'a>(rows: &'a [BenchRow], scene: &str, config: &str) -> Option<&'a BenchRow> {
+    rows.iter().find(|r| r.scene == scene && r.config == config)
+}
+
+/// The paper's comparisons, per scene.
+pub fn paper(rows: &[BenchRow]) -> Vec<Table> {
+    let mut fig4 = Table::new(
+        "First hit vs unsorted all-hit (paper Figure 4)",
+        &[
+            "scene",
+            "first-hit Mrays/s",
+            "all-hit Mrays/s",
+            "all-hit Mhits/s",
+            "hits/ray",
+            "first/all time",
+        ],
+    );
+    let mut tab1 = Table::new(
+        "Progressive vs post-pass sort, all hits, AoS (paper Table 1)",
+        &[
+            "scene",
+            "backend",
+            "prog ms",
+            "post ms",
+            "post sort ms",
+            "prog swaps/ray",
+            "post swaps/ray",
+            "prog SIMD",
+            "post SIMD",
+        ],
+    );
+    let layouts = [
+        "aos/progressive/all",
+        "aos/post/all",
+        "soa/progressive/all",
+        "soa/post/all",
+        "aos/progressive/N=4",
+        "aos/post/N=4",
+        "soa/progressive/N=4",
+        "soa/post/N=4",
+    ];
+    let mut head = vec!["scene"];
+    head.extend(layouts);
+    let mut fig6 = Table::new(
+        "Mhits/s per layout and sort, pipeline backend (paper Figures 6-8)",
+        &head,
+    );
+    for sc in scenes(rows) {
+        if let (Some(f), Some(a)) = (
+            find(rows, sc, "first-hit"),
+            find(rows, sc, "aos/unsorted/all"),
+        ) {
+            fig4.rows.push(vec![
+                sc.into(),
+                format!("{:.3}", f.mrays_per_s),
+                format!("{:.3}", a.mrays_per_s),
+                format!("{:.3}", a.mhits_per_s),
+                format!("{:.2}", a.hits_per_ray),
+                format!("{:.2}", f.total_ms.median / a.total_ms.median.max(1e-9)),
+            ]);
+        }
+        for (backend, prefix) in [("pipeline", ""), ("ray query", "rq/"), ("wgsl", "wgsl/")] {
+            let p = find(rows, sc, &format!("{prefix}aos/progressive/all"));
+            let q = find(rows, sc, &format!("{prefix}aos/post/all"));
+            if let (Some(p), Some(q)) = (p, q) {
+                tab1.rows.push(vec![
+                    sc.into(),
+                    backend.into(),
+                    format!("{:.2}", p.total_ms.median),
+                    format!("{:.2}", q.total_ms.median),
+                    format!("{:.2}", q.sort_ms.median),
+                    format!("{:.2}", p.swaps_per_ray),
+                    format!("{:.2}", q.swaps_per_ray),
+                    opt(p.sort_simd, 3),
+                    opt(q.sort_simd, 3),
+                ]);
+            }
+        }
+        let cells: Vec<String> = layouts
+            .iter()
+            .map(|c| opt(find(rows, sc, c).map(|r| r.mhits_per_s), 3))
+            .collect();
+        if cells.iter().any(|c| c != "-") {
+            let mut row = vec![sc.to_string()];
+            row.extend(cells);
+            fig6.rows.push(row);
+        }
+    }
+    vec![fig4, tab1, fig6]
+}
+
+/// Speed against accuracy: every checked row that is not exact, and the
+/// fastest exact row of each N, per scene.
+pub fn accuracy(rows: &[BenchRow]) -> Table {
+    let mut t = Table::new(
+        "Speed against accuracy (inexact settings, and the fastest exact configuration per N)",
+        &[
+            "scene", "config", "Mhits/s", "exact %", "missed", "extra", "order", "checked",
+        ],
+    );
+    for sc in scenes(rows) {
+        let mine: Vec<&BenchRow> = rows
+            .iter()
+            .filter(|r| r.scene == sc && r.accuracy.is_some())
+            .collect();
+        let mut best: Vec<&BenchRow> = Vec::new();
+        for r in &mine {
+            let a = r.accuracy.unwrap();
+            if a.exact_percent < 100.0 {
+                best.push(r);
+                continue;
+            }
+            if r.query.method.is_exact() {
+                match best.iter_mut().find(|b| {
+                    b.query.max_hits == r.query.max_hits && b.exact_percent() == Some(100.0)
+                }) {
+                    Some(b) if b.mhits_per_s < r.mhits_per_s => *b = r,
+                    Some(_) => {}
+                    None => best.push(r),
+                }
+            }
+        }
+        for r in best {
+            let a = r.accuracy.unwrap();
+            t.rows.push(vec![
+                sc.into(),
+                r.config.clone(),
+                format!("{:.3}", r.mhits_per_s),
+                format!("{:.2}", a.exact_percent),
+                a.missed.to_string(),
+                a.extra.to_string(),
+                a.out_of_order.to_string(),
+                a.checked_rays.to_string(),
+            ]);
+        }
+    }
+    t
+}
+
+/// Two runs side by side: the time ratio per configuration both have.
+pub fn compare(a: &[BenchRow], b: &[BenchRow], a_name: &str, b_name: &str) -> Table {
+    let mut t = Table::new(
+        &format!("{b_name} against {a_name} (time ratio > 1: B is faster)"),
+        &[
+            "scene",
+            "config",
+            "A total ms",
+            "B total ms",
+            "A/B time",
+            "A Mhits/s",
+            "B Mhits/s",
+            "A exact %",
+            "B exact %",
+        ],
+    );
+    for ra in a {
+        if let Some(rb) = find(b, &ra.scene, &ra.config) {
+            t.rows.push(vec![
+                ra.scene.clone(),
+                ra.config.clone(),
+                format!("{:.2}", ra.total_ms.median),
+                format!("{:.2}", rb.total_ms.median),
+                if rb.total_ms.median > 0.0 {
+                    format!("{:.2}x", ra.total_ms.median / rb.total_ms.median)
+                } else {
+                    "-".into()
+                },
+                format!("{:.3}", ra.mhits_per_s),
+                format!("{:.3}", rb.mhits_per_s),
+                opt(ra.exact_percent(), 2),
+                opt(rb.exact_percent(), 2),
+            ]);
+        }
+    }
+    t
+}
+
+/// Whether a row is one of the sort comparisons' rows (for heatmaps).
+pub fn is_sort_pair(r: &BenchRow) -> bool {
+    r.query.method == Method::Gather
+        && matches!(r.query.sort, SortMode::Progressive | SortMode::PostPass)
+}
