@@ -3,6 +3,7 @@
 
 mod bench;
 mod info;
+mod render;
 mod trace;
 mod verify;
 
@@ -41,8 +42,11 @@ enum Command {
     Verify(verify::VerifyArgs),
     /// Trace one configuration and write the hits (CSV or JSON).
     Trace(trace::TraceArgs),
-    /// Measure every scene and configuration with GPU timestamps; write JSON and CSV.
+    /// The benchmark: every scene and configuration, timed with GPU timestamps and checked
+    /// against the CPU reference; writes results.json/csv, report.md, charts and heatmaps.
     Bench(bench::BenchArgs),
+    /// Draw one per-pixel heatmap (hits, swaps, sort SIMD utilisation, depth) of one trace.
+    Render(render::RenderArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -52,6 +56,7 @@ pub fn main() -> ExitCode {
         Command::Verify(a) => verify::run(a),
         Command::Trace(a) => trace::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Render(a) => render::run(a),
     };
     match result {
         Ok(code) => code,

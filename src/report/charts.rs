@@ -5,7 +5,7 @@
 use super::{draw_err, register_font, save_png};
 use crate::bench::BenchRow;
 use crate::error::Result;
-use crate::query::{Backend, MaxHits, Method, Query};
+use crate::query::{MaxHits, Method, Query};
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -157,6 +157,7 @@ pub fn speed_accuracy(path: &Path, scene: &str, rows: &[&BenchRow]) -> Result<()
             .draw_series(pts.iter().filter(|p| p.2 < 99.995).map(|p| {
                 let text = match (p.0.query.method, p.0.retrace_eps_rel) {
                     (Method::EpsRetrace, Some(rel)) => format!("eps {rel:.0e} d"),
+                    (Method::EpsRetrace, None) => "eps default".into(),
                     _ => short(&p.0.query, &p.0.config),
                 };
                 Text::new(
@@ -180,10 +181,9 @@ pub fn speed_accuracy(path: &Path, scene: &str, rows: &[&BenchRow]) -> Result<()
 }
 
 fn short(q: &Query, config: &str) -> String {
-    match (q.backend, q.max_hits) {
-        (Backend::Pipeline, MaxHits::All) if q.capacity < Query::default().capacity => {
-            format!("cap {}", q.capacity)
-        }
-        _ => config.to_string(),
+    if q.max_hits == MaxHits::All && q.capacity < Query::default().capacity {
+        format!("cap {}", q.capacity)
+    } else {
+        config.to_string()
     }
 }

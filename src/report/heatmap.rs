@@ -99,7 +99,7 @@ pub fn draw(
     let scale = (320 / w.max(h)).clamp(1, 8);
     let (pw, ph) = (w * scale, h * scale);
     let gap = 16u32;
-    let bar = 140u32;
+    let bar = 100u32;
     let top = 56u32;
     let size = (
         gap + panels.len() as u32 * (pw + gap) + bar,
@@ -137,7 +137,7 @@ pub fn draw(
         let area = root.margin(top as i32, (gap + 8) as i32, bx, 0);
         let mut chart = ChartBuilder::on(&area)
             .y_label_area_size(0)
-            .right_y_label_area_size(90)
+            .right_y_label_area_size(56)
             .build_cartesian_2d(0.0..1.0, lo..hi)
             .map_err(e)?;
         chart
@@ -146,7 +146,6 @@ pub fn draw(
             .disable_y_mesh()
             .disable_x_axis()
             .y_labels(6)
-            .y_desc(metric.name())
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(e)?;
