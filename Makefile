@@ -1,6 +1,7 @@
 # Two entry points; both set up lavapipe (or use the GPU present) first.
 #   make test   - every test, with the Khronos validation layer on
-#   make bench  - the main job: multihit bench on every built-in scene
+#   make bench  - the main job: multihit bench (quick profile) on every built-in
+#                 scene; results in bench-results/<UTC time>/
 SHELL := /bin/bash
 CARGO ?= cargo
 

@@ -1,9 +1,11 @@
-//! Criterion benches for the gather paths on a small scene. Each iteration
+//! Criterion benches for the gather, sort and culling paths on a small scene. Each iteration
 //! is timed on the GPU (timestamp queries around traversal and sort), not on
 //! the host, so uploads and readback do not count.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use multihit::{Context, ContextOptions, HitLayout, MaxHits, Query, Rays, Scene, SortMode, Tracer};
+use multihit::{
+    Context, ContextOptions, HitLayout, MaxHits, Method, Query, Rays, Scene, SortMode, Tracer,
+};
 use std::time::Duration;
 
 fn gather(c: &mut Criterion) {
@@ -28,6 +30,17 @@ fn gather(c: &mut Criterion) {
         },
         Query {
             max_hits: MaxHits::N(4),
+            ..Query::default()
+        },
+        // Node culling against keep-N at the same N.
+        Query {
+            method: Method::Cull,
+            max_hits: MaxHits::N(4),
+            ..Query::default()
+        },
+        Query {
+            method: Method::Cull,
+            max_hits: MaxHits::N(1),
             ..Query::default()
         },
     ];

@@ -200,9 +200,11 @@ pub struct BenchRow {
     pub sort_ms: Spread,
     /// Culling's tie probe, ms.
     pub probe_ms: Spread,
-    /// All of them, per frame, ms (readback is not timed: it is a copy
-    /// after the last timestamp).
+    /// All of them, per frame, ms.
     pub total_ms: Spread,
+    /// Host wall-clock of reading the last frame's hits and statistics back
+    /// (copy, download, unpack), ms; not in `total_ms`, nor in the rates.
+    pub readback_ms: f64,
     /// Rays per second over the median total, in millions.
     pub mrays_per_s: f64,
     /// Returned hits per second over the median total, in millions.
@@ -303,6 +305,7 @@ fn summarise(
         sort_ms: col(|t| t.sort_ms),
         probe_ms: col(|t| t.probe_ms),
         total_ms,
+        readback_ms: times.last().map_or(0.0, |t| t.readback_ms),
         mrays_per_s: per_s(hits.len() as f64),
         mhits_per_s: per_s(hits.hits.len() as f64),
         hits: hits.hits.len() as u64,
@@ -327,8 +330,8 @@ fn summarise(
 }
 
 /// The default benchmark: the paper's baselines (first-hit, unsorted
-/// all-hit), AoS/SoA x progressive/post-pass x N in {4, all} on the
-/// pipeline, the same on ray queries for AoS, and keep-N vs culling for
+/// all-hit), AoS/SoA x progressive/post-pass x N in {4, all} on each
+/// backend, and keep-N vs culling for
 /// N in {1, 4, 16} on each backend, exact next-hit for the same N, and
 /// epsilon re-trace for N = 16.
 pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
@@ -346,11 +349,7 @@ pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
         }
     };
     for &backend in backends {
-        let layouts: &[HitLayout] = match backend {
-            Backend::Pipeline => &[HitLayout::Aos, HitLayout::Soa],
-            Backend::RayQuery | Backend::Wgsl => &[HitLayout::Aos],
-        };
-        for &layout in layouts {
+        for layout in [HitLayout::Aos, HitLayout::Soa] {
             for sort in [SortMode::Progressive, SortMode::PostPass] {
                 for max_hits in [MaxHits::N(4), MaxHits::All] {
                     push(Query {
@@ -456,8 +455,9 @@ impl BenchDoc {
 
 /// What the timings cover, for reports.
 pub const TIMED: &str = "GPU timestamps around each pass of a frame: traversal with gathering \
-(and the progressive sort), culling's tie probe, the post-pass sort; total = their sum. \
-Uploads, acceleration structure builds and the readback copy are outside the timed span.";
+(and the progressive sort), culling's tie probe, the post-pass sort; total = their sum, and \
+Mrays/s and Mhits/s are over it. Readback (copy to the host and unpacking) is timed apart on \
+the host clock, once per configuration. Uploads and acceleration structure builds are not timed.";
 
 /// The comparisons the issues ask for, as text: culling vs keep-N per N and
 /// backend, ray query vs pipeline, progressive vs post-pass.
@@ -562,6 +562,7 @@ pub fn to_csv(rows: &[BenchRow]) -> String {
         ("total_ms", |r| format!("{:.4}", r.total_ms.median)),
         ("total_ms_min", |r| format!("{:.4}", r.total_ms.min)),
         ("total_ms_max", |r| format!("{:.4}", r.total_ms.max)),
+        ("readback_ms", |r| format!("{:.4}", r.readback_ms)),
         ("mrays_per_s", |r| format!("{:.4}", r.mrays_per_s)),
         ("mhits_per_s", |r| format!("{:.4}", r.mhits_per_s)),
         ("hits", |r| r.hits.to_string()),

@@ -31,6 +31,10 @@ pub struct PassTimes {
     pub probe_ms: f64,
     /// The post-pass sort (0 when none).
     pub sort_ms: f64,
+    /// Host wall-clock of copying the hits and statistics back and
+    /// unpacking them; measured once, on the last frame (0 on the others),
+    /// and not part of [`PassTimes::total_ms`].
+    pub readback_ms: f64,
 }
 
 impl PassTimes {
@@ -373,12 +377,17 @@ impl Tracer {
                     trace_ms: (t[1] - t[0]) * 1e-6,
                     probe_ms: (t[2] - t[1]) * 1e-6,
                     sort_ms: (t[3] - t[2]) * 1e-6,
+                    readback_ms: 0.0,
                 });
             }
         }
+        let started = std::time::Instant::now();
         let stats: Vec<RayStats> = bytemuck::pod_collect_to_vec(&stats_buf.read(0, stats_bytes)?);
         let raw = hit_buf.read(0, hit_bytes)?;
         let list = unpack_hits(&raw, &stats, query, cap, slots);
+        if let Some(last) = times.last_mut() {
+            last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
+        }
         Ok((list, times))
     }
 

@@ -36,7 +36,7 @@ impl Table {
         let line = |cells: &[String]| {
             let mut s = String::new();
             for (c, cell) in cells.iter().enumerate() {
-                if c == 0 || c == 1 && self.header[1] == "config" {
+                if c == 0 || matches!(self.header[c].as_str(), "config" | "backend") {
                     s += &format!("{cell:<w$} ", w = widths[c]);
                 } else {
                     s += &format!("{cell:>w$} ", w = widths[c]);
@@ -86,6 +86,7 @@ pub fn results(rows: &[BenchRow]) -> Table {
             "sort ms",
             "total ms",
             "spread",
+            "readback ms",
             "Mrays/s",
             "Mhits/s",
             "hits/ray",
@@ -109,6 +110,7 @@ pub fn results(rows: &[BenchRow]) -> Table {
             format!("{:.2}", r.sort_ms.median),
             format!("{:.2}", r.total_ms.median),
             format!("{:.2}-{:.2}", r.total_ms.min, r.total_ms.max),
+            format!("{:.2}", r.readback_ms),
             format!("{:.3}", r.mrays_per_s),
             format!("{:.3}", r.mhits_per_s),
             format!("{:.2}", r.hits_per_ray),
@@ -173,12 +175,9 @@ pub fn paper(rows: &[BenchRow]) -> Vec<Table> {
         "soa/progressive/N=4",
         "soa/post/N=4",
     ];
-    let mut head = vec!["scene"];
+    let mut head = vec!["scene", "backend"];
     head.extend(layouts);
-    let mut fig6 = Table::new(
-        "Mhits/s per layout and sort, pipeline backend (paper Figures 6-8)",
-        &head,
-    );
+    let mut fig6 = Table::new("Mhits/s per layout and sort (paper Figures 6-8)", &head);
     for sc in scenes(rows) {
         if let (Some(f), Some(a)) = (
             find(rows, sc, "first-hit"),
@@ -210,14 +209,21 @@ pub fn paper(rows: &[BenchRow]) -> Vec<Table> {
                 ]);
             }
         }
-        let cells: Vec<String> = layouts
-            .iter()
-            .map(|c| opt(find(rows, sc, c).map(|r| r.mhits_per_s), 3))
-            .collect();
-        if cells.iter().any(|c| c != "-") {
-            let mut row = vec![sc.to_string()];
-            row.extend(cells);
-            fig6.rows.push(row);
+        for (backend, prefix) in [("pipeline", ""), ("ray query", "rq/"), ("wgsl", "wgsl/")] {
+            let cells: Vec<String> = layouts
+                .iter()
+                .map(|c| {
+                    opt(
+                        find(rows, sc, &format!("{prefix}{c}")).map(|r| r.mhits_per_s),
+                        3,
+                    )
+                })
+                .collect();
+            if cells.iter().any(|c| c != "-") {
+                let mut row = vec![sc.to_string(), backend.to_string()];
+                row.extend(cells);
+                fig6.rows.push(row);
+            }
         }
     }
     vec![fig4, tab1, fig6]
