@@ -85,7 +85,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     let out = a.out.clone().unwrap_or_else(default_out);
     let ctx = a.device.context(false)?;
     let info = ctx.info().clone();
-    let (mut queries, narrowed) = select_queries(&a, &ctx);
+    let mut queries = select_queries(&a, &ctx);
     for q in &mut queries {
         apply_flags(q, &a.query);
         q.validate()?;
@@ -99,12 +99,15 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     } else {
         backends.first().copied()
     };
+    // The sweep runs on one backend: ray queries where there are (ε
+    // re-trace is several times faster there on lavapipe).
     let sweep_backend = if backends.contains(&Backend::RayQuery) {
         Backend::RayQuery
     } else {
-        Backend::Pipeline
+        backends.first().copied().unwrap_or(Backend::Pipeline)
     };
-    let sweep = !a.no_sweep && !narrowed;
+    let sweep = !a.no_sweep;
+    let methods = a.query.methods(MethodArg::All);
     let names: Vec<String> = builtin_names()
         .iter()
         .map(|n| format!("builtin:{n}"))
@@ -162,6 +165,9 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
                     );
                 let (lo, hi) = scene.bounds();
                 for mut q in accuracy_queries(sweep_backend, (hi - lo).length(), deepest) {
+                    if !methods.contains(&q.method) {
+                        continue;
+                    }
                     apply_flags(&mut q, &a.query);
                     q.retrace_eps = q.retrace_eps.or(a.query.retrace_eps);
                     if !scene_queries.contains(&q) {
@@ -297,8 +303,8 @@ fn compare(a: &Path, b: &Path) -> Result<ExitCode> {
 }
 
 /// The default set, unless the configuration flags narrow it: then the
-/// baselines plus their cross product. Also says whether it was narrowed.
-fn select_queries(a: &BenchArgs, ctx: &multihit::Context) -> (Vec<Query>, bool) {
+/// baselines plus their cross product.
+fn select_queries(a: &BenchArgs, ctx: &multihit::Context) -> Vec<Query> {
     let q = &a.query;
     let narrowed = q.layout.is_some()
         || q.sort.is_some()
@@ -307,7 +313,7 @@ fn select_queries(a: &BenchArgs, ctx: &multihit::Context) -> (Vec<Query>, bool) 
         || !q.method.is_empty();
     let backends = q.backends(BackendArg::All, ctx);
     if !narrowed {
-        return (default_queries(&backends), false);
+        return default_queries(&backends);
     }
     let mut out = vec![
         Query::first_hit(),
@@ -337,5 +343,5 @@ fn select_queries(a: &BenchArgs, ctx: &multihit::Context) -> (Vec<Query>, bool) 
             }
         }
     }
-    (out, true)
+    out
 }

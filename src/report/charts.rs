@@ -61,21 +61,18 @@ pub fn mhits_bars(path: &Path, scene: &str, rows: &[&BenchRow]) -> Result<()> {
             )
             .margin(10)
             .x_label_area_size(36)
-            .y_label_area_size(230)
-            .build_cartesian_2d(0.0..xmax, 0.0..n as f64)
+            .y_label_area_size(250)
+            .build_cartesian_2d(0.0..xmax, (0..n).into_segmented())
             .map_err(e)?;
+        // Row i of the table is drawn at segment n - 1 - i, so the first
+        // row is on top.
         chart
             .configure_mesh()
             .disable_y_mesh()
             .y_labels(n)
-            .y_label_formatter(&|y| {
-                // Labels sit at bar centres (i + 0.5), counted from the top.
-                let i = (n as f64 - y - 0.5).round();
-                if (n as f64 - y - 0.5 - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < n {
-                    rows[i as usize].config.clone()
-                } else {
-                    String::new()
-                }
+            .y_label_formatter(&|y| match y {
+                SegmentValue::CenterOf(k) if *k < n => rows[n - 1 - k].config.clone(),
+                _ => String::new(),
             })
             .x_desc("Mhits/s")
             .label_style(("sans-serif", 12))
@@ -83,9 +80,17 @@ pub fn mhits_bars(path: &Path, scene: &str, rows: &[&BenchRow]) -> Result<()> {
             .map_err(e)?;
         chart
             .draw_series(rows.iter().enumerate().map(|(i, r)| {
-                let y = (n - 1 - i) as f64;
+                let k = n - 1 - i;
                 let c = family_colour(family(&r.query));
-                Rectangle::new([(0.0, y + 0.15), (r.mhits_per_s, y + 0.85)], c.filled())
+                let mut bar = Rectangle::new(
+                    [
+                        (0.0, SegmentValue::Exact(k)),
+                        (r.mhits_per_s, SegmentValue::Exact(k + 1)),
+                    ],
+                    c.filled(),
+                );
+                bar.set_margin(2, 2, 0, 0);
+                bar
             }))
             .map_err(e)?;
         root.present().map_err(e)?;
