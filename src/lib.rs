@@ -11,6 +11,7 @@ pub mod rays;
 pub mod reference;
 pub mod report;
 pub mod scene;
+pub mod stability;
 pub mod tracer;
 pub mod verify;
 pub mod vk;

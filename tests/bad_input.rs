@@ -302,3 +302,126 @@ fn trace_takes_one_configuration_and_honours_it() {
     assert_eq!(code, 0, "{err}");
     assert!(err.contains("cull/aos/progressive/N=2"), "{err}");
 }
+
+fn trace_rays(file: &std::path::Path) -> Vec<String> {
+    vec![
+        "trace".into(),
+        "--scene".into(),
+        "builtin:grid".into(),
+        "--rays".into(),
+        file.to_str().unwrap().into(),
+    ]
+}
+
+fn fails(args: &[String], needle: &str) {
+    let a: Vec<&str> = args.iter().map(String::as_str).collect();
+    assert_fails(&a, needle);
+}
+
+#[test]
+fn infinite_vertex_and_out_of_range_index() {
+    let p = temp(
+        "inf.gltf",
+        &gltf(
+            [[0.0, 0.0, 0.0], [f32::INFINITY, 0.0, 0.0], [0.0, 1.0, 0.0]],
+            4,
+        ),
+    );
+    assert_fails(&["trace", "--scene", p.to_str().unwrap()], "not finite");
+    // Indices past the three vertices: an index accessor over u16 [0, 1, 7].
+    let pos: Vec<u8> = TRI.iter().flatten().flat_map(|f| f.to_le_bytes()).collect();
+    let idx: Vec<u8> = [0u16, 1, 7, 0]
+        .iter()
+        .flat_map(|i| i.to_le_bytes())
+        .collect();
+    let text = format!(
+        r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+"meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}},"indices":1,"mode":4}}]}}],
+"accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}},
+{{"bufferView":1,"componentType":5123,"count":3,"type":"SCALAR"}}],
+"bufferViews":[{{"buffer":0,"byteLength":36}},{{"buffer":1,"byteLength":6}}],
+"buffers":[{{"byteLength":36,"uri":"data:application/octet-stream;base64,{}"}},
+{{"byteLength":8,"uri":"data:application/octet-stream;base64,{}"}}]}}"#,
+        base64(&pos),
+        base64(&idx)
+    );
+    let p = temp("index.gltf", text.as_bytes());
+    assert_fails(&["trace", "--scene", p.to_str().unwrap()], "uses vertex 7");
+}
+
+#[test]
+fn truncated_glb_and_missing_buffer() {
+    let glb = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/scenes/brlcad/ktank.glb"
+    ))
+    .unwrap();
+    let p = temp("cut.glb", &glb[..glb.len() / 2]);
+    assert_fails(&["trace", "--scene", p.to_str().unwrap()], "malformed");
+    let text = String::from_utf8(gltf(TRI, 4)).unwrap();
+    let uri = text.find("data:").unwrap();
+    let end = text[uri..].find('"').unwrap() + uri;
+    let text = format!("{}missing.bin{}", &text[..uri], &text[end..]);
+    let p = temp("missing.gltf", text.as_bytes());
+    assert_fails(&["trace", "--scene", p.to_str().unwrap()], "missing.bin");
+}
+
+#[test]
+fn point_and_line_primitives_are_skipped_with_a_warning() {
+    // One mesh: a triangle primitive and a lines primitive over the same positions.
+    let text = String::from_utf8(gltf(TRI, 4)).unwrap().replace(
+        r#""primitives":[{"attributes":{"POSITION":0},"mode":4}]"#,
+        r#""primitives":[{"attributes":{"POSITION":0},"mode":4},{"attributes":{"POSITION":0},"mode":1}]"#,
+    );
+    let p = temp("mixed.gltf", text.as_bytes());
+    let (code, err) = multihit(&["trace", "--scene", p.to_str().unwrap(), "--res", "4x4"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("warning") && err.contains("Lines"), "{err}");
+    // Only lines: nothing left to trace.
+    let p = temp("lines.gltf", &gltf(TRI, 1));
+    assert_fails(&["trace", "--scene", p.to_str().unwrap()], "no triangles");
+}
+
+#[test]
+fn bad_rays_zero_rays_and_unreadable_files() {
+    fails(
+        &trace_rays(&temp("inf.csv", b"0,0,-1,0,0,inf\n")),
+        "not finite",
+    );
+    fails(&trace_rays(&temp("empty.csv", b"")), "no rays");
+    fails(
+        &trace_rays(&temp("tmax.csv", b"0,0,-1,0,0,1,2,1\n")),
+        "tmax",
+    );
+    fails(&trace_rays(&std::env::temp_dir()), "directory");
+    fails(
+        &trace_rays(std::path::Path::new("/nonexistent/rays.csv")),
+        "nonexistent",
+    );
+}
+
+#[test]
+fn absurd_budgets() {
+    assert_fails(
+        &[
+            "trace",
+            "--scene",
+            "builtin:grid",
+            "--capacity",
+            "4000000000",
+        ],
+        "more than the supported",
+    );
+    assert_fails(
+        &["trace", "--scene", "builtin:grid", "--max-hits", "99999999"],
+        "more than the supported",
+    );
+    assert_fails(
+        &["bench", "--scene", "builtin:grid", "--res", "0x0"],
+        "empty",
+    );
+    assert_fails(
+        &["render", "--scene", "builtin:grid", "--res", "70000x70000"],
+        "2^28",
+    );
+}

@@ -24,7 +24,9 @@ use std::sync::Arc;
     long_about = "Gathers the N closest ray/triangle intersections of every ray (N = 1 .. all) \
 through the Vulkan driver's own BVH and any-hit shaders, checks them against an exact CPU \
 reference and measures them (Amstutz et al., JCGT 2015).\n\n\
-Scenes are `builtin:NAME` (shells, sheets, soup, grid, m35, ktank, truck, tank_car, havoc) or a \
+Scenes are `builtin:NAME` (shells, sheets, soup, grid, m35, ktank, truck, tank_car, havoc; stress scenes \
+stress-edges, stress-coplanar, stress-layers, stress-grazing, stress-deep, stress-far, stress-far-1e3, \
+stress-degenerate) or a \
 .glb/.gltf path. Environment: MULTIHIT_DEVICE picks a device by index or name substring; \
 MULTIHIT_VALIDATION=1 enables the Khronos validation layer; VK_DRIVER_FILES selects the driver \
 (e.g. /usr/share/vulkan/icd.d/lvp_icd.json for lavapipe)."
@@ -76,14 +78,19 @@ pub struct DeviceArgs {
     /// Enable the Khronos validation layer (when installed); messages are printed and fail the run.
     #[arg(long)]
     pub validation: bool,
+    /// Also the layer's synchronization validation (hazards between passes); implies --validation.
+    #[arg(long)]
+    pub sync_validation: bool,
 }
 
 impl DeviceArgs {
     pub fn context(&self, default_validation: bool) -> Result<Arc<Context>> {
-        let validation = (self.validation || default_validation).then_some(true);
+        let validation =
+            (self.validation || self.sync_validation || default_validation).then_some(true);
         Ok(Context::new(&ContextOptions {
             validation,
             device: self.device.clone(),
+            sync_validation: self.sync_validation,
         })?)
     }
 }
@@ -141,7 +148,11 @@ impl SceneArgs {
 pub const DEFAULT_RES: (u32, u32) = (128, 128);
 
 pub fn load_scene(spec: &str) -> Result<Scene> {
-    Scene::load(spec).with_context(|| format!("loading scene {spec}"))
+    let scene = Scene::load(spec).with_context(|| format!("loading scene {spec}"))?;
+    for w in &scene.warnings {
+        eprintln!("warning: {w}");
+    }
+    Ok(scene)
 }
 
 fn parse_res(s: &str) -> std::result::Result<(u32, u32), String> {

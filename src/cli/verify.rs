@@ -6,7 +6,10 @@ use super::{
 };
 use anyhow::{Context as _, Result};
 use clap::Args;
-use multihit::scene::{builtin_names, grid_stress_rays};
+use multihit::bench::ReferenceSample;
+use multihit::report::tables;
+use multihit::scene::{builtin_names, grid_stress_rays, stress_case, stress_names};
+use multihit::stability::{run_case, stress_queries};
 use multihit::verify::{verify_one, Configurations, ReferenceRun, VerifyRow};
 use multihit::{MaxHits, Rays, Tracer};
 use std::path::PathBuf;
@@ -27,11 +30,18 @@ pub struct VerifyArgs {
     /// Also write every row as JSON to FILE.
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
+    /// The stability report instead: every method on every stress scene
+    /// (builtin:stress-*, or those given with --scene), with its own rays.
+    #[arg(long)]
+    stress: bool,
 }
 
 pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     // Validation is on by default here: a verified run should also be a clean one.
     let ctx = a.device.context(true)?;
+    if a.stress {
+        return stress(&a, &ctx);
+    }
     let configs = Configurations {
         backends: a.query.backends(BackendArg::All, &ctx),
         methods: a.query.methods(MethodArg::All),
@@ -183,4 +193,58 @@ fn print_table(rows: &[VerifyRow]) {
             c.gpu_hits
         );
     }
+}
+
+/// `verify --stress`: the stability report.
+fn stress(a: &VerifyArgs, ctx: &std::sync::Arc<multihit::Context>) -> Result<ExitCode> {
+    let names: Vec<String> = if a.scene.scenes.is_empty() {
+        stress_names().iter().map(|s| s.to_string()).collect()
+    } else {
+        a.scene
+            .scenes
+            .iter()
+            .map(|s| s.trim_start_matches("builtin:").to_string())
+            .collect()
+    };
+    let backends = a.query.backends(BackendArg::All, ctx);
+    let mut rows = Vec::new();
+    let mut about = Vec::new();
+    let pb = progress(names.len() as u64, "stress");
+    for name in &names {
+        let case = stress_case(name)?;
+        pb.set_message(format!("{name} reference"));
+        let tracer = Tracer::new(ctx, &case.scene).with_context(|| format!("uploading {name}"))?;
+        let reference = ReferenceSample::new(&case.scene, &case.rays, usize::MAX);
+        let queries = stress_queries(&backends, reference.max_crossings());
+        rows.extend(
+            run_case(&tracer, &case, &reference, &queries, |q| {
+                pb.set_message(format!("{name} {}", q.label()))
+            })
+            .with_context(|| format!("stress scene {name}"))?,
+        );
+        about.push((name.clone(), case.about));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    print!("{}", tables::stability(&rows).to_text());
+    println!();
+    for (name, text) in &about {
+        println!("{name}: {text}");
+    }
+    let invalid = report_validation(ctx);
+    if let Some(p) = &a.json {
+        let doc = serde_json::json!({ "device": ctx.info(), "stability": rows });
+        write_file(p, &serde_json::to_string_pretty(&doc)?)?;
+    }
+    let owed: Vec<_> = rows.iter().filter(|r| r.must_be_exact).collect();
+    let ok = owed.iter().filter(|r| r.ok()).count();
+    println!(
+        "stress: {ok}/{} exact configurations exact (parity included)",
+        owed.len()
+    );
+    Ok(if ok == owed.len() && !invalid {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }

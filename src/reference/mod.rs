@@ -86,7 +86,12 @@ impl Reference {
                 }
             }
         }
-        let eps_pos = scale * (-17f64).exp2();
+        // f32 position error: relative to the scene's size, plus the
+        // rounding of coordinates at their magnitude (2^-24 relative, with
+        // room for the few operations of a ray/triangle test).
+        let (lo, hi) = scene.bounds();
+        let magnitude = lo.abs().max(hi.abs()).max_element();
+        let eps_pos = (hi - lo).length() * (-17f64).exp2() + magnitude * (-20f64).exp2();
         let boxes: Vec<_> = tris
             .iter()
             .map(|t| {

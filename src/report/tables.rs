@@ -320,3 +320,40 @@ pub fn is_sort_pair(r: &BenchRow) -> bool {
     r.query.method == Method::Gather
         && matches!(r.query.sort, SortMode::Progressive | SortMode::PostPass)
 }
+
+/// The stability report: one row per stress scene and method.
+pub fn stability(rows: &[crate::stability::StabilityRow]) -> Table {
+    let mut t = Table::new(
+        "Stability on the stress scenes (exact methods must be exact; eps re-trace and capped buffers are reported)",
+        &[
+            "scene", "config", "rays", "exact %", "missed", "extra", "order", "ovfl", "parity",
+            "verdict",
+        ],
+    );
+    for r in rows {
+        let a = &r.accuracy;
+        t.rows.push(vec![
+            r.scene.clone(),
+            r.config.clone(),
+            r.rays.to_string(),
+            format!("{:.2}", a.exact_percent),
+            a.missed.to_string(),
+            a.extra.to_string(),
+            a.out_of_order.to_string(),
+            r.overflowed_rays.to_string(),
+            if r.parity_checked > 0 {
+                format!("{}/{}", r.parity_errors, r.parity_checked)
+            } else {
+                "-".into()
+            },
+            if !r.must_be_exact {
+                "inexact method".into()
+            } else if r.ok() {
+                "ok".into()
+            } else {
+                "FAIL".into()
+            },
+        ]);
+    }
+    t
+}

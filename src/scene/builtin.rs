@@ -28,6 +28,7 @@ pub fn builtin_scene(name: &str) -> Result<Scene> {
         "sheets" => sheets(16, 85),
         "soup" => soup(100_000, 0x5eed),
         "grid" => grid(),
+        n if n.starts_with("stress-") => Ok(super::stress::stress_case(n)?.scene),
         n if BRLCAD.contains(&n) => {
             let path = scenes_dir().join("brlcad").join(format!("{n}.glb"));
             let mut s = super::gltf_load::load(&path)?;
@@ -35,8 +36,9 @@ pub fn builtin_scene(name: &str) -> Result<Scene> {
             Ok(s)
         }
         _ => Err(Error::Scene(format!(
-            "unknown built-in scene {name:?}; built-ins: {}",
-            builtin_names().join(", ")
+            "unknown built-in scene {name:?}; built-ins: {}, and {}",
+            builtin_names().join(", "),
+            super::stress::stress_names().join(", ")
         ))),
     }
 }
@@ -62,7 +64,7 @@ impl Rng {
 }
 
 /// An icosphere whose 20 faces are each split into n*n triangles.
-fn icosphere(radius: f64, n: u32) -> Geometry {
+pub(crate) fn icosphere(radius: f64, n: u32) -> Geometry {
     let t = (1.0 + 5f64.sqrt()) / 2.0;
     let v = [
         [-1.0, t, 0.0],
@@ -194,7 +196,7 @@ fn sheets(count: u32, n: u32) -> Result<Scene> {
 /// Quads of a flat n x n grid over [-1, 1]^2 at height z, each split along
 /// one diagonal (`flip` picks which). Every coordinate is a multiple of 1/n
 /// (n a power of two), so rays can be aimed exactly at vertices and edges.
-fn flat_grid(n: u32, z: f32, flip: bool) -> Geometry {
+pub(crate) fn flat_grid(n: u32, z: f32, flip: bool) -> Geometry {
     let mut positions = Vec::new();
     let mut tris = Vec::new();
     for j in 0..=n {

@@ -18,12 +18,95 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> Error {
 
 pub fn load(path: &Path) -> Result<Scene> {
     let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
-    let gltf = gltf::Gltf::from_slice(&bytes)
-        .map_err(|e| Error::Scene(format!("{}: malformed glTF: {e}", path.display())))?;
-    let base = path.parent();
-    let buffers = gltf::import_buffers(&gltf.document, base, gltf.blob.clone())
-        .map_err(|e| Error::Scene(format!("{}: cannot load buffers: {e}", path.display())))?;
+    load_slice(path, &bytes, path.parent())
+}
+
+/// `bytes` of the file `path` names (for messages); external buffers are
+/// read relative to `base`, and refused without one.
+pub fn load_slice(path: &Path, bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
+    // The gltf crate panics on some malformed files (an out-of-range
+    // POSITION accessor in its own validation, an index accessor of floats
+    // in its reader): references are checked first, and any panic left is
+    // still turned into an error.
+    std::panic::catch_unwind(|| load_checked(path, bytes, base)).unwrap_or_else(|_| {
+        Err(Error::Scene(format!(
+            "{}: malformed glTF (the glTF parser failed on it)",
+            path.display()
+        )))
+    })
+}
+
+/// Accessor references of primitives, which the gltf crate indexes
+/// without checking.
+fn check_references(path: &Path, doc: &gltf::json::Root) -> Result<()> {
+    let n = doc.accessors.len();
+    for (mi, m) in doc.meshes.iter().enumerate() {
+        for (pi, p) in m.primitives.iter().enumerate() {
+            let bad = p
+                .attributes
+                .values()
+                .chain(p.indices.as_ref())
+                .find(|a| a.value() >= n);
+            if let Some(a) = bad {
+                return Err(Error::Scene(format!(
+                    "{}: malformed glTF: mesh {mi} primitive {pi} uses accessor {}, but there are {n}",
+                    path.display(),
+                    a.value()
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn load_checked(path: &Path, bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
+    let malformed =
+        |e: gltf::Error| Error::Scene(format!("{}: malformed glTF: {e}", path.display()));
+    let raw = gltf::Gltf::from_slice_without_validation(bytes).map_err(malformed)?;
+    check_references(path, raw.document.as_json())?;
+    let gltf = gltf::Gltf::from_slice(bytes).map_err(malformed)?;
     let doc = &gltf.document;
+    if base.is_none() {
+        if let Some(b) = doc
+            .buffers()
+            .find(|b| matches!(b.source(), gltf::buffer::Source::Uri(u) if !u.starts_with("data:")))
+        {
+            return Err(Error::Scene(format!(
+                "{}: buffer {} refers to an external file, which needs a path",
+                path.display(),
+                b.index()
+            )));
+        }
+    }
+    let buffers = gltf::import_buffers(doc, base, gltf.blob.clone()).map_err(|e| {
+        let external: Vec<String> = doc
+            .buffers()
+            .filter_map(|b| match b.source() {
+                gltf::buffer::Source::Uri(u) if !u.starts_with("data:") => Some(u.to_string()),
+                _ => None,
+            })
+            .collect();
+        Error::Scene(format!(
+            "{}: cannot load buffers{}: {e}",
+            path.display(),
+            if external.is_empty() {
+                String::new()
+            } else {
+                format!(" (external: {})", external.join(", "))
+            }
+        ))
+    })?;
+    for (i, (b, data)) in doc.buffers().zip(&buffers).enumerate() {
+        if data.0.len() < b.length() {
+            return Err(Error::Scene(format!(
+                "{}: buffer {i} holds {} bytes, {} declared (truncated file?)",
+                path.display(),
+                data.0.len(),
+                b.length()
+            )));
+        }
+    }
+    let mut warnings = Vec::new();
 
     // Meshes are loaded when a node first uses them; later uses instance them.
     let mut mesh_of: HashMap<usize, usize> = HashMap::new();
@@ -48,11 +131,22 @@ pub fn load(path: &Path) -> Result<Scene> {
         }
         let local = DMat4::from_cols_array_2d(&node.transform().matrix().map(|c| c.map(f64::from)));
         let world = parent * local;
-        if let Some(mesh) = node.mesh().filter(|m| has_triangles(m)) {
+        if let Some(mesh) = node.mesh().filter(|m| {
+            let keep = has_triangles(m);
+            if !keep && !mesh_of.contains_key(&m.index()) {
+                mesh_of.insert(m.index(), usize::MAX);
+                warnings.push(format!(
+                    "{}: mesh {:?} has only point or line primitives: skipped",
+                    path.display(),
+                    m.name().unwrap_or("")
+                ));
+            }
+            keep
+        }) {
             let index = match mesh_of.get(&mesh.index()) {
                 Some(&i) => i,
                 None => {
-                    let m = load_mesh(path, &mesh, &buffers)?;
+                    let m = load_mesh(path, &mesh, &buffers, &mut warnings)?;
                     meshes.push(m);
                     mesh_of.insert(mesh.index(), meshes.len() - 1);
                     meshes.len() - 1
@@ -77,8 +171,20 @@ pub fn load(path: &Path) -> Result<Scene> {
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_default();
+    if meshes.iter().all(|m| m.geometries.is_empty()) {
+        return Err(Error::Scene(format!(
+            "{}: no triangles to trace{}",
+            path.display(),
+            if warnings.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", warnings.join("; "))
+            }
+        )));
+    }
     let mut scene = Scene::new(&name, meshes, instances)?;
     scene.camera = scene.framing_camera(DVec3::new(1.0, 0.6, 1.4), DVec3::Y);
+    scene.warnings = warnings;
     Ok(scene)
 }
 
@@ -93,9 +199,66 @@ fn has_triangles(mesh: &gltf::Mesh) -> bool {
 
 /// Geometry ids count the mesh's triangle primitives that have triangles, in
 /// order; point and line primitives are skipped.
-fn load_mesh(path: &Path, mesh: &gltf::Mesh, buffers: &[gltf::buffer::Data]) -> Result<Mesh> {
+fn load_mesh(
+    path: &Path,
+    mesh: &gltf::Mesh,
+    buffers: &[gltf::buffer::Data],
+    warnings: &mut Vec<String>,
+) -> Result<Mesh> {
     let mut geometries = Vec::new();
     for prim in mesh.primitives() {
+        let what = || {
+            format!(
+                "{}: mesh {:?} primitive {}",
+                path.display(),
+                mesh.name().unwrap_or(""),
+                prim.index()
+            )
+        };
+        if !matches!(
+            prim.mode(),
+            Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
+        ) {
+            warnings.push(format!(
+                "{}: {:?} primitive skipped (no surface to hit)",
+                what(),
+                prim.mode()
+            ));
+            continue;
+        }
+        // The reader slices buffers by the accessors' ranges: check them
+        // first, so a malformed file is an error rather than a panic.
+        use gltf::accessor::{DataType, Dimensions};
+        for (label, acc) in [
+            ("positions", prim.get(&gltf::Semantic::Positions)),
+            ("indices", prim.indices()),
+        ] {
+            if let Some(acc) = acc {
+                let typed = match label {
+                    "positions" => {
+                        acc.data_type() == DataType::F32 && acc.dimensions() == Dimensions::Vec3
+                    }
+                    _ => {
+                        matches!(
+                            acc.data_type(),
+                            DataType::U8 | DataType::U16 | DataType::U32
+                        ) && acc.dimensions() == Dimensions::Scalar
+                    }
+                };
+                let checked = if typed {
+                    check_accessor(&acc, buffers)
+                } else {
+                    Err(format!(
+                        "{:?} {:?} is not a valid {label} type",
+                        acc.data_type(),
+                        acc.dimensions()
+                    ))
+                };
+                checked.map_err(|m| {
+                    Error::Scene(format!("{}: {label} accessor {}: {m}", what(), acc.index()))
+                })?;
+            }
+        }
         let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
         let Some(positions) = reader.read_positions() else {
             continue;
@@ -148,4 +311,54 @@ fn load_mesh(path: &Path, mesh: &gltf::Mesh, buffers: &[gltf::buffer::Data]) -> 
             .unwrap_or_else(|| format!("mesh{}", mesh.index())),
         geometries,
     })
+}
+
+/// Whether an accessor's elements lie inside its buffer view and the view
+/// inside its buffer.
+fn check_accessor(
+    acc: &gltf::Accessor,
+    buffers: &[gltf::buffer::Data],
+) -> std::result::Result<(), String> {
+    if acc.sparse().is_some() {
+        return Err("sparse accessors are not supported".into());
+    }
+    let Some(view) = acc.view() else {
+        return Err("no buffer view".into());
+    };
+    let data = buffers
+        .get(view.buffer().index())
+        .ok_or_else(|| format!("buffer {} is missing", view.buffer().index()))?;
+    let view_end = view
+        .offset()
+        .checked_add(view.length())
+        .filter(|&e| e <= data.0.len())
+        .ok_or_else(|| {
+            format!(
+                "buffer view {} ({} + {} bytes) runs past its buffer ({} bytes)",
+                view.index(),
+                view.offset(),
+                view.length(),
+                data.0.len()
+            )
+        })?;
+    let _ = view_end;
+    let elem = acc.size();
+    let stride = view.stride().unwrap_or(elem);
+    let need = match acc.count() {
+        0 => 0,
+        n => (n - 1)
+            .checked_mul(stride)
+            .and_then(|x| x.checked_add(elem))
+            .and_then(|x| x.checked_add(acc.offset()))
+            .ok_or("element range overflows")?,
+    };
+    if need > view.length() {
+        return Err(format!(
+            "{} elements of {} bytes need {need} bytes of a {}-byte view",
+            acc.count(),
+            elem,
+            view.length()
+        ));
+    }
+    Ok(())
 }

@@ -4,8 +4,10 @@
 
 mod builtin;
 mod gltf_load;
+mod stress;
 
 pub use builtin::{builtin_names, builtin_scene, grid_stress_rays};
+pub use stress::{stress_case, stress_names, StressCase, LAYER_GAPS};
 
 use crate::error::{Error, Result};
 use glam::{DAffine3, DVec3};
@@ -91,9 +93,20 @@ pub struct Scene {
     pub meshes: Vec<Mesh>,
     pub instances: Vec<Instance>,
     pub camera: Camera,
+    /// What loading skipped (glTF point and line primitives), for the
+    /// caller to show.
+    pub warnings: Vec<String>,
 }
 
 impl Scene {
+    /// Parses a `.glb` (or self-contained `.gltf`) held in memory; `name`
+    /// names it in messages. External buffers cannot be resolved here.
+    pub fn from_gltf_slice(name: &str, bytes: &[u8]) -> Result<Self> {
+        let scene = gltf_load::load_slice(std::path::Path::new(name), bytes, None)?;
+        scene.validate()?;
+        Ok(scene)
+    }
+
     /// Loads `builtin:NAME` or a `.glb`/`.gltf` path.
     pub fn load(spec: &str) -> Result<Self> {
         let scene = if let Some(name) = spec.strip_prefix("builtin:") {
@@ -117,6 +130,7 @@ impl Scene {
                 up: [0.0, 1.0, 0.0],
                 fov_y_deg: 40.0,
             },
+            warnings: Vec::new(),
         };
         s.validate()?;
         s.camera = s.framing_camera(DVec3::new(1.0, 0.6, 1.4), DVec3::Y);

@@ -20,6 +20,9 @@ pub struct ContextOptions {
     /// Device index or name substring; `None` reads `MULTIHIT_DEVICE`, then
     /// prefers a discrete GPU, then any device with ray tracing pipelines.
     pub device: Option<String>,
+    /// With validation: also the layer's synchronization validation (hazards
+    /// between passes: missing barriers, read-after-write). Slower.
+    pub sync_validation: bool,
 }
 
 /// What the chosen device is and the limits that matter for multi-hit.
@@ -147,10 +150,28 @@ impl Context {
         if validation && has_debug_utils {
             ext_ptrs.push(ext::debug_utils::NAME.as_ptr());
         }
-        let ci = vk::InstanceCreateInfo::default()
+        if validation && options.sync_validation {
+            // Provided by the validation layer itself.
+            // SAFETY: plain query on a loaded entry.
+            let layer_exts =
+                unsafe { entry.enumerate_instance_extension_properties(Some(VALIDATION_LAYER)) }
+                    .vk("enumerating the validation layer's extensions")?;
+            if layer_exts
+                .iter()
+                .any(|e| e.extension_name_as_c_str() == Ok(ext::validation_features::NAME))
+            {
+                ext_ptrs.push(ext::validation_features::NAME.as_ptr());
+            }
+        }
+        let sync = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
+        let mut features = vk::ValidationFeaturesEXT::default().enabled_validation_features(&sync);
+        let mut ci = vk::InstanceCreateInfo::default()
             .application_info(&app)
             .enabled_layer_names(&layer_ptrs)
             .enabled_extension_names(&ext_ptrs);
+        if validation && options.sync_validation {
+            ci = ci.push_next(&mut features);
+        }
         // SAFETY: create info and the arrays it points to live across the call.
         let instance = unsafe { entry.create_instance(&ci, None) }.vk("creating the instance")?;
 

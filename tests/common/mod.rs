@@ -12,7 +12,7 @@ pub fn ctx() -> Arc<Context> {
     CTX.get_or_init(|| {
         Context::new(&ContextOptions {
             validation: Some(true),
-            device: None,
+            ..Default::default()
         })
         .expect("a Vulkan device with ray tracing pipelines (run scripts/setup.sh)")
     })

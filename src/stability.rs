@@ -1,0 +1,162 @@
+//! The stability report: every method on every stress scene
+//! (`builtin:stress-*`), against the reference, with parity checks on
+//! closed meshes. Exact methods must be exact; ε re-trace and capped
+//! buffers show where they break.
+
+use crate::bench::{Accuracy, ReferenceSample};
+use crate::error::Result;
+use crate::hits::HitList;
+use crate::query::{Backend, MaxHits, Method, Query, SortMode};
+use crate::scene::StressCase;
+use crate::tracer::Tracer;
+
+/// One method on one stress scene.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct StabilityRow {
+    pub scene: String,
+    pub config: String,
+    pub query: Query,
+    pub rays: usize,
+    pub accuracy: Accuracy,
+    pub overflowed_rays: usize,
+    /// Rays whose hits on a closed mesh were counted (all-hit rows that did
+    /// not overflow), and how many of them crossed one an odd number of times.
+    pub parity_checked: usize,
+    pub parity_errors: usize,
+    /// Whether this method promises the reference's answer here.
+    pub must_be_exact: bool,
+}
+
+impl StabilityRow {
+    pub fn ok(&self) -> bool {
+        !self.must_be_exact || (self.accuracy.exact_percent == 100.0 && self.parity_errors == 0)
+    }
+}
+
+/// The methods the report runs on a stress scene whose deepest ray has
+/// `deepest` crossings: all-hit gathering with room for every hit
+/// (progressive and post-pass), keep-N, culling and next-hit for N in
+/// {1, 16} on each backend, the first-hit baseline, and the inexact ones:
+/// ε re-trace (N = 16) and an all-hit buffer capped at half the deepest ray.
+pub fn stress_queries(backends: &[Backend], deepest: usize) -> Vec<Query> {
+    let room = (deepest as u32 + 1)
+        .next_power_of_two()
+        .max(Query::default().capacity);
+    let mut out = vec![Query::first_hit()];
+    let mut push = |q: Query| {
+        if q.validate().is_ok() && !out.contains(&q) {
+            out.push(q);
+        }
+    };
+    for &backend in backends {
+        for sort in [SortMode::Progressive, SortMode::PostPass] {
+            push(Query {
+                backend,
+                sort,
+                capacity: room,
+                ..Query::default()
+            });
+        }
+        for method in [Method::Gather, Method::Cull, Method::NextHit] {
+            for n in [1, 16] {
+                push(Query {
+                    backend,
+                    method,
+                    max_hits: MaxHits::N(n),
+                    ..Query::default()
+                });
+            }
+        }
+        push(Query {
+            backend,
+            method: Method::EpsRetrace,
+            max_hits: MaxHits::N(16),
+            ..Query::default()
+        });
+        if deepest >= 2 {
+            push(Query {
+                backend,
+                capacity: (deepest / 2) as u32,
+                ..Query::default()
+            });
+        }
+    }
+    out
+}
+
+/// Parity on closed meshes: rays from outside cross each closed
+/// `(instance, geometry)` an even number of times. Checked where the
+/// reference's crossings of that mesh are all required (a ray touching a
+/// silhouette or grazing a face may legitimately cross once); returns the
+/// rays checked and those the GPU crossed an odd number of times.
+pub fn parity(
+    hits: &HitList,
+    reference: &[Vec<crate::reference::Crossing>],
+    closed: &[(u32, u32)],
+) -> (usize, usize) {
+    if closed.is_empty() || hits.max_hits != Some(MaxHits::All) {
+        return (0, 0);
+    }
+    let mut checked = 0;
+    let mut odd = 0;
+    for (i, crossings) in reference.iter().enumerate().take(hits.len()) {
+        if hits.overflowed(i) {
+            continue;
+        }
+        let robust = closed.iter().all(|&(inst, geom)| {
+            crossings
+                .iter()
+                .filter(|c| c.inst == inst && c.geom == geom)
+                .all(|c| c.required)
+        });
+        if !robust {
+            continue;
+        }
+        checked += 1;
+        let bad = closed.iter().any(|&(inst, geom)| {
+            hits.ray(i)
+                .iter()
+                .filter(|h| h.inst == inst && h.geom == geom)
+                .count()
+                % 2
+                == 1
+        });
+        odd += bad as usize;
+    }
+    (checked, odd)
+}
+
+/// Runs `queries` on one stress case; `each` is told every configuration
+/// before it runs (progress).
+pub fn run_case(
+    tracer: &Tracer,
+    case: &StressCase,
+    reference: &ReferenceSample,
+    queries: &[Query],
+    mut each: impl FnMut(&Query),
+) -> Result<Vec<StabilityRow>> {
+    let mut rows = Vec::with_capacity(queries.len());
+    for q in queries {
+        each(q);
+        let hits = tracer.trace(&case.rays, q)?;
+        let accuracy = reference.check(&hits, q);
+        let (parity_checked, parity_errors) = match &reference.indices {
+            None => parity(&hits, &reference.run.crossings, &case.closed),
+            Some(ix) => parity(&hits.select(ix), &reference.run.crossings, &case.closed),
+        };
+        let capped =
+            q.max_hits == MaxHits::All && (q.capacity as usize) < reference.max_crossings();
+        rows.push(StabilityRow {
+            scene: case.scene.name.clone(),
+            config: q.label(),
+            query: q.clone(),
+            rays: hits.len(),
+            accuracy,
+            overflowed_rays: hits.overflowed_rays(),
+            parity_checked,
+            parity_errors,
+            must_be_exact: q.method.is_exact() && !capped,
+        });
+    }
+    Ok(rows)
+}
