@@ -440,6 +440,9 @@ pub struct BenchDoc {
     /// Files written next to results.json, relative to it.
     pub charts: Vec<String>,
     pub heatmaps: Vec<String>,
+    /// The stability report on the stress scenes (`--stress`).
+    #[serde(default)]
+    pub stability: Vec<crate::stability::StabilityRow>,
 }
 
 impl BenchDoc {

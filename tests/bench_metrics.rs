@@ -221,12 +221,25 @@ fn bench_writes_every_output_and_compare_reads_them() {
         out,
     ]);
     assert_eq!(code, 0, "{stdout}\n{stderr}");
-    for title in ["paper Figure 4", "paper Table 1", "Speed against accuracy"] {
+    for title in [
+        "paper Figure 4",
+        "paper Table 1",
+        "Speed against accuracy",
+        "Stability on the stress scenes",
+    ] {
         assert!(stdout.contains(title), "{title} not printed:\n{stdout}");
     }
     let doc = BenchDoc::read(&dir.join("results.json")).unwrap();
     assert!(doc.rows.len() > 40, "{} rows", doc.rows.len());
     assert_eq!(doc.resolution, Some((16, 16)));
+    // The stability report: every stress scene, exact methods exact.
+    for name in multihit::scene::stress_names() {
+        assert!(
+            doc.stability.iter().any(|r| r.scene == *name),
+            "{name} missing"
+        );
+    }
+    assert!(doc.stability.iter().all(|r| r.ok()));
     // Every exact method is exact; the epsilon re-trace is not (grid's
     // coincident copy and shared edges defeat it), and neither are the
     // capped buffers.
@@ -252,6 +265,7 @@ fn bench_writes_every_output_and_compare_reads_them() {
     assert!(lines.iter().all(|l| l.split(',').count() == columns));
     let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(report.contains("paper Table 1") && report.contains("charts/grid-accuracy.png"));
+    assert!(report.contains("Stability on the stress scenes"));
     assert_eq!(doc.charts.len(), 2);
     assert_eq!(doc.heatmaps.len(), 3);
     for f in doc.charts.iter().chain(&doc.heatmaps) {

@@ -16,7 +16,8 @@ use multihit::bench::{
 };
 use multihit::report::heatmap::{self, Metric};
 use multihit::report::{charts, tables};
-use multihit::scene::builtin_names;
+use multihit::scene::{builtin_names, stress_case, stress_names};
+use multihit::stability::{run_case, stress_queries};
 use multihit::{Backend, HitList, MaxHits, Method, Query, SortMode, Tracer};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -58,6 +59,9 @@ pub struct BenchArgs {
     /// Leave out the speed-against-accuracy sweep (re-trace epsilons, capped buffers).
     #[arg(long)]
     no_sweep: bool,
+    /// Leave out the stability report on the stress scenes (as `verify --stress`; ~20 s on lavapipe).
+    #[arg(long)]
+    no_stress: bool,
     /// Output folder [default: bench-results/<UTC timestamp>].
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -201,6 +205,21 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         }
     }
     pb.finish_and_clear();
+    let mut stability = Vec::new();
+    if !a.no_stress {
+        let pb = progress(stress_names().len() as u64, "stress");
+        for name in stress_names() {
+            let case = stress_case(name)?;
+            let tracer = Tracer::new(&ctx, &case.scene)?;
+            let reference = ReferenceSample::new(&case.scene, &case.rays, usize::MAX);
+            let queries = stress_queries(&backends, reference.max_crossings());
+            stability.extend(run_case(&tracer, &case, &reference, &queries, |q| {
+                pb.set_message(format!("{name} {}", q.label()))
+            })?);
+            pb.inc(1);
+        }
+        pb.finish_and_clear();
+    }
     let rel = |v: &[PathBuf]| -> Vec<String> {
         v.iter()
             .map(|p| p.strip_prefix(&out).unwrap_or(p).display().to_string())
@@ -219,6 +238,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         rows,
         charts: rel(&charts_written),
         heatmaps: rel(&heatmaps_written),
+        stability,
     };
     println!(
         "device: {} ({} {}), subgroup size {}; rays: {}; {} warm-up + {} timed frames; median GPU time (timestamps)",
@@ -236,6 +256,9 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     }
     if !a.no_check {
         print!("{}", tables::accuracy(&doc.rows).to_text());
+    }
+    if !doc.stability.is_empty() {
+        print!("{}", tables::stability(&doc.stability).to_text());
     }
     print!("{}", summaries(&doc.rows));
     write_file(&out.join("results.csv"), &to_csv(&doc.rows))?;

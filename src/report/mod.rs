@@ -123,6 +123,11 @@ pub fn markdown(doc: &crate::bench::BenchDoc) -> String {
     }
     s += "\n## Speed against accuracy\n";
     s += &tables::accuracy(&doc.rows).to_markdown();
+    if !doc.stability.is_empty() {
+        s += "\n## Stability on the stress scenes\n";
+        s += &tables::stability(&doc.stability).to_markdown();
+        s += "\nWhat each stress scene expects: see the README (Stress scenes and the stability report).\n";
+    }
     s += "\n## Ratios\n\n```text";
     s += &crate::bench::summaries(&doc.rows);
     s += "```\n\n## All results\n";
