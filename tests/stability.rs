@@ -193,9 +193,13 @@ fn synchronization_validation_is_silent() {
     let scene = Scene::load("builtin:grid").unwrap();
     let tracer = Tracer::new(&ctx, &scene).unwrap();
     let rays = Rays::camera(&scene.camera, 24, 24).unwrap();
+    // Synchronization validation sees accesses through descriptors only,
+    // not through buffer device addresses: the WGSL backend binds its
+    // buffers, so its traversal -> probe hazard is visible; the others are
+    // run for completeness.
     let mut backends = vec![Backend::Pipeline];
     if ctx.info().ray_query {
-        backends.push(Backend::RayQuery);
+        backends.extend([Backend::RayQuery, Backend::Wgsl]);
     }
     for backend in backends {
         for q in [
@@ -217,7 +221,9 @@ fn synchronization_validation_is_silent() {
                 ..Query::default()
             },
         ] {
-            tracer.trace_frames(&rays, &q, 1, 2).unwrap();
+            if q.validate().is_ok() {
+                tracer.trace_frames(&rays, &q, 1, 2).unwrap();
+            }
         }
     }
     assert_validation_silent(&ctx);
