@@ -21,5 +21,5 @@ pub use hits::{Hit, HitList, RayStats, SortSimd};
 pub use query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
 pub use rays::{Ray, Rays};
 pub use scene::Scene;
-pub use tracer::{PassTimes, Tracer};
-pub use vk::{Context, ContextOptions, DeviceInfo};
+pub use tracer::{GpuHits, GpuRays, PassTimes, Tracer};
+pub use vk::{Context, ContextOptions, DeviceInfo, EnabledFeatures, RawDevice};

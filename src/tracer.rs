@@ -218,82 +218,78 @@ impl Tracer {
         warmup: u32,
         frames: u32,
     ) -> Result<(HitList, Vec<PassTimes>)> {
-        let n = rays.len();
-        let cap = query.slots_per_ray();
-        if n == 0 {
+        if rays.is_empty() {
             return Ok((
                 HitList {
                     offsets: vec![0],
-                    capacity: cap,
+                    capacity: query.slots_per_ray(),
                     max_hits: Some(query.max_hits),
                     ..Default::default()
                 },
                 vec![],
             ));
         }
-        let info = self.ctx.info();
-        if n as u64 > info.max_ray_dispatch_invocation_count as u64 {
-            return Err(Error::Limit(format!(
-                "{n} rays in one launch, over maxRayDispatchInvocationCount ({})",
-                info.max_ray_dispatch_invocation_count
-            )));
+        let gpu_rays = GpuRays::upload(&self.ctx, rays)?;
+        let out = GpuHits::new(self, &gpu_rays, query)?;
+        let timestamps = Timestamps::new(&self.ctx, 4)?;
+        let mut times = Vec::new();
+        for frame in 0..warmup + frames.max(1) {
+            self.ctx.submit_and_wait("tracing", |cmd| {
+                self.record_passes(cmd, &gpu_rays, &out, query, Some(&timestamps))
+            })?;
+            if frame >= warmup && self.ctx.info().timestamps {
+                let t = timestamps.read_ns()?;
+                times.push(PassTimes {
+                    trace_ms: (t[1] - t[0]) * 1e-6,
+                    probe_ms: (t[2] - t[1]) * 1e-6,
+                    sort_ms: (t[3] - t[2]) * 1e-6,
+                    readback_ms: 0.0,
+                });
+            }
         }
-        let slots = n as u64 * cap as u64;
-        let hit_bytes = slots * query.record_size();
-        let max_buffer = info
-            .max_buffer_size
-            .unwrap_or(info.max_memory_allocation_size)
-            .min(info.max_memory_allocation_size.max(1 << 31));
-        if hit_bytes > max_buffer {
-            return Err(Error::Limit(format!(
-                "{n} rays x {cap} hit slots x {} bytes = {hit_bytes} bytes, over the device's \
-                 buffer limit ({max_buffer} bytes); lower the resolution, --max-hits or --capacity",
-                query.record_size()
-            )));
+        let started = std::time::Instant::now();
+        let list = out.read()?;
+        if let Some(last) = times.last_mut() {
+            last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
         }
-        let stats_bytes = n as u64 * std::mem::size_of::<RayStats>() as u64;
-        let ray_buf = Buffer::upload(&self.ctx, "rays", &rays.rays, vk::BufferUsageFlags::empty())?;
-        let hit_buf = Buffer::new(
-            &self.ctx,
-            "hit slots",
-            hit_bytes,
-            vk::BufferUsageFlags::empty(),
-            MemoryLocation::GpuOnly,
-        )?;
-        let stats_buf = Buffer::new(
-            &self.ctx,
-            "ray stats",
-            stats_bytes,
-            vk::BufferUsageFlags::empty(),
-            MemoryLocation::GpuOnly,
-        )?;
-        // Camera rays launch as their image, so 2D tiles are pixel blocks.
-        let width = match rays.image {
-            Some((w, _)) if w <= LAUNCH_WIDTH => w,
-            _ => (n as u32).min(LAUNCH_WIDTH),
-        };
-        let height = (n as u32).div_ceil(width);
-        let push = PushConstants {
-            rays: ray_buf.address(),
-            hits: hit_buf.address(),
-            stats: stats_buf.address(),
-            geoms: self.geometry_table.address(),
-            instances: self.instance_table.address(),
-            slots,
-            ray_count: n as u32,
-            launch_width: width,
-            capacity: cap,
-            merge_eps: query.merge_eps.unwrap_or_else(|| self.default_merge_eps()),
-            flags: if query.merge { FLAG_MERGE } else { 0 }
-                | if query.max_hits == MaxHits::All {
-                    FLAG_ALL_HITS
-                } else {
-                    0
-                },
-            retrace_eps: query
-                .retrace_eps
-                .unwrap_or_else(|| self.default_retrace_eps()),
-        };
+        Ok((list, times))
+    }
+
+    /// Records the query's passes (traversal, culling's tie probe, the
+    /// post-pass sort) into the caller's command buffer, which the caller
+    /// submits. `out` must have been made for `rays` and `query`
+    /// ([`GpuHits::new`]).
+    ///
+    /// Synchronisation: the passes are separated by barriers recorded here.
+    /// Before this call the caller makes its writes of the rays visible to
+    /// ray tracing and compute shader reads; after it, a barrier from
+    /// `RAY_TRACING_SHADER | COMPUTE_SHADER` / `SHADER_WRITE` to whatever
+    /// reads the hits is recorded here already (shader reads, writes and
+    /// transfer reads). The rays, `out` and this tracer must stay alive and
+    /// unmodified until the command buffer has finished executing.
+    pub fn record(
+        &self,
+        cmd: vk::CommandBuffer,
+        rays: &GpuRays,
+        out: &GpuHits,
+        query: &Query,
+    ) -> Result<()> {
+        self.record_passes(cmd, rays, out, query, None)
+    }
+
+    fn record_passes(
+        &self,
+        cmd: vk::CommandBuffer,
+        rays: &GpuRays,
+        out: &GpuHits,
+        query: &Query,
+        ts: Option<&Timestamps>,
+    ) -> Result<()> {
+        if out.query != *query || out.ray_count != rays.count {
+            return Err(Error::Query(
+                "these GpuHits were made for another query or ray count".into(),
+            ));
+        }
         let mode = match query.method {
             Method::Cull => GatherMode::Cull,
             _ => GatherMode::Keep,
@@ -307,88 +303,32 @@ impl Tracer {
         let sort = (gathers && query.sort == SortMode::PostPass)
             .then(|| self.sort_pass(query.layout, query.barycentrics))
             .transpose()?;
-        // WGSL has no device addresses: its buffers are bound.
-        let wgsl_params;
-        let wgsl_set = if query.backend == Backend::Wgsl {
-            if hit_bytes > info.max_storage_buffer_range as u64 || slots * 4 > u32::MAX as u64 {
-                return Err(Error::Limit(format!(
-                    "{hit_bytes} bytes of hit slots: the WGSL kernel binds them as one storage \
-                     buffer, at most maxStorageBufferRange ({} bytes); use another backend or \
-                     fewer rays or slots",
-                    info.max_storage_buffer_range
-                )));
+        let push = out.push;
+        let (width, height) = (rays.launch_width, rays.count.div_ceil(rays.launch_width));
+        let set = out.wgsl.as_ref().map(|w| &w.1);
+        let stamp = |i| {
+            if let Some(t) = ts {
+                t.record(cmd, i)
             }
-            let params = WgslParams {
-                ray_count: n as u32,
-                launch_width: width,
-                capacity: cap,
-                merge_eps: push.merge_eps,
-                flags: push.flags,
-                slots: slots as u32,
-                pad: [0; 2],
-            };
-            wgsl_params = Buffer::upload(
-                &self.ctx,
-                "WGSL params",
-                &[params],
-                vk::BufferUsageFlags::empty(),
-            )?;
-            Some(DescriptorSet::new(
-                &self.ctx,
-                vk::ShaderStageFlags::COMPUTE,
-                &self.tlas,
-                &[
-                    &wgsl_params,
-                    &ray_buf,
-                    &hit_buf,
-                    &stats_buf,
-                    &self._indices,
-                    &self.geometry_words,
-                    &self.instance_table,
-                ],
-            )?)
-        } else {
-            None
         };
-        let timestamps = Timestamps::new(&self.ctx, 4)?;
-        let mut times = Vec::new();
-        for frame in 0..warmup + frames.max(1) {
-            self.ctx.submit_and_wait("tracing", |cmd| {
-                timestamps.record_reset(cmd);
-                timestamps.record(cmd, 0);
-                traversal.record(cmd, &push, wgsl_set.as_ref(), width, height);
-                shader_barrier(&self.ctx, cmd);
-                timestamps.record(cmd, 1);
-                if let Some(p) = &probe {
-                    p.record(cmd, &push, wgsl_set.as_ref(), width, height);
-                    shader_barrier(&self.ctx, cmd);
-                }
-                timestamps.record(cmd, 2);
-                if let Some(p) = &sort {
-                    p.record(cmd, &push);
-                    shader_barrier(&self.ctx, cmd);
-                }
-                timestamps.record(cmd, 3);
-                Ok(())
-            })?;
-            if frame >= warmup && info.timestamps {
-                let t = timestamps.read_ns()?;
-                times.push(PassTimes {
-                    trace_ms: (t[1] - t[0]) * 1e-6,
-                    probe_ms: (t[2] - t[1]) * 1e-6,
-                    sort_ms: (t[3] - t[2]) * 1e-6,
-                    readback_ms: 0.0,
-                });
-            }
+        if let Some(t) = ts {
+            t.record_reset(cmd);
         }
-        let started = std::time::Instant::now();
-        let stats: Vec<RayStats> = bytemuck::pod_collect_to_vec(&stats_buf.read(0, stats_bytes)?);
-        let raw = hit_buf.read(0, hit_bytes)?;
-        let list = unpack_hits(&raw, &stats, query, cap, slots);
-        if let Some(last) = times.last_mut() {
-            last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
+        stamp(0);
+        traversal.record(cmd, &push, set, width, height);
+        shader_barrier(&self.ctx, cmd);
+        stamp(1);
+        if let Some(p) = &probe {
+            p.record(cmd, &push, set, width, height);
+            shader_barrier(&self.ctx, cmd);
         }
-        Ok((list, times))
+        stamp(2);
+        if let Some(p) = &sort {
+            p.record(cmd, &push);
+            shader_barrier(&self.ctx, cmd);
+        }
+        stamp(3);
+        Ok(())
     }
 
     /// The traversal pass for a query, built once and cached.
@@ -493,5 +433,262 @@ fn unpack_hits(raw: &[u8], stats: &[RayStats], q: &Query, cap: u32, slots: u64) 
         stats: stats.to_vec(),
         capacity: cap,
         max_hits: Some(q.max_hits),
+    }
+}
+
+/// Rays on the device: `count` 32-byte records (`Ray` in
+/// shaders/include/multihit.glsl and [`crate::Ray`]: origin, tmin, dir,
+/// tmax, f32 each) at a buffer device address.
+pub struct GpuRays {
+    address: u64,
+    count: u32,
+    launch_width: u32,
+    /// The buffer when the library uploaded the rays (the WGSL backend binds it).
+    buffer: Option<Buffer>,
+}
+
+impl GpuRays {
+    /// Uploads `rays` into a device buffer owned by the result.
+    pub fn upload(ctx: &Arc<Context>, rays: &Rays) -> Result<Self> {
+        rays.validate()?;
+        if rays.is_empty() {
+            return Err(Error::Rays("no rays to upload".into()));
+        }
+        let buffer = Buffer::upload(ctx, "rays", &rays.rays, vk::BufferUsageFlags::empty())?;
+        Ok(Self {
+            address: buffer.address(),
+            count: rays.len() as u32,
+            launch_width: launch_width(rays.len(), rays.image.map(|i| i.0)),
+            buffer: Some(buffer),
+        })
+    }
+
+    /// Rays the application wrote into its own buffer (for instance with a
+    /// previous GPU pass): `count` records at `address`, which must have
+    /// been created with `SHADER_DEVICE_ADDRESS` usage on the same device.
+    /// `image_width`: launch them as rows of an image this wide (so 8x8
+    /// ray tiles are pixel blocks), else as rows of 4096.
+    ///
+    /// # Safety
+    /// The buffer must hold `count` valid records (finite origins and
+    /// directions, 0 <= tmin <= tmax; the library cannot check rays it does
+    /// not see) and outlive every command buffer recorded with them.
+    pub unsafe fn from_address(address: u64, count: u32, image_width: Option<u32>) -> Self {
+        Self {
+            address,
+            count,
+            launch_width: launch_width(count as usize, image_width),
+            buffer: None,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.count as usize
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
+    pub fn address(&self) -> u64 {
+        self.address
+    }
+}
+
+fn launch_width(n: usize, image_width: Option<u32>) -> u32 {
+    match image_width {
+        Some(w) if w > 0 && w <= LAUNCH_WIDTH => w,
+        _ => (n as u32).clamp(1, LAUNCH_WIDTH),
+    }
+}
+
+/// Where one query's hits live on the device: a slot buffer of
+/// `ray_count x capacity` records and one `RayStats` (40 bytes, `count`
+/// first) per ray. Layout, as in shaders/include/multihit.glsl:
+/// AoS: `Hit { float t; uint prim, geom, inst; [vec2 bary] }` records
+/// (16 or 24 bytes), ray r's k-th hit at slot `r * capacity + k`; SoA: arrays
+/// `t[slots], prim[slots], geom[slots], inst[slots], [bary[slots]]`. The
+/// first `RayStats::count` slots of a ray are its hits, in ray order unless
+/// traced unsorted. An application's shaders can include multihit.glsl and
+/// use its `load_hit`/`load_stats` with these addresses.
+pub struct GpuHits {
+    hits: Buffer,
+    stats: Buffer,
+    query: Query,
+    ray_count: u32,
+    capacity: u32,
+    slots: u64,
+    hit_bytes: u64,
+    push: PushConstants,
+    /// WGSL binds its buffers: the params buffer and the set.
+    wgsl: Option<(Buffer, DescriptorSet)>,
+}
+
+impl GpuHits {
+    /// Allocates the slots and statistics for `rays` under `query` on
+    /// `tracer`'s device, checking the device's limits.
+    pub fn new(tracer: &Tracer, rays: &GpuRays, query: &Query) -> Result<Self> {
+        query.validate()?;
+        let ctx = &tracer.ctx;
+        let info = ctx.info();
+        if query.backend.uses_ray_query() && !info.ray_query {
+            return Err(Error::MissingFeature(format!(
+                "ray queries (VK_KHR_ray_query) on {}: the ray query backend is unavailable \
+                 here; use the pipeline backend",
+                info.name
+            )));
+        }
+        let n = rays.count;
+        if n == 0 {
+            return Err(Error::Rays("no rays".into()));
+        }
+        if n as u64 > info.max_ray_dispatch_invocation_count as u64 {
+            return Err(Error::Limit(format!(
+                "{n} rays in one launch, over maxRayDispatchInvocationCount ({})",
+                info.max_ray_dispatch_invocation_count
+            )));
+        }
+        let cap = query.slots_per_ray();
+        let slots = n as u64 * cap as u64;
+        let hit_bytes = slots * query.record_size();
+        let max_buffer = info
+            .max_buffer_size
+            .unwrap_or(info.max_memory_allocation_size)
+            .min(info.max_memory_allocation_size.max(1 << 31));
+        if hit_bytes > max_buffer {
+            return Err(Error::Limit(format!(
+                "{n} rays x {cap} hit slots x {} bytes = {hit_bytes} bytes, over the device's \
+                 buffer limit ({max_buffer} bytes); lower the resolution, --max-hits or --capacity",
+                query.record_size()
+            )));
+        }
+        let stats_bytes = n as u64 * std::mem::size_of::<RayStats>() as u64;
+        let hits = Buffer::new(
+            ctx,
+            "hit slots",
+            hit_bytes,
+            vk::BufferUsageFlags::empty(),
+            MemoryLocation::GpuOnly,
+        )?;
+        let stats = Buffer::new(
+            ctx,
+            "ray stats",
+            stats_bytes,
+            vk::BufferUsageFlags::empty(),
+            MemoryLocation::GpuOnly,
+        )?;
+        let push = PushConstants {
+            rays: rays.address,
+            hits: hits.address(),
+            stats: stats.address(),
+            geoms: tracer.geometry_table.address(),
+            instances: tracer.instance_table.address(),
+            slots,
+            ray_count: n,
+            launch_width: rays.launch_width,
+            capacity: cap,
+            merge_eps: query
+                .merge_eps
+                .unwrap_or_else(|| tracer.default_merge_eps()),
+            flags: if query.merge { FLAG_MERGE } else { 0 }
+                | if query.max_hits == MaxHits::All {
+                    FLAG_ALL_HITS
+                } else {
+                    0
+                },
+            retrace_eps: query
+                .retrace_eps
+                .unwrap_or_else(|| tracer.default_retrace_eps()),
+        };
+        // WGSL has no device addresses: its buffers are bound.
+        let wgsl = if query.backend == Backend::Wgsl {
+            if hit_bytes > info.max_storage_buffer_range as u64 || slots * 4 > u32::MAX as u64 {
+                return Err(Error::Limit(format!(
+                    "{hit_bytes} bytes of hit slots: the WGSL kernel binds them as one storage \
+                     buffer, at most maxStorageBufferRange ({} bytes); use another backend or \
+                     fewer rays or slots",
+                    info.max_storage_buffer_range
+                )));
+            }
+            let Some(ray_buf) = &rays.buffer else {
+                return Err(Error::Query(
+                    "the WGSL backend binds its ray buffer: use GpuRays::upload".into(),
+                ));
+            };
+            let params = WgslParams {
+                ray_count: n,
+                launch_width: rays.launch_width,
+                capacity: cap,
+                merge_eps: push.merge_eps,
+                flags: push.flags,
+                slots: slots as u32,
+                pad: [0; 2],
+            };
+            let params =
+                Buffer::upload(ctx, "WGSL params", &[params], vk::BufferUsageFlags::empty())?;
+            let set = DescriptorSet::new(
+                ctx,
+                vk::ShaderStageFlags::COMPUTE,
+                &tracer.tlas,
+                &[
+                    &params,
+                    ray_buf,
+                    &hits,
+                    &stats,
+                    &tracer._indices,
+                    &tracer.geometry_words,
+                    &tracer.instance_table,
+                ],
+            )?;
+            Some((params, set))
+        } else {
+            None
+        };
+        Ok(Self {
+            hits,
+            stats,
+            query: query.clone(),
+            ray_count: n,
+            capacity: cap,
+            slots,
+            hit_bytes,
+            push,
+            wgsl,
+        })
+    }
+
+    /// Device address of the hit slots.
+    pub fn hits_address(&self) -> u64 {
+        self.hits.address()
+    }
+
+    /// Device address of the per-ray statistics (`RayStats`, 40 bytes each).
+    pub fn stats_address(&self) -> u64 {
+        self.stats.address()
+    }
+
+    /// Slots per ray.
+    pub fn capacity(&self) -> u32 {
+        self.capacity
+    }
+
+    /// Bytes of hit slots (the device memory the hits take).
+    pub fn hit_bytes(&self) -> u64 {
+        self.hit_bytes
+    }
+
+    /// Copies the hits and statistics back and unpacks them into CSR; call
+    /// once the recorded work has finished.
+    pub fn read(&self) -> Result<HitList> {
+        let stats_bytes = self.ray_count as u64 * std::mem::size_of::<RayStats>() as u64;
+        let stats: Vec<RayStats> = bytemuck::pod_collect_to_vec(&self.stats.read(0, stats_bytes)?);
+        let raw = self.hits.read(0, self.hit_bytes)?;
+        Ok(unpack_hits(
+            &raw,
+            &stats,
+            &self.query,
+            self.capacity,
+            self.slots,
+        ))
     }
 }

@@ -75,6 +75,64 @@ pub struct Context {
     pub(crate) rt: khr::ray_tracing_pipeline::Device,
     pub(crate) command_pool: Mutex<vk::CommandPool>,
     info: DeviceInfo,
+    /// False for an application's device ([`Context::from_raw`]): then the
+    /// device and instance are never destroyed here.
+    owned: bool,
+}
+
+/// An application's own Vulkan objects, handed to [`Context::from_raw`].
+/// The application keeps ownership: it must keep the instance and device
+/// alive until the `Context` (and every `Tracer`, `GpuRays`, `GpuHits`
+/// made from it) is dropped.
+pub struct RawDevice {
+    pub entry: ash::Entry,
+    pub instance: ash::Instance,
+    pub physical_device: vk::PhysicalDevice,
+    pub device: ash::Device,
+    /// A queue family with compute support; the library uses its queue 0
+    /// for uploads, builds and `trace()` submissions (behind its own lock:
+    /// the application must not submit to that queue from another thread
+    /// while a library call runs).
+    pub queue_family: u32,
+    /// Device extensions the device was created with.
+    pub enabled_extensions: Vec<std::ffi::CString>,
+    /// Features the device was created with.
+    pub enabled_features: EnabledFeatures,
+}
+
+/// The device features multihit uses, as the application enabled them.
+/// Required: all but `ray_query` and `host_query_reset` (see
+/// [`EnabledFeatures::REQUIRED`]); `ray_query` (with `VK_KHR_ray_query`)
+/// enables the ray-query and WGSL backends.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct EnabledFeatures {
+    /// `VkPhysicalDeviceFeatures::shaderInt64`.
+    pub shader_int64: bool,
+    /// Vulkan 1.2 `bufferDeviceAddress`.
+    pub buffer_device_address: bool,
+    /// Vulkan 1.2 `scalarBlockLayout`.
+    pub scalar_block_layout: bool,
+    /// Vulkan 1.2 `hostQueryReset` (optional).
+    pub host_query_reset: bool,
+    /// `VkPhysicalDeviceAccelerationStructureFeaturesKHR::accelerationStructure`.
+    pub acceleration_structure: bool,
+    /// `VkPhysicalDeviceRayTracingPipelineFeaturesKHR::rayTracingPipeline`.
+    pub ray_tracing_pipeline: bool,
+    /// `VkPhysicalDeviceRayQueryFeaturesKHR::rayQuery` (optional).
+    pub ray_query: bool,
+}
+
+impl EnabledFeatures {
+    /// What a device must have enabled for [`Context::from_raw`].
+    pub const REQUIRED: Self = Self {
+        shader_int64: true,
+        buffer_device_address: true,
+        scalar_block_layout: true,
+        host_query_reset: false,
+        acceleration_structure: true,
+        ray_tracing_pipeline: true,
+        ray_query: false,
+    };
 }
 
 unsafe extern "system" fn debug_callback(
@@ -268,6 +326,7 @@ impl Context {
                     rt,
                     command_pool: Mutex::new(command_pool),
                     info,
+                    owned: true,
                 }))
             }
             Err(e) => {
@@ -275,6 +334,96 @@ impl Context {
                 Err(e)
             }
         }
+    }
+
+    /// The device extensions a device must enable for [`Context::from_raw`]
+    /// (plus `VK_KHR_ray_query` for the ray-query and WGSL backends).
+    pub fn required_device_extensions() -> Vec<&'static CStr> {
+        required_extensions().to_vec()
+    }
+
+    /// Runs on an application's own instance and device, which it keeps
+    /// owning (they are never destroyed here). Checks that the extensions
+    /// and features multihit needs were enabled and says which are missing.
+    /// The library creates its own allocator and command pool on the device
+    /// and frees them on drop, after waiting for its queue to go idle.
+    pub fn from_raw(raw: RawDevice) -> Result<Arc<Self>> {
+        let has = |n: &CStr| raw.enabled_extensions.iter().any(|e| e.as_c_str() == n);
+        let mut missing: Vec<String> = required_extensions()
+            .iter()
+            .filter(|n| !has(n))
+            .map(|n| n.to_string_lossy().into_owned())
+            .collect();
+        let f = raw.enabled_features;
+        for (ok, name) in [
+            (f.shader_int64, "shaderInt64"),
+            (f.buffer_device_address, "bufferDeviceAddress"),
+            (f.scalar_block_layout, "scalarBlockLayout"),
+            (f.acceleration_structure, "accelerationStructure"),
+            (f.ray_tracing_pipeline, "rayTracingPipeline"),
+        ] {
+            if !ok {
+                missing.push(format!("the {name} feature"));
+            }
+        }
+        if !missing.is_empty() {
+            return Err(Error::MissingFeature(format!(
+                "the application's device to be created with {}",
+                missing.join(", ")
+            )));
+        }
+        let ray_query = f.ray_query && has(khr::ray_query::NAME);
+        let families = unsafe {
+            raw.instance
+                .get_physical_device_queue_family_properties(raw.physical_device)
+        };
+        if families
+            .get(raw.queue_family as usize)
+            .is_none_or(|q| !q.queue_flags.contains(vk::QueueFlags::COMPUTE))
+        {
+            return Err(Error::MissingFeature(format!(
+                "queue family {} with compute support",
+                raw.queue_family
+            )));
+        }
+        let info = query_info(&raw.instance, raw.physical_device, ray_query, false);
+        let allocator = Allocator::new(&AllocatorCreateDesc {
+            instance: raw.instance.clone(),
+            device: raw.device.clone(),
+            physical_device: raw.physical_device,
+            debug_settings: Default::default(),
+            buffer_device_address: true,
+            allocation_sizes: Default::default(),
+        })
+        .map_err(|source| Error::Alloc {
+            what: "the allocator".into(),
+            source,
+        })?;
+        // SAFETY: the application created the device with this queue family.
+        let queue = unsafe { raw.device.get_device_queue(raw.queue_family, 0) };
+        let pci = vk::CommandPoolCreateInfo::default()
+            .queue_family_index(raw.queue_family)
+            .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
+        let command_pool = unsafe { raw.device.create_command_pool(&pci, None) }
+            .vk("creating the command pool")?;
+        let accel = khr::acceleration_structure::Device::new(&raw.instance, &raw.device);
+        let rt = khr::ray_tracing_pipeline::Device::new(&raw.instance, &raw.device);
+        Ok(Arc::new(Self {
+            _entry: raw.entry,
+            instance: raw.instance,
+            debug: None,
+            messages: None,
+            physical: raw.physical_device,
+            device: raw.device,
+            queue: Mutex::new(queue),
+            queue_family: raw.queue_family,
+            allocator: ManuallyDrop::new(Mutex::new(allocator)),
+            accel,
+            rt,
+            command_pool: Mutex::new(command_pool),
+            info,
+            owned: false,
+        }))
     }
 
     /// The device and its limits.
@@ -359,10 +508,18 @@ impl Drop for Context {
         // SAFETY: every object holding an Arc<Context> is gone; wait for the
         // device to go idle, then destroy in reverse creation order.
         unsafe {
-            let _ = self.device.device_wait_idle();
+            if self.owned {
+                let _ = self.device.device_wait_idle();
+            } else {
+                // An application's device: wait for our queue only.
+                let _ = self.device.queue_wait_idle(*self.queue.get_mut().unwrap());
+            }
             self.device
                 .destroy_command_pool(*self.command_pool.get_mut().unwrap(), None);
             ManuallyDrop::drop(&mut self.allocator);
+            if !self.owned {
+                return;
+            }
             self.device.destroy_device(None);
             if let Some((du, m)) = self.debug.take() {
                 du.destroy_debug_utils_messenger(m, None);

@@ -8,7 +8,7 @@ mod pipeline;
 
 pub use accel::{build_blases, build_tlas, AccelStruct, BlasGeometry, BuildStats, TlasInstance};
 pub use buffer::Buffer;
-pub use context::{Context, ContextOptions, DeviceInfo};
+pub use context::{Context, ContextOptions, DeviceInfo, EnabledFeatures, RawDevice};
 pub use gpu_allocator::MemoryLocation;
 pub use pipeline::{
     shader_barrier, ComputePipeline, DescriptorSet, RayTracingPipeline, RtShaders, Timestamps,
