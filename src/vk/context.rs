@@ -379,7 +379,7 @@ impl Context {
         };
         if families
             .get(raw.queue_family as usize)
-            .is_none_or(|q| !q.queue_flags.contains(vk::QueueFlags::COMPUTE))
+            .map_or(true, |q| !q.queue_flags.contains(vk::QueueFlags::COMPUTE))
         {
             return Err(Error::MissingFeature(format!(
                 "queue family {} with compute support",
