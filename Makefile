@@ -12,6 +12,7 @@ setup:
 
 test: setup
 	$(CARGO) test --release
+	$(CARGO) run --release --quiet --example xray -- out/xray.png
 	$(CARGO) run --release --quiet -- verify --res 64x64
 
 bench: setup

@@ -1,6 +1,35 @@
 //! multihit: the N closest ray/triangle intersections of every ray, in ray
 //! order, gathered through the Vulkan driver's own BVH and any-hit shaders
 //! (Amstutz, Gribble, Günther, Wald, JCGT 2015).
+//!
+//! ```
+//! use multihit::{Context, ContextOptions, Query, Rays, Scene, Tracer};
+//! let ctx = Context::new(&ContextOptions::default())?;
+//! let scene = Scene::load("builtin:sheets")?;
+//! let tracer = Tracer::new(&ctx, &scene)?;
+//! let rays = Rays::camera(&scene.camera, 16, 16)?;
+//! let hits = tracer.trace(&rays, &Query::closest(4))?;
+//! let centre = hits.ray(8 * 16 + 8);
+//! assert!(!centre.is_empty() && centre.len() <= 4);
+//! assert!(centre.windows(2).all(|w| w[0].t <= w[1].t));
+//! # Ok::<(), multihit::Error>(())
+//! ```
+//!
+//! **Embedding** in an application's own device: [`Context::from_raw`]
+//! takes its instance and device (the application keeps owning them),
+//! [`GpuRays`] and [`GpuHits`] are device buffers, [`Tracer::record`]
+//! records the passes into the application's command buffer, and
+//! [`GLSL_HEADER`] lets its shaders read the hits in place
+//! (`examples/xray.rs`).
+//!
+//! **Threads and lifetimes**: [`Context`], [`Tracer`], [`GpuRays`] and
+//! [`GpuHits`] are `Send + Sync`; a `Tracer` may trace from several threads
+//! (submissions share the context's queue behind a lock). Everything made
+//! from a context holds an `Arc` of it, so the device outlives them; with
+//! [`Context::from_raw`] the application must keep its device and instance
+//! alive until the last of them is dropped. Work recorded with
+//! [`Tracer::record`] must finish before the rays, hits or tracer it used
+//! are dropped, and before [`Tracer::update_transforms`].
 
 pub mod bench;
 pub mod error;
@@ -23,3 +52,20 @@ pub use rays::{Ray, Rays};
 pub use scene::Scene;
 pub use tracer::{GpuHits, GpuRays, PassTimes, Tracer};
 pub use vk::{Context, ContextOptions, DeviceInfo, EnabledFeatures, RawDevice};
+
+/// The GLSL header of the hit records, rays, per-ray statistics and push
+/// constants (`shaders/include/multihit.glsl`), for an application's own
+/// shaders that read [`GpuHits`] on the device. Put it after `#version` and
+/// a layout define (`LAYOUT_AOS` or `LAYOUT_SOA`, and `BARY_ON` when the
+/// query recorded barycentrics), push [`GpuHits::push_constants`], then use
+/// `load_stats(ray).count`, `load_hit(slot_of(ray, k))`.
+pub const GLSL_HEADER: &str = include_str!("../shaders/include/multihit.glsl");
+
+/// The public types can cross threads.
+const _: fn() = || {
+    fn send_sync<T: Send + Sync>() {}
+    send_sync::<Context>();
+    send_sync::<Tracer>();
+    send_sync::<GpuRays>();
+    send_sync::<GpuHits>();
+};

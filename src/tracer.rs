@@ -58,6 +58,13 @@ pub struct Tracer {
     instance_table: Buffer,
     _blases: Vec<AccelStruct>,
     tlas: AccelStruct,
+    /// The TLAS instances (BLAS per scene instance), for rebuilding the TLAS
+    /// when transforms change; index = the scene's instance index where the
+    /// instance's mesh has triangles.
+    tlas_instances: Vec<(usize, TlasInstance)>,
+    /// Bumped by every TLAS rebuild: `GpuHits` made before it are stale.
+    generation: u64,
+    instance_count: usize,
     build: BuildStats,
     scale: f64,
     traversals: Mutex<HashMap<TraversalKey, Arc<Launch>>>,
@@ -140,14 +147,18 @@ impl Tracer {
         for (i, inst) in scene.instances.iter().enumerate() {
             instance_table.push(layout[inst.mesh].0);
             if let Some(b) = blas_of_mesh[inst.mesh] {
-                instances.push(TlasInstance {
-                    blas_address: blases[b].address(),
-                    transform: row_major_3x4(&inst.transform),
-                    custom_index: i as u32,
-                });
+                instances.push((
+                    i,
+                    TlasInstance {
+                        blas_address: blases[b].address(),
+                        transform: row_major_3x4(&inst.transform),
+                        custom_index: i as u32,
+                    },
+                ));
             }
         }
-        let tlas = build_tlas(ctx, &instances, &mut build)?;
+        let raw: Vec<TlasInstance> = instances.iter().map(|x| x.1).collect();
+        let tlas = build_tlas(ctx, &raw, &mut build)?;
         let storage = vk::BufferUsageFlags::empty();
         Ok(Self {
             ctx: ctx.clone(),
@@ -158,6 +169,9 @@ impl Tracer {
             _indices: ibuf,
             _blases: blases,
             tlas,
+            tlas_instances: instances,
+            generation: 0,
+            instance_count: scene.instances.len(),
             build,
             scale: scene.scale(),
             traversals: Mutex::default(),
@@ -167,6 +181,46 @@ impl Tracer {
 
     pub fn context(&self) -> &Arc<Context> {
         &self.ctx
+    }
+
+    /// Moves the scene's instances: `transforms[i]` for instance i (all of
+    /// them, in the scene's order). The TLAS is rebuilt over the existing
+    /// BLASes (never rebuilt) and the cached pipelines, whose descriptor
+    /// sets name the old TLAS, are dropped and made again on next use.
+    /// Returns the host wall-clock ms of the TLAS build. No work recorded
+    /// with this tracer may still be pending; `GpuHits` made before are
+    /// refused by [`Tracer::record`] afterwards (make new ones).
+    pub fn update_transforms(&mut self, transforms: &[glam::DAffine3]) -> Result<f64> {
+        let scene_instances = self.instance_count;
+        if transforms.len() != scene_instances {
+            return Err(Error::Scene(format!(
+                "{} transforms for a scene of {scene_instances} instances",
+                transforms.len()
+            )));
+        }
+        if let Some(i) = transforms.iter().position(|t| {
+            !t.matrix3
+                .to_cols_array()
+                .iter()
+                .chain(t.translation.as_ref())
+                .all(|c| c.is_finite())
+        }) {
+            return Err(Error::Scene(format!("transform {i} is not finite")));
+        }
+        for (i, inst) in &mut self.tlas_instances {
+            inst.transform = row_major_3x4(&transforms[*i]);
+        }
+        let raw: Vec<TlasInstance> = self.tlas_instances.iter().map(|x| x.1).collect();
+        let mut stats = BuildStats::default();
+        let tlas = build_tlas(&self.ctx, &raw, &mut stats)?;
+        self.traversals
+            .get_mut()
+            .expect("pipeline cache poisoned")
+            .clear();
+        self.tlas = tlas;
+        self.generation += 1;
+        self.build.tlas_bytes = stats.tlas_bytes;
+        Ok(stats.build_ms)
     }
 
     /// What building the acceleration structures cost.
@@ -288,6 +342,11 @@ impl Tracer {
         if out.query != *query || out.ray_count != rays.count {
             return Err(Error::Query(
                 "these GpuHits were made for another query or ray count".into(),
+            ));
+        }
+        if out.generation != self.generation {
+            return Err(Error::Query(
+                "these GpuHits were made before update_transforms: make new ones".into(),
             ));
         }
         let mode = match query.method {
@@ -522,6 +581,8 @@ pub struct GpuHits {
     push: PushConstants,
     /// WGSL binds its buffers: the params buffer and the set.
     wgsl: Option<(Buffer, DescriptorSet)>,
+    /// The tracer's TLAS generation when made.
+    generation: u64,
 }
 
 impl GpuHits {
@@ -654,6 +715,7 @@ impl GpuHits {
             hit_bytes,
             push,
             wgsl,
+            generation: tracer.generation,
         })
     }
 
@@ -675,6 +737,15 @@ impl GpuHits {
     /// Bytes of hit slots (the device memory the hits take).
     pub fn hit_bytes(&self) -> u64 {
         self.hit_bytes
+    }
+
+    /// The push constants (72 bytes, `PushConstants` in [`crate::GLSL_HEADER`])
+    /// that let an application's shader including the header address these
+    /// hits: ray, hit and statistics addresses, ray count, capacity.
+    pub fn push_constants(&self) -> [u8; 72] {
+        let mut out = [0u8; 72];
+        out.copy_from_slice(bytemuck::bytes_of(&self.push));
+        out
     }
 
     /// Copies the hits and statistics back and unpacks them into CSR; call

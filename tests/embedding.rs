@@ -4,174 +4,13 @@
 //! match the CPU reference. The validation layer (with synchronization
 //! validation) watches the application's instance.
 
-use ash::{ext, khr, vk};
+#[path = "common/app_device.rs"]
+mod app_device;
+
+use app_device::{App, MESSAGES};
+use ash::{khr, vk};
 use multihit::reference::{compare, CompareOptions, Reference};
-use multihit::{
-    Context, EnabledFeatures, Error, GpuHits, GpuRays, Query, RawDevice, Rays, Scene, SortMode,
-    Tracer,
-};
-use std::ffi::{c_void, CString};
-use std::sync::Mutex;
-
-static MESSAGES: Mutex<Vec<String>> = Mutex::new(Vec::new());
-
-unsafe extern "system" fn on_message(
-    _severity: vk::DebugUtilsMessageSeverityFlagsEXT,
-    _ty: vk::DebugUtilsMessageTypeFlagsEXT,
-    data: *const vk::DebugUtilsMessengerCallbackDataEXT<'_>,
-    _user: *mut c_void,
-) -> vk::Bool32 {
-    let text = unsafe { data.as_ref() }
-        .and_then(|d| unsafe { d.message_as_c_str() })
-        .map(|m| m.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    MESSAGES.lock().unwrap().push(text);
-    vk::FALSE
-}
-
-/// The application's side: instance (validation on where installed),
-/// the first device with ray tracing, its device with what multihit needs.
-struct App {
-    entry: ash::Entry,
-    instance: ash::Instance,
-    debug: Option<(ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>,
-    physical: vk::PhysicalDevice,
-    device: ash::Device,
-    family: u32,
-    extensions: Vec<CString>,
-    features: EnabledFeatures,
-}
-
-impl App {
-    fn new() -> App {
-        let entry = unsafe { ash::Entry::load() }.expect("Vulkan loader");
-        let layer = c"VK_LAYER_KHRONOS_validation";
-        let has_layer = unsafe { entry.enumerate_instance_layer_properties() }
-            .unwrap()
-            .iter()
-            .any(|l| l.layer_name_as_c_str() == Ok(layer));
-        let layers = if has_layer {
-            vec![layer.as_ptr()]
-        } else {
-            vec![]
-        };
-        let exts = if has_layer {
-            vec![ext::debug_utils::NAME.as_ptr()]
-        } else {
-            vec![]
-        };
-        let app = vk::ApplicationInfo::default().api_version(vk::API_VERSION_1_2);
-        let sync = [vk::ValidationFeatureEnableEXT::SYNCHRONIZATION_VALIDATION];
-        let mut features = vk::ValidationFeaturesEXT::default().enabled_validation_features(&sync);
-        let mut ci = vk::InstanceCreateInfo::default()
-            .application_info(&app)
-            .enabled_layer_names(&layers)
-            .enabled_extension_names(&exts);
-        if has_layer {
-            ci = ci.push_next(&mut features);
-        }
-        let instance = unsafe { entry.create_instance(&ci, None) }.expect("instance");
-        let debug = has_layer.then(|| {
-            let du = ext::debug_utils::Instance::new(&entry, &instance);
-            let mci = vk::DebugUtilsMessengerCreateInfoEXT::default()
-                .message_severity(
-                    vk::DebugUtilsMessageSeverityFlagsEXT::WARNING
-                        | vk::DebugUtilsMessageSeverityFlagsEXT::ERROR,
-                )
-                .message_type(vk::DebugUtilsMessageTypeFlagsEXT::VALIDATION)
-                .pfn_user_callback(Some(on_message));
-            let m = unsafe { du.create_debug_utils_messenger(&mci, None) }.unwrap();
-            (du, m)
-        });
-        let physical = unsafe { instance.enumerate_physical_devices() }
-            .unwrap()
-            .into_iter()
-            .find(|&pd| {
-                unsafe { instance.enumerate_device_extension_properties(pd) }
-                    .unwrap()
-                    .iter()
-                    .any(|e| e.extension_name_as_c_str() == Ok(khr::ray_tracing_pipeline::NAME))
-            })
-            .expect("a device with ray tracing pipelines (run scripts/setup.sh)");
-        let family = unsafe { instance.get_physical_device_queue_family_properties(physical) }
-            .iter()
-            .position(|f| f.queue_flags.contains(vk::QueueFlags::COMPUTE))
-            .unwrap() as u32;
-        let mut extensions: Vec<CString> = Context::required_device_extensions()
-            .iter()
-            .map(|n| CString::from(*n))
-            .collect();
-        let has_rq = unsafe { instance.enumerate_device_extension_properties(physical) }
-            .unwrap()
-            .iter()
-            .any(|e| e.extension_name_as_c_str() == Ok(khr::ray_query::NAME));
-        if has_rq {
-            extensions.push(khr::ray_query::NAME.into());
-        }
-        let ext_ptrs: Vec<_> = extensions.iter().map(|e| e.as_ptr()).collect();
-        let base = vk::PhysicalDeviceFeatures::default().shader_int64(true);
-        let mut f12 = vk::PhysicalDeviceVulkan12Features::default()
-            .buffer_device_address(true)
-            .scalar_block_layout(true);
-        let mut fas = vk::PhysicalDeviceAccelerationStructureFeaturesKHR::default()
-            .acceleration_structure(true);
-        let mut frt =
-            vk::PhysicalDeviceRayTracingPipelineFeaturesKHR::default().ray_tracing_pipeline(true);
-        let mut frq = vk::PhysicalDeviceRayQueryFeaturesKHR::default().ray_query(true);
-        let prio = [1.0f32];
-        let qci = [vk::DeviceQueueCreateInfo::default()
-            .queue_family_index(family)
-            .queue_priorities(&prio)];
-        let mut dci = vk::DeviceCreateInfo::default()
-            .queue_create_infos(&qci)
-            .enabled_extension_names(&ext_ptrs)
-            .enabled_features(&base)
-            .push_next(&mut f12)
-            .push_next(&mut fas)
-            .push_next(&mut frt);
-        if has_rq {
-            dci = dci.push_next(&mut frq);
-        }
-        let device = unsafe { instance.create_device(physical, &dci, None) }.expect("device");
-        App {
-            entry,
-            instance,
-            debug,
-            physical,
-            device,
-            family,
-            extensions,
-            features: EnabledFeatures {
-                ray_query: has_rq,
-                ..EnabledFeatures::REQUIRED
-            },
-        }
-    }
-
-    fn raw(&self) -> RawDevice {
-        RawDevice {
-            entry: self.entry.clone(),
-            instance: self.instance.clone(),
-            physical_device: self.physical,
-            device: self.device.clone(),
-            queue_family: self.family,
-            enabled_extensions: self.extensions.clone(),
-            enabled_features: self.features,
-        }
-    }
-}
-
-impl Drop for App {
-    fn drop(&mut self) {
-        unsafe {
-            self.device.destroy_device(None);
-            if let Some((du, m)) = self.debug.take() {
-                du.destroy_debug_utils_messenger(m, None);
-            }
-            self.instance.destroy_instance(None);
-        }
-    }
-}
+use multihit::{Context, Error, GpuHits, GpuRays, Query, Rays, Scene, SortMode, Tracer};
 
 #[test]
 fn an_application_device_records_and_submits_its_own_trace() {
@@ -270,4 +109,65 @@ fn a_device_without_what_multihit_needs_is_refused_by_name() {
         text.contains("VK_KHR_ray_tracing_pipeline") && text.contains("bufferDeviceAddress"),
         "{text}"
     );
+}
+
+/// Moving instances rebuilds the TLAS only; results follow the new
+/// transforms exactly, and hit buffers made before are refused.
+#[test]
+fn moving_instances_rebuilds_the_tlas_and_traces_the_moved_scene() {
+    let ctx = Context::new(&multihit::ContextOptions {
+        validation: Some(true),
+        ..Default::default()
+    })
+    .unwrap();
+    let mut scene = Scene::load("builtin:sheets").unwrap();
+    let mut tracer = Tracer::new(&ctx, &scene).unwrap();
+    let rays = Rays::camera(&scene.camera, 24, 24).unwrap();
+    let q = Query::default();
+    let gpu_rays = GpuRays::upload(&ctx, &rays).unwrap();
+    let stale = GpuHits::new(&tracer, &gpu_rays, &q).unwrap();
+    // Spread the sheets apart and turn them.
+    let moved: Vec<glam::DAffine3> = scene
+        .instances
+        .iter()
+        .enumerate()
+        .map(|(k, inst)| {
+            glam::DAffine3::from_rotation_x(0.2 * k as f64)
+                * inst.transform
+                * glam::DAffine3::from_translation(glam::DVec3::new(0.0, 0.05 * k as f64, 0.0))
+        })
+        .collect();
+    let ms = tracer.update_transforms(&moved).unwrap();
+    assert!(ms >= 0.0);
+    for (inst, t) in scene.instances.iter_mut().zip(&moved) {
+        inst.transform = *t;
+    }
+    let hits = tracer.trace(&rays, &q).unwrap();
+    let reference = Reference::new(&scene).trace(&rays);
+    let c = compare(
+        &hits,
+        &reference,
+        CompareOptions {
+            merge: true,
+            sorted: true,
+        },
+    );
+    assert!(
+        c.exact(),
+        "{:.2}% exact\n{}",
+        c.exact_percent(),
+        c.examples.join("\n")
+    );
+    let err = ctx_record_err(&tracer, &gpu_rays, &stale, &q);
+    assert!(err.contains("update_transforms"), "{err}");
+    assert!(tracer.update_transforms(&moved[1..]).is_err());
+    assert!(ctx.take_validation_messages().is_empty());
+}
+
+fn ctx_record_err(tracer: &Tracer, rays: &GpuRays, out: &GpuHits, q: &Query) -> String {
+    // Recording is refused before anything is written into the buffer.
+    tracer
+        .record(vk::CommandBuffer::null(), rays, out, q)
+        .unwrap_err()
+        .to_string()
 }
