@@ -64,7 +64,8 @@ fn main() {
     let ctx = Context::from_raw(app.raw()).expect("multihit accepts the device");
     let scene = Scene::load(&spec).expect("scene");
     let tracer = Tracer::new(&ctx, &scene).expect("upload");
-    let rays = GpuRays::upload(&ctx, &Rays::camera(&scene.camera, w, h).unwrap()).unwrap();
+    let host_rays = Rays::camera(&scene.camera, w, h).unwrap();
+    let rays = GpuRays::upload(&ctx, &host_rays).unwrap();
     let query = Query::default(); // all hits, sorted, AoS
     let hits = GpuHits::new(&tracer, &rays, &query).expect("hit buffers");
 
@@ -254,6 +255,29 @@ fn main() {
         }
         image::save_buffer(&out, &pixels, w, h, image::ExtendedColorType::L8).expect("PNG");
         let covered = thickness.iter().filter(|&&t| t > 0.0).count();
+        // The same thickness from the CPU reference, on every ray whose
+        // crossings are all required (optional ones may go either way) and
+        // not sliver chains (which the merge may return as two hits).
+        let reference = multihit::reference::Reference::new(&scene).trace(&host_rays);
+        let (mut checked, mut wrong) = (0, 0);
+        for (i, crossings) in reference.iter().enumerate() {
+            if crossings.iter().any(|c| !c.required || !c.clique) {
+                continue;
+            }
+            checked += 1;
+            let cpu: f64 = crossings.chunks_exact(2).map(|p| p[1].t - p[0].t).sum();
+            let tol = crossings.iter().map(|c| c.tol).sum::<f64>() + 1e-6 * cpu.abs();
+            if (thickness[i] as f64 - cpu).abs() > tol {
+                wrong += 1;
+                if wrong <= 3 {
+                    eprintln!("ray {i}: GPU thickness {} vs reference {cpu}", thickness[i]);
+                }
+            }
+        }
+        println!("{checked} rays checked against the CPU reference's thickness: {wrong} differ");
+        if wrong > 0 {
+            std::process::exit(1);
+        }
         println!(
             "{}: {w}x{h} X-ray thickness -> {out} ({covered} pixels with material, max {max:.3}; \
              hits stayed on the GPU: {} bytes)",
