@@ -331,6 +331,15 @@ impl Tracer {
         self.record_passes(cmd, rays, out, query, None)
     }
 
+    /// [`Tracer::record`] into a command buffer of the library's own,
+    /// submitted and waited for: for callers that keep hits on the device
+    /// but do not manage command buffers.
+    pub fn record_and_wait(&self, rays: &GpuRays, out: &GpuHits, query: &Query) -> Result<()> {
+        self.ctx.submit_and_wait("tracing", |cmd| {
+            self.record_passes(cmd, rays, out, query, None)
+        })
+    }
+
     fn record_passes(
         &self,
         cmd: vk::CommandBuffer,
@@ -732,6 +741,13 @@ impl GpuHits {
     /// Slots per ray.
     pub fn capacity(&self) -> u32 {
         self.capacity
+    }
+
+    /// The query these buffers were made for: its `layout` (AoS/SoA),
+    /// `barycentrics` (record size 16 or 24 bytes) and `sort` say how to
+    /// read the slots (see the type's documentation).
+    pub fn query(&self) -> &Query {
+        &self.query
     }
 
     /// Bytes of hit slots (the device memory the hits take).

@@ -171,3 +171,45 @@ fn ctx_record_err(tracer: &Tracer, rays: &GpuRays, out: &GpuHits, q: &Query) -> 
         .unwrap_err()
         .to_string()
 }
+
+/// Rays the application already has on the device (here: another upload's
+/// buffer, by address) trace like uploaded ones.
+#[test]
+fn rays_from_a_device_address_trace_like_uploaded_ones() {
+    let ctx = Context::new(&multihit::ContextOptions {
+        validation: Some(true),
+        ..Default::default()
+    })
+    .unwrap();
+    let scene = Scene::load("builtin:truck").unwrap();
+    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    let rays = Rays::camera(&scene.camera, 20, 16).unwrap();
+    let owner = GpuRays::upload(&ctx, &rays).unwrap();
+    // SAFETY: `owner` holds 320 valid rays and outlives the trace below.
+    let borrowed = unsafe { GpuRays::from_address(owner.address(), 320, Some(20)) };
+    let q = Query::closest(3);
+    let run = |r: &GpuRays| {
+        let out = GpuHits::new(&tracer, r, &q).unwrap();
+        assert_eq!(out.query(), &q);
+        assert_eq!(out.hit_bytes(), 320 * 3 * 16);
+        tracer.record_and_wait(r, &out, &q).unwrap();
+        out.read().unwrap()
+    };
+    let a = run(&owner);
+    let b = run(&borrowed);
+    assert_eq!(a.hits, b.hits);
+    assert_eq!(a.hits, tracer.trace(&rays, &q).unwrap().hits);
+    // The WGSL backend binds its ray buffer, so it needs an upload.
+    if ctx.info().ray_query {
+        let w = Query {
+            backend: multihit::Backend::Wgsl,
+            ..q.clone()
+        };
+        let e = GpuHits::new(&tracer, &borrowed, &w)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("GpuRays::upload"), "{e}");
+    }
+    assert!(ctx.take_validation_messages().is_empty());
+}
