@@ -180,58 +180,32 @@ fn main() {
         );
 
         // One command buffer: multihit's trace, then the app's shading.
-        let cmd_pool = d
-            .create_command_pool(
-                &vk::CommandPoolCreateInfo::default().queue_family_index(app.family),
-                None,
-            )
-            .unwrap();
-        let cmd = d
-            .allocate_command_buffers(
-                &vk::CommandBufferAllocateInfo::default()
-                    .command_pool(cmd_pool)
-                    .command_buffer_count(1),
-            )
-            .unwrap()[0];
-        d.begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default())
-            .unwrap();
-        // record() ends with a barrier making the hits visible to shader reads.
-        tracer.record(cmd, &rays, &hits, &query).unwrap();
-        d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, pipeline);
-        d.cmd_bind_descriptor_sets(cmd, vk::PipelineBindPoint::COMPUTE, layout, 0, &[set], &[]);
-        d.cmd_push_constants(
-            cmd,
-            layout,
-            vk::ShaderStageFlags::COMPUTE,
-            0,
-            &hits.push_constants(),
-        );
-        d.cmd_dispatch(cmd, (n as u32).div_ceil(64), 1, 1);
-        let to_host = vk::MemoryBarrier::default()
-            .src_access_mask(vk::AccessFlags::SHADER_WRITE)
-            .dst_access_mask(vk::AccessFlags::HOST_READ);
-        d.cmd_pipeline_barrier(
-            cmd,
-            vk::PipelineStageFlags::COMPUTE_SHADER,
-            vk::PipelineStageFlags::HOST,
-            vk::DependencyFlags::empty(),
-            &[to_host],
-            &[],
-            &[],
-        );
-        d.end_command_buffer(cmd).unwrap();
-        let fence = d
-            .create_fence(&vk::FenceCreateInfo::default(), None)
-            .unwrap();
-        let cmds = [cmd];
-        let queue = d.get_device_queue(app.family, 0);
-        d.queue_submit(
-            queue,
-            &[vk::SubmitInfo::default().command_buffers(&cmds)],
-            fence,
-        )
-        .unwrap();
-        d.wait_for_fences(&[fence], true, u64::MAX).unwrap();
+        app.submit(|cmd| {
+            // record() ends with a barrier making the hits visible to shader reads.
+            tracer.record(cmd, &rays, &hits, &query).unwrap();
+            d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, pipeline);
+            d.cmd_bind_descriptor_sets(cmd, vk::PipelineBindPoint::COMPUTE, layout, 0, &[set], &[]);
+            d.cmd_push_constants(
+                cmd,
+                layout,
+                vk::ShaderStageFlags::COMPUTE,
+                0,
+                &hits.push_constants(),
+            );
+            d.cmd_dispatch(cmd, (n as u32).div_ceil(64), 1, 1);
+            let to_host = vk::MemoryBarrier::default()
+                .src_access_mask(vk::AccessFlags::SHADER_WRITE)
+                .dst_access_mask(vk::AccessFlags::HOST_READ);
+            d.cmd_pipeline_barrier(
+                cmd,
+                vk::PipelineStageFlags::COMPUTE_SHADER,
+                vk::PipelineStageFlags::HOST,
+                vk::DependencyFlags::empty(),
+                &[to_host],
+                &[],
+                &[],
+            );
+        });
 
         // Only the image comes back.
         let ptr = d
@@ -285,8 +259,6 @@ fn main() {
             hits.hit_bytes()
         );
 
-        d.destroy_fence(fence, None);
-        d.destroy_command_pool(cmd_pool, None);
         d.destroy_descriptor_pool(pool, None);
         d.destroy_pipeline(pipeline, None);
         d.destroy_pipeline_layout(layout, None);

@@ -10,7 +10,25 @@ mod app_device;
 use app_device::{App, MESSAGES};
 use ash::{khr, vk};
 use multihit::reference::{compare, CompareOptions, Reference};
-use multihit::{Context, Error, GpuHits, GpuRays, Query, Rays, Scene, SortMode, Tracer};
+use multihit::{Context, Error, GpuHits, GpuRays, HitList, Query, Rays, Scene, SortMode, Tracer};
+
+/// Sorted, merged hits equal to the reference's crossings.
+fn assert_exact(what: &str, hits: &HitList, reference: &[Vec<multihit::reference::Crossing>]) {
+    let c = compare(
+        hits,
+        reference,
+        CompareOptions {
+            merge: true,
+            sorted: true,
+        },
+    );
+    assert!(
+        c.exact(),
+        "{what}: {:.2}% exact\n{}",
+        c.exact_percent(),
+        c.examples.join("\n")
+    );
+}
 
 #[test]
 fn an_application_device_records_and_submits_its_own_trace() {
@@ -36,56 +54,9 @@ fn an_application_device_records_and_submits_its_own_trace() {
         ] {
             let out = GpuHits::new(&tracer, &gpu_rays, &q).unwrap();
             // The application's command buffer, queue and fence.
-            let d = &app.device;
-            unsafe {
-                let pool = d
-                    .create_command_pool(
-                        &vk::CommandPoolCreateInfo::default().queue_family_index(app.family),
-                        None,
-                    )
-                    .unwrap();
-                let cmd = d
-                    .allocate_command_buffers(
-                        &vk::CommandBufferAllocateInfo::default()
-                            .command_pool(pool)
-                            .command_buffer_count(1),
-                    )
-                    .unwrap()[0];
-                d.begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default())
-                    .unwrap();
-                tracer.record(cmd, &gpu_rays, &out, &q).unwrap();
-                d.end_command_buffer(cmd).unwrap();
-                let fence = d
-                    .create_fence(&vk::FenceCreateInfo::default(), None)
-                    .unwrap();
-                let queue = d.get_device_queue(app.family, 0);
-                let cmds = [cmd];
-                d.queue_submit(
-                    queue,
-                    &[vk::SubmitInfo::default().command_buffers(&cmds)],
-                    fence,
-                )
-                .unwrap();
-                d.wait_for_fences(&[fence], true, u64::MAX).unwrap();
-                d.destroy_fence(fence, None);
-                d.destroy_command_pool(pool, None);
-            }
+            app.submit(|cmd| tracer.record(cmd, &gpu_rays, &out, &q).unwrap());
             let hits = out.read().unwrap();
-            let c = compare(
-                &hits,
-                &reference,
-                CompareOptions {
-                    merge: true,
-                    sorted: true,
-                },
-            );
-            assert!(
-                c.exact(),
-                "{}: {:.2}% exact\n{}",
-                q.label(),
-                c.exact_percent(),
-                c.examples.join("\n")
-            );
+            assert_exact(&q.label(), &hits, &reference);
             assert!(hits.hits.len() > 100);
         }
         // The library dropped its objects; the device is still the app's.
@@ -144,20 +115,7 @@ fn moving_instances_rebuilds_the_tlas_and_traces_the_moved_scene() {
     }
     let hits = tracer.trace(&rays, &q).unwrap();
     let reference = Reference::new(&scene).trace(&rays);
-    let c = compare(
-        &hits,
-        &reference,
-        CompareOptions {
-            merge: true,
-            sorted: true,
-        },
-    );
-    assert!(
-        c.exact(),
-        "{:.2}% exact\n{}",
-        c.exact_percent(),
-        c.examples.join("\n")
-    );
+    assert_exact("moved sheets", &hits, &reference);
     let err = ctx_record_err(&tracer, &gpu_rays, &stale, &q);
     assert!(err.contains("update_transforms"), "{err}");
     assert!(tracer.update_transforms(&moved[1..]).is_err());

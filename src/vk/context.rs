@@ -80,6 +80,18 @@ pub struct Context {
     owned: bool,
 }
 
+/// What [`Context::assemble`] builds on.
+struct Parts {
+    entry: ash::Entry,
+    instance: ash::Instance,
+    debug: Option<(ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>,
+    messages: Option<Box<MessageSink>>,
+    physical: vk::PhysicalDevice,
+    device: ash::Device,
+    queue_family: u32,
+    info: DeviceInfo,
+}
+
 /// An application's own Vulkan objects, handed to [`Context::from_raw`].
 /// The application keeps ownership: it must keep the instance and device
 /// alive until the `Context` (and every `Tracer`, `GpuRays`, `GpuHits`
@@ -291,43 +303,19 @@ impl Context {
         match create_device(&instance, physical, queue_family, ray_query) {
             Ok(device) => {
                 let info = query_info(&instance, physical, ray_query, validation);
-                let allocator = Allocator::new(&AllocatorCreateDesc {
-                    instance: instance.clone(),
-                    device: device.clone(),
-                    physical_device: physical,
-                    debug_settings: Default::default(),
-                    buffer_device_address: true,
-                    allocation_sizes: Default::default(),
-                })
-                .map_err(|source| Error::Alloc {
-                    what: "the allocator".into(),
-                    source,
-                })?;
-                // SAFETY: the device was created with this queue family.
-                let queue = unsafe { device.get_device_queue(queue_family, 0) };
-                let pci = vk::CommandPoolCreateInfo::default()
-                    .queue_family_index(queue_family)
-                    .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
-                let command_pool = unsafe { device.create_command_pool(&pci, None) }
-                    .vk("creating the command pool")?;
-                let accel = khr::acceleration_structure::Device::new(&instance, &device);
-                let rt = khr::ray_tracing_pipeline::Device::new(&instance, &device);
-                Ok(Arc::new(Self {
-                    _entry: entry,
-                    instance,
-                    debug,
-                    messages,
-                    physical,
-                    device,
-                    queue: Mutex::new(queue),
-                    queue_family,
-                    allocator: ManuallyDrop::new(Mutex::new(allocator)),
-                    accel,
-                    rt,
-                    command_pool: Mutex::new(command_pool),
-                    info,
-                    owned: true,
-                }))
+                Self::assemble(
+                    Parts {
+                        entry,
+                        instance,
+                        debug,
+                        messages,
+                        physical,
+                        device,
+                        queue_family,
+                        info,
+                    },
+                    true,
+                )
             }
             Err(e) => {
                 cleanup(&instance, &debug);
@@ -387,10 +375,28 @@ impl Context {
             )));
         }
         let info = query_info(&raw.instance, raw.physical_device, ray_query, false);
+        Self::assemble(
+            Parts {
+                entry: raw.entry,
+                instance: raw.instance,
+                debug: None,
+                messages: None,
+                physical: raw.physical_device,
+                device: raw.device,
+                queue_family: raw.queue_family,
+                info,
+            },
+            false,
+        )
+    }
+
+    /// The library's own objects on a device: allocator, queue, command
+    /// pool, extension tables.
+    fn assemble(p: Parts, owned: bool) -> Result<Arc<Self>> {
         let allocator = Allocator::new(&AllocatorCreateDesc {
-            instance: raw.instance.clone(),
-            device: raw.device.clone(),
-            physical_device: raw.physical_device,
+            instance: p.instance.clone(),
+            device: p.device.clone(),
+            physical_device: p.physical,
             debug_settings: Default::default(),
             buffer_device_address: true,
             allocation_sizes: Default::default(),
@@ -399,30 +405,30 @@ impl Context {
             what: "the allocator".into(),
             source,
         })?;
-        // SAFETY: the application created the device with this queue family.
-        let queue = unsafe { raw.device.get_device_queue(raw.queue_family, 0) };
+        // SAFETY: the device was created with this queue family.
+        let queue = unsafe { p.device.get_device_queue(p.queue_family, 0) };
         let pci = vk::CommandPoolCreateInfo::default()
-            .queue_family_index(raw.queue_family)
+            .queue_family_index(p.queue_family)
             .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
-        let command_pool = unsafe { raw.device.create_command_pool(&pci, None) }
-            .vk("creating the command pool")?;
-        let accel = khr::acceleration_structure::Device::new(&raw.instance, &raw.device);
-        let rt = khr::ray_tracing_pipeline::Device::new(&raw.instance, &raw.device);
+        let command_pool =
+            unsafe { p.device.create_command_pool(&pci, None) }.vk("creating the command pool")?;
+        let accel = khr::acceleration_structure::Device::new(&p.instance, &p.device);
+        let rt = khr::ray_tracing_pipeline::Device::new(&p.instance, &p.device);
         Ok(Arc::new(Self {
-            _entry: raw.entry,
-            instance: raw.instance,
-            debug: None,
-            messages: None,
-            physical: raw.physical_device,
-            device: raw.device,
+            _entry: p.entry,
+            instance: p.instance,
+            debug: p.debug,
+            messages: p.messages,
+            physical: p.physical,
+            device: p.device,
             queue: Mutex::new(queue),
-            queue_family: raw.queue_family,
+            queue_family: p.queue_family,
             allocator: ManuallyDrop::new(Mutex::new(allocator)),
             accel,
             rt,
             command_pool: Mutex::new(command_pool),
-            info,
-            owned: false,
+            info: p.info,
+            owned,
         }))
     }
 

@@ -161,6 +161,49 @@ impl App {
     }
 }
 
+impl App {
+    /// Records `f` into a command buffer of the application's own pool,
+    /// submits it to its queue and waits on its fence.
+    pub fn submit(&self, f: impl FnOnce(vk::CommandBuffer)) {
+        let d = &self.device;
+        // SAFETY: every object is created, used and destroyed here, and the
+        // fence wait ends the command buffer's use before the pool goes.
+        unsafe {
+            let pool = d
+                .create_command_pool(
+                    &vk::CommandPoolCreateInfo::default().queue_family_index(self.family),
+                    None,
+                )
+                .unwrap();
+            let cmd = d
+                .allocate_command_buffers(
+                    &vk::CommandBufferAllocateInfo::default()
+                        .command_pool(pool)
+                        .command_buffer_count(1),
+                )
+                .unwrap()[0];
+            d.begin_command_buffer(cmd, &vk::CommandBufferBeginInfo::default())
+                .unwrap();
+            f(cmd);
+            d.end_command_buffer(cmd).unwrap();
+            let fence = d
+                .create_fence(&vk::FenceCreateInfo::default(), None)
+                .unwrap();
+            let queue = d.get_device_queue(self.family, 0);
+            let cmds = [cmd];
+            d.queue_submit(
+                queue,
+                &[vk::SubmitInfo::default().command_buffers(&cmds)],
+                fence,
+            )
+            .unwrap();
+            d.wait_for_fences(&[fence], true, u64::MAX).unwrap();
+            d.destroy_fence(fence, None);
+            d.destroy_command_pool(pool, None);
+        }
+    }
+}
+
 impl Drop for App {
     fn drop(&mut self) {
         unsafe {
