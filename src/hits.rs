@@ -138,6 +138,15 @@ impl HitList {
         }
     }
 
+    /// Appends the rays of `other` (a later tile of the same trace).
+    pub fn append(&mut self, other: HitList) {
+        let base = self.hits.len() as u64;
+        self.offsets
+            .extend(other.offsets.iter().skip(1).map(|o| o + base));
+        self.hits.extend(other.hits);
+        self.stats.extend(other.stats);
+    }
+
     /// Builds a list from per-ray hit vectors (tests and tools).
     pub fn from_rays(rays: Vec<Vec<Hit>>, capacity: u32, max_hits: Option<MaxHits>) -> Self {
         let mut offsets = vec![0u64];

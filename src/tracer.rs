@@ -22,6 +22,9 @@ use std::sync::{Arc, Mutex};
 /// Launch rows are this wide; ray i is at (i % W, i / W).
 const LAUNCH_WIDTH: u32 = 4096;
 
+/// Hit-slot bytes per launch unless [`Tracer::set_memory_budget`] says otherwise.
+pub const DEFAULT_MEMORY_BUDGET: u64 = 1 << 30;
+
 /// GPU time of one trace, from timestamp queries.
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
 pub struct PassTimes {
@@ -65,6 +68,8 @@ pub struct Tracer {
     /// Bumped by every TLAS rebuild: `GpuHits` made before it are stale.
     generation: u64,
     instance_count: usize,
+    /// See [`Tracer::set_memory_budget`].
+    memory_budget: u64,
     build: BuildStats,
     scale: f64,
     traversals: Mutex<HashMap<TraversalKey, Arc<Launch>>>,
@@ -172,6 +177,7 @@ impl Tracer {
             tlas_instances: instances,
             generation: 0,
             instance_count: scene.instances.len(),
+            memory_budget: DEFAULT_MEMORY_BUDGET,
             build,
             scale: scene.scale(),
             traversals: Mutex::default(),
@@ -264,8 +270,96 @@ impl Tracer {
         self.run(rays, query, warmup, frames)
     }
 
-    /// One ray set, one configuration: the GPU work and the readback.
+    /// The rays in tiles that fit the memory budget (one tile when they
+    /// fit), traced one after the other and appended: the same hits as one
+    /// launch, since every ray is traced on its own.
     fn run(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        warmup: u32,
+        frames: u32,
+    ) -> Result<(HitList, Vec<PassTimes>)> {
+        let tile = self.tile_rays(rays, query)?;
+        if tile >= rays.len() {
+            return self.run_tile(rays, query, warmup, frames);
+        }
+        let mut all = HitList {
+            offsets: vec![0],
+            capacity: query.slots_per_ray(),
+            max_hits: Some(query.max_hits),
+            ..Default::default()
+        };
+        let mut times: Vec<PassTimes> = Vec::new();
+        for start in (0..rays.len()).step_by(tile) {
+            let end = (start + tile).min(rays.len());
+            let part = Rays {
+                rays: rays.rays[start..end].to_vec(),
+                // Whole image rows keep the 2D launch shape.
+                image: rays
+                    .image
+                    .map(|(w, _)| (w, ((end - start) as u32).div_ceil(w))),
+            };
+            let (hits, t) = self.run_tile(&part, query, warmup, frames)?;
+            all.append(hits);
+            if times.is_empty() {
+                times = t;
+            } else {
+                for (a, b) in times.iter_mut().zip(&t) {
+                    a.trace_ms += b.trace_ms;
+                    a.probe_ms += b.probe_ms;
+                    a.sort_ms += b.sort_ms;
+                    a.readback_ms += b.readback_ms;
+                }
+            }
+        }
+        Ok((all, times))
+    }
+
+    /// Rays per launch: all of them if their hit slots fit the memory
+    /// budget and the device's buffer limits, else as many as fit (whole
+    /// image rows for camera rays).
+    fn tile_rays(&self, rays: &Rays, query: &Query) -> Result<usize> {
+        let info = self.ctx.info();
+        let per_ray = query.slots_per_ray() as u64 * query.record_size();
+        let mut limit = info
+            .max_buffer_size
+            .unwrap_or(info.max_memory_allocation_size)
+            .min(info.max_memory_allocation_size.max(1 << 31));
+        if query.backend == Backend::Wgsl {
+            limit = limit.min(info.max_storage_buffer_range as u64);
+        }
+        let budget = self.memory_budget.min(limit);
+        if per_ray > budget {
+            return Err(Error::Limit(format!(
+                "one ray's {} hit slots take {per_ray} bytes, over the memory budget of {budget} \
+                 bytes per launch; lower --max-hits or --capacity, or raise --memory-budget",
+                query.slots_per_ray()
+            )));
+        }
+        let fit = (budget / per_ray) as usize;
+        let fit = fit
+            .min(info.max_ray_dispatch_invocation_count as usize)
+            .max(1);
+        if fit >= rays.len() {
+            return Ok(rays.len());
+        }
+        Ok(match rays.image {
+            Some((w, _)) if (w as usize) <= fit && w <= LAUNCH_WIDTH => {
+                fit / w as usize * w as usize
+            }
+            _ => fit,
+        })
+    }
+
+    /// Hit-slot bytes one launch may use; larger traces are split into ray
+    /// tiles (default 1 GiB, never more than the device's buffer limits).
+    pub fn set_memory_budget(&mut self, bytes: u64) {
+        self.memory_budget = bytes.max(1);
+    }
+
+    /// One launch: the GPU work and the readback.
+    fn run_tile(
         &self,
         rays: &Rays,
         query: &Query,

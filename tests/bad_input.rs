@@ -138,18 +138,25 @@ fn resolution_past_limits() {
         &["trace", "--scene", "builtin:grid", "--res", "100000x100000"],
         "2^28",
     );
-    // 4096^2 rays x 65536 slots x 16 bytes: far past any buffer limit.
+    // One ray's 65536 slots x 16 bytes (1 MiB) over a 512 KiB budget: no
+    // tile can hold a ray.
     assert_fails(
         &[
             "trace",
             "--scene",
             "builtin:grid",
             "--res",
-            "4096x4096",
+            "64x64",
             "--capacity",
             "65536",
+            "--memory-budget",
+            "512K",
         ],
-        "limit",
+        "memory budget",
+    );
+    assert_fails(
+        &["trace", "--scene", "builtin:grid", "--memory-budget", "12Q"],
+        "not a size",
     );
 }
 

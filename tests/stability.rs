@@ -228,3 +228,44 @@ fn synchronization_validation_is_silent() {
     }
     assert_validation_silent(&ctx);
 }
+
+/// A trace larger than the memory budget is split into ray tiles (whole
+/// image rows, or spans of a flat list) and gives the same hits as one launch.
+#[test]
+fn traces_over_the_memory_budget_are_tiled_with_the_same_result() {
+    let ctx = ctx();
+    let scene = Scene::load("builtin:m35").unwrap();
+    let image = Rays::camera(&scene.camera, 40, 30).unwrap();
+    let flat = Rays::from_list(image.rays.clone()).unwrap();
+    let mut backends = vec![Backend::Pipeline];
+    if ctx.info().ray_query {
+        backends.extend([Backend::RayQuery, Backend::Wgsl]);
+    }
+    let mut tracer = Tracer::new(&ctx, &scene).unwrap();
+    for backend in backends {
+        for q in [
+            Query {
+                backend,
+                ..Query::default()
+            },
+            Query {
+                backend,
+                method: Method::Cull,
+                max_hits: MaxHits::N(2),
+                ..Query::default()
+            },
+        ] {
+            tracer.set_memory_budget(multihit::tracer::DEFAULT_MEMORY_BUDGET);
+            let whole = tracer.trace(&image, &q).unwrap();
+            // 7 rows of 40 rays (or 280 flat rays) per tile: 5 tiles, the last short.
+            let per_ray = q.slots_per_ray() as u64 * q.record_size();
+            tracer.set_memory_budget(per_ray * 290);
+            let tiled = tracer.trace(&image, &q).unwrap();
+            assert!(same(&whole, &tiled), "{}: tiled image differs", q.label());
+            assert_eq!(tiled.stats.len(), 1200);
+            let tiled = tracer.trace(&flat, &q).unwrap();
+            assert!(same(&whole, &tiled), "{}: tiled list differs", q.label());
+        }
+    }
+    assert_validation_silent(&ctx);
+}

@@ -18,7 +18,7 @@ use multihit::report::heatmap::{self, Metric};
 use multihit::report::{charts, tables};
 use multihit::scene::{builtin_names, stress_case, stress_names};
 use multihit::stability::{run_case, stress_queries};
-use multihit::{Backend, HitList, MaxHits, Method, Query, SortMode, Tracer};
+use multihit::{Backend, HitList, MaxHits, Method, Query, SortMode};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -127,7 +127,10 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     for spec in &specs {
         let scene = load_scene(spec)?;
         pb.set_message(format!("{} build", scene.name));
-        let tracer = Tracer::new(&ctx, &scene).with_context(|| format!("uploading {spec}"))?;
+        let tracer = a
+            .query
+            .tracer(&ctx, &scene)
+            .with_context(|| format!("uploading {spec}"))?;
         let (rays, _) = a.scene.rays_at(&scene, res)?;
         let reference = (!a.no_check).then(|| {
             pb.set_message(format!("{} reference", scene.name));
@@ -210,7 +213,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         let pb = progress(stress_names().len() as u64, "stress");
         for name in stress_names() {
             let case = stress_case(name)?;
-            let tracer = Tracer::new(&ctx, &case.scene)?;
+            let tracer = a.query.tracer(&ctx, &case.scene)?;
             let reference = ReferenceSample::new(&case.scene, &case.rays, usize::MAX);
             let queries = stress_queries(&backends, reference.max_crossings());
             stability.extend(run_case(&tracer, &case, &reference, &queries, |q| {

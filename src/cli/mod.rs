@@ -244,6 +244,38 @@ pub struct QueryArgs {
     /// Epsilon re-trace's step past each hit, in t units (default: scene scale x 2^-13).
     #[arg(long, value_name = "EPS")]
     pub retrace_eps: Option<f32>,
+    /// Hit-slot memory per launch, e.g. 256M or 2G; larger traces are split into ray tiles
+    /// [default: 1G, at most the device's buffer limits].
+    #[arg(long, value_name = "BYTES", value_parser = parse_bytes)]
+    pub memory_budget: Option<u64>,
+}
+
+fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
+    let t = s.trim();
+    let (num, mult) = match t.char_indices().last() {
+        Some((i, 'k' | 'K')) => (&t[..i], 1u64 << 10),
+        Some((i, 'm' | 'M')) => (&t[..i], 1 << 20),
+        Some((i, 'g' | 'G')) => (&t[..i], 1 << 30),
+        _ => (t, 1),
+    };
+    let n: u64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a size (a number, optionally K, M or G)"))?;
+    n.checked_mul(mult)
+        .filter(|&b| b > 0)
+        .ok_or_else(|| format!("{s:?} is not a positive size that fits 64 bits"))
+}
+
+impl QueryArgs {
+    /// A tracer for `scene` with this command's memory budget.
+    pub fn tracer(&self, ctx: &Arc<Context>, scene: &Scene) -> Result<multihit::Tracer> {
+        let mut t = multihit::Tracer::new(ctx, scene)?;
+        if let Some(b) = self.memory_budget {
+            t.set_memory_budget(b);
+        }
+        Ok(t)
+    }
 }
 
 fn parse_max_hits(s: &str) -> std::result::Result<MaxHits, String> {

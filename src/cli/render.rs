@@ -4,7 +4,7 @@ use super::{load_scene, report_validation, DeviceArgs, QueryArgs, SceneArgs};
 use anyhow::{bail, Context as _, Result};
 use clap::{Args, ValueEnum};
 use multihit::report::heatmap::{self, Metric};
-use multihit::{Backend, SortMode, Tracer};
+use multihit::{Backend, SortMode};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -79,7 +79,10 @@ pub fn run(a: RenderArgs) -> Result<ExitCode> {
         }
     }
     let scene = load_scene(&specs[0])?;
-    let tracer = Tracer::new(&ctx, &scene).with_context(|| format!("uploading {}", specs[0]))?;
+    let tracer = a
+        .query
+        .tracer(&ctx, &scene)
+        .with_context(|| format!("uploading {}", specs[0]))?;
     let (rays, what) = a.scene.rays_for(&scene)?;
     let hits = tracer.trace(&rays, &q)?;
     let title = format!("{}: {} ({what})", scene.name, metric.name());

@@ -3,7 +3,7 @@
 use super::{load_scene, report_validation, write_file, DeviceArgs, QueryArgs, SceneArgs};
 use anyhow::{bail, Result};
 use clap::Args;
-use multihit::{HitList, Tracer};
+use multihit::HitList;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -29,7 +29,7 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     let query = a.query.single()?;
     let ctx = a.device.context(false)?;
     let scene = load_scene(&specs[0])?;
-    let tracer = Tracer::new(&ctx, &scene)?;
+    let tracer = a.query.tracer(&ctx, &scene)?;
     let (rays, desc) = a.scene.rays_for(&scene)?;
     let (hits, times) = tracer.trace_frames(&rays, &query, 0, 1)?;
     let ms = times.first().map_or(0.0, |t| t.total_ms());

@@ -11,7 +11,7 @@ use multihit::report::tables;
 use multihit::scene::{builtin_names, grid_stress_rays, stress_case, stress_names};
 use multihit::stability::{run_case, stress_queries};
 use multihit::verify::{verify_one, Configurations, ReferenceRun, VerifyRow};
-use multihit::{MaxHits, Rays, Tracer};
+use multihit::{MaxHits, Rays};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -73,7 +73,10 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
             ("builtin:grid", true)
         };
         let scene = load_scene(spec)?;
-        let tracer = Tracer::new(&ctx, &scene).with_context(|| format!("uploading {spec}"))?;
+        let tracer = a
+            .query
+            .tracer(&ctx, &scene)
+            .with_context(|| format!("uploading {spec}"))?;
         let (rays, desc) = if stress_case {
             (
                 Rays::from_list(grid_stress_rays())?,
@@ -213,7 +216,10 @@ fn stress(a: &VerifyArgs, ctx: &std::sync::Arc<multihit::Context>) -> Result<Exi
     for name in &names {
         let case = stress_case(name)?;
         pb.set_message(format!("{name} reference"));
-        let tracer = Tracer::new(ctx, &case.scene).with_context(|| format!("uploading {name}"))?;
+        let tracer = a
+            .query
+            .tracer(ctx, &case.scene)
+            .with_context(|| format!("uploading {name}"))?;
         let reference = ReferenceSample::new(&case.scene, &case.rays, usize::MAX);
         let queries = stress_queries(&backends, reference.max_crossings());
         rows.extend(
