@@ -280,8 +280,7 @@ impl Tracer {
         warmup: u32,
         frames: u32,
     ) -> Result<(HitList, Vec<PassTimes>)> {
-        let tile = self.tile_rays(rays, query)?;
-        if tile >= rays.len() {
+        if self.tile_rays(rays, query)? >= rays.len() {
             return self.run_tile(rays, query, warmup, frames);
         }
         let mut all = HitList {
@@ -291,16 +290,7 @@ impl Tracer {
             ..Default::default()
         };
         let mut times: Vec<PassTimes> = Vec::new();
-        for start in (0..rays.len()).step_by(tile) {
-            let end = (start + tile).min(rays.len());
-            let part = Rays {
-                rays: rays.rays[start..end].to_vec(),
-                // Whole image rows keep the 2D launch shape.
-                image: rays
-                    .image
-                    .map(|(w, _)| (w, ((end - start) as u32).div_ceil(w))),
-            };
-            let (hits, t) = self.run_tile(&part, query, warmup, frames)?;
+        self.run_tiles(rays, query, warmup, frames, |_, hits, t| {
             all.append(hits);
             if times.is_empty() {
                 times = t;
@@ -312,8 +302,48 @@ impl Tracer {
                     a.readback_ms += b.readback_ms;
                 }
             }
-        }
+            Ok(())
+        })?;
         Ok((all, times))
+    }
+
+    /// Traces `rays` tile by tile (as many rays as fit the memory budget;
+    /// one tile when all do) and hands each tile's hits to `each` with the
+    /// index of its first ray, so a caller can stream results larger than
+    /// host memory.
+    pub fn trace_tiles(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        mut each: impl FnMut(usize, HitList) -> Result<()>,
+    ) -> Result<()> {
+        query.validate()?;
+        rays.validate()?;
+        self.run_tiles(rays, query, 0, 1, |start, hits, _| each(start, hits))
+    }
+
+    fn run_tiles(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        warmup: u32,
+        frames: u32,
+        mut each: impl FnMut(usize, HitList, Vec<PassTimes>) -> Result<()>,
+    ) -> Result<()> {
+        let tile = self.tile_rays(rays, query)?.max(1);
+        for start in (0..rays.len()).step_by(tile) {
+            let end = (start + tile).min(rays.len());
+            let part = Rays {
+                rays: rays.rays[start..end].to_vec(),
+                // Whole image rows keep the 2D launch shape.
+                image: rays
+                    .image
+                    .map(|(w, _)| (w, ((end - start) as u32).div_ceil(w))),
+            };
+            let (hits, t) = self.run_tile(&part, query, warmup, frames)?;
+            each(start, hits, t)?;
+        }
+        Ok(())
     }
 
     /// Rays per launch: all of them if their hit slots fit the memory

@@ -432,3 +432,65 @@ fn absurd_budgets() {
         "2^28",
     );
 }
+
+/// `trace` streams csv and bin tile by tile: a trace split into 30 tiles by
+/// a small budget writes the same csv as one launch, and its bin file
+/// parses back to the same hits.
+#[test]
+fn trace_streams_csv_and_bin_tile_by_tile() {
+    let dir = std::env::temp_dir().join(format!("multihit-stream-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let run = |extra: &[&str], file: &str| {
+        let p = dir.join(file);
+        let mut args = vec!["trace", "--scene", "builtin:m35", "--res", "40x30", "-o"];
+        let ps = p.to_str().unwrap().to_string();
+        args.push(&ps);
+        args.extend_from_slice(extra);
+        let (code, err) = multihit(&args);
+        assert_eq!(code, 0, "{err}");
+        (std::fs::read(&p).unwrap(), err)
+    };
+    let (whole, _) = run(&[], "whole.csv");
+    let (tiled, err) = run(&["--memory-budget", "100K"], "tiled.csv");
+    assert!(err.contains("30 launches"), "{err}");
+    assert_eq!(whole, tiled);
+    let (bin, _) = run(&["--memory-budget", "100K"], "tiled.bin");
+    // Parse: header, tiles, end marker; rebuild the csv rows.
+    let u32_at = |b: &[u8], o: usize| u32::from_le_bytes(b[o..o + 4].try_into().unwrap());
+    let u64_at = |b: &[u8], o: usize| u64::from_le_bytes(b[o..o + 8].try_into().unwrap());
+    assert_eq!(&bin[..4], b"MHIT");
+    assert_eq!(
+        (u32_at(&bin, 4), u64_at(&bin, 8), u32_at(&bin, 16)),
+        (1, 1200, 16)
+    );
+    let mut o = 32;
+    let mut rows = String::from("ray,rank,t,inst,geom,prim\n");
+    let mut total = 0u64;
+    while &bin[o..o + 4] == b"TILE" {
+        let n = u32_at(&bin, o + 4) as usize;
+        let first = u64_at(&bin, o + 8) as usize;
+        o += 16;
+        let counts: Vec<u32> = (0..n)
+            .map(|i| u32_at(&bin, o + 4 * i) & !(1 << 31))
+            .collect();
+        o += 4 * n;
+        for (i, &c) in counts.iter().enumerate() {
+            for k in 0..c as usize {
+                let t = f32::from_bits(u32_at(&bin, o));
+                let (inst, geom, prim) = (
+                    u32_at(&bin, o + 4),
+                    u32_at(&bin, o + 8),
+                    u32_at(&bin, o + 12),
+                );
+                rows += &format!("{},{k},{t:e},{inst},{geom},{prim}\n", first + i);
+                o += 16;
+                total += 1;
+            }
+        }
+    }
+    assert_eq!(&bin[o..o + 4], b"END\0");
+    assert_eq!(u64_at(&bin, o + 4), total);
+    assert_eq!(o + 12, bin.len());
+    assert_eq!(rows.as_bytes(), &whole[..]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
