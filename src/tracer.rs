@@ -164,6 +164,8 @@ impl Tracer {
         }
         let raw: Vec<TlasInstance> = instances.iter().map(|x| x.1).collect();
         let tlas = build_tlas(ctx, &raw, &mut build)?;
+        build.vertex_bytes = vbuf.size();
+        build.index_bytes = ibuf.size();
         let storage = vk::BufferUsageFlags::empty();
         Ok(Self {
             ctx: ctx.clone(),

@@ -316,3 +316,31 @@ fn render_writes_each_picture() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn info_reports_scene_memory_with_instancing() {
+    let (code, stdout, stderr) = multihit(&["info", "--scene", "builtin:sheets", "--json"]);
+    assert_eq!(code, 0, "{stderr}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let s = &v["scene"];
+    let unique = s["triangles_unique"].as_u64().unwrap();
+    assert_eq!(s["instances"].as_u64(), Some(16));
+    assert_eq!(s["triangles_instanced"].as_u64(), Some(16 * unique));
+    let m = &s["memory"];
+    // One mesh's vertices and indices on the device, not 16 copies.
+    let index = m["index_bytes"].as_u64().unwrap();
+    assert!(
+        index >= 12 * unique && index < 12 * unique + 4096,
+        "{index}"
+    );
+    for k in [
+        "vertex_bytes",
+        "blas_bytes",
+        "blas_bytes_compacted",
+        "tlas_bytes",
+        "scratch_bytes",
+    ] {
+        assert!(m[k].as_u64().unwrap() > 0, "{k}");
+    }
+    assert!(m["blas_bytes_compacted"].as_u64() <= m["blas_bytes"].as_u64());
+}

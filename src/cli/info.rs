@@ -9,6 +9,9 @@ use std::process::ExitCode;
 pub struct InfoArgs {
     #[command(flatten)]
     device: DeviceArgs,
+    /// Also upload this scene and print what it takes on the device.
+    #[arg(long, value_name = "SCENE")]
+    scene: Option<String>,
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
@@ -17,8 +20,30 @@ pub struct InfoArgs {
 pub fn run(a: InfoArgs) -> Result<ExitCode> {
     let ctx = a.device.context(false)?;
     let i = ctx.info();
+    let scene = match &a.scene {
+        Some(spec) => {
+            let scene = super::load_scene(spec)?;
+            let tracer = multihit::Tracer::new(&ctx, &scene)?;
+            Some((scene, tracer.build_stats().clone()))
+        }
+        None => None,
+    };
     if a.json {
-        println!("{}", serde_json::to_string_pretty(i)?);
+        let doc = match &scene {
+            Some((s, b)) => serde_json::json!({
+                "device": i,
+                "scene": {
+                    "name": s.name,
+                    "meshes": s.meshes.len(),
+                    "instances": s.instances.len(),
+                    "triangles_unique": s.unique_triangle_count(),
+                    "triangles_instanced": s.instance_triangle_count(),
+                    "memory": b,
+                },
+            }),
+            None => serde_json::to_value(i)?,
+        };
+        println!("{}", serde_json::to_string_pretty(&doc)?);
         return Ok(ExitCode::SUCCESS);
     }
     let mib = |b: u64| format!("{b} bytes ({:.0} MiB)", b as f64 / (1u64 << 20) as f64);
@@ -66,5 +91,33 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
         "validation layer       {}",
         if i.validation { "on" } else { "off" }
     );
+    if let Some((s, b)) = &scene {
+        let kib = |x: u64| format!("{x} bytes ({:.1} MiB)", x as f64 / (1u64 << 20) as f64);
+        println!(
+            "scene                  {}: {} meshes, {} instances",
+            s.name,
+            s.meshes.len(),
+            s.instances.len()
+        );
+        println!(
+            "triangles              {} unique, {} traced (instanced meshes are shared, not copied)",
+            s.unique_triangle_count(),
+            s.instance_triangle_count()
+        );
+        println!("vertex buffer          {}", kib(b.vertex_bytes));
+        println!("index buffer           {}", kib(b.index_bytes));
+        println!(
+            "BLAS                   {} built, {} compacted ({:.0}%)",
+            kib(b.blas_bytes),
+            kib(b.blas_bytes_compacted),
+            100.0 * b.blas_bytes_compacted as f64 / b.blas_bytes.max(1) as f64
+        );
+        println!("TLAS                   {}", kib(b.tlas_bytes));
+        println!("largest build scratch  {}", kib(b.scratch_bytes));
+        println!(
+            "build time             {:.1} ms (host clock, with waits)",
+            b.build_ms
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }

@@ -78,11 +78,17 @@ pub struct BlasGeometry {
 /// What building the acceleration structures cost.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct BuildStats {
+    /// BLAS bytes as built, and after compaction.
     pub blas_bytes: u64,
     pub blas_bytes_compacted: u64,
     pub tlas_bytes: u64,
+    /// The largest scratch buffer a build needed.
     pub scratch_bytes: u64,
     pub build_ms: f64,
+    /// Scene vertex and index buffers on the device (each mesh once,
+    /// however many instances use it).
+    pub vertex_bytes: u64,
+    pub index_bytes: u64,
 }
 
 fn scratch_buffer(ctx: &Arc<Context>, size: u64) -> Result<(Buffer, u64)> {
