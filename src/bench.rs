@@ -222,6 +222,12 @@ pub struct BenchRow {
     pub sort_simd: Option<f64>,
     /// Any-hit invocations per ray (before merging duplicates).
     pub candidates_per_ray: f64,
+    /// Device memory of the hit slots (rays x slots per ray x record bytes),
+    /// and per returned hit: what a fixed-capacity buffer costs.
+    #[serde(default)]
+    pub hit_bytes: u64,
+    #[serde(default)]
+    pub bytes_per_hit: f64,
     /// Rays the tie probe revisited after culling (N-th hit within the
     /// merge tolerance of the committed t).
     pub tied_rays: usize,
@@ -319,6 +325,13 @@ fn summarise(
         sort_steps_per_ray: sum(|s| s.simd.steps) / n,
         sort_simd: sort_simd(&hits.stats),
         candidates_per_ray: sum(|s| s.candidates) / n,
+        hit_bytes: hits.len() as u64 * query.slots_per_ray() as u64 * query.record_size(),
+        bytes_per_hit: if hits.hits.is_empty() {
+            0.0
+        } else {
+            (hits.len() as u64 * query.slots_per_ray() as u64 * query.record_size()) as f64
+                / hits.hits.len() as f64
+        },
         tied_rays: hits
             .stats
             .iter()
@@ -582,6 +595,8 @@ pub fn to_csv(rows: &[BenchRow]) -> String {
         ("candidates_per_ray", |r| {
             format!("{:.4}", r.candidates_per_ray)
         }),
+        ("hit_bytes", |r| r.hit_bytes.to_string()),
+        ("bytes_per_hit", |r| format!("{:.2}", r.bytes_per_hit)),
         ("tied_rays", |r| r.tied_rays.to_string()),
         ("retrace_eps_rel", |r| {
             r.retrace_eps_rel

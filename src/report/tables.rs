@@ -94,6 +94,8 @@ pub fn results(rows: &[BenchRow]) -> Table {
             "ovfl",
             "swaps/ray",
             "SIMD",
+            "hit MiB",
+            "B/hit",
             "exact %",
         ],
     );
@@ -118,6 +120,12 @@ pub fn results(rows: &[BenchRow]) -> Table {
             r.overflowed_rays.to_string(),
             format!("{:.2}", r.swaps_per_ray),
             opt(r.sort_simd, 3),
+            format!("{:.2}", r.hit_bytes as f64 / (1u64 << 20) as f64),
+            if r.hits > 0 {
+                format!("{:.0}", r.bytes_per_hit)
+            } else {
+                "-".into()
+            },
             opt(r.exact_percent(), 2),
         ]);
     }
