@@ -70,7 +70,7 @@ fn main() {
     let hits = GpuHits::new(&tracer, &rays, &query).expect("hit buffers");
 
     // The application's own resources: an image buffer it can map, and the
-    // thickness pipeline (push constants: the library's 72-byte block).
+    // thickness pipeline (push constants: the library's 80-byte block).
     let d = &app.device;
     let n = (w * h) as u64;
     let mem_props = unsafe {
@@ -127,7 +127,7 @@ fn main() {
             .unwrap();
         let ranges = [vk::PushConstantRange::default()
             .stage_flags(vk::ShaderStageFlags::COMPUTE)
-            .size(72)];
+            .size(80)];
         let layouts = [set_layout];
         let layout = d
             .create_pipeline_layout(

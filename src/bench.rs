@@ -171,6 +171,9 @@ impl ReferenceSample {
         };
         if checked.max_hits == Some(MaxHits::All) {
             checked.capacity = u32::MAX;
+            for s in &mut checked.stats {
+                s.flags &= !crate::hits::RAY_OVERFLOWED;
+            }
         }
         let c = compare(&checked, &self.run.crossings, opts);
         Accuracy {
@@ -200,6 +203,9 @@ pub struct BenchRow {
     pub sort_ms: Spread,
     /// Culling's tie probe, ms.
     pub probe_ms: Spread,
+    /// Exact-size output's count pass and scan, ms (0 for fixed output).
+    #[serde(default)]
+    pub count_ms: Spread,
     /// All of them, per frame, ms.
     pub total_ms: Spread,
     /// Host wall-clock of reading the last frame's hits and statistics back
@@ -280,6 +286,24 @@ pub fn measure(
     Ok((row, hits))
 }
 
+/// Device bytes of a trace's hit slots: rays x slots per ray for fixed
+/// output; the scanned total (each ray's candidates, at most N) for exact.
+fn slot_bytes(query: &Query, hits: &HitList) -> u64 {
+    let slots = match query.output {
+        crate::query::Output::Fixed => hits.len() as u64 * query.slots_per_ray() as u64,
+        crate::query::Output::Exact => hits
+            .stats
+            .iter()
+            .map(|s| match query.max_hits {
+                MaxHits::N(n) => s.candidates.min(n) as u64,
+                MaxHits::All => s.candidates as u64,
+            })
+            .sum::<u64>()
+            .max(1),
+    };
+    slots * query.record_size()
+}
+
 /// The sort's SIMD utilisation over a set of rays (see `SortSimd`).
 pub fn sort_simd(stats: &[RayStats]) -> Option<f64> {
     let groups: f64 = stats.iter().map(|s| s.simd.groups as f64).sum();
@@ -325,13 +349,13 @@ fn summarise(
         sort_steps_per_ray: sum(|s| s.simd.steps) / n,
         sort_simd: sort_simd(&hits.stats),
         candidates_per_ray: sum(|s| s.candidates) / n,
-        hit_bytes: hits.len() as u64 * query.slots_per_ray() as u64 * query.record_size(),
+        hit_bytes: slot_bytes(query, hits),
         bytes_per_hit: if hits.hits.is_empty() {
             0.0
         } else {
-            (hits.len() as u64 * query.slots_per_ray() as u64 * query.record_size()) as f64
-                / hits.hits.len() as f64
+            slot_bytes(query, hits) as f64 / hits.hits.len() as f64
         },
+        count_ms: col(|t| t.count_ms),
         tied_rays: hits
             .stats
             .iter()
@@ -391,6 +415,15 @@ pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
             max_hits: MaxHits::N(16),
             ..Query::default()
         });
+        // Exact-size output next to the fixed-capacity rows it replaces.
+        for max_hits in [MaxHits::N(4), MaxHits::All] {
+            push(Query {
+                backend,
+                max_hits,
+                output: crate::query::Output::Exact,
+                ..Query::default()
+            });
+        }
     }
     out
 }
@@ -575,6 +608,7 @@ pub fn to_csv(rows: &[BenchRow]) -> String {
         ("trace_ms", |r| format!("{:.4}", r.trace_ms.median)),
         ("probe_ms", |r| format!("{:.4}", r.probe_ms.median)),
         ("sort_ms", |r| format!("{:.4}", r.sort_ms.median)),
+        ("count_ms", |r| format!("{:.4}", r.count_ms.median)),
         ("total_ms", |r| format!("{:.4}", r.total_ms.median)),
         ("total_ms_min", |r| format!("{:.4}", r.total_ms.min)),
         ("total_ms_max", |r| format!("{:.4}", r.total_ms.max)),

@@ -81,6 +81,8 @@ impl SortSimd {
 
 /// See [`RayStats::flags`]; `RAY_TIED` in multihit.glsl.
 pub const RAY_TIED: u32 = 1;
+/// The ray had more crossings than its slots (all-hit; `RAY_OVERFLOWED`).
+pub const RAY_OVERFLOWED: u32 = 2;
 
 /// The hits of every ray, in CSR form.
 #[derive(Debug, Clone, Default)]
@@ -111,7 +113,8 @@ impl HitList {
 
     /// Whether ray i had more crossings than its capacity in an all-hit trace.
     pub fn overflowed(&self, i: usize) -> bool {
-        self.max_hits == Some(MaxHits::All) && self.stats[i].found > self.capacity
+        self.max_hits == Some(MaxHits::All)
+            && (self.stats[i].found > self.capacity || self.stats[i].flags & RAY_OVERFLOWED != 0)
     }
 
     pub fn overflowed_rays(&self) -> usize {

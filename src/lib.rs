@@ -47,7 +47,7 @@ pub mod vk;
 
 pub use error::{Error, Result};
 pub use hits::{Hit, HitList, RayStats, SortSimd};
-pub use query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
+pub use query::{Backend, HitLayout, MaxHits, Method, Output, Query, SortMode};
 pub use rays::{Ray, Rays};
 pub use scene::Scene;
 pub use tracer::{GpuHits, GpuRays, PassTimes, Tracer};

@@ -110,6 +110,23 @@ pub struct Query {
     pub merge_eps: Option<f32>,
     /// Epsilon re-trace's step past each hit, in t units; `None`: scale x 2^-13.
     pub retrace_eps: Option<f32>,
+    /// How the hit buffer is sized (gather only for `Exact`).
+    #[serde(default)]
+    pub output: Output,
+}
+
+/// Hit buffer sizing.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
+pub enum Output {
+    /// `capacity` (or N) slots per ray, allocated up front.
+    #[default]
+    Fixed,
+    /// Two passes: count each ray's candidates, scan the counts on the GPU,
+    /// allocate exactly their total (at most N per ray), gather straight
+    /// into each ray's slice. No overflow, no worst-case guess.
+    Exact,
 }
 
 impl Default for Query {
@@ -125,6 +142,7 @@ impl Default for Query {
             merge: true,
             merge_eps: None,
             retrace_eps: None,
+            output: Output::Fixed,
         }
     }
 }
@@ -216,6 +234,15 @@ impl Query {
                 )));
             }
         }
+        if self.output == Output::Exact
+            && (self.method != Method::Gather || self.backend == Backend::Wgsl)
+        {
+            return Err(Error::Query(
+                "exact-size output is built for gathering on the pipeline and ray-query \
+                 backends; use --output fixed for the others"
+                    .into(),
+            ));
+        }
         if let Some(e) = self.merge_eps {
             if !(e.is_finite() && e >= 0.0) {
                 return Err(Error::Query(format!(
@@ -266,6 +293,9 @@ impl Query {
         }
         if let (Method::EpsRetrace, Some(e)) = (self.method, self.retrace_eps) {
             suffix += &format!("/eps={e:.1e}");
+        }
+        if self.output == Output::Exact {
+            suffix += "/exact";
         }
         if self.method.always_sorted() {
             // One traversal per hit: the sort mode does not apply.

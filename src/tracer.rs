@@ -4,11 +4,14 @@
 
 use crate::error::{Error, Result};
 use crate::hits::{Hit, HitList, RayStats};
-use crate::passes::layout::{HitRecord, HitRecordBary, PushConstants, FLAG_ALL_HITS, FLAG_MERGE};
-use crate::passes::{
-    EpsRetracePass, FirstHitPass, GatherMode, GatherPass, Launch, NextHitPass, SortPass, WgslParams,
+use crate::passes::layout::{
+    HitRecord, HitRecordBary, PushConstants, FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE,
 };
-use crate::query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
+use crate::passes::{
+    EpsRetracePass, FirstHitPass, GatherMode, GatherPass, Launch, NextHitPass, ScanBuffers,
+    ScanPass, SortPass, WgslParams,
+};
+use crate::query::{Backend, HitLayout, MaxHits, Method, Output, Query, SortMode};
 use crate::rays::Rays;
 use crate::scene::Scene;
 use crate::vk::{
@@ -38,11 +41,13 @@ pub struct PassTimes {
     /// unpacking them; measured once, on the last frame (0 on the others),
     /// and not part of [`PassTimes::total_ms`].
     pub readback_ms: f64,
+    /// Exact-size output's count pass and scan (0 otherwise).
+    pub count_ms: f64,
 }
 
 impl PassTimes {
     pub fn total_ms(&self) -> f64 {
-        self.trace_ms + self.probe_ms + self.sort_ms
+        self.trace_ms + self.probe_ms + self.sort_ms + self.count_ms
     }
 }
 
@@ -74,6 +79,7 @@ pub struct Tracer {
     scale: f64,
     traversals: Mutex<HashMap<TraversalKey, Arc<Launch>>>,
     sorts: Mutex<HashMap<(HitLayout, bool), Arc<SortPass>>>,
+    scan: Mutex<Option<Arc<ScanPass>>>,
 }
 
 fn row_major_3x4(t: &glam::DAffine3) -> [f32; 12] {
@@ -184,6 +190,7 @@ impl Tracer {
             scale: scene.scale(),
             traversals: Mutex::default(),
             sorts: Mutex::default(),
+            scan: Mutex::default(),
         })
     }
 
@@ -302,6 +309,7 @@ impl Tracer {
                     a.probe_ms += b.probe_ms;
                     a.sort_ms += b.sort_ms;
                     a.readback_ms += b.readback_ms;
+                    a.count_ms += b.count_ms;
                 }
             }
             Ok(())
@@ -410,6 +418,9 @@ impl Tracer {
             ));
         }
         let gpu_rays = GpuRays::upload(&self.ctx, rays)?;
+        if query.output == Output::Exact {
+            return self.run_exact(&gpu_rays, query, warmup, frames);
+        }
         let out = GpuHits::new(self, &gpu_rays, query)?;
         let timestamps = Timestamps::new(&self.ctx, 4)?;
         let mut times = Vec::new();
@@ -424,6 +435,7 @@ impl Tracer {
                     probe_ms: (t[2] - t[1]) * 1e-6,
                     sort_ms: (t[3] - t[2]) * 1e-6,
                     readback_ms: 0.0,
+                    count_ms: 0.0,
                 });
             }
         }
@@ -433,6 +445,106 @@ impl Tracer {
             last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
         }
         Ok((list, times))
+    }
+
+    /// Exact-size output: a count pass (the gather with one slot per ray,
+    /// counting candidates), the GPU scan of min(count, N) into offsets,
+    /// one allocation of their total, then the gather straight into each
+    /// ray's slice (and the post-pass sort in place). Counting and scanning
+    /// are timed as `count_ms`.
+    fn run_exact(
+        &self,
+        rays: &GpuRays,
+        query: &Query,
+        warmup: u32,
+        frames: u32,
+    ) -> Result<(HitList, Vec<PassTimes>)> {
+        let count_q = Query {
+            method: Method::Gather,
+            sort: SortMode::None,
+            max_hits: MaxHits::All,
+            capacity: 1,
+            output: Output::Fixed,
+            ..query.clone()
+        };
+        let counts = GpuHits::new(self, rays, &count_q)?;
+        let scan = self.scan_pass()?;
+        let bufs = ScanPass::buffers(&self.ctx, rays.count)?;
+        let clamp = match query.max_hits {
+            MaxHits::N(n) => n,
+            MaxHits::All => u32::MAX,
+        };
+        let count_ts = Timestamps::new(&self.ctx, 2)?;
+        let count_frame = |bufs: &ScanBuffers| -> Result<f64> {
+            self.ctx.submit_and_wait("counting hits", |cmd| {
+                count_ts.record_reset(cmd);
+                count_ts.record(cmd, 0);
+                self.record_passes(cmd, rays, &counts, &count_q, None)?;
+                scan.record(
+                    cmd,
+                    &self.ctx,
+                    counts.stats_address(),
+                    rays.count,
+                    clamp,
+                    bufs,
+                );
+                count_ts.record(cmd, 1);
+                Ok(())
+            })?;
+            Ok(if self.ctx.info().timestamps {
+                let t = count_ts.read_ns()?;
+                (t[1] - t[0]) * 1e-6
+            } else {
+                0.0
+            })
+        };
+        let first_count = count_frame(&bufs)?;
+        let total = u32::from_le_bytes(
+            bufs.offsets.read(4 * rays.count as u64, 4)?[..4]
+                .try_into()
+                .expect("4 bytes"),
+        ) as u64;
+        let out = GpuHits::exact(self, rays, query, bufs, total)?;
+        let timestamps = Timestamps::new(&self.ctx, 4)?;
+        let mut times = Vec::new();
+        for frame in 0..warmup + frames.max(1) {
+            // Later frames count again (into the same offsets: the same
+            // rays give the same counts), so each frame pays for both passes.
+            let count_ms = if frame == 0 {
+                first_count
+            } else {
+                count_frame(out.csr.as_ref().expect("exact output has offsets"))?
+            };
+            self.ctx.submit_and_wait("tracing", |cmd| {
+                self.record_passes(cmd, rays, &out, query, Some(&timestamps))
+            })?;
+            if frame >= warmup && self.ctx.info().timestamps {
+                let t = timestamps.read_ns()?;
+                times.push(PassTimes {
+                    trace_ms: (t[1] - t[0]) * 1e-6,
+                    probe_ms: (t[2] - t[1]) * 1e-6,
+                    sort_ms: (t[3] - t[2]) * 1e-6,
+                    readback_ms: 0.0,
+                    count_ms,
+                });
+            }
+        }
+        let started = std::time::Instant::now();
+        let list = out.read()?;
+        if let Some(last) = times.last_mut() {
+            last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
+        }
+        Ok((list, times))
+    }
+
+    fn scan_pass(&self) -> Result<Arc<ScanPass>> {
+        let mut m = self.scan.lock().expect("pipeline cache poisoned");
+        if let Some(p) = m.as_ref() {
+            return Ok(p.clone());
+        }
+        let p = Arc::new(ScanPass::new(&self.ctx)?);
+        *m = Some(p.clone());
+        Ok(p)
     }
 
     /// Records the query's passes (traversal, culling's tie probe, the
@@ -564,8 +676,16 @@ impl Tracer {
     }
 }
 
-/// Reads the hit slots (AoS or SoA) into CSR.
-fn unpack_hits(raw: &[u8], stats: &[RayStats], q: &Query, cap: u32, slots: u64) -> HitList {
+/// Reads the hit slots (AoS or SoA) into CSR; `csr`: each ray's first slot
+/// and slot count in an exact-size buffer, else `cap` slots per ray.
+fn unpack_hits(
+    raw: &[u8],
+    stats: &[RayStats],
+    q: &Query,
+    cap: u32,
+    slots: u64,
+    csr: Option<&[u32]>,
+) -> HitList {
     let word = |i: u64| {
         let i = i as usize * 4;
         u32::from_le_bytes([raw[i], raw[i + 1], raw[i + 2], raw[i + 3]])
@@ -574,9 +694,13 @@ fn unpack_hits(raw: &[u8], stats: &[RayStats], q: &Query, cap: u32, slots: u64) 
     offsets.push(0u64);
     let mut hits = Vec::with_capacity(stats.iter().map(|s| s.count as usize).sum());
     for (ray, s) in stats.iter().enumerate() {
-        let count = s.count.min(cap) as u64;
+        let (first, room) = match csr {
+            Some(o) => (o[ray] as u64, o[ray + 1] - o[ray]),
+            None => (ray as u64 * cap as u64, cap),
+        };
+        let count = s.count.min(room) as u64;
         for k in 0..count {
-            let slot = ray as u64 * cap as u64 + k;
+            let slot = first + k;
             let h = match (q.layout, q.barycentrics) {
                 (HitLayout::Aos, false) => {
                     let r: HitRecord = bytemuck::pod_read_unaligned(
@@ -625,7 +749,8 @@ fn unpack_hits(raw: &[u8], stats: &[RayStats], q: &Query, cap: u32, slots: u64) 
         offsets,
         hits,
         stats: stats.to_vec(),
-        capacity: cap,
+        // Exact-size rays overflow only by the RAY_OVERFLOWED flag.
+        capacity: if csr.is_some() { u32::MAX } else { cap },
         max_hits: Some(q.max_hits),
     }
 }
@@ -718,6 +843,9 @@ pub struct GpuHits {
     wgsl: Option<(Buffer, DescriptorSet)>,
     /// The tracer's TLAS generation when made.
     generation: u64,
+    /// Exact-size output: the offsets (and the scan's buffers) the slots
+    /// follow.
+    csr: Option<ScanBuffers>,
 }
 
 impl GpuHits {
@@ -795,6 +923,7 @@ impl GpuHits {
             retrace_eps: query
                 .retrace_eps
                 .unwrap_or_else(|| tracer.default_retrace_eps()),
+            offsets: 0,
         };
         // WGSL has no device addresses: its buffers are bound.
         let wgsl = if query.backend == Backend::Wgsl {
@@ -851,6 +980,70 @@ impl GpuHits {
             push,
             wgsl,
             generation: tracer.generation,
+            csr: None,
+        })
+    }
+
+    /// Exact-size slots: `total` records laid out by the scanned offsets in
+    /// `scan` (ray r owns offsets[r] .. offsets[r + 1]).
+    fn exact(
+        tracer: &Tracer,
+        rays: &GpuRays,
+        query: &Query,
+        scan: ScanBuffers,
+        total: u64,
+    ) -> Result<Self> {
+        let ctx = &tracer.ctx;
+        let hit_bytes = total.max(1) * query.record_size();
+        let hits = Buffer::new(
+            ctx,
+            "hit slots (exact)",
+            hit_bytes,
+            vk::BufferUsageFlags::empty(),
+            MemoryLocation::GpuOnly,
+        )?;
+        let stats = Buffer::new(
+            ctx,
+            "ray stats",
+            rays.count as u64 * std::mem::size_of::<RayStats>() as u64,
+            vk::BufferUsageFlags::empty(),
+            MemoryLocation::GpuOnly,
+        )?;
+        let mut push = PushConstants {
+            rays: rays.address,
+            hits: hits.address(),
+            stats: stats.address(),
+            geoms: tracer.geometry_table.address(),
+            instances: tracer.instance_table.address(),
+            slots: total.max(1),
+            ray_count: rays.count,
+            launch_width: rays.launch_width,
+            capacity: query.slots_per_ray(),
+            merge_eps: query
+                .merge_eps
+                .unwrap_or_else(|| tracer.default_merge_eps()),
+            flags: FLAG_CSR,
+            retrace_eps: 0.0,
+            offsets: scan.offsets.address(),
+        };
+        if query.merge {
+            push.flags |= FLAG_MERGE;
+        }
+        if query.max_hits == MaxHits::All {
+            push.flags |= FLAG_ALL_HITS;
+        }
+        Ok(Self {
+            hits,
+            stats,
+            query: query.clone(),
+            ray_count: rays.count,
+            capacity: query.slots_per_ray(),
+            slots: total.max(1),
+            hit_bytes,
+            push,
+            wgsl: None,
+            generation: tracer.generation,
+            csr: Some(scan),
         })
     }
 
@@ -881,11 +1074,11 @@ impl GpuHits {
         self.hit_bytes
     }
 
-    /// The push constants (72 bytes, `PushConstants` in [`crate::GLSL_HEADER`])
+    /// The push constants (80 bytes, `PushConstants` in [`crate::GLSL_HEADER`])
     /// that let an application's shader including the header address these
     /// hits: ray, hit and statistics addresses, ray count, capacity.
-    pub fn push_constants(&self) -> [u8; 72] {
-        let mut out = [0u8; 72];
+    pub fn push_constants(&self) -> [u8; 80] {
+        let mut out = [0u8; 80];
         out.copy_from_slice(bytemuck::bytes_of(&self.push));
         out
     }
@@ -896,12 +1089,19 @@ impl GpuHits {
         let stats_bytes = self.ray_count as u64 * std::mem::size_of::<RayStats>() as u64;
         let stats: Vec<RayStats> = bytemuck::pod_collect_to_vec(&self.stats.read(0, stats_bytes)?);
         let raw = self.hits.read(0, self.hit_bytes)?;
+        let offsets: Option<Vec<u32>> = match &self.csr {
+            Some(b) => Some(bytemuck::pod_collect_to_vec(
+                &b.offsets.read(0, 4 * (self.ray_count as u64 + 1))?,
+            )),
+            None => None,
+        };
         Ok(unpack_hits(
             &raw,
             &stats,
             &self.query,
             self.capacity,
             self.slots,
+            offsets.as_deref(),
         ))
     }
 }

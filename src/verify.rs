@@ -24,6 +24,8 @@ pub struct Configurations {
     pub merge: bool,
     /// Epsilon re-trace's step (None: the tracer's default).
     pub retrace_eps: Option<f32>,
+    /// Hit buffer sizing; exact applies to gathering, the rest stay fixed.
+    pub output: crate::query::Output,
 }
 
 impl Default for Configurations {
@@ -38,6 +40,7 @@ impl Default for Configurations {
             capacity: Query::default().capacity,
             merge: true,
             retrace_eps: None,
+            output: crate::query::Output::Fixed,
         }
     }
 }
@@ -56,7 +59,7 @@ impl Configurations {
                 for &layout in &self.layouts {
                     for &sort in &self.sorts {
                         for &max_hits in &self.max_hits {
-                            let q = Query {
+                            let mut q = Query {
                                 method,
                                 backend,
                                 layout,
@@ -65,8 +68,12 @@ impl Configurations {
                                 capacity: self.capacity,
                                 merge: self.merge,
                                 retrace_eps: self.retrace_eps,
+                                output: self.output,
                                 ..Query::default()
                             };
+                            if q.validate().is_err() {
+                                q.output = crate::query::Output::Fixed;
+                            }
                             // Culling needs an N; FirstHit is the baseline above;
                             // one-hit-per-traversal methods have no sort modes.
                             let dup = out.iter().any(|o: &Query| o.label() == q.label());

@@ -39,7 +39,9 @@ bool is_repeat(uint64_t base, GatherState g, Hit h) {
 // Insertion sort (paper's progressive variant); state in g.
 bool insert_hit(uint ray, inout GatherState g, Hit h) {
     uint64_t base = slot_of(ray, 0u);
+    uint cap = ray_capacity(ray);
     if (is_repeat(base, g, h)) return false;
+    if (cap == 0u) { g.found++; return false; }
     // Insertion position: after every entry not greater than h.
     uint j = g.count;
     while (j > 0u && hit_less(h, load_hit(base + uint64_t(j - 1u)))) { SORT_STEP(g.simd); j--; }
@@ -70,8 +72,8 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
         }
     }
     g.found++;
-    if (j >= pc.capacity) return false;  // farther than the N-th of a full buffer
-    uint last = min(g.count, pc.capacity - 1u);
+    if (j >= cap) return false;  // farther than the N-th of a full buffer
+    uint last = min(g.count, cap - 1u);
     for (uint i = last; i > j; i--) {
         SORT_STEP(g.simd);
         store_hit(base + uint64_t(i), load_hit(base + uint64_t(i - 1u)));
@@ -79,8 +81,8 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
     }
     SORT_STEP(g.simd);  // the insertion itself: hits in order still sort
     store_hit(base + uint64_t(j), h);
-    g.count = min(g.count + 1u, pc.capacity);
-    return g.count == pc.capacity && j == pc.capacity - 1u;
+    g.count = min(g.count + 1u, cap);
+    return g.count == cap && j == cap - 1u;
 }
 
 // t of the farthest stored hit (slots are sorted).
@@ -106,6 +108,7 @@ float farthest_t(uint ray, uint count) {
 // Unsorted gathering: append; when full, replace the farthest if closer.
 bool insert_hit(uint ray, inout GatherState g, Hit h) {
     uint64_t base = slot_of(ray, 0u);
+    uint cap = ray_capacity(ray);
     if (is_repeat(base, g, h)) return false;
     if ((pc.flags & FLAG_MERGE) != 0u) {
         for (uint i = 0u; i < g.count; i++) {
@@ -119,10 +122,11 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
     }
     g.found++;
     Hit fh;
-    if (g.count < pc.capacity) {
+    if (cap == 0u) return false;
+    if (g.count < cap) {
         store_hit(base + uint64_t(g.count), h);
         g.count++;
-        if (g.count < pc.capacity) return false;
+        if (g.count < cap) return false;
     } else {
         uint far = farthest_slot(base, g.count, fh);
         if (!hit_less(h, fh)) return false;
@@ -163,8 +167,10 @@ float tie_slack(float t) { return max(pc.merge_eps, 4.0 * abs(t) * 1.1920929e-7)
 // dropped a candidate tied with the N-th hit (see RAY_TIED).
 void gather_end(uint ray, GatherState g) {
     uint flags = 0u;
+    uint cap = ray_capacity(ray);
+    if ((pc.flags & FLAG_ALL_HITS) != 0u && g.found > cap) flags |= RAY_OVERFLOWED;
 #ifdef MODE_CULL
-    if (g.count == pc.capacity && !isinf(g.committed)) {
+    if (g.count == cap && !isinf(g.committed)) {
         if (g.committed - farthest_t(ray, g.count) <= tie_slack(g.committed)) flags |= RAY_TIED;
     }
 #endif

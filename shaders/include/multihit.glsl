@@ -92,7 +92,7 @@ struct GatherState {
     SortSimd simd;
 };
 
-// Push constants shared by every pass; 72 bytes.
+// Push constants shared by every pass; 80 bytes.
 layout(push_constant, scalar) uniform PushConstants {
     uint64_t rays;      // Ray[ray_count]
     uint64_t hits;      // hit slots: ray_count * capacity records (AoS) or field arrays (SoA)
@@ -106,10 +106,15 @@ layout(push_constant, scalar) uniform PushConstants {
     float merge_eps;    // |dt| under which adjacent triangles of one geometry are one crossing
     uint flags;
     float retrace_eps;  // epsilon re-trace: step past each hit, in t units
+    uint64_t offsets;   // FLAG_CSR: uint[ray_count + 1], ray r's slots are offsets[r] .. offsets[r + 1]
 } pc;
 
 #define FLAG_MERGE 1u
 #define FLAG_ALL_HITS 2u  // max hits = all: detect overflow past capacity
+#define FLAG_CSR 4u       // exact-size output: per-ray slots from a prefix sum of counts
+
+// A ray with more crossings than its slots (all-hit), in RayStats.flags.
+#define RAY_OVERFLOWED 2u
 
 // Ray tracing stages hand the hit slots from raygen to any-hit and back
 // within one ray: their shaders define HIT_MEMORY as shadercallcoherent
@@ -135,7 +140,16 @@ layout(buffer_reference, scalar, buffer_reference_align = 4) buffer TriRef { uve
 
 // All addressing is 64-bit so buffers past maxStorageBufferRange (and 2^32
 // elements) work.
-uint64_t slot_of(uint ray, uint k) { return uint64_t(ray) * uint64_t(pc.capacity) + uint64_t(k); }
+uint csr_offset(uint ray) { return UintRef(pc.offsets + 4ul * uint64_t(ray)).v; }
+uint64_t slot_of(uint ray, uint k) {
+    if ((pc.flags & FLAG_CSR) != 0u) return uint64_t(csr_offset(ray)) + uint64_t(k);
+    return uint64_t(ray) * uint64_t(pc.capacity) + uint64_t(k);
+}
+// Slots of one ray: the fixed capacity, or its share of the exact-size buffer.
+uint ray_capacity(uint ray) {
+    if ((pc.flags & FLAG_CSR) != 0u) return csr_offset(ray + 1u) - csr_offset(ray);
+    return pc.capacity;
+}
 
 Ray load_ray(uint ray) { return RayRef(pc.rays + 32ul * uint64_t(ray)).v; }
 

@@ -257,6 +257,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     for t in tables::paper(&doc.rows) {
         print!("{}", t.to_text());
     }
+    print!("{}", tables::memory(&doc.rows).to_text());
     if !a.no_check {
         print!("{}", tables::accuracy(&doc.rows).to_text());
     }
@@ -285,6 +286,12 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
 }
 
 fn apply_flags(q: &mut Query, a: &QueryArgs) {
+    if let Some(o) = a.output_mode {
+        q.output = o.output();
+        if q.validate().is_err() {
+            q.output = multihit::Output::Fixed;
+        }
+    }
     q.merge = !a.no_merge;
     if q.capacity == Query::default().capacity {
         q.capacity = a.capacity;

@@ -202,6 +202,23 @@ pub enum BackendArg {
 }
 
 #[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum OutputArg {
+    /// Slots for the worst case, allocated up front.
+    Fixed,
+    /// Count, scan, allocate exactly, gather.
+    Exact,
+}
+
+impl OutputArg {
+    pub fn output(self) -> multihit::Output {
+        match self {
+            Self::Fixed => multihit::Output::Fixed,
+            Self::Exact => multihit::Output::Exact,
+        }
+    }
+}
+
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
 pub enum MethodArg {
     /// Record every candidate, ignore it, keep the N closest.
     Gather,
@@ -244,6 +261,10 @@ pub struct QueryArgs {
     /// Epsilon re-trace's step past each hit, in t units (default: scene scale x 2^-13).
     #[arg(long, value_name = "EPS")]
     pub retrace_eps: Option<f32>,
+    /// Hit buffer sizing: `fixed` (capacity or N slots per ray) or `exact` (count pass, GPU scan,
+    /// one allocation of the total; gather only) [default: fixed; bench: both for all-hit gathering].
+    #[arg(long = "output", value_enum)]
+    pub output_mode: Option<OutputArg>,
     /// Hit-slot memory per launch, e.g. 256M or 2G; larger traces are split into ray tiles
     /// [default: 1G, at most the device's buffer limits].
     #[arg(long, value_name = "BYTES", value_parser = parse_bytes)]
@@ -396,6 +417,9 @@ impl QueryArgs {
             merge: !self.no_merge,
             barycentrics: self.barycentrics,
             retrace_eps: self.retrace_eps,
+            output: self
+                .output_mode
+                .map_or(multihit::Output::Fixed, OutputArg::output),
             ..Query::default()
         };
         q.validate()?;

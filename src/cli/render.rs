@@ -32,8 +32,8 @@ pub struct RenderArgs {
     #[arg(long, value_enum, default_value = "hits")]
     image: ImageArg,
     /// The PNG to write.
-    #[arg(short, long, default_value = "render.png")]
-    output: PathBuf,
+    #[arg(short = 'o', long = "out", default_value = "render.png")]
+    out: PathBuf,
 }
 
 pub fn run(a: RenderArgs) -> Result<ExitCode> {
@@ -86,19 +86,8 @@ pub fn run(a: RenderArgs) -> Result<ExitCode> {
     let (rays, what) = a.scene.rays_for(&scene)?;
     let hits = tracer.trace(&rays, &q)?;
     let title = format!("{}: {} ({what})", scene.name, metric.name());
-    heatmap::draw_traces(
-        &a.output,
-        &title,
-        metric,
-        rays.image,
-        &[(&q.label(), &hits)],
-    )?;
-    println!(
-        "wrote {} ({} {})",
-        a.output.display(),
-        scene.name,
-        q.label()
-    );
+    heatmap::draw_traces(&a.out, &title, metric, rays.image, &[(&q.label(), &hits)])?;
+    println!("wrote {} ({} {})", a.out.display(), scene.name, q.label());
     Ok(if report_validation(&ctx) {
         ExitCode::from(1)
     } else {

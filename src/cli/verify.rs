@@ -54,6 +54,10 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
         capacity: a.query.capacity,
         merge: !a.query.no_merge,
         retrace_eps: a.query.retrace_eps,
+        output: a
+            .query
+            .output_mode
+            .map_or(multihit::Output::Fixed, super::OutputArg::output),
     };
     let queries = configs.queries();
     let names: Vec<String> = builtin_names()

@@ -21,12 +21,15 @@ pub struct PushConstants {
     pub flags: u32,
     /// Epsilon re-trace: the step past each hit, in t units.
     pub retrace_eps: f32,
+    /// `FLAG_CSR`: u32 offsets[ray_count + 1] of each ray's slots.
+    pub offsets: u64,
 }
-const _: () = assert!(std::mem::size_of::<PushConstants>() == 72);
+const _: () = assert!(std::mem::size_of::<PushConstants>() == 80);
 const _: () = assert!(std::mem::offset_of!(PushConstants, ray_count) == 48);
 
 pub const FLAG_MERGE: u32 = 1;
 pub const FLAG_ALL_HITS: u32 = 2;
+pub const FLAG_CSR: u32 = 4;
 
 /// An AoS hit record without barycentrics.
 #[repr(C)]

@@ -5,12 +5,14 @@ mod first_hit;
 mod gather;
 pub mod layout;
 mod next_hit;
+mod scan;
 mod sort;
 pub mod variants;
 
 pub use first_hit::FirstHitPass;
 pub use gather::GatherPass;
 pub use next_hit::{EpsRetracePass, NextHitPass};
+pub use scan::{ScanBuffers, ScanPass};
 pub use sort::SortPass;
 
 use crate::error::{Error, Result};

@@ -54,6 +54,7 @@ pub fn shader_variants() -> Vec<ShaderVariant> {
         })
     };
     push(&mut v, "gather/gather.rmiss", &[]);
+    push(&mut v, "scan/scan.comp", &[]);
     for layout in LAYOUT_DEFINES {
         for bary in BARY_DEFINES {
             push(&mut v, "gather/firsthit.rgen", &[layout, bary]);

@@ -121,6 +121,8 @@ pub fn markdown(doc: &crate::bench::BenchDoc) -> String {
     for t in tables::paper(&doc.rows) {
         s += &t.to_markdown();
     }
+    s += "\n## Hit memory\n";
+    s += &tables::memory(&doc.rows).to_markdown();
     s += "\n## Speed against accuracy\n";
     s += &tables::accuracy(&doc.rows).to_markdown();
     if !doc.stability.is_empty() {

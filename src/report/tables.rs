@@ -237,6 +237,59 @@ pub fn paper(rows: &[BenchRow]) -> Vec<Table> {
     vec![fig4, tab1, fig6]
 }
 
+/// Fixed-capacity against exact-size output: hit memory and time (the
+/// exact rows' time includes the count pass and the scan).
+pub fn memory(rows: &[BenchRow]) -> Table {
+    let mut t = Table::new(
+        "Hit memory: fixed capacity (128 slots or N per ray) vs exact size (count + GPU scan)",
+        &[
+            "scene",
+            "config",
+            "fixed MiB",
+            "exact MiB",
+            "fixed/exact",
+            "B/hit exact",
+            "fixed ms",
+            "exact ms",
+            "count ms",
+            "exact/fixed time",
+        ],
+    );
+    let mib = |b: u64| format!("{:.3}", b as f64 / (1u64 << 20) as f64);
+    for e in rows
+        .iter()
+        .filter(|r| r.query.output == crate::query::Output::Exact)
+    {
+        let fixed_q = crate::query::Query {
+            output: crate::query::Output::Fixed,
+            ..e.query.clone()
+        };
+        let Some(f) = rows
+            .iter()
+            .find(|r| r.scene == e.scene && r.query == fixed_q)
+        else {
+            continue;
+        };
+        t.rows.push(vec![
+            e.scene.clone(),
+            f.config.clone(),
+            mib(f.hit_bytes),
+            mib(e.hit_bytes),
+            format!("{:.1}x", f.hit_bytes as f64 / e.hit_bytes.max(1) as f64),
+            if e.hits > 0 {
+                format!("{:.1}", e.bytes_per_hit)
+            } else {
+                "-".into()
+            },
+            format!("{:.2}", f.total_ms.median),
+            format!("{:.2}", e.total_ms.median),
+            format!("{:.2}", e.count_ms.median),
+            format!("{:.2}", e.total_ms.median / f.total_ms.median.max(1e-9)),
+        ]);
+    }
+    t
+}
+
 /// Speed against accuracy: every checked row that is not exact, and the
 /// fastest exact row of each N, per scene.
 pub fn accuracy(rows: &[BenchRow]) -> Table {

@@ -1,0 +1,116 @@
+//! Exact-size output (count pass, GPU scan, one allocation of the total,
+//! gather into each ray's slice) returns what fixed-capacity output returns,
+//! bit for bit, and what the reference says, in less memory.
+
+mod common;
+
+use common::{assert_exact, assert_validation_silent, ctx, options};
+use multihit::reference::{compare, Reference};
+use multihit::{
+    Backend, HitLayout, HitList, MaxHits, Output, Query, Rays, Scene, SortMode, Tracer,
+};
+
+fn same(a: &HitList, b: &HitList) -> bool {
+    a.offsets == b.offsets
+        && a.hits.iter().zip(&b.hits).all(|(x, y)| {
+            x.t.to_bits() == y.t.to_bits() && (x.prim, x.geom, x.inst) == (y.prim, y.geom, y.inst)
+        })
+}
+
+#[test]
+fn exact_output_equals_fixed_output_and_the_reference_on_every_builtin() {
+    let ctx = ctx();
+    let mut backends = vec![Backend::Pipeline];
+    if ctx.info().ray_query {
+        backends.push(Backend::RayQuery);
+    }
+    for name in multihit::scene::builtin_names() {
+        let scene = Scene::load(&format!("builtin:{name}")).unwrap();
+        let tracer = Tracer::new(&ctx, &scene).unwrap();
+        // Small for soup (100k triangles at depth ~5 is slow on lavapipe).
+        let res = if *name == "soup" { 12 } else { 24 };
+        let rays = Rays::camera(&scene.camera, res, res).unwrap();
+        let reference = Reference::new(&scene).trace(&rays);
+        for &backend in &backends {
+            for (layout, sort, max_hits) in [
+                (HitLayout::Aos, SortMode::Progressive, MaxHits::All),
+                (HitLayout::Soa, SortMode::PostPass, MaxHits::All),
+                (HitLayout::Aos, SortMode::None, MaxHits::All),
+                (HitLayout::Soa, SortMode::Progressive, MaxHits::N(2)),
+                (HitLayout::Aos, SortMode::PostPass, MaxHits::N(4)),
+            ] {
+                let fixed = Query {
+                    backend,
+                    layout,
+                    sort,
+                    max_hits,
+                    ..Query::default()
+                };
+                let exact = Query {
+                    output: Output::Exact,
+                    ..fixed.clone()
+                };
+                let a = tracer.trace(&rays, &fixed).unwrap();
+                let (b, times) = tracer.trace_frames(&rays, &exact, 0, 1).unwrap();
+                let what = format!("{name} {}", exact.label());
+                if sort == SortMode::None {
+                    // Arrival order: compare as sets, via the reference.
+                    assert_eq!(a.offsets, b.offsets, "{what}");
+                } else {
+                    assert!(same(&a, &b), "{what}: exact differs from fixed");
+                }
+                assert_exact(&what, &compare(&b, &reference, options(&exact)));
+                assert_eq!(b.overflowed_rays(), 0, "{what}");
+                assert!(times[0].count_ms >= 0.0);
+            }
+        }
+    }
+    assert_validation_silent(&ctx);
+}
+
+#[test]
+fn exact_output_takes_the_memory_the_hits_need() {
+    let ctx = ctx();
+    let scene = Scene::load("builtin:sheets").unwrap();
+    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    let rays = Rays::camera(&scene.camera, 32, 32).unwrap();
+    let gpu = multihit::GpuRays::upload(&ctx, &rays).unwrap();
+    let fixed = multihit::GpuHits::new(&tracer, &gpu, &Query::default()).unwrap();
+    assert_eq!(fixed.hit_bytes(), 1024 * 128 * 16);
+    let q = Query {
+        output: Output::Exact,
+        ..Query::default()
+    };
+    let hits = tracer.trace(&rays, &q).unwrap();
+    // Slots = candidates (duplicates at shared edges included), at least the hits.
+    let slots: u64 = hits.stats.iter().map(|s| s.candidates as u64).sum();
+    assert!(slots >= hits.hits.len() as u64 && slots < hits.hits.len() as u64 * 2);
+    // Far more rays than one scan block (1024 values per workgroup): 1.1M
+    // rays go through three scan levels (1.1M -> 1075 -> 2 -> 1).
+    let deep = (0..hits.len()).max_by_key(|&i| hits.ray(i).len()).unwrap();
+    let many = Rays::from_list(vec![rays.rays[deep]; 1_100_000]).unwrap();
+    let n4 = Query {
+        output: Output::Exact,
+        max_hits: MaxHits::N(4),
+        ..Query::default()
+    };
+    let out = tracer.trace(&many, &n4).unwrap();
+    let one = out.ray(0).to_vec();
+    assert!(!one.is_empty());
+    assert!((0..many.len()).step_by(997).all(|i| out.ray(i) == &one[..]));
+    assert_eq!(out.hits.len(), one.len() * many.len());
+    assert!(Query {
+        backend: Backend::Wgsl,
+        ..q.clone()
+    }
+    .validate()
+    .is_err());
+    assert!(Query {
+        method: multihit::Method::Cull,
+        max_hits: MaxHits::N(2),
+        ..q
+    }
+    .validate()
+    .is_err());
+    assert_validation_silent(&ctx);
+}
