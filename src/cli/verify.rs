@@ -109,7 +109,7 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     }
     pb.finish_and_clear();
     print_table(&rows);
-    println!("tolerance: |dt| <= eps * (2 + 1/cos(angle to normal)) / |d| + merge_eps, eps = scene scale * 2^-17:");
+    println!("tolerance: |dt| <= eps * (2 + 1/cos(angle to normal)) / |d| + merge_eps, eps = diagonal * 2^-17 + max|coordinate| * 2^-20:");
     let mut seen = Vec::new();
     for r in &rows {
         if !seen.contains(&&r.scene) {
