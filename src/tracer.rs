@@ -853,6 +853,13 @@ impl GpuHits {
     /// `tracer`'s device, checking the device's limits.
     pub fn new(tracer: &Tracer, rays: &GpuRays, query: &Query) -> Result<Self> {
         query.validate()?;
+        if query.output == Output::Exact {
+            return Err(Error::Query(
+                "exact-size output needs a count pass and a readback of its total before the \
+                 buffers exist: use Tracer::trace (GpuHits are fixed-capacity)"
+                    .into(),
+            ));
+        }
         let ctx = &tracer.ctx;
         let info = ctx.info();
         if query.backend.uses_ray_query() && !info.ray_query {

@@ -81,6 +81,11 @@ fn exact_output_takes_the_memory_the_hits_need() {
         output: Output::Exact,
         ..Query::default()
     };
+    let e = multihit::GpuHits::new(&tracer, &gpu, &q)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("Tracer::trace"), "{e}");
     let hits = tracer.trace(&rays, &q).unwrap();
     // Slots = candidates (duplicates at shared edges included), at least the hits.
     let slots: u64 = hits.stats.iter().map(|s| s.candidates as u64).sum();
