@@ -399,22 +399,9 @@ pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
                 }
             }
         }
-        for method in [Method::Gather, Method::Cull, Method::NextHit] {
-            for n in [1, 4, 16] {
-                push(Query {
-                    backend,
-                    method,
-                    max_hits: MaxHits::N(n),
-                    ..Query::default()
-                });
-            }
+        for q in n_closest_queries(backend, &[1, 4, 16]) {
+            push(q);
         }
-        push(Query {
-            backend,
-            method: Method::EpsRetrace,
-            max_hits: MaxHits::N(16),
-            ..Query::default()
-        });
         // Exact-size output next to the fixed-capacity rows it replaces.
         for max_hits in [MaxHits::N(4), MaxHits::All] {
             push(Query {
@@ -425,6 +412,29 @@ pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
             });
         }
     }
+    out
+}
+
+/// The N-closest methods compared at each of `ns` (keep-N, culling, exact
+/// next-hit), then epsilon re-trace at N = 16, on one backend.
+pub(crate) fn n_closest_queries(backend: Backend, ns: &[u32]) -> Vec<Query> {
+    let mut out = Vec::new();
+    for method in [Method::Gather, Method::Cull, Method::NextHit] {
+        for &n in ns {
+            out.push(Query {
+                backend,
+                method,
+                max_hits: MaxHits::N(n),
+                ..Query::default()
+            });
+        }
+    }
+    out.push(Query {
+        backend,
+        method: Method::EpsRetrace,
+        max_hits: MaxHits::N(16),
+        ..Query::default()
+    });
     out
 }
 

@@ -6,7 +6,7 @@
 use crate::bench::{Accuracy, ReferenceSample};
 use crate::error::Result;
 use crate::hits::HitList;
-use crate::query::{Backend, MaxHits, Method, Query, SortMode};
+use crate::query::{Backend, MaxHits, Query, SortMode};
 use crate::scene::StressCase;
 use crate::tracer::Tracer;
 
@@ -57,22 +57,9 @@ pub fn stress_queries(backends: &[Backend], deepest: usize) -> Vec<Query> {
                 ..Query::default()
             });
         }
-        for method in [Method::Gather, Method::Cull, Method::NextHit] {
-            for n in [1, 16] {
-                push(Query {
-                    backend,
-                    method,
-                    max_hits: MaxHits::N(n),
-                    ..Query::default()
-                });
-            }
+        for q in crate::bench::n_closest_queries(backend, &[1, 16]) {
+            push(q);
         }
-        push(Query {
-            backend,
-            method: Method::EpsRetrace,
-            max_hits: MaxHits::N(16),
-            ..Query::default()
-        });
         if deepest >= 2 {
             push(Query {
                 backend,

@@ -362,10 +362,7 @@ impl Tracer {
     fn tile_rays(&self, rays: &Rays, query: &Query) -> Result<usize> {
         let info = self.ctx.info();
         let per_ray = query.slots_per_ray() as u64 * query.record_size();
-        let mut limit = info
-            .max_buffer_size
-            .unwrap_or(info.max_memory_allocation_size)
-            .min(info.max_memory_allocation_size.max(1 << 31));
+        let mut limit = max_buffer_bytes(info);
         if query.backend == Backend::Wgsl {
             limit = limit.min(info.max_storage_buffer_range as u64);
         }
@@ -814,6 +811,14 @@ impl GpuRays {
     }
 }
 
+/// The largest single buffer the device takes (maxBufferSize where known,
+/// and the allocation limit).
+fn max_buffer_bytes(info: &crate::vk::DeviceInfo) -> u64 {
+    info.max_buffer_size
+        .unwrap_or(info.max_memory_allocation_size)
+        .min(info.max_memory_allocation_size.max(1 << 31))
+}
+
 fn launch_width(n: usize, image_width: Option<u32>) -> u32 {
     match image_width {
         Some(w) if w > 0 && w <= LAUNCH_WIDTH => w,
@@ -882,10 +887,7 @@ impl GpuHits {
         let cap = query.slots_per_ray();
         let slots = n as u64 * cap as u64;
         let hit_bytes = slots * query.record_size();
-        let max_buffer = info
-            .max_buffer_size
-            .unwrap_or(info.max_memory_allocation_size)
-            .min(info.max_memory_allocation_size.max(1 << 31));
+        let max_buffer = max_buffer_bytes(info);
         if hit_bytes > max_buffer {
             return Err(Error::Limit(format!(
                 "{n} rays x {cap} hit slots x {} bytes = {hit_bytes} bytes, over the device's \
@@ -893,45 +895,7 @@ impl GpuHits {
                 query.record_size()
             )));
         }
-        let stats_bytes = n as u64 * std::mem::size_of::<RayStats>() as u64;
-        let hits = Buffer::new(
-            ctx,
-            "hit slots",
-            hit_bytes,
-            vk::BufferUsageFlags::empty(),
-            MemoryLocation::GpuOnly,
-        )?;
-        let stats = Buffer::new(
-            ctx,
-            "ray stats",
-            stats_bytes,
-            vk::BufferUsageFlags::empty(),
-            MemoryLocation::GpuOnly,
-        )?;
-        let push = PushConstants {
-            rays: rays.address,
-            hits: hits.address(),
-            stats: stats.address(),
-            geoms: tracer.geometry_table.address(),
-            instances: tracer.instance_table.address(),
-            slots,
-            ray_count: n,
-            launch_width: rays.launch_width,
-            capacity: cap,
-            merge_eps: query
-                .merge_eps
-                .unwrap_or_else(|| tracer.default_merge_eps()),
-            flags: if query.merge { FLAG_MERGE } else { 0 }
-                | if query.max_hits == MaxHits::All {
-                    FLAG_ALL_HITS
-                } else {
-                    0
-                },
-            retrace_eps: query
-                .retrace_eps
-                .unwrap_or_else(|| tracer.default_retrace_eps()),
-            offsets: 0,
-        };
+        let mut out = Self::allocate(tracer, rays, query, slots, None)?;
         // WGSL has no device addresses: its buffers are bound.
         let wgsl = if query.backend == Backend::Wgsl {
             if hit_bytes > info.max_storage_buffer_range as u64 || slots * 4 > u32::MAX as u64 {
@@ -951,8 +915,8 @@ impl GpuHits {
                 ray_count: n,
                 launch_width: rays.launch_width,
                 capacity: cap,
-                merge_eps: push.merge_eps,
-                flags: push.flags,
+                merge_eps: out.push.merge_eps,
+                flags: out.push.flags,
                 slots: slots as u32,
                 pad: [0; 2],
             };
@@ -965,8 +929,8 @@ impl GpuHits {
                 &[
                     &params,
                     ray_buf,
-                    &hits,
-                    &stats,
+                    &out.hits,
+                    &out.stats,
                     &tracer._indices,
                     &tracer.geometry_words,
                     &tracer.instance_table,
@@ -976,19 +940,8 @@ impl GpuHits {
         } else {
             None
         };
-        Ok(Self {
-            hits,
-            stats,
-            query: query.clone(),
-            ray_count: n,
-            capacity: cap,
-            slots,
-            hit_bytes,
-            push,
-            wgsl,
-            generation: tracer.generation,
-            csr: None,
-        })
+        out.wgsl = wgsl;
+        Ok(out)
     }
 
     /// Exact-size slots: `total` records laid out by the scanned offsets in
@@ -1000,57 +953,76 @@ impl GpuHits {
         scan: ScanBuffers,
         total: u64,
     ) -> Result<Self> {
+        Self::allocate(tracer, rays, query, total.max(1), Some(scan))
+    }
+
+    /// The slot and statistics buffers and the push constants addressing
+    /// them: `slots` records, laid out by `csr`'s offsets when given, else
+    /// `slots_per_ray` per ray.
+    fn allocate(
+        tracer: &Tracer,
+        rays: &GpuRays,
+        query: &Query,
+        slots: u64,
+        csr: Option<ScanBuffers>,
+    ) -> Result<Self> {
         let ctx = &tracer.ctx;
-        let hit_bytes = total.max(1) * query.record_size();
-        let hits = Buffer::new(
-            ctx,
-            "hit slots (exact)",
-            hit_bytes,
-            vk::BufferUsageFlags::empty(),
-            MemoryLocation::GpuOnly,
-        )?;
-        let stats = Buffer::new(
-            ctx,
+        let hit_bytes = slots * query.record_size();
+        let gpu = |what, bytes| {
+            Buffer::new(
+                ctx,
+                what,
+                bytes,
+                vk::BufferUsageFlags::empty(),
+                MemoryLocation::GpuOnly,
+            )
+        };
+        let hits = gpu("hit slots", hit_bytes)?;
+        let stats = gpu(
             "ray stats",
             rays.count as u64 * std::mem::size_of::<RayStats>() as u64,
-            vk::BufferUsageFlags::empty(),
-            MemoryLocation::GpuOnly,
         )?;
-        let mut push = PushConstants {
+        let mut flags = 0;
+        if query.merge {
+            flags |= FLAG_MERGE;
+        }
+        if query.max_hits == MaxHits::All {
+            flags |= FLAG_ALL_HITS;
+        }
+        if csr.is_some() {
+            flags |= FLAG_CSR;
+        }
+        let push = PushConstants {
             rays: rays.address,
             hits: hits.address(),
             stats: stats.address(),
             geoms: tracer.geometry_table.address(),
             instances: tracer.instance_table.address(),
-            slots: total.max(1),
+            slots,
             ray_count: rays.count,
             launch_width: rays.launch_width,
             capacity: query.slots_per_ray(),
             merge_eps: query
                 .merge_eps
                 .unwrap_or_else(|| tracer.default_merge_eps()),
-            flags: FLAG_CSR,
-            retrace_eps: 0.0,
-            offsets: scan.offsets.address(),
+            flags,
+            retrace_eps: query
+                .retrace_eps
+                .unwrap_or_else(|| tracer.default_retrace_eps()),
+            offsets: csr.as_ref().map_or(0, |c| c.offsets.address()),
         };
-        if query.merge {
-            push.flags |= FLAG_MERGE;
-        }
-        if query.max_hits == MaxHits::All {
-            push.flags |= FLAG_ALL_HITS;
-        }
         Ok(Self {
             hits,
             stats,
             query: query.clone(),
             ray_count: rays.count,
             capacity: query.slots_per_ray(),
-            slots: total.max(1),
+            slots,
             hit_bytes,
             push,
             wgsl: None,
             generation: tracer.generation,
-            csr: Some(scan),
+            csr,
         })
     }
 

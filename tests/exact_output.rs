@@ -20,10 +20,7 @@ fn same(a: &HitList, b: &HitList) -> bool {
 #[test]
 fn exact_output_equals_fixed_output_and_the_reference_on_every_builtin() {
     let ctx = ctx();
-    let mut backends = vec![Backend::Pipeline];
-    if ctx.info().ray_query {
-        backends.push(Backend::RayQuery);
-    }
+    let backends = common::backends(&ctx, false);
     for name in multihit::scene::builtin_names() {
         let scene = Scene::load(&format!("builtin:{name}")).unwrap();
         let tracer = Tracer::new(&ctx, &scene).unwrap();

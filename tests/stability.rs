@@ -7,8 +7,8 @@ use multihit::bench::ReferenceSample;
 use multihit::scene::{stress_case, stress_names};
 use multihit::stability::{run_case, stress_queries};
 use multihit::{
-    Backend, Context, ContextOptions, HitLayout, HitList, MaxHits, Method, Query, Rays, Scene,
-    SortMode, Tracer,
+    Context, ContextOptions, HitLayout, HitList, MaxHits, Method, Query, Rays, Scene, SortMode,
+    Tracer,
 };
 
 /// Every exact method is exact on the stress scenes that run quickly here
@@ -16,10 +16,7 @@ use multihit::{
 #[test]
 fn exact_methods_are_exact_on_the_stress_scenes() {
     let ctx = ctx();
-    let mut backends = vec![Backend::Pipeline];
-    if ctx.info().ray_query {
-        backends.push(Backend::RayQuery);
-    }
+    let backends = common::backends(&ctx, false);
     for name in stress_names().iter().filter(|n| **n != "stress-deep") {
         let case = stress_case(name).unwrap();
         let tracer = Tracer::new(&ctx, &case.scene).unwrap();
@@ -112,10 +109,7 @@ fn results_are_bit_identical_across_runs_layouts_sorts_and_launches() {
         let tracer = Tracer::new(&ctx, &scene).unwrap();
         let image = Rays::camera(&scene.camera, 48, 40).unwrap();
         let flat = Rays::from_list(image.rays.clone()).unwrap();
-        let mut backends = vec![Backend::Pipeline];
-        if ctx.info().ray_query {
-            backends.extend([Backend::RayQuery, Backend::Wgsl]);
-        }
+        let backends = common::backends(&ctx, true);
         for backend in backends {
             for (method, max_hits) in [
                 (Method::Gather, MaxHits::All),
@@ -197,10 +191,7 @@ fn synchronization_validation_is_silent() {
     // not through buffer device addresses: the WGSL backend binds its
     // buffers, so its traversal -> probe hazard is visible; the others are
     // run for completeness.
-    let mut backends = vec![Backend::Pipeline];
-    if ctx.info().ray_query {
-        backends.extend([Backend::RayQuery, Backend::Wgsl]);
-    }
+    let backends = common::backends(&ctx, true);
     for backend in backends {
         for q in [
             Query {
@@ -237,10 +228,7 @@ fn traces_over_the_memory_budget_are_tiled_with_the_same_result() {
     let scene = Scene::load("builtin:m35").unwrap();
     let image = Rays::camera(&scene.camera, 40, 30).unwrap();
     let flat = Rays::from_list(image.rays.clone()).unwrap();
-    let mut backends = vec![Backend::Pipeline];
-    if ctx.info().ray_query {
-        backends.extend([Backend::RayQuery, Backend::Wgsl]);
-    }
+    let backends = common::backends(&ctx, true);
     let mut tracer = Tracer::new(&ctx, &scene).unwrap();
     for backend in backends {
         for q in [

@@ -54,3 +54,17 @@ pub fn assert_exact(what: &str, c: &Comparison) {
         c.examples.join("\n")
     );
 }
+
+/// The backends the device runs: the pipeline, plus the GLSL ray query
+/// (and, with `wgsl`, the WGSL kernel) where it has ray queries.
+pub fn backends(ctx: &Context, wgsl: bool) -> Vec<multihit::Backend> {
+    use multihit::Backend;
+    let mut b = vec![Backend::Pipeline];
+    if ctx.info().ray_query {
+        b.push(Backend::RayQuery);
+        if wgsl {
+            b.push(Backend::Wgsl);
+        }
+    }
+    b
+}
