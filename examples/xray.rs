@@ -127,7 +127,7 @@ fn main() {
             .unwrap();
         let ranges = [vk::PushConstantRange::default()
             .stage_flags(vk::ShaderStageFlags::COMPUTE)
-            .size(80)];
+            .size(multihit::PUSH_CONSTANT_SIZE as u32)];
         let layouts = [set_layout];
         let layout = d
             .create_pipeline_layout(

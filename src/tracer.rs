@@ -6,6 +6,7 @@ use crate::error::{Error, Result};
 use crate::hits::{Hit, HitList, RayStats};
 use crate::passes::layout::{
     HitRecord, HitRecordBary, PushConstants, FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE,
+    PUSH_CONSTANT_SIZE,
 };
 use crate::passes::{
     EpsRetracePass, FirstHitPass, GatherMode, GatherPass, Launch, NextHitPass, ScanBuffers,
@@ -13,7 +14,7 @@ use crate::passes::{
 };
 use crate::query::{Backend, HitLayout, MaxHits, Method, Output, Query, SortMode};
 use crate::rays::Rays;
-use crate::scene::Scene;
+use crate::scene::{BlasLimits, BuildOptions, BuildPlan, PlannedGeometry, Scene};
 use crate::vk::{
     build_blases, build_tlas, shader_barrier, AccelStruct, BlasGeometry, Buffer, BuildStats,
     Context, DescriptorSet, MemoryLocation, Timestamps, TlasInstance,
@@ -58,21 +59,29 @@ type TraversalKey = (Method, GatherMode, Backend, HitLayout, bool, bool);
 /// A scene on the device, ready to trace.
 pub struct Tracer {
     ctx: Arc<Context>,
+    /// Read by the BLASes' (re)builds through their addresses.
     _vertices: Buffer,
-    _indices: Buffer,
+    /// Triangles in the caller's order: the merge rule (and the WGSL
+    /// kernel) look triangles up by the caller's primitive id.
+    indices: Buffer,
     geometry_table: Buffer,
     /// Per geometry-table entry, its first index word (WGSL kernel).
     geometry_words: Buffer,
     instance_table: Buffer,
-    _blases: Vec<AccelStruct>,
+    /// Driver indices -> the caller's (`caller_ids` in multihit.glsl).
+    id_table: Buffer,
+    blases: Vec<AccelStruct>,
     tlas: AccelStruct,
-    /// The TLAS instances (BLAS per scene instance), for rebuilding the TLAS
-    /// when transforms change; index = the scene's instance index where the
-    /// instance's mesh has triangles.
-    tlas_instances: Vec<(usize, TlasInstance)>,
+    /// The TLAS entries, in build order (custom index = position).
+    tlas_instances: Vec<TlasEntry>,
+    /// Merged BLASes, rebuilt when their parts move.
+    merged: Vec<MergedBlas>,
+    /// Triangles in build order, kept only while merged BLASes may need
+    /// rebuilding.
+    _build_indices: Option<Buffer>,
+    transforms: Vec<glam::DAffine3>,
     /// Bumped by every TLAS rebuild: `GpuHits` made before it are stale.
     generation: u64,
-    instance_count: usize,
     /// See [`Tracer::set_memory_budget`].
     memory_budget: u64,
     build: BuildStats,
@@ -81,6 +90,24 @@ pub struct Tracer {
     sorts: Mutex<HashMap<(HitLayout, bool), Arc<SortPass>>>,
     scan: Mutex<Option<Arc<ScanPass>>>,
 }
+
+/// One TLAS entry: which BLAS, placed by which scene instance (`None`: a
+/// merged BLAS at the identity).
+struct TlasEntry {
+    instance: Option<usize>,
+    blas: usize,
+    raw: TlasInstance,
+}
+
+/// A BLAS of merged parts: its build inputs, and the scene instance whose
+/// transform each geometry carries.
+struct MergedBlas {
+    blas: usize,
+    geometries: Vec<BlasGeometry>,
+    instances: Vec<usize>,
+}
+
+const IDENTITY_3X4: [f32; 12] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
 
 fn row_major_3x4(t: &glam::DAffine3) -> [f32; 12] {
     let m = t.matrix3;
@@ -96,8 +123,15 @@ fn row_major_3x4(t: &glam::DAffine3) -> [f32; 12] {
 }
 
 impl Tracer {
-    /// Uploads `scene` and builds its acceleration structures.
+    /// Uploads `scene` and builds its acceleration structures with the
+    /// default [`BuildOptions`] (spatial order, automatic BLAS merging).
     pub fn new(ctx: &Arc<Context>, scene: &Scene) -> Result<Self> {
+        Self::with_options(ctx, scene, BuildOptions::default())
+    }
+
+    /// Uploads `scene` and builds its acceleration structures as `options`
+    /// say. Hits (and their ids) are the same for every option.
+    pub fn with_options(ctx: &Arc<Context>, scene: &Scene, options: BuildOptions) -> Result<Self> {
         scene.validate()?;
         if scene.instances.len() >= 1 << 24 {
             return Err(Error::Limit(format!(
@@ -105,86 +139,186 @@ impl Tracer {
                 scene.instances.len()
             )));
         }
+        let info = ctx.info();
+        let plan = BuildPlan::new(
+            scene,
+            options,
+            BlasLimits {
+                max_geometries: info.max_geometry_count,
+                max_primitives: info.max_primitive_count,
+            },
+        );
+        if plan.entries.len() as u64 > info.max_instance_count {
+            return Err(Error::Limit(format!(
+                "{} TLAS instances, over the device's maxInstanceCount ({})",
+                plan.entries.len(),
+                info.max_instance_count
+            )));
+        }
+        // Each mesh geometry once, in the caller's triangle order, and in
+        // build order where that differs.
         let mut vertices: Vec<[f32; 3]> = Vec::new();
         let mut indices: Vec<[u32; 3]> = Vec::new();
-        // Per mesh: (first geometry-table entry, [(vertex offset, count, index offset, tris)]).
-        let mut layout = Vec::with_capacity(scene.meshes.len());
-        let mut table_len = 0u32;
-        for m in &scene.meshes {
+        let mut build_indices: Vec<[u32; 3]> = Vec::new();
+        // Per mesh, per geometry: (vertex offset, count, index offset, build index offset).
+        let mut at: Vec<Vec<(usize, usize, usize, Option<usize>)>> = Vec::new();
+        let mut geometry_table_words = Vec::new();
+        let mut mesh_first_entry = Vec::with_capacity(scene.meshes.len());
+        for (m, mesh) in scene.meshes.iter().enumerate() {
+            mesh_first_entry.push(geometry_table_words.len() as u32);
             let mut geoms = Vec::new();
-            for g in &m.geometries {
-                geoms.push((
-                    vertices.len(),
-                    g.positions.len(),
-                    indices.len(),
-                    g.triangles.len(),
-                ));
-                vertices.extend_from_slice(&g.positions);
-                indices.extend_from_slice(&g.triangles);
+            for (g, geom) in mesh.geometries.iter().enumerate() {
+                let built = plan.permutations[m][g].as_ref().map(|p| {
+                    let o = build_indices.len();
+                    build_indices.extend(p.iter().map(|&t| geom.triangles[t as usize]));
+                    o
+                });
+                geoms.push((vertices.len(), geom.positions.len(), indices.len(), built));
+                geometry_table_words.push(3 * indices.len() as u32);
+                vertices.extend_from_slice(&geom.positions);
+                indices.extend_from_slice(&geom.triangles);
             }
-            layout.push((table_len, geoms));
-            table_len += m.geometries.len() as u32;
+            at.push(geoms);
         }
         let input = vk::BufferUsageFlags::ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_KHR;
         let vbuf = Buffer::upload(ctx, "scene vertices", &vertices, input)?;
         let ibuf = Buffer::upload(ctx, "scene indices", &indices, input)?;
-        let mut geometry_table: Vec<u64> = Vec::with_capacity(table_len as usize);
-        let mut geometry_words: Vec<u32> = Vec::with_capacity(table_len as usize);
-        let mut blas_inputs = Vec::new();
-        let mut blas_of_mesh = Vec::with_capacity(scene.meshes.len());
-        for (_, geoms) in &layout {
-            let blas: Vec<BlasGeometry> = geoms
-                .iter()
-                .map(|&(vo, vc, io, tc)| BlasGeometry {
-                    vertex_address: vbuf.address() + 12 * vo as u64,
-                    vertex_count: vc as u32,
-                    index_address: ibuf.address() + 12 * io as u64,
-                    triangle_count: tc as u32,
-                })
-                .collect();
-            geometry_table.extend(blas.iter().map(|g| g.index_address));
-            geometry_words.extend(geoms.iter().map(|&(_, _, io, _)| 3 * io as u32));
-            if blas.is_empty() {
-                blas_of_mesh.push(None);
-            } else {
-                blas_of_mesh.push(Some(blas_inputs.len()));
-                blas_inputs.push(blas);
+        let bbuf = if build_indices.is_empty() {
+            None
+        } else {
+            Some(Buffer::upload(
+                ctx,
+                "scene indices in build order",
+                &build_indices,
+                input,
+            )?)
+        };
+        let geometry_table: Vec<u64> = geometry_table_words
+            .iter()
+            .map(|&w| ibuf.address() + 4 * w as u64)
+            .collect();
+        let geometry_input = |pg: &PlannedGeometry, transform_address: u64| {
+            let (vo, vc, io, built) = at[pg.mesh][pg.geom];
+            let index_address = match (built, &bbuf) {
+                (Some(o), Some(b)) => b.address() + 12 * o as u64,
+                _ => ibuf.address() + 12 * io as u64,
+            };
+            BlasGeometry {
+                vertex_address: vbuf.address() + 12 * vo as u64,
+                vertex_count: vc as u32,
+                index_address,
+                triangle_count: scene.meshes[pg.mesh].geometries[pg.geom].triangles.len() as u32,
+                transform_address,
             }
+        };
+        // Merged parts carry their instance's transform for the builder.
+        let mut transforms_buf = None;
+        let merged_transforms: Vec<[f32; 12]> = plan
+            .blases
+            .iter()
+            .flatten()
+            .filter_map(|pg| {
+                pg.instance
+                    .map(|i| row_major_3x4(&scene.instances[i].transform))
+            })
+            .collect();
+        if !merged_transforms.is_empty() {
+            transforms_buf = Some(Buffer::upload(
+                ctx,
+                "merged part transforms",
+                &merged_transforms,
+                input,
+            )?);
         }
-        let mut build = BuildStats::default();
+        let mut next_transform = 0u64;
+        let mut blas_inputs = Vec::with_capacity(plan.blases.len());
+        let mut merged = Vec::new();
+        for (b, geoms) in plan.blases.iter().enumerate() {
+            let mut inputs = Vec::with_capacity(geoms.len());
+            for pg in geoms {
+                let t = match (pg.instance, &transforms_buf) {
+                    (Some(_), Some(buf)) => {
+                        next_transform += 1;
+                        buf.address() + 48 * (next_transform - 1)
+                    }
+                    _ => 0,
+                };
+                inputs.push(geometry_input(pg, t));
+            }
+            if geoms.iter().any(|g| g.instance.is_some()) {
+                merged.push(MergedBlas {
+                    blas: b,
+                    geometries: inputs.clone(),
+                    instances: geoms.iter().filter_map(|g| g.instance).collect(),
+                });
+            }
+            blas_inputs.push(inputs);
+        }
+        let mut build = BuildStats {
+            order: options.order.name().into(),
+            blas_mode: plan.blas_mode.name().into(),
+            blas_reason: plan.reason.clone(),
+            blas_count: plan.blases.len(),
+            tlas_instance_count: plan.entries.len(),
+            order_ms: plan.order_ms,
+            ..Default::default()
+        };
         let blases = build_blases(ctx, &blas_inputs, true, &mut build)?;
-        let mut instances = Vec::new();
-        let mut instance_table = Vec::with_capacity(scene.instances.len());
-        for (i, inst) in scene.instances.iter().enumerate() {
-            instance_table.push(layout[inst.mesh].0);
-            if let Some(b) = blas_of_mesh[inst.mesh] {
-                instances.push((
-                    i,
-                    TlasInstance {
-                        blas_address: blases[b].address(),
-                        transform: row_major_3x4(&inst.transform),
-                        custom_index: i as u32,
-                    },
-                ));
-            }
-        }
-        let raw: Vec<TlasInstance> = instances.iter().map(|x| x.1).collect();
+        drop(transforms_buf);
+        let tlas_instances: Vec<TlasEntry> = plan
+            .entries
+            .iter()
+            .enumerate()
+            .map(|(c, e)| TlasEntry {
+                instance: e.instance,
+                blas: e.blas,
+                raw: TlasInstance {
+                    blas_address: blases[e.blas].address(),
+                    transform: e.instance.map_or(IDENTITY_3X4, |i| {
+                        row_major_3x4(&scene.instances[i].transform)
+                    }),
+                    custom_index: c as u32,
+                },
+            })
+            .collect();
+        let raw: Vec<TlasInstance> = tlas_instances.iter().map(|x| x.raw).collect();
         let tlas = build_tlas(ctx, &raw, &mut build)?;
         build.vertex_bytes = vbuf.size();
         build.index_bytes = ibuf.size();
+        // Build-order triangles are needed again only to rebuild merged BLASes.
+        let build_indices = if merged.is_empty() { None } else { bbuf };
+        build.build_index_bytes = build_indices.as_ref().map_or(0, |b| b.size());
+        build.id_table_bytes = 4 * plan.id_table.len() as u64;
         let storage = vk::BufferUsageFlags::empty();
         Ok(Self {
             ctx: ctx.clone(),
             geometry_table: Buffer::upload(ctx, "geometry table", &geometry_table, storage)?,
-            geometry_words: Buffer::upload(ctx, "geometry index words", &geometry_words, storage)?,
-            instance_table: Buffer::upload(ctx, "instance table", &instance_table, storage)?,
+            geometry_words: Buffer::upload(
+                ctx,
+                "geometry index words",
+                &geometry_table_words,
+                storage,
+            )?,
+            instance_table: Buffer::upload(
+                ctx,
+                "instance table",
+                &scene
+                    .instances
+                    .iter()
+                    .map(|i| mesh_first_entry[i.mesh])
+                    .collect::<Vec<u32>>(),
+                storage,
+            )?,
+            id_table: Buffer::upload(ctx, "id table", &plan.id_table, storage)?,
             _vertices: vbuf,
-            _indices: ibuf,
-            _blases: blases,
+            indices: ibuf,
+            blases,
             tlas,
-            tlas_instances: instances,
+            tlas_instances,
+            merged,
+            _build_indices: build_indices,
+            transforms: scene.instances.iter().map(|i| i.transform).collect(),
             generation: 0,
-            instance_count: scene.instances.len(),
             memory_budget: DEFAULT_MEMORY_BUDGET,
             build,
             scale: scene.scale(),
@@ -200,13 +334,16 @@ impl Tracer {
 
     /// Moves the scene's instances: `transforms[i]` for instance i (all of
     /// them, in the scene's order). The TLAS is rebuilt over the existing
-    /// BLASes (never rebuilt) and the cached pipelines, whose descriptor
-    /// sets name the old TLAS, are dropped and made again on next use.
-    /// Returns the host wall-clock ms of the TLAS build. No work recorded
+    /// per-mesh BLASes; merged BLASes ([`crate::BlasMode::Merged`], the default
+    /// for single-use meshes) holding a moved part are built again, so
+    /// scenes that move many parts every frame do better with
+    /// `BlasMode::PerMesh`. The cached pipelines, whose descriptor sets name
+    /// the old TLAS, are dropped and made again on next use. Returns the
+    /// host wall-clock ms of the rebuilds. No work recorded
     /// with this tracer may still be pending; `GpuHits` made before are
     /// refused by [`Tracer::record`] afterwards (make new ones).
     pub fn update_transforms(&mut self, transforms: &[glam::DAffine3]) -> Result<f64> {
-        let scene_instances = self.instance_count;
+        let scene_instances = self.transforms.len();
         if transforms.len() != scene_instances {
             return Err(Error::Scene(format!(
                 "{} transforms for a scene of {scene_instances} instances",
@@ -222,10 +359,50 @@ impl Tracer {
         }) {
             return Err(Error::Scene(format!("transform {i} is not finite")));
         }
-        for (i, inst) in &mut self.tlas_instances {
-            inst.transform = row_major_3x4(&transforms[*i]);
+        let start = std::time::Instant::now();
+        // Merged BLASes whose parts moved are built again with the new
+        // transforms (their TLAS entry stays at the identity).
+        let input = vk::BufferUsageFlags::ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_KHR;
+        for m in &self.merged {
+            if m.instances
+                .iter()
+                .all(|&i| transforms[i] == self.transforms[i])
+            {
+                continue;
+            }
+            let t: Vec<[f32; 12]> = m
+                .instances
+                .iter()
+                .map(|&i| row_major_3x4(&transforms[i]))
+                .collect();
+            let buf = Buffer::upload(&self.ctx, "merged part transforms", &t, input)?;
+            let geoms: Vec<BlasGeometry> = m
+                .geometries
+                .iter()
+                .enumerate()
+                .map(|(k, g)| BlasGeometry {
+                    transform_address: buf.address() + 48 * k as u64,
+                    ..*g
+                })
+                .collect();
+            let mut stats = BuildStats::default();
+            let blas = build_blases(&self.ctx, &[geoms], true, &mut stats)?
+                .pop()
+                .expect("one BLAS built");
+            for e in &mut self.tlas_instances {
+                if e.blas == m.blas {
+                    e.raw.blas_address = blas.address();
+                }
+            }
+            self.blases[m.blas] = blas;
         }
-        let raw: Vec<TlasInstance> = self.tlas_instances.iter().map(|x| x.1).collect();
+        for e in &mut self.tlas_instances {
+            if let Some(i) = e.instance {
+                e.raw.transform = row_major_3x4(&transforms[i]);
+            }
+        }
+        self.transforms = transforms.to_vec();
+        let raw: Vec<TlasInstance> = self.tlas_instances.iter().map(|x| x.raw).collect();
         let mut stats = BuildStats::default();
         let tlas = build_tlas(&self.ctx, &raw, &mut stats)?;
         self.traversals
@@ -235,7 +412,7 @@ impl Tracer {
         self.tlas = tlas;
         self.generation += 1;
         self.build.tlas_bytes = stats.tlas_bytes;
-        Ok(stats.build_ms)
+        Ok(start.elapsed().as_secs_f64() * 1e3)
     }
 
     /// What building the acceleration structures cost.
@@ -931,9 +1108,10 @@ impl GpuHits {
                     ray_buf,
                     &out.hits,
                     &out.stats,
-                    &tracer._indices,
+                    &tracer.indices,
                     &tracer.geometry_words,
                     &tracer.instance_table,
+                    &tracer.id_table,
                 ],
             )?;
             Some((params, set))
@@ -1010,6 +1188,7 @@ impl GpuHits {
                 .retrace_eps
                 .unwrap_or_else(|| tracer.default_retrace_eps()),
             offsets: csr.as_ref().map_or(0, |c| c.offsets.address()),
+            ids: tracer.id_table.address(),
         };
         Ok(Self {
             hits,
@@ -1053,11 +1232,13 @@ impl GpuHits {
         self.hit_bytes
     }
 
-    /// The push constants (80 bytes, `PushConstants` in [`crate::GLSL_HEADER`])
-    /// that let an application's shader including the header address these
-    /// hits: ray, hit and statistics addresses, ray count, capacity.
-    pub fn push_constants(&self) -> [u8; 80] {
-        let mut out = [0u8; 80];
+    /// The push constants ([`PUSH_CONSTANT_SIZE`] bytes, `PushConstants` in
+    /// [`crate::GLSL_HEADER`]) that let an application's shader including
+    /// the header address these hits: ray, hit and statistics addresses, ray
+    /// count, capacity, and the id table `caller_ids` maps the driver's
+    /// indices with.
+    pub fn push_constants(&self) -> [u8; PUSH_CONSTANT_SIZE] {
+        let mut out = [0u8; PUSH_CONSTANT_SIZE];
         out.copy_from_slice(bytemuck::bytes_of(&self.push));
         out
     }

@@ -3,16 +3,11 @@
 #extension GL_EXT_ray_tracing : require
 #define HIT_MEMORY shadercallcoherent
 #include "multihit.glsl"
+#include "rthit.glsl"
 
 layout(location = 0) rayPayloadInEXT Hit closest;
 hitAttributeEXT vec2 attribs;
 
 void main() {
-    closest.t = gl_HitTEXT;
-    closest.prim = uint(gl_PrimitiveID);
-    closest.geom = uint(gl_GeometryIndexEXT);
-    closest.inst = uint(gl_InstanceCustomIndexEXT);
-#ifdef BARY_ON
-    closest.bary = attribs;
-#endif
+    closest = driver_hit(attribs);
 }

@@ -35,8 +35,8 @@ struct Ray {
 struct Hit {
     float t;
     uint prim;  // triangle index within its geometry (the caller's index)
-    uint geom;  // geometry index within the instance's mesh (gl_GeometryIndexEXT)
-    uint inst;  // the scene's instance index (gl_InstanceCustomIndexEXT)
+    uint geom;  // geometry index within the instance's mesh (the caller's)
+    uint inst;  // the scene's instance index (the caller's)
 #ifdef BARY_ON
     vec2 bary;  // barycentrics of vertices 1 and 2
 #endif
@@ -92,7 +92,7 @@ struct GatherState {
     SortSimd simd;
 };
 
-// Push constants shared by every pass; 80 bytes.
+// Push constants shared by every pass; 88 bytes.
 layout(push_constant, scalar) uniform PushConstants {
     uint64_t rays;      // Ray[ray_count]
     uint64_t hits;      // hit slots: ray_count * capacity records (AoS) or field arrays (SoA)
@@ -107,6 +107,7 @@ layout(push_constant, scalar) uniform PushConstants {
     uint flags;
     float retrace_eps;  // epsilon re-trace: step past each hit, in t units
     uint64_t offsets;   // FLAG_CSR: uint[ray_count + 1], ray r's slots are offsets[r] .. offsets[r + 1]
+    uint64_t ids;       // the id table: driver indices -> the caller's (see caller_ids)
 } pc;
 
 #define FLAG_MERGE 1u
@@ -185,6 +186,33 @@ Hit load_hit(uint64_t s) { return HitRef(pc.hits + HIT_SIZE * s).v; }
 float load_t(uint64_t s) { return FloatRef(pc.hits + HIT_SIZE * s).v; }
 void store_hit(uint64_t s, Hit h) { HitRef(pc.hits + HIT_SIZE * s).v = h; }
 #endif
+
+// The tracer builds its BVHs from triangles, geometries and instances in a
+// spatial order (src/scene/order.rs), and may merge single-use meshes into
+// one BLAS; the driver then reports its own indices. The id table maps them
+// back, as 32-bit words at pc.ids:
+//   [0] = S (first word of the sources), [1] = M (first word of the maps),
+//   [2 + 2c], [3 + 2c] = instance base, first source of TLAS entry c
+//                        (c = gl_InstanceCustomIndexEXT);
+//   [S + 4s .. S + 4s + 2] = instance offset, caller's geometry, map of
+//                        source s (= first source + gl_GeometryIndexEXT);
+//   [M + map + p]      = the caller's primitive at build position p
+//                        (map = 0xffffffff: the caller's order).
+// Every stage maps a candidate before anything compares or stores it, so
+// ids, ties and merging all follow the caller's numbering.
+Hit caller_ids(Hit h) {
+    uint e_inst = UintRef(pc.ids + 4ul * (2ul + 2ul * uint64_t(h.inst))).v;
+    uint e_src = UintRef(pc.ids + 4ul * (3ul + 2ul * uint64_t(h.inst))).v;
+    uint64_t s = uint64_t(UintRef(pc.ids).v) + 4ul * uint64_t(e_src + h.geom);
+    h.inst = e_inst + UintRef(pc.ids + 4ul * s).v;
+    h.geom = UintRef(pc.ids + 4ul * (s + 1ul)).v;
+    uint map = UintRef(pc.ids + 4ul * (s + 2ul)).v;
+    if (map != 0xffffffffu) {
+        uint64_t m = uint64_t(UintRef(pc.ids + 4ul).v) + uint64_t(map) + uint64_t(h.prim);
+        h.prim = UintRef(pc.ids + 4ul * m).v;
+    }
+    return h;
+}
 
 // The library's order: t, then instance, geometry, primitive. Total and
 // deterministic, so equal-t hits come out the same way in every mode.

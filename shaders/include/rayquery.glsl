@@ -10,4 +10,5 @@
     h.prim = uint(rayQueryGetIntersectionPrimitiveIndexEXT(q, c));         \
     h.geom = uint(rayQueryGetIntersectionGeometryIndexEXT(q, c));          \
     h.inst = uint(rayQueryGetIntersectionInstanceCustomIndexEXT(q, c));    \
-    RQ_BARY(h, q, c)
+    RQ_BARY(h, q, c);                                                      \
+    h = caller_ids(h)

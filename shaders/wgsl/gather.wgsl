@@ -94,6 +94,8 @@ struct State {
 @group(0) @binding(5) var<storage, read> indices: array<u32>;
 @group(0) @binding(6) var<storage, read> geom_first: array<u32>;
 @group(0) @binding(7) var<storage, read> inst_geoms: array<u32>;
+// The id table (multihit.glsl, caller_ids): driver indices -> the caller's.
+@group(0) @binding(8) var<storage, read> ids: array<u32>;
 
 const FLAG_MERGE: u32 = 1u;
 const RAY_TIED: u32 = 1u;
@@ -122,6 +124,21 @@ fn store_hit(s: u32, h: Hit) {
     hits[w + 1u] = h.prim;
     hits[w + 2u] = h.geom;
     hits[w + 3u] = h.inst;
+}
+
+// Same table and arithmetic as caller_ids in multihit.glsl.
+fn caller_ids(d: Hit) -> Hit {
+    var h = d;
+    let e_inst = ids[2u + 2u * d.inst];
+    let e_src = ids[3u + 2u * d.inst];
+    let s = ids[0] + 4u * (e_src + d.geom);
+    h.inst = e_inst + ids[s];
+    h.geom = ids[s + 1u];
+    let map = ids[s + 2u];
+    if map != 0xffffffffu {
+        h.prim = ids[ids[1] + map + d.prim];
+    }
+    return h;
 }
 
 // The library's order: t, then instance, geometry, primitive.
@@ -281,7 +298,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     while rayQueryProceed(&rq) {
         let c = rayQueryGetCandidateIntersection(&rq);
         if c.kind != RAY_QUERY_INTERSECTION_TRIANGLE { continue; }
-        let h = Hit(c.t, c.primitive_index, c.geometry_index, c.instance_custom_data);
+        let h = caller_ids(Hit(c.t, c.primitive_index, c.geometry_index, c.instance_custom_data));
         g.candidates++;
         var nth: bool;
         if SORTED {

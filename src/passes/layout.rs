@@ -23,8 +23,12 @@ pub struct PushConstants {
     pub retrace_eps: f32,
     /// `FLAG_CSR`: u32 offsets[ray_count + 1] of each ray's slots.
     pub offsets: u64,
+    /// The id table (`caller_ids` in multihit.glsl).
+    pub ids: u64,
 }
-const _: () = assert!(std::mem::size_of::<PushConstants>() == 80);
+/// Bytes of [`PushConstants`].
+pub const PUSH_CONSTANT_SIZE: usize = 88;
+const _: () = assert!(std::mem::size_of::<PushConstants>() == PUSH_CONSTANT_SIZE);
 const _: () = assert!(std::mem::offset_of!(PushConstants, ray_count) == 48);
 
 pub const FLAG_MERGE: u32 = 1;

@@ -78,10 +78,10 @@ pub(crate) fn gather_defines(
     ]
 }
 
-/// Storage buffers of the WGSL kernel after the TLAS (bindings 1..=7 in
+/// Storage buffers of the WGSL kernel after the TLAS (bindings 1..=8 in
 /// shaders/wgsl/gather.wgsl): params, rays, hits, stats, indices, geometry
-/// first words, instance first geometries.
-pub const WGSL_BUFFERS: u32 = 7;
+/// first words, instance first geometries, the id table.
+pub const WGSL_BUFFERS: u32 = 8;
 
 /// The WGSL kernel's `Params` (binding 1).
 #[repr(C)]

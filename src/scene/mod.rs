@@ -4,9 +4,13 @@
 
 mod builtin;
 mod gltf_load;
+mod order;
+mod plan;
 mod stress;
 
 pub use builtin::{builtin_names, builtin_scene, grid_stress_rays};
+pub use order::BuildOrder;
+pub use plan::{BlasLimits, BlasMode, BuildOptions, BuildPlan, PlannedEntry, PlannedGeometry};
 pub use stress::{stress_case, stress_names, StressCase, LAYER_GAPS};
 
 use crate::error::{Error, Result};

@@ -1,6 +1,7 @@
-//! Acceleration structures built on the device: one BLAS per mesh (one
-//! geometry per mesh primitive), compacted where the driver reports a
-//! compacted size, and a TLAS over the instances.
+//! Acceleration structures built on the device: BLASes as the build plan
+//! says (src/scene/plan.rs: one per mesh, or merged parts with a transform
+//! per geometry), compacted where the driver reports a compacted size, and
+//! a TLAS over its entries.
 
 use super::{Buffer, Context};
 use crate::error::{Result, VkContext};
@@ -73,6 +74,8 @@ pub struct BlasGeometry {
     pub vertex_count: u32,
     pub index_address: u64,
     pub triangle_count: u32,
+    /// A row-major 3x4 transform the builder applies (merged parts), or 0.
+    pub transform_address: u64,
 }
 
 /// What building the acceleration structures cost.
@@ -89,6 +92,20 @@ pub struct BuildStats {
     /// however many instances use it).
     pub vertex_bytes: u64,
     pub index_bytes: u64,
+    /// Triangles in build order, kept for rebuilding merged BLASes (0 when
+    /// freed after the build).
+    pub build_index_bytes: u64,
+    /// The table mapping the driver's ids to the caller's.
+    pub id_table_bytes: u64,
+    /// The triangle/geometry/instance order handed to the builder
+    /// (`BuildOrder`), and host ms spent computing it.
+    pub order: String,
+    pub order_ms: f64,
+    /// `BlasMode` used and why, BLAS and TLAS instance counts.
+    pub blas_mode: String,
+    pub blas_reason: String,
+    pub blas_count: usize,
+    pub tlas_instance_count: usize,
 }
 
 fn scratch_buffer(ctx: &Arc<Context>, size: u64) -> Result<(Buffer, u64)> {
@@ -127,7 +144,7 @@ fn build_barrier(ctx: &Context, cmd: vk::CommandBuffer) {
     };
 }
 
-/// Builds one BLAS per mesh. Geometry is left non-opaque so any-hit sees
+/// Builds one BLAS per entry of `meshes`. Geometry is left non-opaque so any-hit sees
 /// every candidate, and flagged NO_DUPLICATE_ANY_HIT_INVOCATION so no
 /// triangle is reported twice for one ray.
 pub fn build_blases(
@@ -143,7 +160,7 @@ pub fn build_blases(
             geoms
                 .iter()
                 .map(|g| {
-                    let tri = vk::AccelerationStructureGeometryTrianglesDataKHR::default()
+                    let mut tri = vk::AccelerationStructureGeometryTrianglesDataKHR::default()
                         .vertex_format(vk::Format::R32G32B32_SFLOAT)
                         .vertex_data(vk::DeviceOrHostAddressConstKHR {
                             device_address: g.vertex_address,
@@ -154,6 +171,11 @@ pub fn build_blases(
                         .index_data(vk::DeviceOrHostAddressConstKHR {
                             device_address: g.index_address,
                         });
+                    if g.transform_address != 0 {
+                        tri = tri.transform_data(vk::DeviceOrHostAddressConstKHR {
+                            device_address: g.transform_address,
+                        });
+                    }
                     vk::AccelerationStructureGeometryKHR::default()
                         .geometry_type(vk::GeometryTypeKHR::TRIANGLES)
                         .geometry(vk::AccelerationStructureGeometryDataKHR { triangles: tri })

@@ -51,6 +51,13 @@ pub struct DeviceInfo {
     pub max_ray_dispatch_invocation_count: u32,
     pub max_ray_recursion_depth: u32,
     pub min_scratch_offset_alignment: u32,
+    /// Per BLAS and TLAS (VkPhysicalDeviceAccelerationStructurePropertiesKHR).
+    #[serde(default)]
+    pub max_geometry_count: u64,
+    #[serde(default)]
+    pub max_primitive_count: u64,
+    #[serde(default)]
+    pub max_instance_count: u64,
     pub max_compute_work_group_count: [u32; 3],
     pub timestamp_period_ns: f32,
     pub timestamps: bool,
@@ -764,6 +771,9 @@ fn query_info(
         max_ray_dispatch_invocation_count: rt.max_ray_dispatch_invocation_count,
         max_ray_recursion_depth: rt.max_ray_recursion_depth,
         min_scratch_offset_alignment: asp.min_acceleration_structure_scratch_offset_alignment,
+        max_geometry_count: asp.max_geometry_count,
+        max_primitive_count: asp.max_primitive_count,
+        max_instance_count: asp.max_instance_count,
         max_compute_work_group_count: p.limits.max_compute_work_group_count,
         timestamp_period_ns: p.limits.timestamp_period,
         timestamps: ts_bits > 0 && p.limits.timestamp_compute_and_graphics == vk::TRUE,
