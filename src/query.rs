@@ -88,6 +88,15 @@ impl Backend {
     pub fn uses_ray_query(self) -> bool {
         self != Backend::Pipeline
     }
+
+    /// As `--backend` spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Pipeline => "pipeline",
+            Backend::RayQuery => "query",
+            Backend::Wgsl => "wgsl",
+        }
+    }
 }
 
 /// A trace request.

@@ -146,6 +146,7 @@ impl Tracer {
             BlasLimits {
                 max_geometries: info.max_geometry_count,
                 max_primitives: info.max_primitive_count,
+                max_instances: info.max_instance_count,
             },
         );
         if plan.entries.len() as u64 > info.max_instance_count {
@@ -334,10 +335,8 @@ impl Tracer {
 
     /// Moves the scene's instances: `transforms[i]` for instance i (all of
     /// them, in the scene's order). The TLAS is rebuilt over the existing
-    /// per-mesh BLASes; merged BLASes ([`crate::BlasMode::Merged`], the default
-    /// for single-use meshes) holding a moved part are built again, so
-    /// scenes that move many parts every frame do better with
-    /// `BlasMode::PerMesh`. The cached pipelines, whose descriptor sets name
+    /// per-mesh BLASes; merged BLASes ([`crate::BlasMode::Merged`]) holding
+    /// a moved part are built again. The cached pipelines, whose descriptor sets name
     /// the old TLAS, are dropped and made again on next use. Returns the
     /// host wall-clock ms of the rebuilds. No work recorded
     /// with this tracer may still be pending; `GpuHits` made before are

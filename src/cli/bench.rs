@@ -11,8 +11,8 @@ use super::{
 use anyhow::{bail, Context as _, Result};
 use clap::{Args, ValueEnum};
 use multihit::bench::{
-    accuracy_queries, default_queries, measure, summaries, to_csv, BenchDoc, BenchRow, Profile,
-    Protocol, ReferenceSample,
+    accuracy_queries, default_queries, measure, measure_builds, summaries, to_csv, BenchDoc,
+    BenchRow, Profile, Protocol, ReferenceSample,
 };
 use multihit::report::heatmap::{self, Metric};
 use multihit::report::{charts, tables};
@@ -62,6 +62,10 @@ pub struct BenchArgs {
     /// Leave out the stability report on the stress scenes (as `verify --stress`; ~20 s on lavapipe).
     #[arg(long)]
     no_stress: bool,
+    /// Leave out the build comparison (orders x BLAS per mesh/merged, and a pre-sorted copy,
+    /// with first-hit and all-hit traces on the pipeline and ray queries).
+    #[arg(long)]
+    no_builds: bool,
     /// Output folder [default: bench-results/<UTC timestamp>].
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -121,6 +125,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     let per_scene = queries.len() + if sweep { 8 } else { 0 };
     let pb = progress((specs.len() * per_scene) as u64, "bench");
     let mut rows: Vec<BenchRow> = Vec::new();
+    let mut builds = Vec::new();
     let mut charts_written = Vec::new();
     let mut heatmaps_written = Vec::new();
     let started = std::time::Instant::now();
@@ -185,6 +190,22 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
                 pb.dec_length(8);
             }
         }
+        if !a.no_builds {
+            let bb: Vec<Backend> = backends
+                .iter()
+                .copied()
+                .filter(|b| *b != Backend::Wgsl)
+                .collect();
+            builds.extend(measure_builds(
+                &ctx,
+                &scene,
+                &rays,
+                &bb,
+                protocol,
+                reference.as_ref(),
+                |v| pb.set_message(format!("{} build {v}", scene.name)),
+            )?);
+        }
         let mine: Vec<&BenchRow> = rows[first..].iter().collect();
         let chart_dir = out.join("charts");
         let bars = chart_dir.join(format!("{}-mhits.png", scene.name));
@@ -242,6 +263,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         charts: rel(&charts_written),
         heatmaps: rel(&heatmaps_written),
         stability,
+        builds,
     };
     println!(
         "device: {} ({} {}), subgroup size {}; rays: {}; {} warm-up + {} timed frames; median GPU time (timestamps)",
@@ -258,6 +280,9 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         print!("{}", t.to_text());
     }
     print!("{}", tables::memory(&doc.rows).to_text());
+    if !doc.builds.is_empty() {
+        print!("{}", tables::builds(&doc.builds).to_text());
+    }
     if !a.no_check {
         print!("{}", tables::accuracy(&doc.rows).to_text());
     }

@@ -1,6 +1,6 @@
 //! `multihit info`.
 
-use super::DeviceArgs;
+use super::{BuildArgs, DeviceArgs};
 use anyhow::Result;
 use clap::Args;
 use std::process::ExitCode;
@@ -12,6 +12,8 @@ pub struct InfoArgs {
     /// Also upload this scene and print what it takes on the device.
     #[arg(long, value_name = "SCENE")]
     scene: Option<String>,
+    #[command(flatten)]
+    build: BuildArgs,
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
@@ -23,7 +25,7 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
     let scene = match &a.scene {
         Some(spec) => {
             let scene = super::load_scene(spec)?;
-            let tracer = multihit::Tracer::new(&ctx, &scene)?;
+            let tracer = multihit::Tracer::with_options(&ctx, &scene, a.build.options())?;
             Some((scene, tracer.build_stats().clone()))
         }
         None => None,
@@ -80,6 +82,10 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
     );
     println!("maxRayRecursionDepth   {}", i.max_ray_recursion_depth);
     println!(
+        "acceleration structures maxGeometryCount {}, maxPrimitiveCount {}, maxInstanceCount {}",
+        i.max_geometry_count, i.max_primitive_count, i.max_instance_count
+    );
+    println!(
         "timestamps             {}",
         if i.timestamps {
             format!("yes, {} ns per tick", i.timestamp_period_ns)
@@ -104,8 +110,23 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
             s.unique_triangle_count(),
             s.instance_triangle_count()
         );
+        println!(
+            "build order            {} (computed in {:.1} ms on the host)",
+            b.order, b.order_ms
+        );
+        println!(
+            "BLASes                 {} {} ({}), {} TLAS instances",
+            b.blas_count, b.blas_mode, b.blas_reason, b.tlas_instance_count
+        );
         println!("vertex buffer          {}", kib(b.vertex_bytes));
         println!("index buffer           {}", kib(b.index_bytes));
+        if b.build_index_bytes > 0 {
+            println!(
+                "build-order indices    {} (kept to rebuild merged BLASes when parts move)",
+                kib(b.build_index_bytes)
+            );
+        }
+        println!("id table               {}", kib(b.id_table_bytes));
         println!(
             "BLAS                   {} built, {} compacted ({:.0}%)",
             kib(b.blas_bytes),
@@ -115,8 +136,8 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
         println!("TLAS                   {}", kib(b.tlas_bytes));
         println!("largest build scratch  {}", kib(b.scratch_bytes));
         println!(
-            "build time             {:.1} ms (host clock, with waits)",
-            b.build_ms
+            "build time             {:.1} ms BLAS + TLAS (host clock, with waits), {:.1} ms ordering",
+            b.build_ms, b.order_ms
         );
     }
     Ok(ExitCode::SUCCESS)

@@ -269,6 +269,63 @@ pub struct QueryArgs {
     /// [default: 1G, at most the device's buffer limits].
     #[arg(long, value_name = "BYTES", value_parser = parse_bytes)]
     pub memory_budget: Option<u64>,
+    #[command(flatten)]
+    pub build: BuildArgs,
+}
+
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum OrderArg {
+    /// The scene's own order (what the driver gets unaided).
+    File,
+    /// Morton code of the centroids.
+    Morton,
+    /// Recursive median split on the longest axis (a midpoint-splitting builder reproduces it).
+    Median,
+    /// Leaf order of a binned-SAH tree built on the host.
+    Sah,
+}
+
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum BlasArg {
+    /// One BLAS per mesh, one TLAS instance per scene instance.
+    PerMesh,
+    /// Meshes used by one instance each merged into one BLAS, one geometry per part.
+    Merged,
+    /// Per mesh (measured faster on lavapipe), merged only when the instances do not fit the
+    /// device's TLAS.
+    Auto,
+}
+
+/// How acceleration structures are built: the same hits (and ids) every
+/// way, only build and trace times differ.
+#[derive(Args, Clone)]
+pub struct BuildArgs {
+    /// Order of triangles, BLAS geometries and TLAS instances handed to the driver's BVH
+    /// builder [default: median].
+    #[arg(long, value_enum)]
+    pub order: Option<OrderArg>,
+    /// BLAS per mesh, or single-use meshes merged [default: auto].
+    #[arg(long, value_enum)]
+    pub blas: Option<BlasArg>,
+}
+
+impl BuildArgs {
+    pub fn options(&self) -> multihit::BuildOptions {
+        let d = multihit::BuildOptions::default();
+        multihit::BuildOptions {
+            order: self.order.map_or(d.order, |o| match o {
+                OrderArg::File => multihit::BuildOrder::File,
+                OrderArg::Morton => multihit::BuildOrder::Morton,
+                OrderArg::Median => multihit::BuildOrder::Median,
+                OrderArg::Sah => multihit::BuildOrder::Sah,
+            }),
+            blas: self.blas.map_or(d.blas, |b| match b {
+                BlasArg::PerMesh => multihit::BlasMode::PerMesh,
+                BlasArg::Merged => multihit::BlasMode::Merged,
+                BlasArg::Auto => multihit::BlasMode::Auto,
+            }),
+        }
+    }
 }
 
 fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
@@ -291,7 +348,7 @@ fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
 impl QueryArgs {
     /// A tracer for `scene` with this command's memory budget.
     pub fn tracer(&self, ctx: &Arc<Context>, scene: &Scene) -> Result<multihit::Tracer> {
-        let mut t = multihit::Tracer::new(ctx, scene)?;
+        let mut t = multihit::Tracer::with_options(ctx, scene, self.build.options())?;
         if let Some(b) = self.memory_budget {
             t.set_memory_budget(b);
         }

@@ -418,3 +418,53 @@ pub fn stability(rows: &[crate::stability::StabilityRow]) -> Table {
     }
     t
 }
+
+/// Build options per scene: build and trace times apart, and each trace
+/// against the fastest variant of its scene and backend.
+pub fn builds(rows: &[crate::bench::BuildRow]) -> Table {
+    let mut t = Table::new(
+        "Acceleration structure builds (order of triangles/geometries/instances x BLAS per mesh or merged; \
+         build = host ms around BLAS + TLAS builds; traces = median GPU ms)",
+        &[
+            "scene",
+            "variant",
+            "backend",
+            "BLASes",
+            "TLAS inst",
+            "order ms",
+            "build ms",
+            "first-hit ms",
+            "Mrays/s",
+            "all-hit ms",
+            "Mhits/s",
+            "first/best",
+            "all/best",
+            "exact %",
+        ],
+    );
+    for r in rows {
+        let best = |f: fn(&crate::bench::BuildRow) -> f64| {
+            rows.iter()
+                .filter(|o| o.scene == r.scene && o.backend == r.backend)
+                .map(f)
+                .fold(f64::INFINITY, f64::min)
+        };
+        t.rows.push(vec![
+            r.scene.clone(),
+            r.variant.clone(),
+            r.backend.name().to_string(),
+            r.blas_count.to_string(),
+            r.tlas_instances.to_string(),
+            format!("{:.1}", r.order_ms),
+            format!("{:.1}", r.build_ms),
+            format!("{:.2}", r.first_hit_ms),
+            format!("{:.3}", r.first_hit_mrays_per_s),
+            format!("{:.2}", r.all_hit_ms),
+            format!("{:.3}", r.all_hit_mhits_per_s),
+            format!("{:.2}", r.first_hit_ms / best(|o| o.first_hit_ms)),
+            format!("{:.2}", r.all_hit_ms / best(|o| o.all_hit_ms)),
+            opt(r.exact_percent, 1),
+        ]);
+    }
+    t
+}

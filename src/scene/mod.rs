@@ -210,6 +210,26 @@ impl Scene {
             .sum()
     }
 
+    /// A copy whose triangles are stored in `order` within each geometry:
+    /// the scene as a user would pre-sort it by hand (primitive ids follow
+    /// the new order). The tracer does this itself without changing ids.
+    pub fn presorted(&self, order: BuildOrder) -> Scene {
+        let mut s = self.clone();
+        for m in &mut s.meshes {
+            for g in &mut m.geometries {
+                let boxes = plan::triangle_boxes(g);
+                let tris = order
+                    .permutation(&boxes)
+                    .iter()
+                    .map(|&t| g.triangles[t as usize])
+                    .collect();
+                g.triangles = tris;
+            }
+        }
+        s.name = format!("{}-presorted", self.name);
+        s
+    }
+
     /// World-space bounding box (min, max).
     pub fn bounds(&self) -> (DVec3, DVec3) {
         let mut lo = DVec3::splat(f64::INFINITY);

@@ -82,6 +82,8 @@ pub struct BuildPlan {
 pub struct BlasLimits {
     pub max_geometries: u64,
     pub max_primitives: u64,
+    /// TLAS instances.
+    pub max_instances: u64,
 }
 
 fn transform_box(t: &DAffine3, (lo, hi): (DVec3, DVec3)) -> (DVec3, DVec3) {
@@ -98,7 +100,7 @@ fn transform_box(t: &DAffine3, (lo, hi): (DVec3, DVec3)) -> (DVec3, DVec3) {
     out
 }
 
-fn triangle_boxes(g: &super::Geometry) -> Vec<(DVec3, DVec3)> {
+pub(super) fn triangle_boxes(g: &super::Geometry) -> Vec<(DVec3, DVec3)> {
     g.triangles
         .iter()
         .map(|t| {
@@ -119,9 +121,13 @@ const IDENTITY_MAP: u32 = u32::MAX;
 
 impl BuildPlan {
     /// The rule `BlasMode::Auto` follows.
-    pub const AUTO_RULE: &'static str = "merge the meshes used by one instance each into one BLAS \
-        (split only at the device's BLAS limits) when the scene has at least 2 of them; meshes \
-        used by several instances keep their own BLAS";
+    /// Measured on lavapipe 25.0.7 (bench's build table): with the parts in
+    /// a spatial order, one BLAS per mesh traced faster than merging on
+    /// every scene tried (the five BRL-CAD models and synthetic scenes of
+    /// 100 to 3000 parts of 8 to 800 triangles), by 1.2-1.6x.
+    pub const AUTO_RULE: &'static str = "one BLAS per mesh, unless the scene has more instances \
+        than the device's maxInstanceCount: then the meshes used by one instance each are merged \
+        (BLASes cut at the device's geometry and primitive limits)";
 
     pub fn new(scene: &Scene, options: BuildOptions, limits: BlasLimits) -> Self {
         let start = Instant::now();
@@ -155,19 +161,17 @@ impl BuildPlan {
             })
             .collect();
         let (blas_mode, reason) = match options.blas {
-            BlasMode::Auto if single_use.len() >= 2 => (
+            BlasMode::Auto if scene.instances.len() as u64 > limits.max_instances => (
                 BlasMode::Merged,
                 format!(
-                    "auto: {} meshes used by one instance each",
-                    single_use.len()
+                    "auto: {} instances, over maxInstanceCount {}",
+                    scene.instances.len(),
+                    limits.max_instances
                 ),
             ),
             BlasMode::Auto => (
                 BlasMode::PerMesh,
-                format!(
-                    "auto: {} mesh(es) used by one instance, nothing to merge",
-                    single_use.len()
-                ),
+                "auto: per mesh traces faster here".to_string(),
             ),
             m => (m, "requested".to_string()),
         };
@@ -377,6 +381,7 @@ mod tests {
     const LIMITS: BlasLimits = BlasLimits {
         max_geometries: 1 << 24,
         max_primitives: 1 << 29,
+        max_instances: 1 << 24,
     };
 
     /// Every driver index (entry, BLAS geometry, build position) maps to a
@@ -470,6 +475,13 @@ mod tests {
             blas: BlasMode::Auto,
         };
         let plan = BuildPlan::new(&scene, options, LIMITS);
+        assert_eq!(plan.blas_mode, BlasMode::PerMesh);
+        // Auto merges when the instances do not fit the TLAS.
+        let few = BlasLimits {
+            max_instances: 4,
+            ..LIMITS
+        };
+        let plan = BuildPlan::new(&scene, options, few);
         assert_eq!(plan.blas_mode, BlasMode::Merged);
         // One merged BLAS of 4 parts + the shared mesh's BLAS; 1 + 2 entries.
         assert_eq!(plan.blases.len(), 2);
@@ -483,7 +495,7 @@ mod tests {
         // A geometry limit of 3 cuts the merged parts into two BLASes.
         let small = BlasLimits {
             max_geometries: 3,
-            max_primitives: 1 << 29,
+            ..few
         };
         let plan = BuildPlan::new(&scene, options, small);
         assert_eq!(plan.blases.len(), 3);
@@ -492,6 +504,7 @@ mod tests {
         let small = BlasLimits {
             max_geometries: 100,
             max_primitives: 5,
+            ..few
         };
         let plan = BuildPlan::new(&scene, options, small);
         assert_eq!(plan.blases.len(), 3);
