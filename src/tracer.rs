@@ -91,6 +91,11 @@ pub struct Tracer {
     scan: Mutex<Option<Arc<ScanPass>>>,
 }
 
+/// Where one mesh geometry's data sits in the scene buffers: vertex
+/// offset, vertex count, index offset (caller's order) and, when reordered,
+/// its offset in the build-order indices.
+type GeometryAt = (usize, usize, usize, Option<usize>);
+
 /// One TLAS entry: which BLAS, placed by which scene instance (`None`: a
 /// merged BLAS at the identity).
 struct TlasEntry {
@@ -161,8 +166,8 @@ impl Tracer {
         let mut vertices: Vec<[f32; 3]> = Vec::new();
         let mut indices: Vec<[u32; 3]> = Vec::new();
         let mut build_indices: Vec<[u32; 3]> = Vec::new();
-        // Per mesh, per geometry: (vertex offset, count, index offset, build index offset).
-        let mut at: Vec<Vec<(usize, usize, usize, Option<usize>)>> = Vec::new();
+        // Per mesh, per geometry: where its data went.
+        let mut at: Vec<Vec<GeometryAt>> = Vec::new();
         let mut geometry_table_words = Vec::new();
         let mut mesh_first_entry = Vec::with_capacity(scene.meshes.len());
         for (m, mesh) in scene.meshes.iter().enumerate() {

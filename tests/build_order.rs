@@ -221,8 +221,11 @@ fn trace_csv(args: &[&str]) -> String {
     std::fs::read_to_string(&path).unwrap()
 }
 
-/// (ray, rank, inst, geom, prim) of each CSV line, and t.
-fn rows(csv: &str) -> Vec<((u64, u64, u64, u64, u64), f64)> {
+/// (ray, rank, inst, geom, prim) of a CSV line.
+type Key = (u64, u64, u64, u64, u64);
+
+/// The key of each CSV line, and t.
+fn rows(csv: &str) -> Vec<(Key, f64)> {
     csv.lines()
         .skip(1)
         .map(|l| {

@@ -234,16 +234,21 @@ impl BuildPlan {
             for &i in &merged {
                 let inst = &scene.instances[i];
                 let m = inst.mesh;
-                for g in 0..scene.meshes[m].geometries.len() {
-                    if has_tris(m, g) {
+                for (g, (geom, b)) in scene.meshes[m]
+                    .geometries
+                    .iter()
+                    .zip(&geom_boxes[m])
+                    .enumerate()
+                {
+                    if !geom.triangles.is_empty() {
                         parts.push((
                             PlannedGeometry {
                                 mesh: m,
                                 geom: g,
                                 instance: Some(i),
                             },
-                            transform_box(&inst.transform, geom_boxes[m][g]),
-                            scene.meshes[m].geometries[g].triangles.len() as u64,
+                            transform_box(&inst.transform, *b),
+                            geom.triangles.len() as u64,
                         ));
                     }
                 }
