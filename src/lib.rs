@@ -40,6 +40,7 @@ pub mod rays;
 pub mod reference;
 pub mod report;
 pub mod scene;
+pub mod solid;
 pub mod stability;
 pub mod tracer;
 pub mod verify;

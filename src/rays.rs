@@ -79,6 +79,54 @@ impl Rays {
         })
     }
 
+    /// Parallel rays along `dir` on a `width` x `height` grid of square
+    /// pixels `pixel` apart, centred on `center` (the middle pixel of an odd
+    /// size passes through it exactly), starting `back` before it: a
+    /// radiograph's parallel beam. Row 0 is at the top (towards `up`).
+    pub fn orthographic(
+        center: DVec3,
+        dir: DVec3,
+        up: DVec3,
+        pixel: f64,
+        back: f64,
+        (width, height): (u32, u32),
+    ) -> Result<Self> {
+        if width == 0 || height == 0 {
+            return Err(Error::Rays(format!("resolution {width}x{height} is empty")));
+        }
+        let n = width as u64 * height as u64;
+        if n > 1 << 28 {
+            return Err(Error::Rays(format!(
+                "resolution {width}x{height} ({n} rays) is more than 2^28 rays"
+            )));
+        }
+        let f = dir.normalize_or_zero();
+        let mut r = f.cross(up).normalize_or_zero();
+        if r == DVec3::ZERO {
+            // `up` along the view: any perpendicular will do.
+            r = f.any_orthonormal_vector();
+        }
+        let u = r.cross(f);
+        if f == DVec3::ZERO || !(pixel > 0.0 && pixel.is_finite() && back.is_finite()) {
+            return Err(Error::Rays(
+                "orthographic view: direction, pixel size or distance is degenerate".into(),
+            ));
+        }
+        let mut rays = Vec::with_capacity(n as usize);
+        for y in 0..height {
+            for x in 0..width {
+                let sx = (x as f64 + 0.5 - width as f64 / 2.0) * pixel;
+                let sy = (height as f64 / 2.0 - y as f64 - 0.5) * pixel;
+                let o = center + sx * r + sy * u - back * f;
+                rays.push(Ray::new(o.as_vec3().to_array(), f.as_vec3().to_array()));
+            }
+        }
+        Ok(Self {
+            rays,
+            image: Some((width, height)),
+        })
+    }
+
     /// A ray list, checked.
     pub fn from_list(rays: Vec<Ray>) -> Result<Self> {
         let r = Self { rays, image: None };

@@ -4,6 +4,7 @@
 mod bench;
 mod info;
 mod render;
+mod solid;
 mod trace;
 mod verify;
 
@@ -49,6 +50,15 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Draw one per-pixel heatmap (hits, swaps, sort SIMD utilisation, depth) of one trace.
     Render(render::RenderArgs),
+    /// Radiograph: per pixel of a parallel beam, the path length through material (or the
+    /// absorbed fraction with per-part attenuation); 16-bit PNG and a false-colour copy.
+    Xray(solid::XrayArgs),
+    /// The parts along one line (or a ray file's lines), in order: entry, exit, thickness,
+    /// obliquity, node and mesh names (as BRL-CAD's rtshot).
+    Shotline(solid::ShotlineArgs),
+    /// Classify points as inside or outside the scene's closed parts by crossing parity along
+    /// several directions (majority vote); points where the directions disagree are reported.
+    Inside(solid::InsideArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -59,6 +69,9 @@ pub fn main() -> ExitCode {
         Command::Trace(a) => trace::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Render(a) => render::run(a),
+        Command::Xray(a) => solid::run_xray(a),
+        Command::Shotline(a) => solid::run_shotline(a),
+        Command::Inside(a) => solid::run_inside(a),
     };
     match result {
         Ok(code) => code,
@@ -155,7 +168,7 @@ pub fn load_scene(spec: &str) -> Result<Scene> {
     Ok(scene)
 }
 
-fn parse_res(s: &str) -> std::result::Result<(u32, u32), String> {
+pub fn parse_res(s: &str) -> std::result::Result<(u32, u32), String> {
     let (w, h) = s
         .split_once(['x', 'X'])
         .ok_or_else(|| format!("expected WIDTHxHEIGHT, got {s:?}"))?;

@@ -82,6 +82,18 @@ pub fn draw(
     image: (u32, u32),
     panels: &[Panel],
 ) -> Result<()> {
+    draw_values(path, title, image, panels, metric.range())
+}
+
+/// As [`draw`], for any values: `range` fixes the colour scale, else it
+/// runs from 0 to the largest finite value.
+pub fn draw_values(
+    path: &Path,
+    title: &str,
+    image: (u32, u32),
+    panels: &[Panel],
+    range: Option<(f64, f64)>,
+) -> Result<()> {
     let (w, h) = image;
     if panels.is_empty() || w == 0 || h == 0 {
         return Err(draw_err(path, "nothing to draw"));
@@ -105,7 +117,7 @@ pub fn draw(
         gap + panels.len() as u32 * (pw + gap) + bar,
         top + ph + gap + 8,
     );
-    let (lo, hi) = metric.range().unwrap_or_else(|| {
+    let (lo, hi) = range.unwrap_or_else(|| {
         let max = panels
             .iter()
             .flat_map(|p| p.values.iter().copied())

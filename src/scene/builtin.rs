@@ -310,3 +310,58 @@ mod tests {
         assert_eq!(g.positions.len() as i64 - 3 * f / 2 + f, 2);
     }
 }
+
+/// An axis-aligned box from `lo` to `hi` as a closed mesh: 8 vertices, 12
+/// triangles wound counter-clockwise seen from outside (outward normals).
+pub fn box_geometry(lo: [f32; 3], hi: [f32; 3]) -> Result<Geometry> {
+    let p = |i: usize| {
+        [
+            if i & 1 == 0 { lo[0] } else { hi[0] },
+            if i & 2 == 0 { lo[1] } else { hi[1] },
+            if i & 4 == 0 { lo[2] } else { hi[2] },
+        ]
+    };
+    let positions: Vec<[f32; 3]> = (0..8).map(p).collect();
+    // Faces as corner quads (a, b, c, d) counter-clockwise from outside.
+    let quads = [
+        [0, 4, 6, 2], // -x
+        [1, 3, 7, 5], // +x
+        [0, 1, 5, 4], // -y
+        [2, 6, 7, 3], // +y
+        [0, 2, 3, 1], // -z
+        [4, 5, 7, 6], // +z
+    ];
+    let tris: Vec<[u32; 3]> = quads
+        .iter()
+        .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
+        .collect();
+    Geometry::new(&positions, &tris)
+}
+
+/// A torus around the z axis (ring radius `big`, tube radius `small`) as a
+/// closed mesh of `n` x `m` quads, outward normals.
+pub fn torus_geometry(big: f64, small: f64, n: u32, m: u32) -> Result<Geometry> {
+    let mut positions = Vec::with_capacity((n * m) as usize);
+    for i in 0..n {
+        let u = std::f64::consts::TAU * i as f64 / n as f64;
+        for j in 0..m {
+            let v = std::f64::consts::TAU * j as f64 / m as f64;
+            let r = big + small * v.cos();
+            positions.push(
+                DVec3::new(r * u.cos(), r * u.sin(), small * v.sin())
+                    .as_vec3()
+                    .to_array(),
+            );
+        }
+    }
+    let at = |i: u32, j: u32| (i % n) * m + (j % m);
+    let mut tris = Vec::with_capacity((2 * n * m) as usize);
+    for i in 0..n {
+        for j in 0..m {
+            let (a, b, c, d) = (at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1));
+            tris.push([a, b, c]);
+            tris.push([a, c, d]);
+        }
+    }
+    Geometry::new(&positions, &tris)
+}

@@ -8,7 +8,7 @@ mod order;
 mod plan;
 mod stress;
 
-pub use builtin::{builtin_names, builtin_scene, grid_stress_rays};
+pub use builtin::{box_geometry, builtin_names, builtin_scene, grid_stress_rays, torus_geometry};
 pub use order::BuildOrder;
 pub use plan::{BlasLimits, BlasMode, BuildOptions, BuildPlan, PlannedEntry, PlannedGeometry};
 pub use stress::{stress_case, stress_names, StressCase, LAYER_GAPS};
@@ -228,6 +228,42 @@ impl Scene {
         }
         s.name = format!("{}-presorted", self.name);
         s
+    }
+
+    /// The world-space corners of triangle `prim` of geometry `geom` of
+    /// instance `inst`, in f64 (None for ids the scene does not have).
+    pub fn world_triangle(&self, inst: u32, geom: u32, prim: u32) -> Option<[DVec3; 3]> {
+        let i = self.instances.get(inst as usize)?;
+        let g = self.meshes.get(i.mesh)?.geometries.get(geom as usize)?;
+        let t = g.triangles.get(prim as usize)?;
+        Some(t.map(|v| {
+            i.transform
+                .transform_point3(DVec3::from(g.positions[v as usize].map(f64::from)))
+        }))
+    }
+
+    /// The unit geometric normal of a triangle in world space, by its
+    /// winding ((v1 - v0) x (v2 - v0); glTF's counter-clockwise front face
+    /// points out of a closed mesh); zero for degenerate triangles.
+    pub fn geometric_normal(&self, inst: u32, geom: u32, prim: u32) -> Option<DVec3> {
+        let [a, b, c] = self.world_triangle(inst, geom, prim)?;
+        Some((b - a).cross(c - a).normalize_or_zero())
+    }
+
+    /// A name for instance `inst` to show users: its glTF node name, else
+    /// its mesh's name, else `#inst`.
+    pub fn part_name(&self, inst: u32) -> String {
+        let Some(i) = self.instances.get(inst as usize) else {
+            return format!("#{inst}");
+        };
+        let mesh = self.meshes.get(i.mesh).map_or("", |m| m.name.as_str());
+        if !i.name.is_empty() {
+            i.name.clone()
+        } else if !mesh.is_empty() {
+            mesh.to_string()
+        } else {
+            format!("#{inst}")
+        }
     }
 
     /// World-space bounding box (min, max).
