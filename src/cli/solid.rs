@@ -6,7 +6,7 @@ use super::{load_scene, parse_res, report_validation, write_file, BuildArgs, Dev
 use anyhow::{bail, Context as _, Result};
 use clap::{Args, ValueEnum};
 use glam::DVec3;
-use multihit::solid::inside::{classify, read_points};
+use multihit::solid::inside::{classify, read_points, InsideRule};
 use multihit::solid::xray::{beam, xray, Attenuation, View};
 use multihit::solid::{Pairer, Pairing, RaySegments};
 use multihit::{MaxHits, Output, Query, Ray, Rays, Scene, Tracer};
@@ -371,6 +371,12 @@ pub fn run_shotline(a: ShotlineArgs) -> Result<ExitCode> {
     Ok(done(&ctx))
 }
 
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum RuleArg {
+    Parity,
+    Winding,
+}
+
 #[derive(Args)]
 pub struct InsideArgs {
     #[command(flatten)]
@@ -378,9 +384,13 @@ pub struct InsideArgs {
     /// Points, one x,y,z a line.
     #[arg(long, value_name = "FILE")]
     points: PathBuf,
-    /// Directions per point (odd): crossing parity along each, majority vote.
+    /// Directions per point (odd): the rule along each, majority vote.
     #[arg(long, default_value_t = 7)]
     directions: u32,
+    /// Along one direction, inside = an odd number of the part's crossings (parity), or more
+    /// exits than entries by the triangles' normals (winding; nested shells are a union).
+    #[arg(long, value_enum, default_value = "parity")]
+    rule: RuleArg,
     /// Also write every point's answer as JSON (`-` for standard output, then no table).
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
@@ -389,7 +399,11 @@ pub struct InsideArgs {
 pub fn run_inside(a: InsideArgs) -> Result<ExitCode> {
     let points = read_points(&a.points)?;
     let (ctx, scene, tracer) = a.common.open()?;
-    let classes = classify(&tracer, &points, a.directions)?;
+    let rule = match a.rule {
+        RuleArg::Parity => InsideRule::Parity,
+        RuleArg::Winding => InsideRule::Winding,
+    };
+    let classes = classify(&tracer, &scene, &points, a.directions, rule)?;
     let to_stdout = a.json.as_ref().is_some_and(|p| p.as_os_str() == "-");
     if !to_stdout {
         println!(

@@ -9,8 +9,24 @@
 use crate::error::{Error, Result};
 use crate::query::{MaxHits, Output, Query};
 use crate::rays::{Ray, Rays};
+use crate::scene::Scene;
 use crate::tracer::Tracer;
 use glam::DVec3;
+
+/// What counts as inside along one direction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InsideRule {
+    /// An odd number of the part's surfaces crossed: needs only closed
+    /// surfaces, no winding; nested shells of one part alternate (a ball
+    /// inside a ball of the same part is a cavity).
+    #[default]
+    Parity,
+    /// Winding number: exits minus entries (by the geometric normal) > 0;
+    /// needs consistent outward winding, and nested shells of one part are
+    /// their union, an inward-wound inner shell a cavity.
+    Winding,
+}
 
 /// One point's answer.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -18,8 +34,8 @@ pub struct PointClass {
     pub point: [f64; 3],
     /// Parts (scene instances) the majority of directions puts the point in.
     pub inside: Vec<u32>,
-    /// Per part crossed by any direction: how many directions saw an odd
-    /// number of crossings, out of `directions`.
+    /// Per part crossed by any direction: how many directions put the point
+    /// inside it, out of `directions`.
     pub votes: Vec<(u32, u32)>,
     pub directions: u32,
     /// Some part's directions did not all agree.
@@ -43,7 +59,15 @@ pub fn directions(n: u32) -> Vec<DVec3> {
 }
 
 /// Classifies `points` along `n` directions (odd, so the vote cannot tie).
-pub fn classify(tracer: &Tracer, points: &[DVec3], n: u32) -> Result<Vec<PointClass>> {
+/// `scene` (the one `tracer` was made from) gives the normals the winding
+/// rule needs.
+pub fn classify(
+    tracer: &Tracer,
+    scene: &Scene,
+    points: &[DVec3],
+    n: u32,
+    rule: InsideRule,
+) -> Result<Vec<PointClass>> {
     if n == 0 || n % 2 == 0 {
         return Err(Error::Query(format!(
             "{n} directions: use an odd number, so the majority is never a tie"
@@ -74,19 +98,33 @@ pub fn classify(tracer: &Tracer, points: &[DVec3], n: u32) -> Result<Vec<PointCl
         .enumerate()
         .map(|(i, p)| {
             let mut votes: Vec<(u32, u32)> = Vec::new();
-            for k in 0..n as usize {
-                let mut count: Vec<(u32, u32)> = Vec::new();
+            for (k, d) in dirs.iter().enumerate() {
+                // Per part: crossings, and exits minus entries.
+                let mut count: Vec<(u32, u32, i64)> = Vec::new();
                 for h in hits.ray(i * n as usize + k) {
-                    match count.iter_mut().find(|(part, _)| *part == h.inst) {
-                        Some((_, c)) => *c += 1,
-                        None => count.push((h.inst, 1)),
+                    let exit = scene
+                        .geometric_normal(h.inst, h.geom, h.prim)
+                        .map_or(0, |nrm| match d.dot(nrm) {
+                            c if c > 0.0 => 1,
+                            c if c < 0.0 => -1,
+                            _ => 0,
+                        });
+                    match count.iter_mut().find(|(part, _, _)| *part == h.inst) {
+                        Some((_, c, w)) => {
+                            *c += 1;
+                            *w += exit;
+                        }
+                        None => count.push((h.inst, 1, exit)),
                     }
                 }
-                for (part, c) in count {
-                    let odd = (c % 2) as u32;
+                for (part, c, w) in count {
+                    let yes = match rule {
+                        InsideRule::Parity => c % 2 == 1,
+                        InsideRule::Winding => w > 0,
+                    } as u32;
                     match votes.iter_mut().find(|(q, _)| *q == part) {
-                        Some((_, v)) => *v += odd,
-                        None => votes.push((part, odd)),
+                        Some((_, v)) => *v += yes,
+                        None => votes.push((part, yes)),
                     }
                 }
             }

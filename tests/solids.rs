@@ -1,0 +1,319 @@
+//! Entry/exit pairing, X-ray images, shotlines and inside/outside tests on
+//! scenes whose answers are known by construction.
+
+mod common;
+
+use common::{assert_validation_silent, ctx};
+use glam::{DAffine3, DVec3};
+use multihit::scene::{box_geometry, torus_geometry, Geometry, Instance, Mesh};
+use multihit::solid::inside::{classify, InsideRule};
+use multihit::solid::xray::{beam, xray, View};
+use multihit::solid::{Pairer, Pairing, RaySegments};
+use multihit::{MaxHits, Output, Query, Ray, Rays, Scene, Tracer};
+use std::process::Command;
+
+fn scene_of(parts: Vec<Geometry>) -> Scene {
+    let meshes: Vec<Mesh> = parts
+        .into_iter()
+        .enumerate()
+        .map(|(k, g)| Mesh {
+            name: format!("mesh{k}"),
+            geometries: vec![g],
+        })
+        .collect();
+    let instances = (0..meshes.len())
+        .map(|k| Instance {
+            name: format!("part{k}"),
+            mesh: k,
+            transform: DAffine3::IDENTITY,
+        })
+        .collect();
+    Scene::new("parts", meshes, instances).unwrap()
+}
+
+/// Traces `rays` (all hits, sorted, exact-size) and pairs each.
+fn segments(scene: &Scene, rays: &[Ray], pairing: Pairing) -> Vec<RaySegments> {
+    let ctx = ctx();
+    let tracer = Tracer::new(&ctx, scene).unwrap();
+    let q = Query {
+        max_hits: MaxHits::All,
+        output: Output::Exact,
+        ..Query::default()
+    };
+    let rays = Rays::from_list(rays.to_vec()).unwrap();
+    let hits = tracer.trace(&rays, &q).unwrap();
+    assert_validation_silent(&ctx);
+    let pairer = Pairer::new(scene, pairing);
+    rays.rays
+        .iter()
+        .enumerate()
+        .map(|(i, r)| pairer.pair(r, hits.ray(i)))
+        .collect()
+}
+
+fn along_x(y: f32, z: f32) -> Ray {
+    Ray::new([-1.0, y, z], [1.0, 0.0, 0.0])
+}
+
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-5
+}
+
+#[test]
+fn a_unit_cube_along_an_axis_is_one_segment_of_length_one() {
+    let scene = scene_of(vec![box_geometry([0.0; 3], [1.0; 3]).unwrap()]);
+    let s = &segments(&scene, &[along_x(0.3, 0.4)], Pairing::Normals)[0];
+    assert_eq!(s.segments.len(), 1, "{s:?}");
+    let g = s.segments[0];
+    assert!(
+        close(g.t_in, 1.0) && close(g.t_out, 2.0) && close(g.length, 1.0),
+        "{g:?}"
+    );
+    assert!(g.obliquity_in_deg.abs() < 1e-6 && g.obliquity_out_deg.abs() < 1e-6);
+    assert_eq!(s.warnings(), 0);
+    assert!(close(s.material_length, 1.0));
+    // A ray through a face diagonal (an edge of two triangles) too.
+    let s = &segments(&scene, &[along_x(0.5, 0.5)], Pairing::Normals)[0];
+    assert_eq!(s.segments.len(), 1, "{s:?}");
+    assert!(close(s.segments[0].length, 1.0));
+}
+
+#[test]
+fn nested_cubes_give_both_parts_and_count_the_overlap_once() {
+    let scene = scene_of(vec![
+        box_geometry([0.0; 3], [3.0; 3]).unwrap(),
+        box_geometry([1.0; 3], [2.0; 3]).unwrap(),
+    ]);
+    let s = &segments(&scene, &[along_x(1.5, 1.4)], Pairing::Normals)[0];
+    assert_eq!(s.segments.len(), 2, "{s:?}");
+    let (outer, inner) = (s.segments[0], s.segments[1]);
+    assert_eq!((outer.part, inner.part), (0, 1));
+    assert!(
+        close(outer.t_in, 1.0) && close(outer.t_out, 4.0),
+        "{outer:?}"
+    );
+    assert!(
+        close(inner.t_in, 2.0) && close(inner.t_out, 3.0),
+        "{inner:?}"
+    );
+    assert_eq!(s.overlaps, 1);
+    assert!(close(s.material_length, 3.0));
+    assert_eq!(s.warnings(), 0);
+}
+
+#[test]
+fn touching_cubes_give_adjacent_segments_without_gap_or_overlap() {
+    let scene = scene_of(vec![
+        box_geometry([0.0; 3], [1.0; 3]).unwrap(),
+        box_geometry([1.0, 0.0, 0.0], [2.0, 1.0, 1.0]).unwrap(),
+    ]);
+    let s = &segments(&scene, &[along_x(0.3, 0.4)], Pairing::Normals)[0];
+    assert_eq!(s.segments.len(), 2, "{s:?}");
+    let (a, b) = (s.segments[0], s.segments[1]);
+    assert_eq!((a.part, b.part), (0, 1));
+    assert_eq!(a.t_out, b.t_in, "the shared face is one t for both");
+    assert!(close(a.length, 1.0) && close(b.length, 1.0));
+    assert_eq!(s.overlaps, 0);
+    assert_eq!(s.warnings(), 0);
+    assert!(close(s.material_length, 2.0));
+}
+
+#[test]
+fn rays_starting_inside_and_open_parts_are_reported_not_guessed() {
+    let quad = Geometry::new(
+        &[
+            [5.0, 0.0, 0.0],
+            [5.0, 1.0, 0.0],
+            [5.0, 0.0, 1.0],
+            [5.0, 1.0, 1.0],
+        ],
+        &[[0, 2, 1], [1, 2, 3]],
+    )
+    .unwrap();
+    // An open quad at x = 5 facing -x.
+    let scene = scene_of(vec![box_geometry([0.0; 3], [1.0; 3]).unwrap(), quad]);
+    let from_inside = Ray::new([0.5, 0.3, 0.4], [1.0, 0.0, 0.0]);
+    let s = &segments(&scene, &[from_inside], Pairing::Normals)[0];
+    // The cube from the origin; the open quad one unmatched crossing.
+    assert_eq!(s.segments.len(), 1, "{s:?}");
+    let g = s.segments[0];
+    assert!(g.from_origin && g.part == 0 && close(g.t_in, 0.0) && close(g.t_out, 0.5));
+    assert_eq!(s.started_inside, 1);
+    assert_eq!((s.unmatched_entries, s.unmatched_exits), (1, 0));
+    // From outside the scene's bounds a first exit cannot be a start inside.
+    let back = Ray::new([10.0, 0.3, 0.4], [-1.0, 0.0, 0.0]);
+    let s = &segments(&scene, &[back], Pairing::Normals)[0];
+    assert_eq!(s.segments.len(), 1, "{s:?}");
+    assert_eq!(s.started_inside, 0);
+    assert_eq!((s.unmatched_entries, s.unmatched_exits), (0, 1));
+}
+
+#[test]
+fn xray_of_sheets_has_the_analytic_path_length_at_its_centre() {
+    let ctx = ctx();
+    let scene = Scene::load("builtin:sheets").unwrap();
+    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    // Looking down -z, the centre ray runs along the z axis, where every
+    // sheet (z = z_k + 0.03 sin 3x cos 2y, turned about z) sits at z_k =
+    // -0.75 + 0.1 k: parity pairs them into 8 gaps of 0.1.
+    let rays = beam(&scene, View::Along(-DVec3::Z), (65, 65)).unwrap();
+    let centre = 32 * 65 + 32;
+    let o = rays.rays[centre].origin;
+    assert!(o[0].abs() < 1e-6 && o[1].abs() < 1e-6, "{o:?}");
+    let x = xray(&tracer, &scene, rays.clone(), Pairing::Parity, None).unwrap();
+    assert!(
+        (x.path_length[centre] - 0.8).abs() < 1e-5,
+        "{}",
+        x.path_length[centre]
+    );
+    let s = x.pixel(&scene, 32, 32).unwrap();
+    assert_eq!(s.segments.len(), 8);
+    // The sheets are open and all face +z: by normals, 16 unmatched entries.
+    let x = xray(&tracer, &scene, rays, Pairing::Normals, None).unwrap();
+    assert_eq!(x.path_length[centre], 0.0);
+    assert_eq!(x.pixel(&scene, 32, 32).unwrap().unmatched_entries, 16);
+    assert_validation_silent(&ctx);
+}
+
+#[test]
+fn points_inside_and_outside_a_torus_classify_correctly() {
+    let ctx = ctx();
+    let scene = scene_of(vec![torus_geometry(1.0, 0.4, 64, 32).unwrap()]);
+    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    let at = |a: f64, r: f64, z: f64| DVec3::new(r * a.cos(), r * a.sin(), z);
+    let cases = [
+        (at(0.0, 1.0, 0.0), true),  // on the tube's centre circle
+        (at(2.0, 1.2, 0.1), true),  // in the tube
+        (at(4.0, 0.7, -0.2), true), // in the tube, near its inner side
+        (at(0.3, 1.35, 0.0), true), // near the outer surface
+        (DVec3::ZERO, false),       // in the hole
+        (at(1.0, 1.45, 0.0), false),
+        (DVec3::new(0.0, 0.0, 0.5), false),
+        (DVec3::new(2.0, 2.0, 2.0), false),
+        (at(5.0, 1.0, 0.45), false), // above the tube
+    ];
+    let points: Vec<DVec3> = cases.iter().map(|c| c.0).collect();
+    for rule in [InsideRule::Parity, InsideRule::Winding] {
+        let classes = classify(&tracer, &scene, &points, 7, rule).unwrap();
+        for ((p, expected), c) in cases.iter().zip(&classes) {
+            assert_eq!(!c.inside.is_empty(), *expected, "{rule:?} {p}: {c:?}");
+            assert!(!c.disagree, "{rule:?} {p}: {c:?}");
+        }
+    }
+    assert!(
+        classify(&tracer, &scene, &points, 4, InsideRule::Parity).is_err(),
+        "an even vote can tie"
+    );
+    assert_validation_silent(&ctx);
+}
+
+fn multihit(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_multihit"))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+#[test]
+fn shotline_xray_and_inside_commands_agree_with_the_library() {
+    let dir = std::env::temp_dir().join(format!("multihit-solids-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // A shotline through m35 where its X-ray is darkest: compare with the
+    // library's pairing of the same ray.
+    let scene = Scene::load("builtin:m35").unwrap();
+    let beam = beam(&scene, View::Camera, (24, 24)).unwrap();
+    let all = segments(&scene, &beam.rays, Pairing::Normals);
+    let k = (0..all.len())
+        .max_by_key(|&k| all[k].segments.len())
+        .unwrap();
+    let (ray, lib) = (beam.rays[k], &all[k]);
+    let o = format!("{},{},{}", ray.origin[0], ray.origin[1], ray.origin[2]);
+    let d = format!("{},{},{}", ray.dir[0], ray.dir[1], ray.dir[2]);
+    let json = multihit(&[
+        "shotline",
+        "--scene",
+        "builtin:m35",
+        "--origin",
+        &o,
+        "--dir",
+        &d,
+        "--json",
+        "-",
+    ]);
+    let doc: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let segs = doc["shotlines"][0]["segments"].as_array().unwrap();
+    assert_eq!(segs.len(), lib.segments.len());
+    assert!(!segs.is_empty(), "the line crosses the truck");
+    for (a, b) in segs.iter().zip(&lib.segments) {
+        assert_eq!(a["part"].as_u64().unwrap(), b.part as u64);
+        assert!((a["thickness"].as_f64().unwrap() - b.length).abs() <= 1e-6 * b.length.max(1.0));
+        let node = a["node"].as_str().unwrap();
+        assert_eq!(node, scene.instances[b.part as usize].name);
+    }
+    // X-ray: a 16-bit image and a false-colour one, the CSV for a pixel.
+    let png = dir.join("sheets.png");
+    let csv = dir.join("px.csv");
+    let text = multihit(&[
+        "xray",
+        "--scene",
+        "builtin:sheets",
+        "--view",
+        "-z",
+        "--res",
+        "33x33",
+        "--pairing",
+        "parity",
+        "-o",
+        png.to_str().unwrap(),
+        "--pixel",
+        "16,16",
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(text.contains("material 0.8000"), "{text}");
+    let img = image::open(&png).unwrap();
+    assert_eq!(img.color(), image::ColorType::L16);
+    assert_eq!((img.width(), img.height()), (33, 33));
+    image::open(dir.join("sheets-colour.png")).unwrap();
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(rows.lines().count(), 1 + 8, "{rows}");
+    // Inside, on 16 nested spheres in one part (radii 0.3 .. 1): the centre
+    // is behind 16 surfaces (even: parity says outside, winding inside),
+    // r = 0.32 behind 15 (inside either way), r = 2 outside.
+    let points = dir.join("points.csv");
+    std::fs::write(
+        &points,
+        "x,y,z\n# centre, between shells, outside\n0,0,0\n0.32,0,0.01\n2,0,0\n",
+    )
+    .unwrap();
+    for (rule, expect) in [
+        ("parity", [false, true, false]),
+        ("winding", [true, true, false]),
+    ] {
+        let json = multihit(&[
+            "inside",
+            "--scene",
+            "builtin:shells",
+            "--points",
+            points.to_str().unwrap(),
+            "--rule",
+            rule,
+            "--json",
+            "-",
+        ]);
+        let doc: serde_json::Value = serde_json::from_str(&json).unwrap();
+        let got: Vec<bool> = doc["points"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| !p["inside"].as_array().unwrap().is_empty())
+            .collect();
+        assert_eq!(got, expect, "{rule}: {json}");
+    }
+}
