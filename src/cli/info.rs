@@ -40,6 +40,7 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
                     "instances": s.instances.len(),
                     "triangles_unique": s.unique_triangle_count(),
                     "triangles_instanced": s.instance_triangle_count(),
+                    "bounds": [s.bounds().0.to_array(), s.bounds().1.to_array()],
                     "memory": b,
                 },
             }),
@@ -104,6 +105,11 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
             s.name,
             s.meshes.len(),
             s.instances.len()
+        );
+        let (lo, hi) = s.bounds();
+        println!(
+            "bounds                 {:.4},{:.4},{:.4} .. {:.4},{:.4},{:.4}",
+            lo.x, lo.y, lo.z, hi.x, hi.y, hi.z
         );
         println!(
             "triangles              {} unique, {} traced (instanced meshes are shared, not copied)",

@@ -297,20 +297,6 @@ fn soup(count: u32, seed: u64) -> Result<Scene> {
     Scene::new("soup", vec![mesh], vec![inst])
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn icosphere_is_closed_and_welded() {
-        let g = icosphere(1.0, 4);
-        assert_eq!(g.triangles.len(), 20 * 16);
-        // Euler: V - E + F = 2 for a closed sphere, E = 3F/2.
-        let f = g.triangles.len() as i64;
-        assert_eq!(g.positions.len() as i64 - 3 * f / 2 + f, 2);
-    }
-}
-
 /// An axis-aligned box from `lo` to `hi` as a closed mesh: 8 vertices, 12
 /// triangles wound counter-clockwise seen from outside (outward normals).
 pub fn box_geometry(lo: [f32; 3], hi: [f32; 3]) -> Result<Geometry> {
@@ -364,4 +350,18 @@ pub fn torus_geometry(big: f64, small: f64, n: u32, m: u32) -> Result<Geometry> 
         }
     }
     Geometry::new(&positions, &tris)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn icosphere_is_closed_and_welded() {
+        let g = icosphere(1.0, 4);
+        assert_eq!(g.triangles.len(), 20 * 16);
+        // Euler: V - E + F = 2 for a closed sphere, E = 3F/2.
+        let f = g.triangles.len() as i64;
+        assert_eq!(g.positions.len() as i64 - 3 * f / 2 + f, 2);
+    }
 }

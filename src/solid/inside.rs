@@ -50,7 +50,7 @@ pub fn directions(n: u32) -> Vec<DVec3> {
         .map(|i| {
             let z = 1.0 - (2.0 * i as f64 + 1.0) / n as f64;
             let r = (1.0 - z * z).sqrt();
-            let a = golden * i as f64 + 0.318_309_886;
+            let a = golden * i as f64 + 0.3;
             let d = DVec3::new(r * a.cos(), r * a.sin(), z);
             // A fixed irrational turn off the axes.
             glam::DQuat::from_axis_angle(DVec3::new(0.3, 0.5, 0.81).normalize(), 0.7) * d

@@ -229,7 +229,7 @@ impl Xray {
             ),
             None => {
                 let max = self.path_length.iter().copied().fold(0.0, f64::max);
-                ("path length", self.path_length.clone(), max)
+                ("path length (scene units)", self.path_length.clone(), max)
             }
         }
     }
