@@ -6,6 +6,10 @@
 #[allow(dead_code)]
 mod variants;
 
+#[path = "src/passes/record.rs"]
+#[allow(dead_code)]
+mod record;
+
 use glslang::{
     Compiler, CompilerOptions, ShaderInput, ShaderSource, ShaderStage, SourceLanguage,
     SpirvVersion, Target, VulkanVersion,
@@ -24,7 +28,14 @@ fn expand(path: &Path, root: &Path, seen: &mut HashSet<PathBuf>, out: &mut Strin
         if let Some(rest) = trimmed.strip_prefix("#include") {
             let name = rest.trim().trim_matches('"');
             let inc = root.join("include").join(name);
-            if seen.insert(inc.clone()) {
+            if name == GENERATED_RECORD {
+                // Generated from src/passes/record.rs, not a file.
+                if seen.insert(inc) {
+                    writeln!(out, "#line 1").unwrap();
+                    out.push_str(&record::glsl());
+                    writeln!(out, "#line {}", n + 2).unwrap();
+                }
+            } else if seen.insert(inc.clone()) {
                 writeln!(out, "#line 1").unwrap();
                 expand(&inc, root, seen, out);
                 writeln!(out, "#line {}", n + 2).unwrap();
@@ -35,6 +46,9 @@ fn expand(path: &Path, root: &Path, seen: &mut HashSet<PathBuf>, out: &mut Strin
         }
     }
 }
+
+/// The include that `record::glsl()` provides.
+const GENERATED_RECORD: &str = "record.glsl";
 
 fn stage_of(file: &str) -> ShaderStage {
     match file.rsplit('.').next().unwrap() {
@@ -50,6 +64,7 @@ fn stage_of(file: &str) -> ShaderStage {
 fn main() {
     let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap()).join("shaders");
     println!("cargo:rerun-if-changed=src/passes/variants.rs");
+    println!("cargo:rerun-if-changed=src/passes/record.rs");
     println!("cargo:rerun-if-changed=shaders");
     let compiler = Compiler::acquire().expect("glslang initialisation failed");
     let options = CompilerOptions {
@@ -62,6 +77,17 @@ fn main() {
         ..Default::default()
     };
     let out_dir = PathBuf::from(std::env::var("OUT_DIR").unwrap());
+    // The record's Rust mirrors, and the header applications include
+    // (multihit.glsl with the generated record expanded).
+    std::fs::write(out_dir.join("record.rs"), record::rust()).unwrap();
+    let mut header = String::new();
+    expand(
+        &root.join("include").join("multihit.glsl"),
+        &root,
+        &mut HashSet::new(),
+        &mut header,
+    );
+    std::fs::write(out_dir.join("multihit.glsl"), header).unwrap();
     let mut table = String::from("&[\n");
     for variant in variants::shader_variants() {
         let mut src = String::new();
@@ -134,7 +160,10 @@ fn compile_wgsl(path: &Path, defines: &[&str], name: &str) -> Vec<u32> {
     use naga::back::spv;
     use naga::valid::{Capabilities, ValidationFlags, Validator};
     println!("cargo:rerun-if-changed={}", path.display());
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut text =
+        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    // The record's load/store, generated (declarations may come in any order).
+    text.push_str(&record::wgsl());
     let module = naga::front::wgsl::parse_str(&text)
         .unwrap_or_else(|e| panic!("{name}:\n{}", e.emit_to_string(&text)));
     let mut validator = Validator::new(ValidationFlags::all(), Capabilities::all());

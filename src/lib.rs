@@ -61,7 +61,7 @@ pub use vk::{Context, ContextOptions, DeviceInfo, EnabledFeatures, RawDevice};
 /// a layout define (`LAYOUT_AOS` or `LAYOUT_SOA`, and `BARY_ON` when the
 /// query recorded barycentrics), push [`GpuHits::push_constants`], then use
 /// `load_stats(ray).count`, `load_hit(slot_of(ray, k))`.
-pub const GLSL_HEADER: &str = include_str!("../shaders/include/multihit.glsl");
+pub const GLSL_HEADER: &str = include_str!(concat!(env!("OUT_DIR"), "/multihit.glsl"));
 
 /// The public types can cross threads.
 const _: fn() = || {

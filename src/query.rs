@@ -189,11 +189,7 @@ impl Query {
 
     /// Bytes per hit record.
     pub fn record_size(&self) -> u64 {
-        if self.barycentrics {
-            24
-        } else {
-            16
-        }
+        crate::passes::record::record_bytes(self.barycentrics) as u64
     }
 
     pub fn validate(&self) -> Result<()> {

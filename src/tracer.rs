@@ -14,7 +14,7 @@ use crate::passes::{
 };
 use crate::query::{Backend, HitLayout, MaxHits, Method, Output, Query, SortMode};
 use crate::rays::Rays;
-use crate::scene::{BlasLimits, BuildOptions, BuildPlan, PlannedGeometry, Scene};
+use crate::scene::{BlasLimits, BuildOptions, BuildPlan, KeyTable, PlannedGeometry, Scene};
 use crate::vk::{
     build_blases, build_tlas, shader_barrier, AccelStruct, BlasGeometry, Buffer, BuildStats,
     Context, DescriptorSet, MemoryLocation, Timestamps, TlasInstance,
@@ -70,6 +70,8 @@ pub struct Tracer {
     instance_table: Buffer,
     /// Driver indices -> the caller's (`caller_ids` in multihit.glsl).
     id_table: Buffer,
+    /// Record keys -> the caller's ids, on the host.
+    keys: Arc<KeyTable>,
     blases: Vec<AccelStruct>,
     tlas: AccelStruct,
     /// The TLAS entries, in build order (custom index = position).
@@ -145,6 +147,13 @@ impl Tracer {
             )));
         }
         let info = ctx.info();
+        if KeyTable::new(scene).is_none() {
+            return Err(Error::Limit(format!(
+                "{} instanced triangles: hit records name triangles by a 32-bit key, so a scene \
+                 may trace fewer than 2^32 (instance fewer copies, or split the scene)",
+                scene.instance_triangle_count()
+            )));
+        }
         let plan = BuildPlan::new(
             scene,
             options,
@@ -316,6 +325,7 @@ impl Tracer {
                 storage,
             )?,
             id_table: Buffer::upload(ctx, "id table", &plan.id_table, storage)?,
+            keys: Arc::new(plan.keys.clone()),
             _vertices: vbuf,
             indices: ibuf,
             blases,
@@ -854,8 +864,9 @@ impl Tracer {
     }
 }
 
-/// Reads the hit slots (AoS or SoA) into CSR; `csr`: each ray's first slot
-/// and slot count in an exact-size buffer, else `cap` slots per ray.
+/// Reads the hit slots (AoS or SoA) into CSR, decoding each record's key
+/// into the caller's ids; `csr`: each ray's first slot and slot count in an
+/// exact-size buffer, else `cap` slots per ray.
 fn unpack_hits(
     raw: &[u8],
     stats: &[RayStats],
@@ -863,11 +874,13 @@ fn unpack_hits(
     cap: u32,
     slots: u64,
     csr: Option<&[u32]>,
+    keys: &KeyTable,
 ) -> HitList {
     let word = |i: u64| {
         let i = i as usize * 4;
         u32::from_le_bytes([raw[i], raw[i + 1], raw[i + 2], raw[i + 3]])
     };
+    let size = q.record_size() as usize;
     let mut offsets = Vec::with_capacity(stats.len() + 1);
     offsets.push(0u64);
     let mut hits = Vec::with_capacity(stats.iter().map(|s| s.count as usize).sum());
@@ -879,47 +892,38 @@ fn unpack_hits(
         let count = s.count.min(room) as u64;
         for k in 0..count {
             let slot = first + k;
-            let h = match (q.layout, q.barycentrics) {
+            let at = slot as usize * size;
+            let (t, key, bary) = match (q.layout, q.barycentrics) {
                 (HitLayout::Aos, false) => {
-                    let r: HitRecord = bytemuck::pod_read_unaligned(
-                        &raw[slot as usize * 16..slot as usize * 16 + 16],
-                    );
-                    Hit {
-                        t: r.t,
-                        prim: r.prim,
-                        geom: r.geom,
-                        inst: r.inst,
-                        bary: [0.0; 2],
-                    }
+                    let r: HitRecord = bytemuck::pod_read_unaligned(&raw[at..at + size]);
+                    (r.t, r.key, [0.0; 2])
                 }
                 (HitLayout::Aos, true) => {
-                    let r: HitRecordBary = bytemuck::pod_read_unaligned(
-                        &raw[slot as usize * 24..slot as usize * 24 + 24],
-                    );
-                    Hit {
-                        t: r.t,
-                        prim: r.prim,
-                        geom: r.geom,
-                        inst: r.inst,
-                        bary: r.bary,
-                    }
+                    let r: HitRecordBary = bytemuck::pod_read_unaligned(&raw[at..at + size]);
+                    (r.t, r.key, r.bary)
                 }
-                (HitLayout::Soa, bary) => Hit {
-                    t: f32::from_bits(word(slot)),
-                    prim: word(slots + slot),
-                    geom: word(2 * slots + slot),
-                    inst: word(3 * slots + slot),
-                    bary: if bary {
+                // One array per field, in src/passes/record.rs order.
+                (HitLayout::Soa, bary) => (
+                    f32::from_bits(word(slot)),
+                    word(slots + slot),
+                    if bary {
                         [
-                            f32::from_bits(word(4 * slots + 2 * slot)),
-                            f32::from_bits(word(4 * slots + 2 * slot + 1)),
+                            f32::from_bits(word(2 * slots + 2 * slot)),
+                            f32::from_bits(word(2 * slots + 2 * slot + 1)),
                         ]
                     } else {
                         [0.0; 2]
                     },
-                },
+                ),
             };
-            hits.push(h);
+            let (inst, geom, prim) = keys.decode(key);
+            hits.push(Hit {
+                t,
+                prim,
+                geom,
+                inst,
+                bary,
+            });
         }
         offsets.push(hits.len() as u64);
     }
@@ -1029,6 +1033,8 @@ pub struct GpuHits {
     wgsl: Option<(Buffer, DescriptorSet)>,
     /// The tracer's TLAS generation when made.
     generation: u64,
+    /// Decodes the records' keys.
+    keys: Arc<KeyTable>,
     /// Exact-size output: the offsets (and the scan's buffers) the slots
     /// follow.
     csr: Option<ScanBuffers>,
@@ -1205,6 +1211,7 @@ impl GpuHits {
             push,
             wgsl: None,
             generation: tracer.generation,
+            keys: tracer.keys.clone(),
             csr,
         })
     }
@@ -1266,6 +1273,7 @@ impl GpuHits {
             self.capacity,
             self.slots,
             offsets.as_deref(),
+            &self.keys,
         ))
     }
 }

@@ -138,7 +138,7 @@ fn resolution_past_limits() {
         &["trace", "--scene", "builtin:grid", "--res", "100000x100000"],
         "2^28",
     );
-    // One ray's 65536 slots x 16 bytes (1 MiB) over a 512 KiB budget: no
+    // One ray's 65536 slots x 8 bytes (512 KiB) over a 256 KiB budget: no
     // tile can hold a ray.
     assert_fails(
         &[
@@ -150,7 +150,7 @@ fn resolution_past_limits() {
             "--capacity",
             "65536",
             "--memory-budget",
-            "512K",
+            "256K",
         ],
         "memory budget",
     );
@@ -451,8 +451,9 @@ fn trace_streams_csv_and_bin_tile_by_tile() {
         (std::fs::read(&p).unwrap(), err)
     };
     let (whole, _) = run(&[], "whole.csv");
+    // 30 rows of 40 rays x 128 slots x 8-byte records: two rows per 100 KiB tile.
     let (tiled, err) = run(&["--memory-budget", "100K"], "tiled.csv");
-    assert!(err.contains("30 launches"), "{err}");
+    assert!(err.contains("15 launches"), "{err}");
     assert_eq!(whole, tiled);
     let (bin, _) = run(&["--memory-budget", "100K"], "tiled.bin");
     // Parse: header, tiles, end marker; rebuild the csv rows.
@@ -461,8 +462,10 @@ fn trace_streams_csv_and_bin_tile_by_tile() {
     assert_eq!(&bin[..4], b"MHIT");
     assert_eq!(
         (u32_at(&bin, 4), u64_at(&bin, 8), u32_at(&bin, 16)),
-        (1, 1200, 16)
+        (2, 1200, 16)
     );
+    // Fields t, inst, geom, prim (mask bits 0-3).
+    assert_eq!(u32_at(&bin, 20), 0b1111);
     let mut o = 32;
     let mut rows = String::from("ray,rank,t,inst,geom,prim\n");
     let mut total = 0u64;

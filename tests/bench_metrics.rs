@@ -44,9 +44,9 @@ fn sheets_central_rays_have_16_hits_and_capped_buffers_drop_them() {
         };
         let (row, _) = measure(&scene, &tracer, &rays, &q, ONE_FRAME, Some(&reference)).unwrap();
         assert_eq!(row.hits_per_ray, 16.0, "{}", row.config);
-        // 64 rays x 128 slots x 16 bytes for 16 hits each: 128 bytes per hit.
-        assert_eq!(row.hit_bytes, 64 * 128 * 16);
-        assert_eq!(row.bytes_per_hit, 128.0);
+        // 64 rays x 128 slots x 8 bytes for 16 hits each: 64 bytes per hit.
+        assert_eq!(row.hit_bytes, 64 * 128 * 8);
+        assert_eq!(row.bytes_per_hit, 64.0);
         assert_eq!(row.max_hits_per_ray, 16);
         assert_eq!(row.overflowed_rays, 0);
         assert_eq!(row.accuracy.unwrap().exact_percent, 100.0);

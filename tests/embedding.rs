@@ -149,7 +149,7 @@ fn rays_from_a_device_address_trace_like_uploaded_ones() {
     let run = |r: &GpuRays| {
         let out = GpuHits::new(&tracer, r, &q).unwrap();
         assert_eq!(out.query(), &q);
-        assert_eq!(out.hit_bytes(), 320 * 3 * 16);
+        assert_eq!(out.hit_bytes(), 320 * 3 * 8);
         tracer.record_and_wait(r, &out, &q).unwrap();
         out.read().unwrap()
     };

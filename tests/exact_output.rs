@@ -73,7 +73,7 @@ fn exact_output_takes_the_memory_the_hits_need() {
     let rays = Rays::camera(&scene.camera, 32, 32).unwrap();
     let gpu = multihit::GpuRays::upload(&ctx, &rays).unwrap();
     let fixed = multihit::GpuHits::new(&tracer, &gpu, &Query::default()).unwrap();
-    assert_eq!(fixed.hit_bytes(), 1024 * 128 * 16);
+    assert_eq!(fixed.hit_bytes(), 1024 * 128 * 8);
     let q = Query {
         output: Output::Exact,
         ..Query::default()

@@ -281,7 +281,8 @@ fn hit_buffers_past_max_storage_buffer_range() {
     let rays = Rays::camera(&scene.camera, 64, 64).unwrap();
     let ctx = ctx();
     let range = ctx.info().max_storage_buffer_range as u64;
-    let capacity = (range / (rays.len() as u64 * 16) + 1) as u32;
+    let record = Query::default().record_size();
+    let capacity = (range / (rays.len() as u64 * record) + 1) as u32;
     if capacity > multihit::query::MAX_SLOTS_PER_RAY {
         eprintln!("maxStorageBufferRange {range} too large to exceed here; nothing to test");
         return;

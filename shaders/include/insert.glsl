@@ -18,10 +18,14 @@ bool triangles_adjacent(uint inst, uint geom, uint pa, uint pb) {
 }
 
 // One crossing of one surface: the driver may report both triangles at a
-// shared edge and all triangles at a shared vertex (VULKAN-NOTES.md).
-bool same_crossing(Hit a, Hit b) {
-    return (pc.flags & FLAG_MERGE) != 0u && a.inst == b.inst && a.geom == b.geom
-        && abs(a.t - b.t) <= pc.merge_eps && triangles_adjacent(a.inst, a.geom, a.prim, b.prim);
+// shared edge and all triangles at a shared vertex (VULKAN-NOTES.md). `e`
+// may be a stored hit (key only); `h` is a candidate (ids known): e is in
+// h's instance and geometry when its key falls in that geometry's range.
+bool same_crossing(Hit e, Hit h) {
+    if ((pc.flags & FLAG_MERGE) == 0u || abs(e.t - h.t) > pc.merge_eps) return false;
+    uint ep = e.key - (h.key - h.prim);  // e's primitive, if in h's geometry
+    if (ep >= geometry_triangles(h.inst, h.geom)) return false;
+    return triangles_adjacent(h.inst, h.geom, ep, h.prim);
 }
 
 // The probe re-reports candidates the first pass already stored.
@@ -29,7 +33,7 @@ bool is_repeat(uint64_t base, GatherState g, Hit h) {
 #ifdef MODE_PROBE
     for (uint i = 0u; i < g.count; i++) {
         Hit e = load_hit(base + uint64_t(i));
-        if (e.prim == h.prim && e.geom == h.geom && e.inst == h.inst) return true;
+        if (e.key == h.key) return true;
     }
 #endif
     return false;
@@ -63,7 +67,7 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
         }
         if (m >= 0) {
             // Keep the lowest primitive id's record; order-independent.
-            if (load_hit(base + uint64_t(m)).prim <= h.prim) return false;
+            if (load_hit(base + uint64_t(m)).key <= h.key) return false;
             for (uint i = uint(m); i + 1u < g.count; i++) store_hit(base + uint64_t(i), load_hit(base + uint64_t(i + 1u)));
             g.count--;
             g.found--;
@@ -115,7 +119,7 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
             if (abs(load_t(base + uint64_t(i)) - h.t) > pc.merge_eps) continue;
             Hit e = load_hit(base + uint64_t(i));
             if (same_crossing(e, h)) {
-                if (h.prim < e.prim) store_hit(base + uint64_t(i), h);
+                if (h.key < e.key) store_hit(base + uint64_t(i), h);
                 return false;
             }
         }
@@ -135,7 +139,7 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
 #ifdef MODE_CULL
     // Full now: is h the farthest? Only culling needs to know.
     farthest_slot(base, g.count, fh);
-    return fh == h;
+    return fh.t == h.t && fh.key == h.key;
 #else
     return false;
 #endif

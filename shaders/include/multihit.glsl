@@ -31,9 +31,13 @@ struct Ray {
     float tmax;
 };
 
-// One hit. Order is (t, inst, geom, prim); see hit_less.
+// One hit as the shaders handle it. Order is (t, inst, geom, prim), i.e.
+// (t, key); see hit_less. A hit loaded from the slots (load_hit) carries t,
+// key and bary only: its prim, geom and inst read 0xffffffff (the host
+// decodes them from the key), so compare stored hits by key.
 struct Hit {
     float t;
+    uint key;   // the triangle's rank in (inst, geom, prim) order: src/passes/record.rs
     uint prim;  // triangle index within its geometry (the caller's index)
     uint geom;  // geometry index within the instance's mesh (the caller's)
     uint inst;  // the scene's instance index (the caller's)
@@ -129,15 +133,9 @@ layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer S
 layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer FloatRef { float v; };
 layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer UintRef { uint v; };
 layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer Vec2Ref { vec2 v; };
-layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer HitRef { Hit v; };
 layout(buffer_reference, scalar, buffer_reference_align = 8) buffer AddrRef { uint64_t v; };
 layout(buffer_reference, scalar, buffer_reference_align = 4) buffer TriRef { uvec3 v; };
 
-#ifdef BARY_ON
-#define HIT_SIZE 24ul
-#else
-#define HIT_SIZE 16ul
-#endif
 
 // All addressing is 64-bit so buffers past maxStorageBufferRange (and 2^32
 // elements) work.
@@ -157,60 +155,69 @@ Ray load_ray(uint ray) { return RayRef(pc.rays + 32ul * uint64_t(ray)).v; }
 void store_stats(uint ray, RayStats s) { StatsRef(pc.stats + STATS_SIZE * uint64_t(ray)).v = s; }
 RayStats load_stats(uint ray) { return StatsRef(pc.stats + STATS_SIZE * uint64_t(ray)).v; }
 
-#ifdef LAYOUT_SOA
-// Structure of arrays: t[slots], prim[slots], geom[slots], inst[slots], (bary[slots]).
+// The stored record (generated from src/passes/record.rs): HitRecord,
+// HIT_SIZE, load_record / store_record / load_t for AoS and SoA.
+#include "record.glsl"
+
 Hit load_hit(uint64_t s) {
+    HitRecord r = load_record(s);
     Hit h;
-    h.t = FloatRef(pc.hits + 4ul * s).v;
-    h.prim = UintRef(pc.hits + 4ul * (pc.slots + s)).v;
-    h.geom = UintRef(pc.hits + 4ul * (2ul * pc.slots + s)).v;
-    h.inst = UintRef(pc.hits + 4ul * (3ul * pc.slots + s)).v;
+    h.t = r.t;
+    h.key = r.key;
+    h.prim = 0xffffffffu;
+    h.geom = 0xffffffffu;
+    h.inst = 0xffffffffu;
 #ifdef BARY_ON
-    h.bary = Vec2Ref(pc.hits + 16ul * pc.slots + 8ul * s).v;
+    h.bary = r.bary;
 #endif
     return h;
 }
-float load_t(uint64_t s) { return FloatRef(pc.hits + 4ul * s).v; }
 void store_hit(uint64_t s, Hit h) {
-    FloatRef(pc.hits + 4ul * s).v = h.t;
-    UintRef(pc.hits + 4ul * (pc.slots + s)).v = h.prim;
-    UintRef(pc.hits + 4ul * (2ul * pc.slots + s)).v = h.geom;
-    UintRef(pc.hits + 4ul * (3ul * pc.slots + s)).v = h.inst;
+    HitRecord r;
+    r.t = h.t;
+    r.key = h.key;
 #ifdef BARY_ON
-    Vec2Ref(pc.hits + 16ul * pc.slots + 8ul * s).v = h.bary;
+    r.bary = h.bary;
 #endif
+    store_record(s, r);
 }
-#else
-// Array of structures: Hit[slots].
-Hit load_hit(uint64_t s) { return HitRef(pc.hits + HIT_SIZE * s).v; }
-float load_t(uint64_t s) { return FloatRef(pc.hits + HIT_SIZE * s).v; }
-void store_hit(uint64_t s, Hit h) { HitRef(pc.hits + HIT_SIZE * s).v = h; }
-#endif
 
 // The tracer builds its BVHs from triangles, geometries and instances in a
 // spatial order (src/scene/order.rs), and may merge single-use meshes into
 // one BLAS; the driver then reports its own indices. The id table maps them
-// back, as 32-bit words at pc.ids:
-//   [0] = S (first word of the sources), [1] = M (first word of the maps),
-//   [2 + 2c], [3 + 2c] = instance base, first source of TLAS entry c
+// back, as 32-bit words at pc.ids (src/scene/plan.rs builds it):
+//   [0] = S (first word of the sources), [1] = M (of the maps),
+//   [2] = K (of the instances' first keys), [3] = G (of the geometries'
+//   first triangles within their mesh and triangle counts);
+//   [4 + 2c], [5 + 2c] = instance base, first source of TLAS entry c
 //                        (c = gl_InstanceCustomIndexEXT);
 //   [S + 4s .. S + 4s + 2] = instance offset, caller's geometry, map of
 //                        source s (= first source + gl_GeometryIndexEXT);
 //   [M + map + p]      = the caller's primitive at build position p
-//                        (map = 0xffffffff: the caller's order).
+//                        (map = 0xffffffff: the caller's order);
+//   [K + i]            = first key of scene instance i;
+//   [G + 2e], [G + 2e + 1] = first triangle and triangle count of geometry-
+//                        table entry e (pc.instances[i] + geometry).
 // Every stage maps a candidate before anything compares or stores it, so
-// ids, ties and merging all follow the caller's numbering.
+// ids, keys, ties and merging all follow the caller's numbering.
+uint id_word(uint64_t w) { return UintRef(pc.ids + 4ul * w).v; }
+uint64_t geometry_entry(uint inst, uint geom) {
+    return uint64_t(UintRef(pc.instances + 4ul * uint64_t(inst)).v) + uint64_t(geom);
+}
+// Triangles in geometry `geom` of instance `inst`.
+uint geometry_triangles(uint inst, uint geom) {
+    return id_word(uint64_t(id_word(3ul)) + 2ul * geometry_entry(inst, geom) + 1ul);
+}
 Hit caller_ids(Hit h) {
-    uint e_inst = UintRef(pc.ids + 4ul * (2ul + 2ul * uint64_t(h.inst))).v;
-    uint e_src = UintRef(pc.ids + 4ul * (3ul + 2ul * uint64_t(h.inst))).v;
-    uint64_t s = uint64_t(UintRef(pc.ids).v) + 4ul * uint64_t(e_src + h.geom);
-    h.inst = e_inst + UintRef(pc.ids + 4ul * s).v;
-    h.geom = UintRef(pc.ids + 4ul * (s + 1ul)).v;
-    uint map = UintRef(pc.ids + 4ul * (s + 2ul)).v;
-    if (map != 0xffffffffu) {
-        uint64_t m = uint64_t(UintRef(pc.ids + 4ul).v) + uint64_t(map) + uint64_t(h.prim);
-        h.prim = UintRef(pc.ids + 4ul * m).v;
-    }
+    uint e_inst = id_word(4ul + 2ul * uint64_t(h.inst));
+    uint e_src = id_word(5ul + 2ul * uint64_t(h.inst));
+    uint64_t s = uint64_t(id_word(0ul)) + 4ul * uint64_t(e_src + h.geom);
+    h.inst = e_inst + id_word(s);
+    h.geom = id_word(s + 1ul);
+    uint map = id_word(s + 2ul);
+    if (map != 0xffffffffu) h.prim = id_word(uint64_t(id_word(1ul)) + uint64_t(map) + uint64_t(h.prim));
+    h.key = id_word(uint64_t(id_word(2ul)) + uint64_t(h.inst))
+        + id_word(uint64_t(id_word(3ul)) + 2ul * geometry_entry(h.inst, h.geom)) + h.prim;
     return h;
 }
 
@@ -218,7 +225,5 @@ Hit caller_ids(Hit h) {
 // deterministic, so equal-t hits come out the same way in every mode.
 bool hit_less(Hit a, Hit b) {
     if (a.t != b.t) return a.t < b.t;
-    if (a.inst != b.inst) return a.inst < b.inst;
-    if (a.geom != b.geom) return a.geom < b.geom;
-    return a.prim < b.prim;
+    return a.key < b.key;
 }

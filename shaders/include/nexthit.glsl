@@ -25,6 +25,7 @@ struct NextState {
 Hit no_hit() {
     Hit h;
     h.t = 1.0 / 0.0;
+    h.key = 0xffffffffu;
     h.prim = 0xffffffffu;
     h.geom = 0xffffffffu;
     h.inst = 0xffffffffu;

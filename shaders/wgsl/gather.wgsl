@@ -14,8 +14,8 @@
 //
 // Pipeline-overridable constants (naga `override`, SPIR-V-free at run time:
 // multihit fixes them at build time):
-//   SOA     hit slots as structure of arrays (t[], prim[], geom[], inst[])
-//           instead of 16-byte records
+//   SOA     hit slots as structure of arrays (t[], key[]) instead of
+//           8-byte records (src/passes/record.rs)
 //   SORTED  insertion sort as hits arrive (progressive); false: unsorted
 //           (append, replace the farthest when full), for a post-pass sort
 //   MODE    0 keep-N, 1 cull, 2 tie probe
@@ -31,6 +31,7 @@
 //                                  triangle, all geometries back to back
 //   6  array<u32> (read)           per geometry: index of its first word in 5
 //   7  array<u32> (read)           per instance: its mesh's first entry in 6
+//   8  array<u32> (read)           the id table (caller_ids in multihit.glsl)
 // Workgroups are 8x8 tiles of a launch grid `launch_width` rays wide.
 
 enable wgpu_ray_query;
@@ -72,6 +73,7 @@ struct RayStats {
 
 struct Hit {
     t: f32,
+    key: u32,   // rank in (inst, geom, prim) order: src/passes/record.rs
     prim: u32,
     geom: u32,
     inst: u32,
@@ -101,36 +103,24 @@ const FLAG_MERGE: u32 = 1u;
 const RAY_TIED: u32 = 1u;
 fn inf() -> f32 { return bitcast<f32>(0x7f800000u); }
 
+// Stored hits carry t and key only (load_record / store_record are
+// generated from src/passes/record.rs and appended by build.rs).
 fn load_hit(s: u32) -> Hit {
-    if SOA {
-        let n = params.slots;
-        return Hit(bitcast<f32>(hits[s]), hits[n + s], hits[2u * n + s], hits[3u * n + s]);
-    }
-    let w = 4u * s;
-    return Hit(bitcast<f32>(hits[w]), hits[w + 1u], hits[w + 2u], hits[w + 3u]);
+    let r = load_record(s);
+    return Hit(r.t, r.key, 0xffffffffu, 0xffffffffu, 0xffffffffu);
 }
 
 fn store_hit(s: u32, h: Hit) {
-    if SOA {
-        let n = params.slots;
-        hits[s] = bitcast<u32>(h.t);
-        hits[n + s] = h.prim;
-        hits[2u * n + s] = h.geom;
-        hits[3u * n + s] = h.inst;
-        return;
-    }
-    let w = 4u * s;
-    hits[w] = bitcast<u32>(h.t);
-    hits[w + 1u] = h.prim;
-    hits[w + 2u] = h.geom;
-    hits[w + 3u] = h.inst;
+    store_record(s, HitRecord(h.t, h.key));
 }
 
 // Same table and arithmetic as caller_ids in multihit.glsl.
+fn geometry_entry(inst: u32, geom: u32) -> u32 { return inst_geoms[inst] + geom; }
+fn geometry_triangles(inst: u32, geom: u32) -> u32 { return ids[ids[3] + 2u * geometry_entry(inst, geom) + 1u]; }
 fn caller_ids(d: Hit) -> Hit {
     var h = d;
-    let e_inst = ids[2u + 2u * d.inst];
-    let e_src = ids[3u + 2u * d.inst];
+    let e_inst = ids[4u + 2u * d.inst];
+    let e_src = ids[5u + 2u * d.inst];
     let s = ids[0] + 4u * (e_src + d.geom);
     h.inst = e_inst + ids[s];
     h.geom = ids[s + 1u];
@@ -138,19 +128,18 @@ fn caller_ids(d: Hit) -> Hit {
     if map != 0xffffffffu {
         h.prim = ids[ids[1] + map + d.prim];
     }
+    h.key = ids[ids[2] + h.inst] + ids[ids[3] + 2u * geometry_entry(h.inst, h.geom)] + h.prim;
     return h;
 }
 
 // The library's order: t, then instance, geometry, primitive.
 fn hit_less(a: Hit, b: Hit) -> bool {
     if a.t != b.t { return a.t < b.t; }
-    if a.inst != b.inst { return a.inst < b.inst; }
-    if a.geom != b.geom { return a.geom < b.geom; }
-    return a.prim < b.prim;
+    return a.key < b.key;
 }
 
 fn same_hit(a: Hit, b: Hit) -> bool {
-    return a.t == b.t && a.prim == b.prim && a.geom == b.geom && a.inst == b.inst;
+    return a.t == b.t && a.key == b.key;
 }
 
 fn triangle(base: u32, p: u32) -> vec3<u32> {
@@ -166,9 +155,12 @@ fn triangles_adjacent(inst: u32, geom: u32, pa: u32, pb: u32) -> bool {
     return any(a == vec3<u32>(b.x)) || any(a == vec3<u32>(b.y)) || any(a == vec3<u32>(b.z));
 }
 
-fn same_crossing(a: Hit, b: Hit) -> bool {
-    return (params.flags & FLAG_MERGE) != 0u && a.inst == b.inst && a.geom == b.geom
-        && abs(a.t - b.t) <= params.merge_eps && triangles_adjacent(a.inst, a.geom, a.prim, b.prim);
+// `e` may be stored (key only), `h` is a candidate: see multihit.glsl.
+fn same_crossing(e: Hit, h: Hit) -> bool {
+    if (params.flags & FLAG_MERGE) == 0u || abs(e.t - h.t) > params.merge_eps { return false; }
+    let ep = e.key - (h.key - h.prim);
+    if ep >= geometry_triangles(h.inst, h.geom) { return false; }
+    return triangles_adjacent(h.inst, h.geom, ep, h.prim);
 }
 
 // The probe re-reports candidates the first pass already stored.
@@ -176,7 +168,7 @@ fn is_repeat(base: u32, count: u32, h: Hit) -> bool {
     if MODE != 2u { return false; }
     for (var i = 0u; i < count; i++) {
         let e = load_hit(base + i);
-        if e.prim == h.prim && e.geom == h.geom && e.inst == h.inst { return true; }
+        if e.key == h.key { return true; }
     }
     return false;
 }
@@ -206,7 +198,7 @@ fn insert_sorted(base: u32, g: ptr<function, State>, h: Hit) -> bool {
             }
         }
         if m >= 0 {
-            if load_hit(base + u32(m)).prim <= h.prim { return false; }
+            if load_hit(base + u32(m)).key <= h.key { return false; }
             for (var i = u32(m); i + 1u < (*g).count; i++) {
                 store_hit(base + i, load_hit(base + i + 1u));
             }
@@ -247,7 +239,7 @@ fn insert_unsorted(base: u32, g: ptr<function, State>, h: Hit) -> bool {
             let e = load_hit(base + i);
             if abs(e.t - h.t) > params.merge_eps { continue; }
             if same_crossing(e, h) {
-                if h.prim < e.prim { store_hit(base + i, h); }
+                if h.key < e.key { store_hit(base + i, h); }
                 return false;
             }
         }
@@ -298,7 +290,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     while rayQueryProceed(&rq) {
         let c = rayQueryGetCandidateIntersection(&rq);
         if c.kind != RAY_QUERY_INTERSECTION_TRIANGLE { continue; }
-        let h = caller_ids(Hit(c.t, c.primitive_index, c.geometry_index, c.instance_custom_data));
+        let h = caller_ids(Hit(c.t, 0u, c.primitive_index, c.geometry_index, c.instance_custom_data));
         g.candidates++;
         var nth: bool;
         if SORTED {

@@ -20,11 +20,188 @@ pub struct TraceArgs {
     /// Where to write the hits; `-` for standard output.
     #[arg(long, short, value_name = "FILE")]
     out: Option<PathBuf>,
-    /// Output format [default: by extension: .json, .bin; else csv]. csv: ray,rank,t,inst,geom,prim[,u,v];
-    /// json: every ray's hits and statistics (held in memory); bin: the binary layout in the README.
+    /// Output format [default: by extension: .json, .bin; else csv]. csv: ray,rank, then the
+    /// --fields; json: every ray's hits and statistics (held in memory); bin: the binary layout
+    /// in the README.
     /// csv and bin are written tile by tile, so output larger than host memory is never held at once.
     #[arg(long, value_enum)]
     format: Option<Format>,
+    /// Fields of each hit to write, comma-separated; t always comes first. inst, geom, prim: the
+    /// caller's ids; bary: barycentrics (recorded on the device only when asked for: records of
+    /// 16 instead of 8 bytes); normal: the unit geometric normal in world space and entering: 1
+    /// where the ray enters the surface's front (both computed on the host, in f64, from the ids);
+    /// node, mesh: glTF names (csv and json only) [default: t,inst,geom,prim, + bary with
+    /// --barycentrics].
+    #[arg(long, value_enum, value_delimiter = ',')]
+    fields: Vec<FieldArg>,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, PartialEq, Eq, Debug)]
+enum FieldArg {
+    T,
+    Inst,
+    Geom,
+    Prim,
+    Bary,
+    Normal,
+    Entering,
+    Node,
+    Mesh,
+}
+
+impl FieldArg {
+    /// Bin record bytes (names have none: csv and json only).
+    fn bytes(self) -> Option<u32> {
+        match self {
+            Self::T | Self::Inst | Self::Geom | Self::Prim | Self::Entering => Some(4),
+            Self::Bary => Some(8),
+            Self::Normal => Some(12),
+            Self::Node | Self::Mesh => None,
+        }
+    }
+
+    /// Bit in the bin header's field mask.
+    fn bit(self) -> u32 {
+        1 << (self as u32)
+    }
+
+    fn csv_header(self) -> &'static str {
+        match self {
+            Self::T => "t",
+            Self::Inst => "inst",
+            Self::Geom => "geom",
+            Self::Prim => "prim",
+            Self::Bary => "u,v",
+            Self::Normal => "nx,ny,nz",
+            Self::Entering => "entering",
+            Self::Node => "node",
+            Self::Mesh => "mesh",
+        }
+    }
+}
+
+/// The fields to write, in the order asked (t first, no repeats).
+fn fields(a: &TraceArgs) -> Vec<FieldArg> {
+    let asked: Vec<FieldArg> = if a.fields.is_empty() {
+        let mut d = vec![FieldArg::T, FieldArg::Inst, FieldArg::Geom, FieldArg::Prim];
+        if a.query.barycentrics {
+            d.push(FieldArg::Bary);
+        }
+        d
+    } else {
+        a.fields.clone()
+    };
+    let mut out = vec![FieldArg::T];
+    for f in asked {
+        if !out.contains(&f) {
+            out.push(f);
+        }
+    }
+    out
+}
+
+/// What one hit's fields need from the scene and ray.
+struct Writer<'a> {
+    fields: Vec<FieldArg>,
+    /// The fields in mask order, as bin records hold them.
+    bin_order: Vec<FieldArg>,
+    scene: &'a multihit::Scene,
+    rays: &'a multihit::Rays,
+}
+
+impl Writer<'_> {
+    fn normal(&self, h: &multihit::Hit) -> glam::DVec3 {
+        self.scene
+            .geometric_normal(h.inst, h.geom, h.prim)
+            .unwrap_or(glam::DVec3::ZERO)
+    }
+
+    fn entering(&self, ray: usize, h: &multihit::Hit) -> u32 {
+        let d = glam::DVec3::from(self.rays.rays[ray].dir.map(f64::from));
+        (d.dot(self.normal(h)) < 0.0) as u32
+    }
+
+    fn names(&self, h: &multihit::Hit) -> (&str, &str) {
+        let inst = &self.scene.instances[h.inst as usize];
+        (
+            inst.name.as_str(),
+            self.scene.meshes[inst.mesh].name.as_str(),
+        )
+    }
+
+    fn csv_header(&self) -> String {
+        let cols: Vec<&str> = self.fields.iter().map(|f| f.csv_header()).collect();
+        format!("ray,rank,{}\n", cols.join(","))
+    }
+
+    /// One tile's rows; `first` is the index of its first ray.
+    fn csv(&self, h: &HitList, first: usize) -> String {
+        let mut s = String::new();
+        for i in 0..h.len() {
+            for (k, x) in h.ray(i).iter().enumerate() {
+                let _ = write!(s, "{},{k}", first + i);
+                for f in &self.fields {
+                    let _ = match f {
+                        FieldArg::T => write!(s, ",{:e}", x.t),
+                        FieldArg::Inst => write!(s, ",{}", x.inst),
+                        FieldArg::Geom => write!(s, ",{}", x.geom),
+                        FieldArg::Prim => write!(s, ",{}", x.prim),
+                        FieldArg::Bary => write!(s, ",{:e},{:e}", x.bary[0], x.bary[1]),
+                        FieldArg::Normal => {
+                            let n = self.normal(x);
+                            write!(s, ",{:e},{:e},{:e}", n.x, n.y, n.z)
+                        }
+                        FieldArg::Entering => write!(s, ",{}", self.entering(first + i, x)),
+                        FieldArg::Node => write!(s, ",{}", csv_text(self.names(x).0)),
+                        FieldArg::Mesh => write!(s, ",{}", csv_text(self.names(x).1)),
+                    };
+                }
+                s.push('\n');
+            }
+        }
+        s
+    }
+
+    fn record_bytes(&self) -> u32 {
+        self.fields.iter().filter_map(|f| f.bytes()).sum()
+    }
+
+    fn mask(&self) -> u32 {
+        self.fields.iter().map(|f| f.bit()).fold(0, |a, b| a | b)
+    }
+
+    /// One record: the fields in mask (declaration) order, whatever order
+    /// they were asked in.
+    fn bin_record(&self, buf: &mut Vec<u8>, ray: usize, x: &multihit::Hit) {
+        for f in &self.bin_order {
+            match f {
+                FieldArg::T => buf.extend(x.t.to_le_bytes()),
+                FieldArg::Inst => buf.extend(x.inst.to_le_bytes()),
+                FieldArg::Geom => buf.extend(x.geom.to_le_bytes()),
+                FieldArg::Prim => buf.extend(x.prim.to_le_bytes()),
+                FieldArg::Bary => {
+                    buf.extend(x.bary[0].to_le_bytes());
+                    buf.extend(x.bary[1].to_le_bytes());
+                }
+                FieldArg::Normal => {
+                    let n = self.normal(x).as_vec3();
+                    for c in [n.x, n.y, n.z] {
+                        buf.extend(c.to_le_bytes());
+                    }
+                }
+                FieldArg::Entering => buf.extend(self.entering(ray, x).to_le_bytes()),
+                FieldArg::Node | FieldArg::Mesh => {}
+            }
+        }
+    }
+}
+
+fn csv_text(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, PartialEq, Eq)]
@@ -39,11 +216,22 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     if specs.len() != 1 {
         bail!("trace takes one --scene");
     }
-    let query = a.query.single()?;
+    let mut query = a.query.single()?;
+    let fields = fields(&a);
+    // Barycentrics are recorded on the device only when written.
+    query.barycentrics = fields.contains(&FieldArg::Bary);
     let ctx = a.device.context(false)?;
     let scene = load_scene(&specs[0])?;
     let tracer = a.query.tracer(&ctx, &scene)?;
     let (rays, desc) = a.scene.rays_for(&scene)?;
+    let mut bin_order = fields.clone();
+    bin_order.sort_by_key(|f| f.bit());
+    let writer = Writer {
+        fields,
+        bin_order,
+        scene: &scene,
+        rays: &rays,
+    };
     let format = a
         .format
         .unwrap_or(match a.out.as_ref().and_then(|p| p.extension()) {
@@ -51,6 +239,11 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
             Some(e) if e.eq_ignore_ascii_case("bin") => Format::Bin,
             _ => Format::Csv,
         });
+    if format == Format::Bin {
+        if let Some(f) = writer.fields.iter().find(|f| f.bytes().is_none()) {
+            bail!("--fields {f:?} (a name) goes to csv or json output, not bin");
+        }
+    }
     let summary = |hits: usize, overflowed: usize, how: String| {
         eprintln!(
             "{} ({} triangles), {desc}, {}: {} rays, {hits} hits ({:.2}/ray), {overflowed} overflowed, {how}",
@@ -70,7 +263,7 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
             format!("{ms:.2} ms GPU"),
         );
         if let Some(p) = &a.out {
-            let text = to_json(&hits)?;
+            let text = writer.json(&hits)?;
             if p.as_os_str() == "-" {
                 print!("{text}");
             } else {
@@ -98,8 +291,8 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
             .map(|w| std::io::BufWriter::with_capacity(1 << 20, w));
         if let Some(w) = out.as_mut() {
             match format {
-                Format::Bin => write_bin_header(w, rays.len() as u64, &query)?,
-                _ => w.write_all(csv_header(query.barycentrics).as_bytes())?,
+                Format::Bin => write_bin_header(w, rays.len() as u64, &query, &writer)?,
+                _ => w.write_all(writer.csv_header().as_bytes())?,
             }
         }
         let (mut total, mut overflowed, mut tiles) = (0u64, 0usize, 0usize);
@@ -110,8 +303,8 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
             tiles += 1;
             if let Some(w) = out.as_mut() {
                 let r = match format {
-                    Format::Bin => write_bin_tile(w, first as u64, &hits, query.barycentrics),
-                    _ => w.write_all(to_csv(&hits, first, query.barycentrics).as_bytes()),
+                    Format::Bin => write_bin_tile(w, first as u64, &hits, &writer),
+                    _ => w.write_all(writer.csv(&hits, first).as_bytes()),
                 };
                 r.map_err(|e| multihit::Error::Io {
                     path: a
@@ -150,50 +343,21 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     })
 }
 
-fn csv_header(bary: bool) -> &'static str {
-    if bary {
-        "ray,rank,t,inst,geom,prim,u,v\n"
-    } else {
-        "ray,rank,t,inst,geom,prim\n"
-    }
-}
-
-/// One tile's rows; `first` is the index of its first ray.
-fn to_csv(h: &HitList, first: usize, bary: bool) -> String {
-    let mut s = String::new();
-    for i in 0..h.len() {
-        for (k, x) in h.ray(i).iter().enumerate() {
-            let _ = write!(
-                s,
-                "{},{k},{:e},{},{},{}",
-                first + i,
-                x.t,
-                x.inst,
-                x.geom,
-                x.prim
-            );
-            if bary {
-                let _ = write!(s, ",{:e},{:e}", x.bary[0], x.bary[1]);
-            }
-            s.push('\n');
-        }
-    }
-    s
-}
-
-/// `MHIT` header, 32 bytes: magic, version 1, ray count (u64), record bytes
-/// (16, or 24 with barycentrics), flags (1: barycentrics), slots per ray,
+/// `MHIT` header, 32 bytes: magic, version 2, ray count (u64), record
+/// bytes, field mask (bit k: field k of t, inst, geom, prim, bary, normal,
+/// entering, present, in that order in each record), slots per ray,
 /// reserved. All little-endian.
 fn write_bin_header(
     w: &mut impl std::io::Write,
     rays: u64,
     q: &multihit::Query,
+    writer: &Writer,
 ) -> std::io::Result<()> {
     w.write_all(b"MHIT")?;
-    w.write_all(&1u32.to_le_bytes())?;
+    w.write_all(&2u32.to_le_bytes())?;
     w.write_all(&rays.to_le_bytes())?;
-    w.write_all(&(q.record_size() as u32).to_le_bytes())?;
-    w.write_all(&(q.barycentrics as u32).to_le_bytes())?;
+    w.write_all(&writer.record_bytes().to_le_bytes())?;
+    w.write_all(&writer.mask().to_le_bytes())?;
     w.write_all(&q.slots_per_ray().to_le_bytes())?;
     w.write_all(&0u32.to_le_bytes())
 }
@@ -205,7 +369,7 @@ fn write_bin_tile(
     w: &mut impl std::io::Write,
     first: u64,
     h: &HitList,
-    bary: bool,
+    writer: &Writer,
 ) -> std::io::Result<()> {
     w.write_all(b"TILE")?;
     w.write_all(&(h.len() as u32).to_le_bytes())?;
@@ -214,25 +378,47 @@ fn write_bin_tile(
         let n = h.ray(i).len() as u32 | if h.overflowed(i) { 1 << 31 } else { 0 };
         w.write_all(&n.to_le_bytes())?;
     }
-    let mut buf = Vec::with_capacity(h.hits.len() * if bary { 24 } else { 16 });
-    for x in &h.hits {
-        buf.extend(x.t.to_le_bytes());
-        buf.extend(x.inst.to_le_bytes());
-        buf.extend(x.geom.to_le_bytes());
-        buf.extend(x.prim.to_le_bytes());
-        if bary {
-            buf.extend(x.bary[0].to_le_bytes());
-            buf.extend(x.bary[1].to_le_bytes());
+    let mut buf = Vec::with_capacity(h.hits.len() * writer.record_bytes() as usize);
+    for i in 0..h.len() {
+        for x in h.ray(i) {
+            writer.bin_record(&mut buf, first as usize + i, x);
         }
     }
     w.write_all(&buf)
 }
 
-fn to_json(h: &HitList) -> Result<String> {
-    let rays: Vec<_> = (0..h.len())
-        .map(|i| serde_json::json!({ "hits": h.ray(i), "stats": h.stats[i], "overflowed": h.overflowed(i) }))
-        .collect();
-    Ok(serde_json::to_string(
-        &serde_json::json!({ "capacity": h.capacity, "rays": rays }),
-    )?)
+impl Writer<'_> {
+    /// Every ray's hits (the asked fields) and statistics.
+    fn json(&self, h: &HitList) -> Result<String> {
+        let rays: Vec<_> = (0..h.len())
+            .map(|i| {
+                let hits: Vec<serde_json::Value> = h
+                    .ray(i)
+                    .iter()
+                    .map(|x| {
+                        let mut o = serde_json::Map::new();
+                        for f in &self.fields {
+                            let v = match f {
+                                FieldArg::T => serde_json::json!(x.t),
+                                FieldArg::Inst => serde_json::json!(x.inst),
+                                FieldArg::Geom => serde_json::json!(x.geom),
+                                FieldArg::Prim => serde_json::json!(x.prim),
+                                FieldArg::Bary => serde_json::json!(x.bary),
+                                FieldArg::Normal => serde_json::json!(self.normal(x).to_array()),
+                                FieldArg::Entering => serde_json::json!(self.entering(i, x) == 1),
+                                FieldArg::Node => serde_json::json!(self.names(x).0),
+                                FieldArg::Mesh => serde_json::json!(self.names(x).1),
+                            };
+                            o.insert(format!("{f:?}").to_lowercase(), v);
+                        }
+                        serde_json::Value::Object(o)
+                    })
+                    .collect();
+                serde_json::json!({ "hits": hits, "stats": h.stats[i], "overflowed": h.overflowed(i) })
+            })
+            .collect();
+        Ok(serde_json::to_string(
+            &serde_json::json!({ "capacity": h.capacity, "rays": rays }),
+        )?)
+    }
 }

@@ -35,25 +35,5 @@ pub const FLAG_MERGE: u32 = 1;
 pub const FLAG_ALL_HITS: u32 = 2;
 pub const FLAG_CSR: u32 = 4;
 
-/// An AoS hit record without barycentrics.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct HitRecord {
-    pub t: f32,
-    pub prim: u32,
-    pub geom: u32,
-    pub inst: u32,
-}
-const _: () = assert!(std::mem::size_of::<HitRecord>() == 16);
-
-/// An AoS hit record with barycentrics.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct HitRecordBary {
-    pub t: f32,
-    pub prim: u32,
-    pub geom: u32,
-    pub inst: u32,
-    pub bary: [f32; 2],
-}
-const _: () = assert!(std::mem::size_of::<HitRecordBary>() == 24);
+// The stored hit records, generated from src/passes/record.rs.
+include!(concat!(env!("OUT_DIR"), "/record.rs"));

@@ -10,7 +10,9 @@ mod stress;
 
 pub use builtin::{box_geometry, builtin_names, builtin_scene, grid_stress_rays, torus_geometry};
 pub use order::BuildOrder;
-pub use plan::{BlasLimits, BlasMode, BuildOptions, BuildPlan, PlannedEntry, PlannedGeometry};
+pub use plan::{
+    BlasLimits, BlasMode, BuildOptions, BuildPlan, KeyTable, PlannedEntry, PlannedGeometry,
+};
 pub use stress::{stress_case, stress_names, StressCase, LAYER_GAPS};
 
 use crate::error::{Error, Result};

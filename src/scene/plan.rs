@@ -60,6 +60,71 @@ pub struct PlannedEntry {
     pub instance: Option<usize>,
 }
 
+/// Keys of the stored hit records (src/passes/record.rs): the rank of a
+/// triangle in (instance, geometry, primitive) order, and back.
+#[derive(Debug, Clone, Default)]
+pub struct KeyTable {
+    /// Per scene instance: its first key (a prefix sum of triangles).
+    instance_first: Vec<u32>,
+    instance_mesh: Vec<u32>,
+    /// Per mesh, per geometry: its first triangle within the mesh.
+    geometry_first: Vec<Vec<u32>>,
+}
+
+impl KeyTable {
+    /// `None` when the scene has 2^32 instanced triangles or more.
+    pub fn new(scene: &Scene) -> Option<Self> {
+        let geometry_first: Vec<Vec<u32>> = scene
+            .meshes
+            .iter()
+            .map(|m| {
+                let mut at = 0u64;
+                m.geometries
+                    .iter()
+                    .map(|g| {
+                        let first = at as u32;
+                        at += g.triangles.len() as u64;
+                        first
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut instance_first = Vec::with_capacity(scene.instances.len());
+        let mut at = 0u64;
+        for i in &scene.instances {
+            instance_first.push(u32::try_from(at).ok()?);
+            at += scene.meshes[i.mesh]
+                .geometries
+                .iter()
+                .map(|g| g.triangles.len() as u64)
+                .sum::<u64>();
+        }
+        // Every key and one past the last fit 32 bits.
+        u32::try_from(at).ok()?;
+        Some(Self {
+            instance_first,
+            instance_mesh: scene.instances.iter().map(|i| i.mesh as u32).collect(),
+            geometry_first,
+        })
+    }
+
+    pub fn key(&self, inst: u32, geom: u32, prim: u32) -> u32 {
+        let m = self.instance_mesh[inst as usize] as usize;
+        self.instance_first[inst as usize] + self.geometry_first[m][geom as usize] + prim
+    }
+
+    /// (instance, geometry, primitive) of `key`.
+    pub fn decode(&self, key: u32) -> (u32, u32, u32) {
+        // The last instance starting at or before the key (instances
+        // without triangles share their successor's first key).
+        let i = self.instance_first.partition_point(|&f| f <= key).max(1) - 1;
+        let rest = key - self.instance_first[i];
+        let firsts = &self.geometry_first[self.instance_mesh[i] as usize];
+        let g = firsts.partition_point(|&f| f <= rest).max(1) - 1;
+        (i as u32, g as u32, rest - firsts[g])
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct BuildPlan {
     pub options: BuildOptions,
@@ -73,6 +138,7 @@ pub struct BuildPlan {
     pub entries: Vec<PlannedEntry>,
     /// 32-bit words, laid out as `caller_ids` reads them.
     pub id_table: Vec<u32>,
+    pub keys: KeyTable,
     /// Host time spent computing the orders.
     pub order_ms: f64,
 }
@@ -296,8 +362,10 @@ impl BuildPlan {
             .map(|&k| entries[k as usize].0)
             .collect();
 
-        let id_table = id_table(&permutations, &blases, &entries);
+        let keys = KeyTable::new(scene).unwrap_or_default();
+        let id_table = id_table(scene, &keys, &permutations, &blases, &entries);
         Self {
+            keys,
             options,
             blas_mode,
             reason,
@@ -313,8 +381,8 @@ impl BuildPlan {
     /// `caller_ids` computes it on the device (for tests).
     pub fn caller_ids(&self, custom: u32, geometry: u32, primitive: u32) -> (u32, u32, u32) {
         let w = &self.id_table;
-        let e_inst = w[2 + 2 * custom as usize];
-        let e_src = w[3 + 2 * custom as usize];
+        let e_inst = w[4 + 2 * custom as usize];
+        let e_src = w[5 + 2 * custom as usize];
         let s = w[0] as usize + 4 * (e_src + geometry) as usize;
         let map = w[s + 2];
         let prim = if map == IDENTITY_MAP {
@@ -324,9 +392,22 @@ impl BuildPlan {
         };
         (e_inst + w[s], w[s + 1], prim)
     }
+
+    /// The key `caller_ids` computes on the device for the caller's ids.
+    pub fn device_key(&self, scene: &Scene, inst: u32, geom: u32, prim: u32) -> u32 {
+        let w = &self.id_table;
+        let mut entry = 0usize;
+        for m in &scene.meshes[..scene.instances[inst as usize].mesh] {
+            entry += m.geometries.len();
+        }
+        entry += geom as usize;
+        w[w[2] as usize + inst as usize] + w[w[3] as usize + 2 * entry] + prim
+    }
 }
 
 fn id_table(
+    scene: &Scene,
+    keys: &KeyTable,
     permutations: &[Vec<Option<Vec<u32>>>],
     blases: &[Vec<PlannedGeometry>],
     entries: &[PlannedEntry],
@@ -362,12 +443,23 @@ fn id_table(
             ]);
         }
     }
-    let header = 2 + 2 * entries.len();
+    // Per geometry-table entry (meshes in order, their geometries in
+    // order): first triangle within the mesh, triangle count.
+    let mut geometries: Vec<u32> = Vec::new();
+    for (m, mesh) in scene.meshes.iter().enumerate() {
+        for (g, geom) in mesh.geometries.iter().enumerate() {
+            geometries.push(keys.geometry_first.get(m).map_or(0, |f| f[g]));
+            geometries.push(geom.triangles.len() as u32);
+        }
+    }
+    let header = 4 + 2 * entries.len();
     // Sources start on a 4-word boundary.
     let s0 = header.next_multiple_of(4);
     let m0 = s0 + sources.len();
-    let mut w = Vec::with_capacity(m0 + maps.len());
-    w.extend_from_slice(&[s0 as u32, m0 as u32]);
+    let k0 = m0 + maps.len();
+    let g0 = k0 + keys.instance_first.len();
+    let mut w = Vec::with_capacity(g0 + geometries.len());
+    w.extend_from_slice(&[s0 as u32, m0 as u32, k0 as u32, g0 as u32]);
     for e in entries {
         w.push(e.instance.map_or(0, |i| i as u32));
         w.push(first_source[e.blas]);
@@ -375,6 +467,8 @@ fn id_table(
     w.resize(s0, 0);
     w.extend_from_slice(&sources);
     w.extend_from_slice(&maps);
+    w.extend_from_slice(&keys.instance_first);
+    w.extend_from_slice(&geometries);
     w
 }
 
@@ -402,6 +496,10 @@ mod tests {
                     assert_eq!(geom as usize, pg.geom);
                     assert!((prim as usize) < n);
                     assert!(seen.insert((i, geom, prim)), "{:?} twice", (i, geom, prim));
+                    // The device's key decodes back to the same ids.
+                    let key = plan.device_key(scene, i, geom, prim);
+                    assert_eq!(key, plan.keys.key(i, geom, prim));
+                    assert_eq!(plan.keys.decode(key), (i, geom, prim));
                 }
             }
         }
@@ -541,5 +639,17 @@ mod tests {
         let sorted = BuildPlan::new(&scene, BuildOptions::default(), LIMITS);
         assert!(sorted.permutations[0][0].is_some());
         assert_eq!(sorted.id_table.len(), plan.id_table.len() + 100_000);
+        // Keys are the triangles' ranks in (instance, geometry, primitive) order.
+        let parts = parts_scene();
+        let keys = KeyTable::new(&parts).unwrap();
+        let mut all = Vec::new();
+        for (i, inst) in parts.instances.iter().enumerate() {
+            for (g, geom) in parts.meshes[inst.mesh].geometries.iter().enumerate() {
+                for p in 0..geom.triangles.len() as u32 {
+                    all.push(keys.key(i as u32, g as u32, p));
+                }
+            }
+        }
+        assert_eq!(all, (0..all.len() as u32).collect::<Vec<_>>());
     }
 }
