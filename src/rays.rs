@@ -41,18 +41,24 @@ pub struct Rays {
     pub image: Option<(u32, u32)>,
 }
 
+/// Rays in a `width` x `height` image, refusing empty and oversized ones.
+fn check_resolution(width: u32, height: u32) -> Result<u64> {
+    if width == 0 || height == 0 {
+        return Err(Error::Rays(format!("resolution {width}x{height} is empty")));
+    }
+    let n = width as u64 * height as u64;
+    if n > 1 << 28 {
+        return Err(Error::Rays(format!(
+            "resolution {width}x{height} ({n} rays) is more than 2^28 rays"
+        )));
+    }
+    Ok(n)
+}
+
 impl Rays {
     /// Camera rays through pixel centres, computed in f64 and stored as f32.
     pub fn camera(cam: &Camera, width: u32, height: u32) -> Result<Self> {
-        if width == 0 || height == 0 {
-            return Err(Error::Rays(format!("resolution {width}x{height} is empty")));
-        }
-        let n = width as u64 * height as u64;
-        if n > 1 << 28 {
-            return Err(Error::Rays(format!(
-                "resolution {width}x{height} ({n} rays) is more than 2^28 rays"
-            )));
-        }
+        let n = check_resolution(width, height)?;
         let eye = DVec3::from(cam.eye);
         let f = (DVec3::from(cam.lookat) - eye).normalize();
         let r = f.cross(DVec3::from(cam.up)).normalize();
@@ -91,15 +97,7 @@ impl Rays {
         back: f64,
         (width, height): (u32, u32),
     ) -> Result<Self> {
-        if width == 0 || height == 0 {
-            return Err(Error::Rays(format!("resolution {width}x{height} is empty")));
-        }
-        let n = width as u64 * height as u64;
-        if n > 1 << 28 {
-            return Err(Error::Rays(format!(
-                "resolution {width}x{height} ({n} rays) is more than 2^28 rays"
-            )));
-        }
+        let n = check_resolution(width, height)?;
         let f = dir.normalize_or_zero();
         let mut r = f.cross(up).normalize_or_zero();
         if r == DVec3::ZERO {

@@ -12,7 +12,6 @@ use multihit::scene::{Geometry, Instance, Mesh};
 use multihit::{
     BlasMode, BuildOptions, BuildOrder, MaxHits, Method, Query, Rays, Scene, SortMode, Tracer,
 };
-use std::process::Command;
 
 /// splitmix64, for shuffles that are the same everywhere.
 fn next(state: &mut u64) -> u64 {
@@ -195,29 +194,22 @@ fn merged_parts_follow_moved_instances() {
 }
 
 fn trace_csv(args: &[&str]) -> String {
-    let dir = std::env::temp_dir().join(format!("multihit-order-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join(format!("{}.csv", args.join("_").replace(['-', ':'], "")));
-    let out = Command::new(env!("CARGO_BIN_EXE_multihit"))
-        .args([
-            "trace",
-            "--scene",
-            "builtin:m35",
-            "--res",
-            "24x24",
-            "--format",
-            "csv",
-            "-o",
-        ])
-        .arg(&path)
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let path =
+        common::temp_dir("order").join(format!("{}.csv", args.join("_").replace(['-', ':'], "")));
+    let p = path.to_str().unwrap();
+    let mut all = vec![
+        "trace",
+        "--scene",
+        "builtin:m35",
+        "--res",
+        "24x24",
+        "--format",
+        "csv",
+        "-o",
+        p,
+    ];
+    all.extend_from_slice(args);
+    common::run_ok(&all);
     std::fs::read_to_string(&path).unwrap()
 }
 

@@ -6,7 +6,6 @@ mod common;
 
 use common::{assert_validation_silent, ctx};
 use multihit::{GpuHits, GpuRays, MaxHits, Query, Rays, Scene, Tracer};
-use std::process::Command;
 
 #[test]
 fn records_are_eight_bytes_and_barycentrics_add_eight() {
@@ -44,20 +43,12 @@ fn records_are_eight_bytes_and_barycentrics_add_eight() {
 }
 
 fn trace(args: &[&str]) -> Vec<u8> {
-    let dir = std::env::temp_dir().join(format!("multihit-fields-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join(format!("{}.out", args.join("_").replace([',', '-'], "")));
-    let out = Command::new(env!("CARGO_BIN_EXE_multihit"))
-        .args(["trace", "--scene", "builtin:m35", "--res", "24x16", "-o"])
-        .arg(&path)
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let name = format!("{}.out", args.join("_").replace([',', '-'], ""));
+    let path = common::temp_dir("fields").join(name);
+    let p = path.to_str().unwrap();
+    let mut all = vec!["trace", "--scene", "builtin:m35", "--res", "24x16", "-o", p];
+    all.extend_from_slice(args);
+    common::run_ok(&all);
     std::fs::read(&path).unwrap()
 }
 
@@ -126,23 +117,23 @@ fn normals_and_entering_follow_nested_spheres() {
     // builtin:shells is 16 closed, outward-wound spheres: along a ray from
     // outside, the first crossing of each enters it (normal against the
     // ray), the second leaves it.
-    let dir = std::env::temp_dir().join(format!("multihit-normals-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::temp_dir("normals");
     let rays = dir.join("ray.csv");
     std::fs::write(&rays, "-3,0.01,0.02,1,0,0\n").unwrap();
     let out = dir.join("hits.csv");
-    let status = Command::new(env!("CARGO_BIN_EXE_multihit"))
-        .args(["trace", "--scene", "builtin:shells", "--rays"])
-        .arg(&rays)
-        .args(["--fields", "t,geom,normal,entering", "-o"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        status.status.success(),
-        "{}",
-        String::from_utf8_lossy(&status.stderr)
-    );
+    let (r, o) = (rays.to_str().unwrap(), out.to_str().unwrap());
+    let fields = "t,geom,normal,entering";
+    common::run_ok(&[
+        "trace",
+        "--scene",
+        "builtin:shells",
+        "--rays",
+        r,
+        "--fields",
+        fields,
+        "-o",
+        o,
+    ]);
     let text = std::fs::read_to_string(&out).unwrap();
     let mut lines = text.lines();
     assert_eq!(lines.next().unwrap(), "ray,rank,t,geom,nx,ny,nz,entering");

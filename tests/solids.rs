@@ -10,7 +10,6 @@ use multihit::solid::inside::{classify, InsideRule};
 use multihit::solid::xray::{beam, xray, View};
 use multihit::solid::{Pairer, Pairing, RaySegments};
 use multihit::{MaxHits, Output, Query, Ray, Rays, Scene, Tracer};
-use std::process::Command;
 
 fn scene_of(parts: Vec<Geometry>) -> Scene {
     let meshes: Vec<Mesh> = parts
@@ -207,23 +206,11 @@ fn points_inside_and_outside_a_torus_classify_correctly() {
     assert_validation_silent(&ctx);
 }
 
-fn multihit(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_multihit"))
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
-}
+use common::run_ok as multihit;
 
 #[test]
 fn shotline_xray_and_inside_commands_agree_with_the_library() {
-    let dir = std::env::temp_dir().join(format!("multihit-solids-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::temp_dir("solids");
     // A shotline through m35 where its X-ray is darkest: compare with the
     // library's pairing of the same ray.
     let scene = Scene::load("builtin:m35").unwrap();

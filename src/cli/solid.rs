@@ -217,6 +217,18 @@ pub fn run_xray(a: XrayArgs) -> Result<ExitCode> {
     Ok(done(&ctx))
 }
 
+/// Writes `doc` to `path`, or to standard output for `-`.
+fn emit_json(path: &std::path::Path, doc: &serde_json::Value) -> Result<()> {
+    let text = serde_json::to_string_pretty(doc)?;
+    if path.as_os_str() == "-" {
+        println!("{text}");
+    } else {
+        write_file(path, &text)?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
 fn names(scene: &Scene, part: u32) -> (String, String) {
     let inst = scene.instances.get(part as usize);
     let node = inst.map_or(String::new(), |i| i.name.clone());
@@ -358,15 +370,10 @@ pub fn run_shotline(a: ShotlineArgs) -> Result<ExitCode> {
         }));
     }
     if let Some(p) = &a.json {
-        let text = serde_json::to_string_pretty(&serde_json::json!({
-            "scene": scene.name, "pairing": pairing, "shotlines": docs,
-        }))?;
-        if to_stdout {
-            println!("{text}");
-        } else {
-            write_file(p, &text)?;
-            println!("wrote {}", p.display());
-        }
+        emit_json(
+            p,
+            &serde_json::json!({ "scene": scene.name, "pairing": pairing, "shotlines": docs }),
+        )?;
     }
     Ok(done(&ctx))
 }
@@ -444,21 +451,22 @@ pub fn run_inside(a: InsideArgs) -> Result<ExitCode> {
         );
     }
     if let Some(p) = &a.json {
-        let text = serde_json::to_string_pretty(&serde_json::json!({
-            "scene": scene.name,
-            "directions": a.directions,
-            "points": classes,
-            "part_names": classes.iter().flat_map(|c| c.votes.iter().map(|v| v.0))
-                .collect::<std::collections::BTreeSet<u32>>()
-                .into_iter().map(|p| (p.to_string(), scene.part_name(p)))
-                .collect::<std::collections::BTreeMap<_, _>>(),
-        }))?;
-        if to_stdout {
-            println!("{text}");
-        } else {
-            write_file(p, &text)?;
-            println!("wrote {}", p.display());
-        }
+        let names: std::collections::BTreeMap<String, String> = classes
+            .iter()
+            .flat_map(|c| c.votes.iter().map(|v| v.0))
+            .collect::<std::collections::BTreeSet<u32>>()
+            .into_iter()
+            .map(|p| (p.to_string(), scene.part_name(p)))
+            .collect();
+        emit_json(
+            p,
+            &serde_json::json!({
+                "scene": scene.name,
+                "directions": a.directions,
+                "points": classes,
+                "part_names": names,
+            }),
+        )?;
     }
     Ok(done(&ctx))
 }
