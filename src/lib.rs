@@ -60,7 +60,11 @@ pub use vk::{Context, ContextOptions, DeviceInfo, EnabledFeatures, RawDevice};
 /// shaders that read [`GpuHits`] on the device. Put it after `#version` and
 /// a layout define (`LAYOUT_AOS` or `LAYOUT_SOA`, and `BARY_ON` when the
 /// query recorded barycentrics), push [`GpuHits::push_constants`], then use
-/// `load_stats(ray).count`, `load_hit(slot_of(ray, k))`.
+/// `load_stats(ray).count`, `load_hit(slot_of(ray, k))`: a stored hit has its
+/// `t`, its `key` (the triangle's rank in instance, geometry, primitive
+/// order: compare keys to compare ids) and `bary`; [`GpuHits::read`] decodes
+/// keys into ids on the host. Generated from `src/passes/record.rs` and
+/// `shaders/include/multihit.glsl`.
 pub const GLSL_HEADER: &str = include_str!(concat!(env!("OUT_DIR"), "/multihit.glsl"));
 
 /// The public types can cross threads.
