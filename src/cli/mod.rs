@@ -292,7 +292,8 @@ pub enum OrderArg {
     File,
     /// Morton code of the centroids.
     Morton,
-    /// Recursive median split on the longest axis (a midpoint-splitting builder reproduces it).
+    /// Triangles by recursive median split on the longest axis (a midpoint-splitting builder
+    /// reproduces it), instances and geometries by SAH leaf order (their sizes differ widely).
     Median,
     /// Leaf order of a binned-SAH tree built on the host.
     Sah,

@@ -21,7 +21,8 @@ pub enum BuildOrder {
     Morton,
     /// Recursive median split on the longest centroid axis: the leaf order
     /// of a median kd-tree, which a midpoint-splitting builder reproduces
-    /// node for node.
+    /// node for node. Parts (instances, geometries) go in SAH leaf order:
+    /// see [`BuildOrder::parts`].
     #[default]
     Median,
     /// Leaf order of a binned-SAH tree (16 bins, leaves of up to 4).
@@ -35,6 +36,20 @@ impl BuildOrder {
             Self::Morton => "morton",
             Self::Median => "median",
             Self::Sah => "sah",
+        }
+    }
+
+    /// The order for parts: TLAS instances, the geometries of a BLAS and
+    /// merged parts. Their boxes differ in size by orders of magnitude (a
+    /// chassis and a bolt), which a median of centroids ignores and SAH
+    /// weighs: with `Median`, parts go in SAH order (on m35 at 384x384 that
+    /// took ray-query first-hit from 56.6 to 44.3 ms); triangles of one mesh,
+    /// alike in size, keep the median order. The other orders use
+    /// themselves.
+    pub fn parts(self) -> Self {
+        match self {
+            Self::Median => Self::Sah,
+            o => o,
         }
     }
 

@@ -198,6 +198,9 @@ impl BuildPlan {
     pub fn new(scene: &Scene, options: BuildOptions, limits: BlasLimits) -> Self {
         let start = Instant::now();
         let order = options.order;
+        // Parts (BLAS geometries, merged parts, TLAS entries) by their own
+        // order: see BuildOrder::parts.
+        let parts_order = order.parts();
         // Per mesh geometry: triangle boxes (mesh space), build order, box.
         let mut permutations = Vec::with_capacity(scene.meshes.len());
         let mut geom_boxes = Vec::with_capacity(scene.meshes.len());
@@ -271,7 +274,7 @@ impl BuildPlan {
                     continue;
                 }
                 let boxes: Vec<_> = geoms.iter().map(|&g| geom_boxes[m][g]).collect();
-                let perm = order.permutation(&boxes);
+                let perm = parts_order.permutation(&boxes);
                 blases.push(
                     perm.iter()
                         .map(|&k| PlannedGeometry {
@@ -320,7 +323,7 @@ impl BuildPlan {
                 }
             }
             let boxes: Vec<_> = parts.iter().map(|p| p.1).collect();
-            let perm = order.permutation(&boxes);
+            let perm = parts_order.permutation(&boxes);
             let mut current: Vec<PlannedGeometry> = Vec::new();
             let mut current_box: Vec<(DVec3, DVec3)> = Vec::new();
             let mut prims = 0u64;
@@ -356,7 +359,7 @@ impl BuildPlan {
             flush(&mut current, &mut current_box, &mut blases);
         }
         let boxes: Vec<_> = entries.iter().map(|e| e.1).collect();
-        let entries: Vec<PlannedEntry> = order
+        let entries: Vec<PlannedEntry> = parts_order
             .permutation(&boxes)
             .iter()
             .map(|&k| entries[k as usize].0)
