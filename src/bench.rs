@@ -525,7 +525,11 @@ pub fn build_variants(scene: &Scene) -> Vec<BuildOptions> {
             continue;
         }
         for order in orders {
-            out.push(BuildOptions { order, blas });
+            out.push(BuildOptions {
+                order,
+                blas,
+                ..Default::default()
+            });
         }
     }
     out

@@ -32,6 +32,7 @@
 //! are dropped, and before [`Tracer::update_transforms`].
 
 pub mod bench;
+pub mod bvh;
 pub mod error;
 pub mod hits;
 pub mod passes;

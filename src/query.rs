@@ -82,11 +82,16 @@ pub enum Backend {
     /// and compiled by naga; keep-N and culling, no barycentrics, hit
     /// buffers within maxStorageBufferRange (WGSL has no device addresses).
     Wgsl,
+    /// The ray-query gather body over the library's own BVH (src/bvh.rs) in
+    /// a plain compute shader: no ray tracing extension, culling prunes by
+    /// the N-th hit. Keep-N and culling; the tracer must be built with
+    /// `BuildOptions::own_bvh`. Experimental: not in `--backend all` yet.
+    Compute,
 }
 
 impl Backend {
     pub fn uses_ray_query(self) -> bool {
-        self != Backend::Pipeline
+        matches!(self, Backend::RayQuery | Backend::Wgsl)
     }
 
     /// As `--backend` spells it.
@@ -95,6 +100,7 @@ impl Backend {
             Backend::Pipeline => "pipeline",
             Backend::RayQuery => "query",
             Backend::Wgsl => "wgsl",
+            Backend::Compute => "compute",
         }
     }
 }
@@ -218,6 +224,12 @@ impl Query {
                 ));
             }
         }
+        if self.backend == Backend::Compute && !matches!(self.method, Method::Gather | Method::Cull)
+        {
+            return Err(Error::Query(
+                "the compute backend implements keep-N gathering and culling only".into(),
+            ));
+        }
         if self.method == Method::Cull && self.max_hits == MaxHits::All {
             return Err(Error::Query(
                 "culling keeps the N closest: give a number of max hits, not all".into(),
@@ -269,6 +281,7 @@ impl Query {
         match self.backend {
             Backend::RayQuery => prefix += "rq/",
             Backend::Wgsl => prefix += "wgsl/",
+            Backend::Compute => prefix += "compute/",
             Backend::Pipeline => {}
         }
         match self.method {

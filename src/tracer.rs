@@ -72,6 +72,9 @@ pub struct Tracer {
     id_table: Buffer,
     /// Record keys -> the caller's ids, on the host.
     keys: Arc<KeyTable>,
+    /// The compute backend's own BVH: nodes and triangles
+    /// (`BuildOptions::own_bvh`).
+    own_bvh: Option<(Buffer, Buffer)>,
     blases: Vec<AccelStruct>,
     tlas: AccelStruct,
     /// The TLAS entries, in build order (custom index = position).
@@ -326,6 +329,17 @@ impl Tracer {
             )?,
             id_table: Buffer::upload(ctx, "id table", &plan.id_table, storage)?,
             keys: Arc::new(plan.keys.clone()),
+            own_bvh: if options.own_bvh {
+                let bvh = crate::bvh::Bvh::new(scene);
+                build.own_bvh_ms = bvh.build_ms;
+                build.own_bvh_bytes = (32 * bvh.nodes.len() + 48 * bvh.tris.len()) as u64;
+                Some((
+                    Buffer::upload(ctx, "BVH nodes", &bvh.nodes, storage)?,
+                    Buffer::upload(ctx, "BVH triangles", &bvh.tris, storage)?,
+                ))
+            } else {
+                None
+            },
             _vertices: vbuf,
             indices: ibuf,
             blases,
@@ -1154,6 +1168,13 @@ impl GpuHits {
         slots: u64,
         csr: Option<ScanBuffers>,
     ) -> Result<Self> {
+        if query.backend == Backend::Compute && tracer.own_bvh.is_none() {
+            return Err(Error::Query(
+                "the compute backend traverses the library's own BVH: build the tracer with \
+                 BuildOptions { own_bvh: true, .. } (the CLI does for --backend compute)"
+                    .into(),
+            ));
+        }
         let ctx = &tracer.ctx;
         let hit_bytes = slots * query.record_size();
         let gpu = |what, bytes| {
@@ -1199,6 +1220,8 @@ impl GpuHits {
                 .unwrap_or_else(|| tracer.default_retrace_eps()),
             offsets: csr.as_ref().map_or(0, |c| c.offsets.address()),
             ids: tracer.id_table.address(),
+            bvh_nodes: tracer.own_bvh.as_ref().map_or(0, |b| b.0.address()),
+            bvh_tris: tracer.own_bvh.as_ref().map_or(0, |b| b.1.address()),
         };
         Ok(Self {
             hits,

@@ -44,15 +44,18 @@ fn variants() -> Vec<BuildOptions> {
         BuildOptions {
             order: BuildOrder::File,
             blas: BlasMode::PerMesh,
+            ..Default::default()
         },
         BuildOptions::default(),
         BuildOptions {
             order: BuildOrder::Sah,
             blas: BlasMode::Merged,
+            ..Default::default()
         },
         BuildOptions {
             order: BuildOrder::Morton,
             blas: BlasMode::Merged,
+            ..Default::default()
         },
     ]
 }
@@ -162,6 +165,7 @@ fn merged_parts_follow_moved_instances() {
     let merged = BuildOptions {
         order: BuildOrder::Median,
         blas: BlasMode::Merged,
+        ..Default::default()
     };
     let mut tracer = Tracer::with_options(&ctx, &scene, merged).unwrap();
     assert_eq!(tracer.build_stats().blas_mode, "merged");

@@ -96,7 +96,7 @@ struct GatherState {
     SortSimd simd;
 };
 
-// Push constants shared by every pass; 88 bytes.
+// Push constants shared by every pass; 104 bytes.
 layout(push_constant, scalar) uniform PushConstants {
     uint64_t rays;      // Ray[ray_count]
     uint64_t hits;      // hit slots: ray_count * capacity records (AoS) or field arrays (SoA)
@@ -112,6 +112,8 @@ layout(push_constant, scalar) uniform PushConstants {
     float retrace_eps;  // epsilon re-trace: step past each hit, in t units
     uint64_t offsets;   // FLAG_CSR: uint[ray_count + 1], ray r's slots are offsets[r] .. offsets[r + 1]
     uint64_t ids;       // the id table: driver indices -> the caller's (see caller_ids)
+    uint64_t bvh_nodes; // compute backend: its own BVH (src/bvh.rs, bvh.glsl), else 0
+    uint64_t bvh_tris;
 } pc;
 
 #define FLAG_MERGE 1u
@@ -208,6 +210,11 @@ uint64_t geometry_entry(uint inst, uint geom) {
 uint geometry_triangles(uint inst, uint geom) {
     return id_word(uint64_t(id_word(3ul)) + 2ul * geometry_entry(inst, geom) + 1ul);
 }
+// The record key of the caller's (inst, geom, prim): src/passes/record.rs.
+uint key_of(uint inst, uint geom, uint prim) {
+    return id_word(uint64_t(id_word(2ul)) + uint64_t(inst))
+        + id_word(uint64_t(id_word(3ul)) + 2ul * geometry_entry(inst, geom)) + prim;
+}
 Hit caller_ids(Hit h) {
     uint e_inst = id_word(4ul + 2ul * uint64_t(h.inst));
     uint e_src = id_word(5ul + 2ul * uint64_t(h.inst));
@@ -216,8 +223,7 @@ Hit caller_ids(Hit h) {
     h.geom = id_word(s + 1ul);
     uint map = id_word(s + 2ul);
     if (map != 0xffffffffu) h.prim = id_word(uint64_t(id_word(1ul)) + uint64_t(map) + uint64_t(h.prim));
-    h.key = id_word(uint64_t(id_word(2ul)) + uint64_t(h.inst))
-        + id_word(uint64_t(id_word(3ul)) + 2ul * geometry_entry(h.inst, h.geom)) + h.prim;
+    h.key = key_of(h.inst, h.geom, h.prim);
     return h;
 }
 

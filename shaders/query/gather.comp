@@ -8,13 +8,24 @@
 // with the image width as the grid width, so a tile is an 8x8 pixel block:
 // neighbouring rays, similar BVH paths, less divergence than 64 pixels of
 // one row (the ray tracing pipeline gets the same 2D launch).
+//
+// OWN_BVH: the compute backend, the same body traversing the library's own
+// BVH (bvh.glsl) instead of a ray query: no ray tracing extension needed.
+#ifndef OWN_BVH
 #extension GL_EXT_ray_query : require
+#endif
 #include "multihit.glsl"
 #include "insert.glsl"
+#ifdef OWN_BVH
+#include "bvh.glsl"
+#else
 #include "rayquery.glsl"
+#endif
 
 layout(local_size_x = 8, local_size_y = 8) in;
+#ifndef OWN_BVH
 layout(set = 0, binding = BINDING_TLAS) uniform accelerationStructureEXT tlas;
+#endif
 
 void main() {
     uvec2 id = gl_GlobalInvocationID.xy;
@@ -28,6 +39,9 @@ void main() {
 #else
     g = gather_begin();
 #endif
+#ifdef OWN_BVH
+    bvh_trace(ray, r, g, lo, hi);
+#else
     rayQueryEXT q;
     rayQueryInitializeEXT(q, tlas, gl_RayFlagsNoOpaqueEXT, 0xFF, r.origin, lo, r.dir, hi);
     while (rayQueryProceedEXT(q)) {
@@ -36,6 +50,7 @@ void main() {
         RQ_HIT(h, q, false);
         if (on_candidate(ray, g, h)) rayQueryConfirmIntersectionEXT(q);
     }
+#endif
 #ifdef MODE_PROBE
     probe_end(ray, g);
 #else

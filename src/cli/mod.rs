@@ -210,6 +210,9 @@ pub enum BackendArg {
     Query,
     /// The same ray-query gather in WGSL, compiled by naga.
     Wgsl,
+    /// Experimental: the GLSL gather over the library's own BVH in a plain compute shader
+    /// (keep-N and culling; no ray tracing extension needed; not part of `all` yet).
+    Compute,
     /// Every backend the device supports.
     All,
 }
@@ -338,6 +341,7 @@ impl BuildArgs {
                 BlasArg::Merged => multihit::BlasMode::Merged,
                 BlasArg::Auto => multihit::BlasMode::Auto,
             }),
+            own_bvh: false,
         }
     }
 }
@@ -362,7 +366,10 @@ fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
 impl QueryArgs {
     /// A tracer for `scene` with this command's memory budget.
     pub fn tracer(&self, ctx: &Arc<Context>, scene: &Scene) -> Result<multihit::Tracer> {
-        let mut t = multihit::Tracer::with_options(ctx, scene, self.build.options())?;
+        let mut options = self.build.options();
+        // The compute backend traverses the library's own BVH.
+        options.own_bvh = self.backend == Some(BackendArg::Compute);
+        let mut t = multihit::Tracer::with_options(ctx, scene, options)?;
         if let Some(b) = self.memory_budget {
             t.set_memory_budget(b);
         }
@@ -388,6 +395,7 @@ impl QueryArgs {
             BackendArg::Pipeline => vec![Backend::Pipeline],
             BackendArg::Query => vec![Backend::RayQuery],
             BackendArg::Wgsl => vec![Backend::Wgsl],
+            BackendArg::Compute => vec![Backend::Compute],
             BackendArg::All if ctx.info().ray_query => {
                 vec![Backend::Pipeline, Backend::RayQuery, Backend::Wgsl]
             }
@@ -479,6 +487,7 @@ impl QueryArgs {
             backend: match self.backend {
                 Some(BackendArg::Query) => Backend::RayQuery,
                 Some(BackendArg::Wgsl) => Backend::Wgsl,
+                Some(BackendArg::Compute) => Backend::Compute,
                 _ => Backend::Pipeline,
             },
             layout: l[0],

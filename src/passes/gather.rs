@@ -50,6 +50,11 @@ impl GatherPass {
                 spirv("query/gather.comp", &with_simd(info.ballot_compute))?,
             ),
             Backend::Wgsl => Launch::wgsl(ctx, spirv("wgsl/gather.wgsl", &defs)?),
+            Backend::Compute => {
+                let mut d = with_simd(info.ballot_compute);
+                d.push(super::variants::OWN_BVH);
+                Launch::compute(ctx, spirv("query/gather.comp", &d)?)
+            }
         }
     }
 }

@@ -25,9 +25,12 @@ pub struct PushConstants {
     pub offsets: u64,
     /// The id table (`caller_ids` in multihit.glsl).
     pub ids: u64,
+    /// The compute backend's BVH nodes and triangles (src/bvh.rs), else 0.
+    pub bvh_nodes: u64,
+    pub bvh_tris: u64,
 }
 /// Bytes of [`PushConstants`].
-pub const PUSH_CONSTANT_SIZE: usize = 88;
+pub const PUSH_CONSTANT_SIZE: usize = 104;
 const _: () = assert!(std::mem::size_of::<PushConstants>() == PUSH_CONSTANT_SIZE);
 const _: () = assert!(std::mem::offset_of!(PushConstants, ray_count) == 48);
 

@@ -109,6 +109,8 @@ pub enum Launch {
     RayQuery(ComputePipeline),
     /// WGSL: buffers bound per trace through a descriptor set.
     Wgsl(ComputePipeline),
+    /// The compute backend: push constants only.
+    Compute(ComputePipeline),
 }
 
 impl Launch {
@@ -131,6 +133,11 @@ impl Launch {
             size,
             Some(tlas),
         )?))
+    }
+
+    pub(crate) fn compute(ctx: &Arc<Context>, code: &[u8]) -> Result<Self> {
+        let size = std::mem::size_of::<PushConstants>() as u32;
+        Ok(Self::Compute(ComputePipeline::new(ctx, code, size, None)?))
     }
 
     pub(crate) fn wgsl(ctx: &Arc<Context>, code: &[u8]) -> Result<Self> {
@@ -158,7 +165,7 @@ impl Launch {
                 p.record_bound(cmd, set, width.div_ceil(TILE), height.div_ceil(TILE))
             }
             Self::Pipeline(p) => p.record(cmd, bytes, width, height),
-            Self::RayQuery(p) => {
+            Self::RayQuery(p) | Self::Compute(p) => {
                 p.record_2d(cmd, bytes, width.div_ceil(TILE), height.div_ceil(TILE))
             }
         }

@@ -38,6 +38,10 @@ fn build(
         ),
         Backend::RayQuery => Launch::ray_query(ctx, tlas, spirv(s.compute, &defs)?),
         Backend::Wgsl => Err(Error::Query(format!("{} has no WGSL kernel", s.what))),
+        Backend::Compute => Err(Error::Query(format!(
+            "{} has no compute-backend kernel",
+            s.what
+        ))),
     }
 }
 

@@ -20,6 +20,10 @@ pub const MODE_DEFINES: [&str; 3] = ["MODE_KEEP", "MODE_CULL", "MODE_PROBE"];
 /// (`SORT_STEP` in multihit.glsl); on where the device has ballots in the stage.
 pub const SIMD_DEFINES: [&str; 2] = ["SIMD_OFF", "SIMD_ON"];
 
+/// The compute backend: the ray-query gather body over the library's own
+/// BVH (shaders/include/bvh.glsl) instead of a ray query.
+pub const OWN_BVH: &str = "OWN_BVH";
+
 /// One shader to compile: a source under `shaders/`, its stage (by file
 /// extension) and the defines that select the variant.
 #[derive(Debug, Clone)]
@@ -81,6 +85,12 @@ pub fn shader_variants() -> Vec<ShaderVariant> {
                             &mut v,
                             "query/gather.comp",
                             &[layout, sort, bary, mode, simd],
+                        );
+                        // The compute backend: its own BVH, same body.
+                        push(
+                            &mut v,
+                            "query/gather.comp",
+                            &[layout, sort, bary, mode, simd, OWN_BVH],
                         );
                     }
                 }

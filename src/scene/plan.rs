@@ -39,6 +39,9 @@ impl BlasMode {
 pub struct BuildOptions {
     pub order: BuildOrder,
     pub blas: BlasMode,
+    /// Also build the library's own BVH for the compute backend (host time
+    /// and 64 bytes or so per triangle on the device).
+    pub own_bvh: bool,
 }
 
 /// One geometry of a planned BLAS: mesh geometry `geom` of `mesh`, with the
@@ -566,7 +569,15 @@ mod tests {
                 BuildOrder::Sah,
             ] {
                 for blas in [BlasMode::PerMesh, BlasMode::Merged, BlasMode::Auto] {
-                    let plan = BuildPlan::new(scene, BuildOptions { order, blas }, LIMITS);
+                    let plan = BuildPlan::new(
+                        scene,
+                        BuildOptions {
+                            order,
+                            blas,
+                            ..Default::default()
+                        },
+                        LIMITS,
+                    );
                     check_bijection(scene, &plan);
                 }
             }
@@ -579,6 +590,7 @@ mod tests {
         let options = BuildOptions {
             order: BuildOrder::Median,
             blas: BlasMode::Auto,
+            ..Default::default()
         };
         let plan = BuildPlan::new(&scene, options, LIMITS);
         assert_eq!(plan.blas_mode, BlasMode::PerMesh);
@@ -635,6 +647,7 @@ mod tests {
             BuildOptions {
                 order: BuildOrder::File,
                 blas: BlasMode::PerMesh,
+                ..Default::default()
             },
             LIMITS,
         );

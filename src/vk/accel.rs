@@ -106,6 +106,10 @@ pub struct BuildStats {
     pub blas_reason: String,
     pub blas_count: usize,
     pub tlas_instance_count: usize,
+    /// The compute backend's own BVH: host build ms and device bytes (0
+    /// when not built).
+    pub own_bvh_ms: f64,
+    pub own_bvh_bytes: u64,
 }
 
 fn scratch_buffer(ctx: &Arc<Context>, size: u64) -> Result<(Buffer, u64)> {

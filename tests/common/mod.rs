@@ -43,6 +43,17 @@ pub fn gpu_vs_reference(scene: &Scene, rays: &Rays, q: &Query) -> Comparison {
     c
 }
 
+/// Compares a trace with the reference under `q`'s options and fails
+/// unless every ray is exact.
+pub fn assert_exact_list(
+    what: &str,
+    hits: &multihit::HitList,
+    reference: &[Vec<multihit::reference::Crossing>],
+    q: &Query,
+) {
+    assert_exact(what, &compare(hits, reference, options(q)));
+}
+
 pub fn assert_exact(what: &str, c: &Comparison) {
     assert!(
         c.exact(),

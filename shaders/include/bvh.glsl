@@ -1,0 +1,134 @@
+// bvh.glsl: the compute backend's traversal of its own BVH (src/bvh.rs):
+// a BVH2 over world-space triangles, near child first, with a watertight
+// ray/triangle test (Woop, Benthin, Wald 2013). Candidates go through the
+// same on_candidate (insert.glsl) as the driver's; culling prunes every node
+// whose entry distance is past the N-th hit (plus the tie slack), which the
+// driver's traversal cannot do.
+
+struct BvhNode {
+    vec3 lo;
+    uint first;  // inner: left child (right = first + 1); leaf: first triangle
+    vec3 hi;
+    uint count;  // 0: inner
+};
+struct BvhTri {
+    vec3 v0;
+    uint inst;
+    vec3 v1;
+    uint geom;
+    vec3 v2;
+    uint prim;
+};
+layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer BvhNodeRef { BvhNode v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer BvhTriRef { BvhTri v; };
+
+// Entry distance of the ray into the box, or +inf when it misses within
+// [lo, hi]. The far distance is widened by 2 ulps x 3 (Ize 2013) so
+// rounding cannot cull a box the ray touches.
+float box_entry(vec3 org, vec3 inv, vec3 blo, vec3 bhi, float lo, float hi) {
+    vec3 t0 = (blo - org) * inv;
+    vec3 t1 = (bhi - org) * inv;
+    vec3 tn = min(t0, t1);
+    vec3 tf = max(t0, t1);
+    float tnear = max(max(tn.x, tn.y), max(tn.z, lo));
+    float tfar = min(min(tf.x, tf.y), min(tf.z, hi)) * 1.0000004;
+    return tnear <= tfar ? tnear : 1.0 / 0.0;
+}
+
+// Watertight ray/triangle test: t and the barycentrics of vertices 1 and 2,
+// or false. Edges shared by two triangles are hit by one or both, never by
+// neither; the merge rule folds a double report into one crossing.
+bool hit_triangle(vec3 org, vec3 dir, uvec3 k, vec3 s, BvhTri tri, float lo, float hi,
+                  out float t, out vec2 bary) {
+    vec3 a = tri.v0 - org, b = tri.v1 - org, c = tri.v2 - org;
+    float ax = a[k.x] - s.x * a[k.z], ay = a[k.y] - s.y * a[k.z];
+    float bx = b[k.x] - s.x * b[k.z], by = b[k.y] - s.y * b[k.z];
+    float cx = c[k.x] - s.x * c[k.z], cy = c[k.y] - s.y * c[k.z];
+    float u = cx * by - cy * bx;
+    float v = ax * cy - ay * cx;
+    float w = bx * ay - by * ax;
+    if ((u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0)) return false;
+    float det = u + v + w;
+    if (det == 0.0) return false;
+    float tt = (u * a[k.z] + v * b[k.z] + w * c[k.z]) * s.z;
+    t = tt / det;
+    if (!(t >= lo && t <= hi)) return false;
+    bary = vec2(v, w) / det;
+    return true;
+}
+
+// Every candidate of ray `ray` in [lo, hi] to on_candidate; with culling,
+// nodes past the committed N-th hit are pruned as it shrinks.
+void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi) {
+    vec3 dir = r.dir;
+    // The axis of largest |dir| and the shear of the triangle test.
+    vec3 ad = abs(dir);
+    uint kz = ad.x > ad.y ? (ad.x > ad.z ? 0u : 2u) : (ad.y > ad.z ? 1u : 2u);
+    uint kx = (kz + 1u) % 3u, ky = (kx + 1u) % 3u;
+    if (dir[kz] < 0.0) { uint tmp = kx; kx = ky; ky = tmp; }
+    uvec3 k = uvec3(kx, ky, kz);
+    vec3 s = vec3(dir[kx] / dir[kz], dir[ky] / dir[kz], 1.0 / dir[kz]);
+    // Zero direction components: a huge inverse keeps the slab test's
+    // min/max free of NaNs (0 x inf).
+    vec3 safe = dir;
+    for (uint i = 0u; i < 3u; i++) {
+        if (ad[i] < 1e-30) safe[i] = dir[i] < 0.0 ? -1e-30 : 1e-30;
+    }
+    vec3 inv = 1.0 / safe;
+    uint stack[64];
+    uint sp = 0u;
+    uint node = 0u;
+    float limit = hi;
+    BvhNode root = BvhNodeRef(pc.bvh_nodes).v;
+    if (isinf(box_entry(r.origin, inv, root.lo, root.hi, lo, limit))) return;
+    while (true) {
+        BvhNode n = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(node)).v;
+        if (n.count > 0u) {
+            for (uint i = 0u; i < n.count; i++) {
+                BvhTri tri = BvhTriRef(pc.bvh_tris + 48ul * uint64_t(n.first + i)).v;
+                float t;
+                vec2 bary;
+                if (!hit_triangle(r.origin, dir, k, s, tri, lo, limit, t, bary)) continue;
+                Hit h;
+                h.t = t;
+                h.inst = tri.inst;
+                h.geom = tri.geom;
+                h.prim = tri.prim;
+                h.key = key_of(h.inst, h.geom, h.prim);
+#ifdef BARY_ON
+                h.bary = bary;
+#endif
+                if (on_candidate(ray, g, h)) limit = min(limit, g.committed + tie_slack(g.committed));
+            }
+        } else {
+            BvhNode l = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first)).v;
+            BvhNode rr = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first + 1u)).v;
+            float el = box_entry(r.origin, inv, l.lo, l.hi, lo, limit);
+            float er = box_entry(r.origin, inv, rr.lo, rr.hi, lo, limit);
+            uint near = el <= er ? n.first : n.first + 1u;
+            uint far = near == n.first ? n.first + 1u : n.first;
+            float en = min(el, er), ef = max(el, er);
+            if (!isinf(en)) {
+                if (!isinf(ef) && sp < 64u) {
+                    stack[sp] = far;
+                    sp++;
+                }
+                node = near;
+                continue;
+            }
+        }
+        // Pop the next node still in range (entries may now be past the
+        // shrunken limit: culling prunes them here).
+        bool found = false;
+        while (sp > 0u) {
+            sp--;
+            BvhNode c = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(stack[sp])).v;
+            if (!isinf(box_entry(r.origin, inv, c.lo, c.hi, lo, limit))) {
+                node = stack[sp];
+                found = true;
+                break;
+            }
+        }
+        if (!found) break;
+    }
+}

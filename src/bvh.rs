@@ -1,0 +1,302 @@
+//! The compute backend's own BVH (issue: a hand-written multi-hit kernel
+//! beside the driver's): a binned-SAH BVH2 over the scene's triangles in
+//! world space (instances flattened: one level, no instance transforms in
+//! the kernel), built on the host in f64 and stored in f32 with boxes
+//! rounded outwards, so a box never misses a triangle it holds.
+//! Traversed by `shaders/include/bvh.glsl`.
+
+use crate::scene::Scene;
+use glam::DVec3;
+
+/// One node, 32 bytes (`BvhNode` in bvh.glsl): inner nodes have `count` 0
+/// and children `first`, `first + 1`; leaves hold triangles `first ..
+/// first + count`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct BvhNode {
+    pub lo: [f32; 3],
+    pub first: u32,
+    pub hi: [f32; 3],
+    pub count: u32,
+}
+const _: () = assert!(std::mem::size_of::<BvhNode>() == 32);
+
+/// One triangle in world space with the caller's ids, 48 bytes (`BvhTri`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct BvhTri {
+    pub v0: [f32; 3],
+    pub inst: u32,
+    pub v1: [f32; 3],
+    pub geom: u32,
+    pub v2: [f32; 3],
+    pub prim: u32,
+}
+const _: () = assert!(std::mem::size_of::<BvhTri>() == 48);
+
+pub struct Bvh {
+    pub nodes: Vec<BvhNode>,
+    pub tris: Vec<BvhTri>,
+    /// Host ms of the build.
+    pub build_ms: f64,
+}
+
+/// Largest leaf.
+const LEAF: usize = 4;
+const BINS: usize = 16;
+
+fn down(x: f64) -> f32 {
+    let f = x as f32;
+    if f as f64 > x {
+        next_toward(f, f32::NEG_INFINITY)
+    } else {
+        f
+    }
+}
+
+fn up(x: f64) -> f32 {
+    let f = x as f32;
+    if (f as f64) < x {
+        next_toward(f, f32::INFINITY)
+    } else {
+        f
+    }
+}
+
+/// The next f32 from `f` towards `to` (f32::next_up/down need Rust 1.86).
+fn next_toward(f: f32, to: f32) -> f32 {
+    if f.is_nan() || f == to {
+        return f;
+    }
+    if f == 0.0 {
+        let tiny = f32::from_bits(1);
+        return if to > 0.0 { tiny } else { -tiny };
+    }
+    let b = f.to_bits();
+    let away = (to > f) == (f > 0.0);
+    f32::from_bits(if away { b + 1 } else { b - 1 })
+}
+
+fn area(lo: DVec3, hi: DVec3) -> f64 {
+    let e = (hi - lo).max(DVec3::ZERO);
+    e.x * e.y + e.y * e.z + e.z * e.x
+}
+
+impl Bvh {
+    /// Builds over every instance's triangles (degenerate ones too: the
+    /// triangle test never hits them).
+    pub fn new(scene: &Scene) -> Self {
+        let start = std::time::Instant::now();
+        let mut world: Vec<([DVec3; 3], [u32; 3])> = Vec::new();
+        for (i, inst) in scene.instances.iter().enumerate() {
+            for (g, geom) in scene.meshes[inst.mesh].geometries.iter().enumerate() {
+                for (p, t) in geom.triangles.iter().enumerate() {
+                    let v = t.map(|k| {
+                        inst.transform.transform_point3(DVec3::from(
+                            geom.positions[k as usize].map(f64::from),
+                        ))
+                    });
+                    world.push((v, [i as u32, g as u32, p as u32]));
+                }
+            }
+        }
+        // Boxes of the f32 vertices the kernel tests, in f64.
+        let f32v = |v: DVec3| v.as_vec3().as_dvec3();
+        let boxes: Vec<(DVec3, DVec3)> = world
+            .iter()
+            .map(|(v, _)| {
+                let p = v.map(f32v);
+                (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]))
+            })
+            .collect();
+        let centroid: Vec<DVec3> = boxes.iter().map(|(l, h)| (*l + *h) * 0.5).collect();
+        let mut order: Vec<u32> = (0..world.len() as u32).collect();
+        let mut nodes = vec![BvhNode::default()];
+        // (node, start, end)
+        let mut stack = vec![(0usize, 0usize, order.len())];
+        while let Some((ni, s, e)) = stack.pop() {
+            let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+            let (mut clo, mut chi) = (lo, hi);
+            for &t in &order[s..e] {
+                lo = lo.min(boxes[t as usize].0);
+                hi = hi.max(boxes[t as usize].1);
+                clo = clo.min(centroid[t as usize]);
+                chi = chi.max(centroid[t as usize]);
+            }
+            let n = e - s;
+            let node = &mut nodes[ni];
+            node.lo = [down(lo.x), down(lo.y), down(lo.z)];
+            node.hi = [up(hi.x), up(hi.y), up(hi.z)];
+            let split = if n <= LEAF {
+                None
+            } else {
+                best_split(
+                    &order[s..e],
+                    &boxes,
+                    &centroid,
+                    clo,
+                    chi,
+                    area(lo, hi) * n as f64,
+                )
+            };
+            let Some(mid) = split
+                .map(|(axis, pos)| {
+                    let (l, r): (Vec<u32>, Vec<u32>) = order[s..e]
+                        .iter()
+                        .partition(|&&t| centroid[t as usize][axis] < pos);
+                    let m = l.len();
+                    order[s..s + m].copy_from_slice(&l);
+                    order[s + m..e].copy_from_slice(&r);
+                    s + m
+                })
+                .filter(|&m| m > s && m < e)
+                .or_else(|| (n > 2 * LEAF).then_some(s + n / 2))
+            else {
+                node.first = s as u32;
+                node.count = n as u32;
+                continue;
+            };
+            let left = nodes.len();
+            nodes[ni].first = left as u32;
+            nodes[ni].count = 0;
+            nodes.push(BvhNode::default());
+            nodes.push(BvhNode::default());
+            stack.push((left + 1, mid, e));
+            stack.push((left, s, mid));
+        }
+        let tris = order
+            .iter()
+            .map(|&t| {
+                let (v, ids) = &world[t as usize];
+                let f = |p: DVec3| p.as_vec3().to_array();
+                BvhTri {
+                    v0: f(v[0]),
+                    inst: ids[0],
+                    v1: f(v[1]),
+                    geom: ids[1],
+                    v2: f(v[2]),
+                    prim: ids[2],
+                }
+            })
+            .collect();
+        Self {
+            nodes,
+            tris,
+            build_ms: start.elapsed().as_secs_f64() * 1e3,
+        }
+    }
+}
+
+/// The binned-SAH split (axis, centroid position) of `tris`, if any beats
+/// making a leaf of them.
+fn best_split(
+    tris: &[u32],
+    boxes: &[(DVec3, DVec3)],
+    centroid: &[DVec3],
+    clo: DVec3,
+    chi: DVec3,
+    leaf_cost: f64,
+) -> Option<(usize, f64)> {
+    let ext = chi - clo;
+    let mut best: Option<(f64, usize, f64)> = None;
+    for axis in 0..3 {
+        if ext[axis] <= 0.0 {
+            continue;
+        }
+        let k = BINS as f64 / ext[axis];
+        let bin = |t: u32| (((centroid[t as usize][axis] - clo[axis]) * k) as usize).min(BINS - 1);
+        let mut count = [0usize; BINS];
+        let mut blo = [DVec3::splat(f64::INFINITY); BINS];
+        let mut bhi = [DVec3::splat(f64::NEG_INFINITY); BINS];
+        for &t in tris {
+            let b = bin(t);
+            count[b] += 1;
+            blo[b] = blo[b].min(boxes[t as usize].0);
+            bhi[b] = bhi[b].max(boxes[t as usize].1);
+        }
+        let mut right = [0f64; BINS];
+        let (mut lo, mut hi, mut c) = (
+            DVec3::splat(f64::INFINITY),
+            DVec3::splat(f64::NEG_INFINITY),
+            0,
+        );
+        for b in (1..BINS).rev() {
+            lo = lo.min(blo[b]);
+            hi = hi.max(bhi[b]);
+            c += count[b];
+            right[b] = if c > 0 { area(lo, hi) * c as f64 } else { 0.0 };
+        }
+        let (mut lo, mut hi, mut c) = (
+            DVec3::splat(f64::INFINITY),
+            DVec3::splat(f64::NEG_INFINITY),
+            0,
+        );
+        for b in 0..BINS - 1 {
+            lo = lo.min(blo[b]);
+            hi = hi.max(bhi[b]);
+            c += count[b];
+            if c == 0 || c == tris.len() {
+                continue;
+            }
+            let cost = area(lo, hi) * c as f64 + right[b + 1];
+            if best.map_or(true, |b| cost < b.0) {
+                best = Some((cost, axis, clo[axis] + (b + 1) as f64 / k));
+            }
+        }
+    }
+    // Traversal step ~ one triangle test: split when it pays.
+    best.filter(|b| b.0 < leaf_cost).map(|b| (b.1, b.2))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_triangle_is_in_one_leaf_inside_its_boxes() {
+        for name in ["soup", "m35", "grid"] {
+            let scene = crate::scene::builtin_scene(name).unwrap();
+            let bvh = Bvh::new(&scene);
+            assert_eq!(bvh.tris.len(), scene.instance_triangle_count());
+            let mut seen = vec![0u32; bvh.tris.len()];
+            // Walk with the path's boxes: every vertex of a leaf's triangles
+            // lies inside every box above it.
+            let mut stack = vec![(0usize, Vec::<usize>::new())];
+            while let Some((n, path)) = stack.pop() {
+                let node = bvh.nodes[n];
+                let mut path = path.clone();
+                path.push(n);
+                if node.count == 0 {
+                    stack.push((node.first as usize, path.clone()));
+                    stack.push((node.first as usize + 1, path));
+                    continue;
+                }
+                assert!(
+                    node.count as usize <= 2 * LEAF,
+                    "{name}: leaf of {}",
+                    node.count
+                );
+                for t in node.first..node.first + node.count {
+                    seen[t as usize] += 1;
+                    let tri = bvh.tris[t as usize];
+                    for v in [tri.v0, tri.v1, tri.v2] {
+                        for &a in &path {
+                            let b = bvh.nodes[a];
+                            for ((lo, hi), c) in b.lo.iter().zip(&b.hi).zip(&v) {
+                                assert!(lo <= c && c <= hi, "{name}: node {a}");
+                            }
+                        }
+                    }
+                }
+            }
+            assert!(seen.iter().all(|&c| c == 1), "{name}");
+        }
+    }
+
+    #[test]
+    fn rounding_goes_outwards() {
+        for x in [0.1f64, -0.1, 1e-40, 3.0, -7.25, 1e30] {
+            assert!((down(x) as f64) <= x && (up(x) as f64) >= x, "{x}");
+        }
+    }
+}

@@ -1,0 +1,99 @@
+//! The compute backend: the gather body over the library's own BVH. Same
+//! hits as the CPU reference, hit by hit, on the built-in and stress scenes,
+//! for keep-N, all hits and culling in every layout and sort.
+
+mod common;
+
+use common::{assert_exact_list, assert_validation_silent, ctx};
+use multihit::bench::ReferenceSample;
+use multihit::reference::Reference;
+use multihit::scene::{stress_case, stress_names};
+use multihit::stability::{run_case, stress_queries};
+use multihit::{
+    Backend, BuildOptions, HitLayout, MaxHits, Method, Query, Rays, Scene, SortMode, Tracer,
+};
+
+fn tracer(scene: &Scene) -> Tracer {
+    let options = BuildOptions {
+        own_bvh: true,
+        ..Default::default()
+    };
+    Tracer::with_options(&ctx(), scene, options).unwrap()
+}
+
+#[test]
+fn compute_backend_matches_the_reference_on_the_builtin_scenes() {
+    for name in ["shells", "sheets", "soup", "grid", "m35", "havoc"] {
+        let scene = Scene::load(&format!("builtin:{name}")).unwrap();
+        let t = tracer(&scene);
+        assert!(t.build_stats().own_bvh_bytes > 0);
+        let rays = Rays::camera(&scene.camera, 24, 24).unwrap();
+        let reference = Reference::new(&scene).trace(&rays);
+        for layout in [HitLayout::Aos, HitLayout::Soa] {
+            for (method, sort, max_hits) in [
+                (Method::Gather, SortMode::Progressive, MaxHits::All),
+                (Method::Gather, SortMode::PostPass, MaxHits::N(4)),
+                (Method::Gather, SortMode::None, MaxHits::All),
+                (Method::Cull, SortMode::Progressive, MaxHits::N(1)),
+                (Method::Cull, SortMode::PostPass, MaxHits::N(4)),
+            ] {
+                let q = Query {
+                    backend: Backend::Compute,
+                    method,
+                    layout,
+                    sort,
+                    max_hits,
+                    ..Query::default()
+                };
+                let hits = t.trace(&rays, &q).unwrap();
+                assert_exact_list(&format!("{name} {}", q.label()), &hits, &reference, &q);
+            }
+        }
+    }
+    assert_validation_silent(&ctx());
+}
+
+#[test]
+fn compute_backend_is_exact_on_the_stress_scenes() {
+    for name in stress_names().iter().filter(|n| **n != "stress-deep") {
+        let case = stress_case(name).unwrap();
+        let t = tracer(&case.scene);
+        let reference = ReferenceSample::new(&case.scene, &case.rays, usize::MAX);
+        let queries: Vec<Query> = stress_queries(&[Backend::Compute], reference.max_crossings())
+            .into_iter()
+            .filter(|q| q.backend == Backend::Compute)
+            .collect();
+        assert!(queries.len() >= 4, "{name}: {}", queries.len());
+        for r in run_case(&t, &case, &reference, &queries, |_| {}).unwrap() {
+            assert!(
+                r.ok(),
+                "{name} {}: {:.2}% exact, parity {}/{}",
+                r.config,
+                r.accuracy.exact_percent,
+                r.parity_errors,
+                r.parity_checked
+            );
+        }
+    }
+    assert_validation_silent(&ctx());
+}
+
+#[test]
+fn compute_backend_needs_its_bvh_and_offers_only_its_methods() {
+    let scene = Scene::load("builtin:grid").unwrap();
+    let plain = Tracer::new(&ctx(), &scene).unwrap();
+    let rays = Rays::camera(&scene.camera, 8, 8).unwrap();
+    let q = Query {
+        backend: Backend::Compute,
+        ..Query::default()
+    };
+    let e = plain.trace(&rays, &q).unwrap_err().to_string();
+    assert!(e.contains("own_bvh"), "{e}");
+    let next = Query {
+        backend: Backend::Compute,
+        method: Method::NextHit,
+        max_hits: MaxHits::N(2),
+        ..Query::default()
+    };
+    assert!(next.validate().is_err());
+}
