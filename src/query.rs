@@ -85,7 +85,7 @@ pub enum Backend {
     /// The ray-query gather body over the library's own BVH (src/bvh.rs) in
     /// a plain compute shader: no ray tracing extension, culling prunes by
     /// the N-th hit. Keep-N and culling; the tracer must be built with
-    /// `BuildOptions::own_bvh`. Experimental: not in `--backend all` yet.
+    /// `BuildOptions::own_bvh`.
     Compute,
 }
 

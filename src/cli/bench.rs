@@ -134,7 +134,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         pb.set_message(format!("{} build", scene.name));
         let tracer = a
             .query
-            .tracer(&ctx, &scene)
+            .tracer(&ctx, &scene, BackendArg::All)
             .with_context(|| format!("uploading {spec}"))?;
         let (rays, _) = a.scene.rays_at(&scene, res)?;
         let reference = (!a.no_check).then(|| {
@@ -194,7 +194,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
             let bb: Vec<Backend> = backends
                 .iter()
                 .copied()
-                .filter(|b| *b != Backend::Wgsl)
+                .filter(|b| matches!(b, Backend::Pipeline | Backend::RayQuery))
                 .collect();
             builds.extend(measure_builds(
                 &ctx,
@@ -234,7 +234,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         let pb = progress(stress_names().len() as u64, "stress");
         for name in stress_names() {
             let case = stress_case(name)?;
-            let tracer = a.query.tracer(&ctx, &case.scene)?;
+            let tracer = a.query.tracer(&ctx, &case.scene, BackendArg::All)?;
             let reference = ReferenceSample::new(&case.scene, &case.rays, usize::MAX);
             let queries = stress_queries(&backends, reference.max_crossings());
             stability.extend(run_case(&tracer, &case, &reference, &queries, |q| {

@@ -210,8 +210,8 @@ pub enum BackendArg {
     Query,
     /// The same ray-query gather in WGSL, compiled by naga.
     Wgsl,
-    /// Experimental: the GLSL gather over the library's own BVH in a plain compute shader
-    /// (keep-N and culling; no ray tracing extension needed; not part of `all` yet).
+    /// The GLSL gather over the library's own BVH in a plain compute shader (keep-N and
+    /// culling; no ray tracing extension needed).
     Compute,
     /// Every backend the device supports.
     All,
@@ -364,11 +364,20 @@ fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
 }
 
 impl QueryArgs {
-    /// A tracer for `scene` with this command's memory budget.
-    pub fn tracer(&self, ctx: &Arc<Context>, scene: &Scene) -> Result<multihit::Tracer> {
+    /// A tracer for `scene` with this command's memory budget and build
+    /// options; `default` is the command's backend when none is given (the
+    /// compute backend's own BVH is built only when it may run).
+    pub fn tracer(
+        &self,
+        ctx: &Arc<Context>,
+        scene: &Scene,
+        default: BackendArg,
+    ) -> Result<multihit::Tracer> {
         let mut options = self.build.options();
-        // The compute backend traverses the library's own BVH.
-        options.own_bvh = self.backend == Some(BackendArg::Compute);
+        options.own_bvh = matches!(
+            self.backend.unwrap_or(default),
+            BackendArg::Compute | BackendArg::All
+        );
         let mut t = multihit::Tracer::with_options(ctx, scene, options)?;
         if let Some(b) = self.memory_budget {
             t.set_memory_budget(b);
@@ -397,14 +406,19 @@ impl QueryArgs {
             BackendArg::Wgsl => vec![Backend::Wgsl],
             BackendArg::Compute => vec![Backend::Compute],
             BackendArg::All if ctx.info().ray_query => {
-                vec![Backend::Pipeline, Backend::RayQuery, Backend::Wgsl]
+                vec![
+                    Backend::Pipeline,
+                    Backend::RayQuery,
+                    Backend::Wgsl,
+                    Backend::Compute,
+                ]
             }
             BackendArg::All => {
                 eprintln!(
-                    "note: {} has no ray queries; running the pipeline backend only",
+                    "note: {} has no ray queries; running the pipeline and compute backends",
                     ctx.info().name
                 );
-                vec![Backend::Pipeline]
+                vec![Backend::Pipeline, Backend::Compute]
             }
         }
     }

@@ -81,7 +81,7 @@ pub fn run(a: RenderArgs) -> Result<ExitCode> {
     let scene = load_scene(&specs[0])?;
     let tracer = a
         .query
-        .tracer(&ctx, &scene)
+        .tracer(&ctx, &scene, super::BackendArg::Pipeline)
         .with_context(|| format!("uploading {}", specs[0]))?;
     let (rays, what) = a.scene.rays_for(&scene)?;
     let hits = tracer.trace(&rays, &q)?;

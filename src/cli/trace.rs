@@ -222,7 +222,7 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     query.barycentrics = fields.contains(&FieldArg::Bary);
     let ctx = a.device.context(false)?;
     let scene = load_scene(&specs[0])?;
-    let tracer = a.query.tracer(&ctx, &scene)?;
+    let tracer = a.query.tracer(&ctx, &scene, super::BackendArg::Pipeline)?;
     let (rays, desc) = a.scene.rays_for(&scene)?;
     let mut bin_order = fields.clone();
     bin_order.sort_by_key(|f| f.bit());

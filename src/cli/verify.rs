@@ -79,7 +79,7 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
         let scene = load_scene(spec)?;
         let tracer = a
             .query
-            .tracer(&ctx, &scene)
+            .tracer(&ctx, &scene, BackendArg::All)
             .with_context(|| format!("uploading {spec}"))?;
         let (rays, desc) = if stress_case {
             (
@@ -222,7 +222,7 @@ fn stress(a: &VerifyArgs, ctx: &std::sync::Arc<multihit::Context>) -> Result<Exi
         pb.set_message(format!("{name} reference"));
         let tracer = a
             .query
-            .tracer(ctx, &case.scene)
+            .tracer(ctx, &case.scene, BackendArg::All)
             .with_context(|| format!("uploading {name}"))?;
         let reference = ReferenceSample::new(&case.scene, &case.rays, usize::MAX);
         let queries = stress_queries(&backends, reference.max_crossings());
