@@ -14,6 +14,9 @@ pub struct InfoArgs {
     scene: Option<String>,
     #[command(flatten)]
     build: BuildArgs,
+    /// Also build the compute backend's own BVH and report its build time and size.
+    #[arg(long)]
+    own_bvh: bool,
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
@@ -25,7 +28,9 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
     let scene = match &a.scene {
         Some(spec) => {
             let scene = super::load_scene(spec)?;
-            let tracer = multihit::Tracer::with_options(&ctx, &scene, a.build.options())?;
+            let mut options = a.build.options();
+            options.own_bvh = a.own_bvh;
+            let tracer = multihit::Tracer::with_options(&ctx, &scene, options)?;
             Some((scene, tracer.build_stats().clone()))
         }
         None => None,
@@ -141,6 +146,13 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
         );
         println!("TLAS                   {}", kib(b.tlas_bytes));
         println!("largest build scratch  {}", kib(b.scratch_bytes));
+        if b.own_bvh_bytes > 0 {
+            println!(
+                "own BVH (compute)      {}, built in {:.1} ms on the host (binned SAH, one thread)",
+                kib(b.own_bvh_bytes),
+                b.own_bvh_ms
+            );
+        }
         println!(
             "build time             {:.1} ms BLAS + TLAS (host clock, with waits), {:.1} ms ordering",
             b.build_ms, b.order_ms
