@@ -140,15 +140,7 @@ impl Bvh {
                 )
             };
             let Some(mid) = split
-                .map(|(axis, pos)| {
-                    let (l, r): (Vec<u32>, Vec<u32>) = order[s..e]
-                        .iter()
-                        .partition(|&&t| centroid[t as usize][axis] < pos);
-                    let m = l.len();
-                    order[s..s + m].copy_from_slice(&l);
-                    order[s + m..e].copy_from_slice(&r);
-                    s + m
-                })
+                .map(|(axis, pos)| s + partition(&mut order[s..e], &centroid, axis, pos))
                 .filter(|&m| m > s && m < e)
                 .or_else(|| (n > 2 * LEAF).then_some(s + n / 2))
             else {
@@ -187,9 +179,21 @@ impl Bvh {
     }
 }
 
+/// Puts the primitives whose centroid on `axis` is below `pos` first,
+/// keeping their order (stable); returns how many.
+pub(crate) fn partition(order: &mut [u32], centroid: &[DVec3], axis: usize, pos: f64) -> usize {
+    let (l, r): (Vec<u32>, Vec<u32>) = order
+        .iter()
+        .partition(|&&t| centroid[t as usize][axis] < pos);
+    let m = l.len();
+    order[..m].copy_from_slice(&l);
+    order[m..].copy_from_slice(&r);
+    m
+}
+
 /// The binned-SAH split (axis, centroid position) of `tris`, if any beats
-/// making a leaf of them.
-fn best_split(
+/// `leaf_cost` (infinity: split whenever the centroids allow).
+pub(crate) fn best_split(
     tris: &[u32],
     boxes: &[(DVec3, DVec3)],
     centroid: &[DVec3],

@@ -140,14 +140,9 @@ fn median_order(boxes: &[(DVec3, DVec3)]) -> Vec<u32> {
     order
 }
 
-fn area(lo: DVec3, hi: DVec3) -> f64 {
-    let e = (hi - lo).max(DVec3::ZERO);
-    e.x * e.y + e.y * e.z + e.z * e.x
-}
-
-/// Leaf order of a binned-SAH BVH2 over the boxes.
+/// Leaf order of a binned-SAH BVH2 over the boxes (the split search of
+/// the compute backend's builder, src/bvh.rs, splitting while it can).
 fn sah_order(boxes: &[(DVec3, DVec3)]) -> Vec<u32> {
-    const BINS: usize = 16;
     const LEAF: usize = 4;
     let c = centroids(boxes);
     let mut order: Vec<u32> = (0..boxes.len() as u32).collect();
@@ -155,72 +150,17 @@ fn sah_order(boxes: &[(DVec3, DVec3)]) -> Vec<u32> {
     // output: the order is the tree's leaves from left to right.
     let mut stack = vec![(0usize, order.len())];
     while let Some((s, e)) = stack.pop() {
-        let n = e - s;
-        if n <= LEAF {
+        if e - s <= LEAF {
             continue;
         }
         let (clo, chi) = bounds(order[s..e].iter().map(|&i| c[i as usize]));
-        let ext = chi - clo;
-        let mut best = (f64::INFINITY, 0usize, 0usize); // cost, axis, split bin
-        for axis in 0..3 {
-            if ext[axis] <= 0.0 {
-                continue;
-            }
-            let k = BINS as f64 / ext[axis];
-            let bin_of = |i: u32| (((c[i as usize][axis] - clo[axis]) * k) as usize).min(BINS - 1);
-            let mut count = [0usize; BINS];
-            let mut blo = [DVec3::splat(f64::INFINITY); BINS];
-            let mut bhi = [DVec3::splat(f64::NEG_INFINITY); BINS];
-            for &i in &order[s..e] {
-                let b = bin_of(i);
-                count[b] += 1;
-                blo[b] = blo[b].min(boxes[i as usize].0);
-                bhi[b] = bhi[b].max(boxes[i as usize].1);
-            }
-            // Sweep from the right, then from the left.
-            let mut right_cost = [0f64; BINS];
-            let (mut lo, mut hi, mut cnt) = (DVec3::splat(f64::INFINITY), -DVec3::INFINITY, 0);
-            for b in (1..BINS).rev() {
-                lo = lo.min(blo[b]);
-                hi = hi.max(bhi[b]);
-                cnt += count[b];
-                right_cost[b] = if cnt > 0 {
-                    area(lo, hi) * cnt as f64
-                } else {
-                    0.0
-                };
-            }
-            let (mut lo, mut hi, mut cnt) = (DVec3::splat(f64::INFINITY), -DVec3::INFINITY, 0);
-            for b in 0..BINS - 1 {
-                lo = lo.min(blo[b]);
-                hi = hi.max(bhi[b]);
-                cnt += count[b];
-                if cnt == 0 || cnt == n {
-                    continue;
-                }
-                let cost = area(lo, hi) * cnt as f64 + right_cost[b + 1];
-                if cost < best.0 {
-                    best = (cost, axis, b + 1);
-                }
-            }
-        }
-        let mid = if best.0.is_finite() {
-            let (axis, split) = (best.1, best.2);
-            let k = BINS as f64 / ext[axis];
-            let left =
-                |i: u32| ((((c[i as usize][axis] - clo[axis]) * k) as usize).min(BINS - 1)) < split;
-            // Stable partition keeps ties in the caller's order.
-            let (l, r): (Vec<u32>, Vec<u32>) = order[s..e].iter().partition(|&&i| left(i));
-            let m = l.len();
-            order[s..s + m].copy_from_slice(&l);
-            order[s + m..e].copy_from_slice(&r);
-            m
-        } else {
+        let mid = crate::bvh::best_split(&order[s..e], boxes, &c, clo, chi, f64::INFINITY)
+            .map(|(axis, pos)| s + crate::bvh::partition(&mut order[s..e], &c, axis, pos))
+            .filter(|&m| m > s && m < e)
             // All centroids equal: any split is as good.
-            n / 2
-        };
-        stack.push((s + mid, e));
-        stack.push((s, s + mid));
+            .unwrap_or(s + (e - s) / 2);
+        stack.push((mid, e));
+        stack.push((s, mid));
     }
     order
 }
