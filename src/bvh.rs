@@ -43,6 +43,9 @@ pub struct Bvh {
 
 /// Largest leaf.
 const LEAF: usize = 4;
+/// SAH splits down to this depth, count halving below it: at most 32 +
+/// log2(2^32 / 4) = 62 levels, within bvh.glsl's 64-entry stack.
+const SAH_DEPTH: u32 = 32;
 const BINS: usize = 16;
 
 fn down(x: f64) -> f32 {
@@ -113,8 +116,9 @@ impl Bvh {
         let mut order: Vec<u32> = (0..world.len() as u32).collect();
         let mut nodes = vec![BvhNode::default()];
         // (node, start, end)
-        let mut stack = vec![(0usize, 0usize, order.len())];
-        while let Some((ni, s, e)) = stack.pop() {
+        // (node, start, end, depth)
+        let mut stack = vec![(0usize, 0usize, order.len(), 0u32)];
+        while let Some((ni, s, e, depth)) = stack.pop() {
             let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
             let (mut clo, mut chi) = (lo, hi);
             for &t in &order[s..e] {
@@ -127,8 +131,19 @@ impl Bvh {
             let node = &mut nodes[ni];
             node.lo = [down(lo.x), down(lo.y), down(lo.z)];
             node.hi = [up(hi.x), up(hi.y), up(hi.z)];
-            let split = if n <= LEAF {
+            let mid = if n <= LEAF {
                 None
+            } else if depth >= SAH_DEPTH {
+                // Deep enough: halve by count from here (median on the
+                // longest centroid axis), so the tree stays within the
+                // kernel's 64-entry traversal stack whatever the scene.
+                let axis = (chi - clo).max_position();
+                order[s..e].select_nth_unstable_by(n / 2, |&a, &b| {
+                    centroid[a as usize][axis]
+                        .total_cmp(&centroid[b as usize][axis])
+                        .then(a.cmp(&b))
+                });
+                Some(s + n / 2)
             } else {
                 best_split(
                     &order[s..e],
@@ -138,12 +153,11 @@ impl Bvh {
                     chi,
                     area(lo, hi) * n as f64,
                 )
-            };
-            let Some(mid) = split
                 .map(|(axis, pos)| s + partition(&mut order[s..e], &centroid, axis, pos))
                 .filter(|&m| m > s && m < e)
                 .or_else(|| (n > 2 * LEAF).then_some(s + n / 2))
-            else {
+            };
+            let Some(mid) = mid else {
                 node.first = s as u32;
                 node.count = n as u32;
                 continue;
@@ -153,8 +167,8 @@ impl Bvh {
             nodes[ni].count = 0;
             nodes.push(BvhNode::default());
             nodes.push(BvhNode::default());
-            stack.push((left + 1, mid, e));
-            stack.push((left, s, mid));
+            stack.push((left + 1, mid, e, depth + 1));
+            stack.push((left, s, mid, depth + 1));
         }
         let tris = order
             .iter()
@@ -294,7 +308,31 @@ mod tests {
                 }
             }
             assert!(seen.iter().all(|&c| c == 1), "{name}");
+            assert!(depth(&bvh) <= 62, "{name}: depth {}", depth(&bvh));
         }
+    }
+
+    fn depth(bvh: &Bvh) -> usize {
+        let mut deepest = 0;
+        let mut stack = vec![(0usize, 1usize)];
+        while let Some((n, d)) = stack.pop() {
+            deepest = deepest.max(d);
+            let node = bvh.nodes[n];
+            if node.count == 0 {
+                stack.push((node.first as usize, d + 1));
+                stack.push((node.first as usize + 1, d + 1));
+            }
+        }
+        deepest
+    }
+
+    #[test]
+    fn deep_scenes_stay_within_the_traversal_stack() {
+        // 10,000 parallel layers (stress-deep): SAH alone would peel them
+        // off one by one.
+        let case = crate::scene::stress_case("stress-deep").unwrap();
+        let bvh = Bvh::new(&case.scene);
+        assert!(depth(&bvh) <= 62, "depth {}", depth(&bvh));
     }
 
     #[test]
