@@ -627,19 +627,8 @@ impl Tracer {
         let timestamps = Timestamps::new(&self.ctx, 4)?;
         let mut times = Vec::new();
         for frame in 0..warmup + frames.max(1) {
-            self.ctx.submit_and_wait("tracing", |cmd| {
-                self.record_passes(cmd, &gpu_rays, &out, query, Some(&timestamps))
-            })?;
-            if frame >= warmup && self.ctx.info().timestamps {
-                let t = timestamps.read_ns()?;
-                times.push(PassTimes {
-                    trace_ms: (t[1] - t[0]) * 1e-6,
-                    probe_ms: (t[2] - t[1]) * 1e-6,
-                    sort_ms: (t[3] - t[2]) * 1e-6,
-                    readback_ms: 0.0,
-                    count_ms: 0.0,
-                });
-            }
+            let timed = frame >= warmup;
+            times.extend(self.timed_frame(&gpu_rays, &out, query, &timestamps, timed, 0.0)?);
         }
         let started = std::time::Instant::now();
         let list = out.read()?;
@@ -717,19 +706,8 @@ impl Tracer {
             } else {
                 count_frame(out.csr.as_ref().expect("exact output has offsets"))?
             };
-            self.ctx.submit_and_wait("tracing", |cmd| {
-                self.record_passes(cmd, rays, &out, query, Some(&timestamps))
-            })?;
-            if frame >= warmup && self.ctx.info().timestamps {
-                let t = timestamps.read_ns()?;
-                times.push(PassTimes {
-                    trace_ms: (t[1] - t[0]) * 1e-6,
-                    probe_ms: (t[2] - t[1]) * 1e-6,
-                    sort_ms: (t[3] - t[2]) * 1e-6,
-                    readback_ms: 0.0,
-                    count_ms,
-                });
-            }
+            let timed = frame >= warmup;
+            times.extend(self.timed_frame(rays, &out, query, &timestamps, timed, count_ms)?);
         }
         let started = std::time::Instant::now();
         let list = out.read()?;
@@ -737,6 +715,34 @@ impl Tracer {
             last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
         }
         Ok((list, times))
+    }
+
+    /// Traces one frame of `out`'s passes and, when `timed` (not a warm-up)
+    /// and the device has timestamps, reads their GPU times; `count_ms` is
+    /// the frame's exact-output count pass, timed apart.
+    fn timed_frame(
+        &self,
+        rays: &GpuRays,
+        out: &GpuHits,
+        query: &Query,
+        timestamps: &Timestamps,
+        timed: bool,
+        count_ms: f64,
+    ) -> Result<Option<PassTimes>> {
+        self.ctx.submit_and_wait("tracing", |cmd| {
+            self.record_passes(cmd, rays, out, query, Some(timestamps))
+        })?;
+        if !(timed && self.ctx.info().timestamps) {
+            return Ok(None);
+        }
+        let t = timestamps.read_ns()?;
+        Ok(Some(PassTimes {
+            trace_ms: (t[1] - t[0]) * 1e-6,
+            probe_ms: (t[2] - t[1]) * 1e-6,
+            sort_ms: (t[3] - t[2]) * 1e-6,
+            readback_ms: 0.0,
+            count_ms,
+        }))
     }
 
     fn scan_pass(&self) -> Result<Arc<ScanPass>> {

@@ -143,140 +143,136 @@ impl<'a> Pairer<'a> {
     /// Pairs one ray's hits (sorted in ray order, as a trace with a sort
     /// returns them) into segments.
     pub fn pair(&self, ray: &Ray, hits: &[Hit]) -> RaySegments {
-        pair_in(self, ray, hits)
-    }
-}
-
-fn pair_in(pairer: &Pairer, ray: &Ray, hits: &[Hit]) -> RaySegments {
-    let (scene, pairing) = (pairer.scene, pairer.pairing);
-    let dir = DVec3::from(ray.dir.map(f64::from));
-    let origin = DVec3::from(ray.origin.map(f64::from)) + dir * ray.tmin as f64;
-    let may_start_inside = origin.cmpge(pairer.lo).all() && origin.cmple(pairer.hi).all();
-    let len = dir.length();
-    let d = dir / len;
-    let mut out = RaySegments::default();
-    let normal = |h: &Hit| {
-        scene
-            .geometric_normal(h.inst, h.geom, h.prim)
-            .unwrap_or(DVec3::ZERO)
-    };
-    match pairing {
-        Pairing::Parity => {
-            let mut open: Option<&Hit> = None;
-            for h in hits {
-                match open.take() {
-                    None => open = Some(h),
-                    Some(e) => out.segments.push(Segment {
-                        part: e.inst,
-                        t_in: e.t as f64,
-                        t_out: h.t as f64,
-                        length: (h.t as f64 - e.t as f64) * len,
-                        obliquity_in_deg: obliquity(d, normal(e)),
-                        obliquity_out_deg: obliquity(d, normal(h)),
-                        from_origin: false,
-                        entry: Some(*e),
-                        exit: *h,
-                    }),
-                }
-            }
-            out.unmatched_entries = open.is_some() as u32;
-        }
-        Pairing::Normals => {
-            // Per part: depth inside it, the hit that opened the current
-            // segment, and whether the part was hit before on this ray.
-            struct State {
-                depth: u32,
-                open: Option<Hit>,
-                seen: bool,
-            }
-            let mut parts: Vec<(u32, State)> = Vec::new();
-            for h in hits {
-                let n = normal(h);
-                let c = d.dot(n);
-                if c.abs() < 1e-9 {
-                    out.grazing += 1;
-                    continue;
-                }
-                let k = match parts.iter().position(|(p, _)| *p == h.inst) {
-                    Some(k) => k,
-                    None => {
-                        parts.push((
-                            h.inst,
-                            State {
-                                depth: 0,
-                                open: None,
-                                seen: false,
-                            },
-                        ));
-                        parts.len() - 1
-                    }
-                };
-                let s = &mut parts[k].1;
-                let first = !s.seen;
-                s.seen = true;
-                if c < 0.0 {
-                    // Entering (against the outward normal).
-                    if s.depth == 0 {
-                        s.open = Some(*h);
-                    }
-                    s.depth += 1;
-                } else if s.depth > 0 {
-                    s.depth -= 1;
-                    if s.depth == 0 {
-                        let e = s.open.take().expect("an open segment at depth 1");
-                        out.segments.push(Segment {
-                            part: h.inst,
+        let (scene, pairing, pairer) = (self.scene, self.pairing, self);
+        let dir = DVec3::from(ray.dir.map(f64::from));
+        let origin = DVec3::from(ray.origin.map(f64::from)) + dir * ray.tmin as f64;
+        let may_start_inside = origin.cmpge(pairer.lo).all() && origin.cmple(pairer.hi).all();
+        let len = dir.length();
+        let d = dir / len;
+        let mut out = RaySegments::default();
+        let normal = |h: &Hit| {
+            scene
+                .geometric_normal(h.inst, h.geom, h.prim)
+                .unwrap_or(DVec3::ZERO)
+        };
+        match pairing {
+            Pairing::Parity => {
+                let mut open: Option<&Hit> = None;
+                for h in hits {
+                    match open.take() {
+                        None => open = Some(h),
+                        Some(e) => out.segments.push(Segment {
+                            part: e.inst,
                             t_in: e.t as f64,
                             t_out: h.t as f64,
                             length: (h.t as f64 - e.t as f64) * len,
-                            obliquity_in_deg: obliquity(d, normal(&e)),
-                            obliquity_out_deg: obliquity(d, n),
+                            obliquity_in_deg: obliquity(d, normal(e)),
+                            obliquity_out_deg: obliquity(d, normal(h)),
                             from_origin: false,
-                            entry: Some(e),
+                            entry: Some(*e),
+                            exit: *h,
+                        }),
+                    }
+                }
+                out.unmatched_entries = open.is_some() as u32;
+            }
+            Pairing::Normals => {
+                // Per part: depth inside it, the hit that opened the current
+                // segment, and whether the part was hit before on this ray.
+                struct State {
+                    depth: u32,
+                    open: Option<Hit>,
+                    seen: bool,
+                }
+                let mut parts: Vec<(u32, State)> = Vec::new();
+                for h in hits {
+                    let n = normal(h);
+                    let c = d.dot(n);
+                    if c.abs() < 1e-9 {
+                        out.grazing += 1;
+                        continue;
+                    }
+                    let k = match parts.iter().position(|(p, _)| *p == h.inst) {
+                        Some(k) => k,
+                        None => {
+                            parts.push((
+                                h.inst,
+                                State {
+                                    depth: 0,
+                                    open: None,
+                                    seen: false,
+                                },
+                            ));
+                            parts.len() - 1
+                        }
+                    };
+                    let s = &mut parts[k].1;
+                    let first = !s.seen;
+                    s.seen = true;
+                    if c < 0.0 {
+                        // Entering (against the outward normal).
+                        if s.depth == 0 {
+                            s.open = Some(*h);
+                        }
+                        s.depth += 1;
+                    } else if s.depth > 0 {
+                        s.depth -= 1;
+                        if s.depth == 0 {
+                            let e = s.open.take().expect("an open segment at depth 1");
+                            out.segments.push(Segment {
+                                part: h.inst,
+                                t_in: e.t as f64,
+                                t_out: h.t as f64,
+                                length: (h.t as f64 - e.t as f64) * len,
+                                obliquity_in_deg: obliquity(d, normal(&e)),
+                                obliquity_out_deg: obliquity(d, n),
+                                from_origin: false,
+                                entry: Some(e),
+                                exit: *h,
+                            });
+                        }
+                    } else if first && may_start_inside {
+                        out.started_inside += 1;
+                        out.segments.push(Segment {
+                            part: h.inst,
+                            t_in: ray.tmin as f64,
+                            t_out: h.t as f64,
+                            length: (h.t as f64 - ray.tmin as f64) * len,
+                            obliquity_in_deg: f64::NAN,
+                            obliquity_out_deg: obliquity(d, n),
+                            from_origin: true,
+                            entry: None,
                             exit: *h,
                         });
+                    } else {
+                        out.unmatched_exits += 1;
                     }
-                } else if first && may_start_inside {
-                    out.started_inside += 1;
-                    out.segments.push(Segment {
-                        part: h.inst,
-                        t_in: ray.tmin as f64,
-                        t_out: h.t as f64,
-                        length: (h.t as f64 - ray.tmin as f64) * len,
-                        obliquity_in_deg: f64::NAN,
-                        obliquity_out_deg: obliquity(d, n),
-                        from_origin: true,
-                        entry: None,
-                        exit: *h,
-                    });
-                } else {
-                    out.unmatched_exits += 1;
+                }
+                out.unmatched_entries = parts.iter().map(|(_, s)| s.depth).sum();
+            }
+        }
+        out.segments
+            .sort_by(|a, b| a.t_in.total_cmp(&b.t_in).then(a.part.cmp(&b.part)));
+        // Overlaps between parts, and the union's length.
+        let slack = |t: f64| 1e-6 * t.abs().max(1.0);
+        for (i, a) in out.segments.iter().enumerate() {
+            for b in &out.segments[i + 1..] {
+                if b.t_in >= a.t_out - slack(a.t_out) {
+                    break;
+                }
+                if a.part != b.part {
+                    out.overlaps += 1;
                 }
             }
-            out.unmatched_entries = parts.iter().map(|(_, s)| s.depth).sum();
         }
-    }
-    out.segments
-        .sort_by(|a, b| a.t_in.total_cmp(&b.t_in).then(a.part.cmp(&b.part)));
-    // Overlaps between parts, and the union's length.
-    let slack = |t: f64| 1e-6 * t.abs().max(1.0);
-    for (i, a) in out.segments.iter().enumerate() {
-        for b in &out.segments[i + 1..] {
-            if b.t_in >= a.t_out - slack(a.t_out) {
-                break;
+        let mut end = f64::NEG_INFINITY;
+        for s in &out.segments {
+            let from = s.t_in.max(end);
+            if s.t_out > from {
+                out.material_length += (s.t_out - from) * len;
             }
-            if a.part != b.part {
-                out.overlaps += 1;
-            }
+            end = end.max(s.t_out);
         }
+        out
     }
-    let mut end = f64::NEG_INFINITY;
-    for s in &out.segments {
-        let from = s.t_in.max(end);
-        if s.t_out > from {
-            out.material_length += (s.t_out - from) * len;
-        }
-        end = end.max(s.t_out);
-    }
-    out
 }
