@@ -497,3 +497,113 @@ fn trace_streams_csv_and_bin_tile_by_tile() {
     assert_eq!(rows.as_bytes(), &whole[..]);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn bad_solid_and_field_input() {
+    let points = temp("points.csv", b"0,0,0\n1,2\n");
+    let p = points.to_str().unwrap();
+    assert_fails(
+        &["inside", "--scene", "builtin:grid", "--points", p],
+        "three finite numbers",
+    );
+    let nan = temp("nan.csv", b"0,NaN,0\n");
+    let n = nan.to_str().unwrap();
+    assert_fails(
+        &["inside", "--scene", "builtin:grid", "--points", n],
+        "finite",
+    );
+    assert_fails(
+        &[
+            "inside",
+            "--scene",
+            "builtin:grid",
+            "--points",
+            "/nonexistent/points.csv",
+        ],
+        "points.csv",
+    );
+    let ok = temp("ok.csv", b"0,0,0\n");
+    let o = ok.to_str().unwrap();
+    assert_fails(
+        &[
+            "inside",
+            "--scene",
+            "builtin:grid",
+            "--points",
+            o,
+            "--directions",
+            "4",
+        ],
+        "odd",
+    );
+    let mu = temp("mu.json", br#"{"default": -1}"#);
+    let m = mu.to_str().unwrap();
+    let out = temp("x.png", b"");
+    let x = out.to_str().unwrap();
+    assert_fails(
+        &["xray", "--scene", "builtin:grid", "--mu", m, "-o", x],
+        ">= 0",
+    );
+    let junk = temp("junk.json", b"{not json");
+    let j = junk.to_str().unwrap();
+    assert_fails(
+        &["xray", "--scene", "builtin:grid", "--mu", j, "-o", x],
+        "attenuation",
+    );
+    assert_fails(
+        &[
+            "xray",
+            "--scene",
+            "builtin:grid",
+            "--res",
+            "8x8",
+            "--pixel",
+            "8,0",
+            "-o",
+            x,
+        ],
+        "outside",
+    );
+    assert_fails(
+        &[
+            "shotline",
+            "--scene",
+            "builtin:grid",
+            "--origin",
+            "0,0,1",
+            "--dir",
+            "0,0,0",
+        ],
+        "zero",
+    );
+    assert_fails(
+        &[
+            "shotline",
+            "--scene",
+            "builtin:grid",
+            "--origin",
+            "0,nan,1",
+            "--dir",
+            "0,0,1",
+        ],
+        "finite",
+    );
+    assert_fails(
+        &[
+            "trace",
+            "--scene",
+            "builtin:grid",
+            "--fields",
+            "t,node",
+            "--format",
+            "bin",
+            "-o",
+            x,
+        ],
+        "csv or json",
+    );
+    assert_fails(
+        &["trace", "--scene", "builtin:grid", "--fields", "t,colour"],
+        "invalid value",
+    );
+}

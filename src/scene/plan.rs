@@ -190,10 +190,11 @@ const IDENTITY_MAP: u32 = u32::MAX;
 
 impl BuildPlan {
     /// The rule `BlasMode::Auto` follows.
-    /// Measured on lavapipe 25.0.7 (bench's build table): with the parts in
-    /// a spatial order, one BLAS per mesh traced faster than merging on
-    /// every scene tried (the five BRL-CAD models and synthetic scenes of
-    /// 100 to 3000 parts of 8 to 800 triangles), by 1.2-1.6x.
+    /// Measured on lavapipe 25.0.7 (bench's build table, and
+    /// `cargo run --release --example merge_parts`): with the parts in a
+    /// spatial order, one BLAS per mesh traced faster than merging on every
+    /// scene tried (the five BRL-CAD models, synthetic scenes of 100 to 3000
+    /// parts of 8 to 800 triangles), by 1.1-1.8x.
     pub const AUTO_RULE: &'static str = "one BLAS per mesh, unless the scene has more instances \
         than the device's maxInstanceCount: then the meshes used by one instance each are merged \
         (BLASes cut at the device's geometry and primitive limits)";
