@@ -50,7 +50,9 @@ pub mod vk;
 pub use error::{Error, Result};
 pub use hits::{Hit, HitList, RayStats, SortSimd};
 pub use passes::layout::PUSH_CONSTANT_SIZE;
-pub use query::{Backend, HitLayout, MaxHits, Method, Output, Query, SortMode};
+pub use query::{
+    with_traversals, Backend, HitLayout, MaxHits, Method, Output, Query, SortMode, Traversal,
+};
 pub use rays::{Ray, Rays};
 pub use scene::{BlasMode, BuildOptions, BuildOrder, Scene};
 pub use tracer::{GpuHits, GpuRays, PassTimes, Tracer};

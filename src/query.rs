@@ -105,6 +105,83 @@ impl Backend {
     }
 }
 
+/// How the compute backend walks its BVH (the other backends ignore it).
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
+pub enum Traversal {
+    /// Chosen per device: `Packet` on CPU devices (lavapipe), where lanes
+    /// are SIMD slots and one node load per subgroup beats one per lane;
+    /// `Lane` on GPUs.
+    #[default]
+    Auto,
+    /// Each lane walks its own ray's path.
+    Lane,
+    /// The lanes of a subgroup (a 4x2 pixel block per 8 lanes) walk one
+    /// path together, entering a node when any lane's ray enters it; needs
+    /// subgroups of 8 or more lanes with vote and ballot in compute.
+    Packet,
+}
+
+impl Traversal {
+    /// The kernel this device runs: `Auto` becomes packet traversal on CPU
+    /// devices, where it pays (one node load per subgroup instead of one
+    /// per lane: 1.3-2.4x on lavapipe at 512x512, README "Compute
+    /// backend"), and per-lane traversal elsewhere. `Packet` where the
+    /// device cannot run it is an error.
+    pub fn resolve(self, info: &crate::vk::DeviceInfo) -> Result<Traversal> {
+        let packet_ok = info.subgroup_size >= 8 && info.vote_compute && info.ballot_compute;
+        match self {
+            Traversal::Lane => Ok(Traversal::Lane),
+            Traversal::Packet if packet_ok => Ok(Traversal::Packet),
+            Traversal::Packet => Err(Error::MissingFeature(format!(
+                "packet traversal: subgroups of at least 8 lanes with vote and ballot in \
+                 compute shaders ({} has {} lanes{})",
+                info.name,
+                info.subgroup_size,
+                if info.vote_compute && info.ballot_compute {
+                    ""
+                } else {
+                    ", no vote/ballot"
+                }
+            ))),
+            Traversal::Auto if packet_ok && info.is_cpu() => Ok(Traversal::Packet),
+            Traversal::Auto => Ok(Traversal::Lane),
+        }
+    }
+
+    /// As `--traversal` spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Traversal::Auto => "auto",
+            Traversal::Lane => "lane",
+            Traversal::Packet => "packet",
+        }
+    }
+}
+
+/// Each compute-backend query once per traversal in `ts` (other queries
+/// as they are), for commands that compare or check the kernels.
+pub fn with_traversals(queries: Vec<Query>, ts: &[Traversal]) -> Vec<Query> {
+    let mut out = Vec::new();
+    for q in queries {
+        if q.backend != Backend::Compute || ts.is_empty() {
+            out.push(q);
+            continue;
+        }
+        for &traversal in ts {
+            let c = Query {
+                traversal,
+                ..q.clone()
+            };
+            if !out.contains(&c) {
+                out.push(c);
+            }
+        }
+    }
+    out
+}
+
 /// A trace request.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Query {
@@ -128,6 +205,9 @@ pub struct Query {
     /// How the hit buffer is sized (gather only for `Exact`).
     #[serde(default)]
     pub output: Output,
+    /// The compute backend's traversal kernel.
+    #[serde(default)]
+    pub traversal: Traversal,
 }
 
 /// Hit buffer sizing.
@@ -158,6 +238,7 @@ impl Default for Query {
             merge_eps: None,
             retrace_eps: None,
             output: Output::Fixed,
+            traversal: Traversal::Auto,
         }
     }
 }
@@ -281,7 +362,10 @@ impl Query {
         match self.backend {
             Backend::RayQuery => prefix += "rq/",
             Backend::Wgsl => prefix += "wgsl/",
-            Backend::Compute => prefix += "compute/",
+            Backend::Compute => match self.traversal {
+                Traversal::Auto => prefix += "compute/",
+                t => prefix += &format!("compute-{}/", t.name()),
+            },
             Backend::Pipeline => {}
         }
         match self.method {

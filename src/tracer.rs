@@ -12,7 +12,7 @@ use crate::passes::{
     EpsRetracePass, FirstHitPass, GatherMode, GatherPass, Launch, NextHitPass, ScanBuffers,
     ScanPass, SortPass, WgslParams,
 };
-use crate::query::{Backend, HitLayout, MaxHits, Method, Output, Query, SortMode};
+use crate::query::{Backend, HitLayout, MaxHits, Method, Output, Query, SortMode, Traversal};
 use crate::rays::Rays;
 use crate::scene::{BlasLimits, BuildOptions, BuildPlan, KeyTable, PlannedGeometry, Scene};
 use crate::vk::{
@@ -54,7 +54,15 @@ impl PassTimes {
 
 /// Cache key of a traversal pipeline: method, gather mode, backend, layout,
 /// progressive sort, barycentrics.
-type TraversalKey = (Method, GatherMode, Backend, HitLayout, bool, bool);
+type TraversalKey = (
+    Method,
+    GatherMode,
+    Backend,
+    HitLayout,
+    bool,
+    bool,
+    Traversal,
+);
 
 /// A scene on the device, ready to trace.
 pub struct Tracer {
@@ -847,6 +855,7 @@ impl Tracer {
 
     /// The traversal pass for a query, built once and cached.
     fn traversal(&self, q: &Query, mode: GatherMode) -> Result<Arc<Launch>> {
+        let walk = self.resolve_traversal(q.traversal)?;
         let key = (
             q.method,
             mode,
@@ -854,6 +863,7 @@ impl Tracer {
             q.layout,
             q.sort == SortMode::Progressive,
             q.barycentrics,
+            walk,
         );
         let mut m = self.traversals.lock().expect("pipeline cache poisoned");
         if let Some(p) = m.get(&key) {
@@ -864,13 +874,18 @@ impl Tracer {
         let p = Arc::new(match q.method {
             Method::FirstHit => FirstHitPass::build(ctx, tlas, l, bary)?,
             Method::Gather | Method::Cull => {
-                GatherPass::build(ctx, tlas, q.backend, l, q.sort, bary, mode)?
+                GatherPass::build(ctx, tlas, q.backend, l, q.sort, bary, mode, walk)?
             }
             Method::NextHit => NextHitPass::build(ctx, tlas, q.backend, l, bary)?,
             Method::EpsRetrace => EpsRetracePass::build(ctx, tlas, q.backend, l, bary)?,
         });
         m.insert(key, p.clone());
         Ok(p)
+    }
+
+    /// The compute backend's kernel on this device (see [`Traversal::resolve`]).
+    pub fn resolve_traversal(&self, t: Traversal) -> Result<Traversal> {
+        t.resolve(self.ctx.info())
     }
 
     fn sort_pass(&self, layout: HitLayout, bary: bool) -> Result<Arc<SortPass>> {

@@ -1,6 +1,7 @@
 //! The compute backend: the gather body over the library's own BVH. Same
 //! hits as the CPU reference, hit by hit, on the built-in and stress scenes,
-//! for keep-N, all hits and culling in every layout and sort.
+//! for keep-N, all hits and culling in every layout and sort, with both
+//! traversal kernels (per lane and subgroup packets).
 
 mod common;
 
@@ -10,8 +11,21 @@ use multihit::reference::Reference;
 use multihit::scene::{stress_case, stress_names};
 use multihit::stability::{run_case, stress_queries};
 use multihit::{
-    Backend, BuildOptions, HitLayout, MaxHits, Method, Query, Rays, Scene, SortMode, Tracer,
+    with_traversals, Backend, BuildOptions, HitLayout, MaxHits, Method, Query, Rays, Scene,
+    SortMode, Tracer, Traversal,
 };
+
+/// The kernels this device runs; a device without packet support must say
+/// so in the error, not run something else.
+fn traversals() -> Vec<Traversal> {
+    match Traversal::Packet.resolve(ctx().info()) {
+        Ok(_) => vec![Traversal::Lane, Traversal::Packet],
+        Err(e) => {
+            assert!(e.to_string().contains("packet traversal"), "{e}");
+            vec![Traversal::Lane]
+        }
+    }
+}
 
 fn tracer(scene: &Scene) -> Tracer {
     let options = BuildOptions {
@@ -27,7 +41,8 @@ fn compute_backend_matches_the_reference_on_the_builtin_scenes() {
         let scene = Scene::load(&format!("builtin:{name}")).unwrap();
         let t = tracer(&scene);
         assert!(t.build_stats().own_bvh_bytes > 0);
-        let rays = Rays::camera(&scene.camera, 24, 24).unwrap();
+        // Not a multiple of the 8x8 tile: packets with lanes that have no ray.
+        let rays = Rays::camera(&scene.camera, 23, 21).unwrap();
         let reference = Reference::new(&scene).trace(&rays);
         for layout in [HitLayout::Aos, HitLayout::Soa] {
             for (method, sort, max_hits) in [
@@ -37,16 +52,19 @@ fn compute_backend_matches_the_reference_on_the_builtin_scenes() {
                 (Method::Cull, SortMode::Progressive, MaxHits::N(1)),
                 (Method::Cull, SortMode::PostPass, MaxHits::N(4)),
             ] {
-                let q = Query {
-                    backend: Backend::Compute,
-                    method,
-                    layout,
-                    sort,
-                    max_hits,
-                    ..Query::default()
-                };
-                let hits = t.trace(&rays, &q).unwrap();
-                assert_exact_list(&format!("{name} {}", q.label()), &hits, &reference, &q);
+                for traversal in traversals() {
+                    let q = Query {
+                        backend: Backend::Compute,
+                        method,
+                        layout,
+                        sort,
+                        max_hits,
+                        traversal,
+                        ..Query::default()
+                    };
+                    let hits = t.trace(&rays, &q).unwrap();
+                    assert_exact_list(&format!("{name} {}", q.label()), &hits, &reference, &q);
+                }
             }
         }
     }
@@ -59,11 +77,14 @@ fn compute_backend_is_exact_on_the_stress_scenes() {
         let case = stress_case(name).unwrap();
         let t = tracer(&case.scene);
         let reference = ReferenceSample::new(&case.scene, &case.rays, usize::MAX);
-        let queries: Vec<Query> = stress_queries(&[Backend::Compute], reference.max_crossings())
-            .into_iter()
-            .filter(|q| q.backend == Backend::Compute)
-            .collect();
-        assert!(queries.len() >= 4, "{name}: {}", queries.len());
+        let queries: Vec<Query> = with_traversals(
+            stress_queries(&[Backend::Compute], reference.max_crossings()),
+            &traversals(),
+        )
+        .into_iter()
+        .filter(|q| q.backend == Backend::Compute)
+        .collect();
+        assert!(queries.len() >= 8, "{name}: {}", queries.len());
         for r in run_case(&t, &case, &reference, &queries, |_| {}).unwrap() {
             assert!(
                 r.ok(),

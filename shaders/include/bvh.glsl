@@ -57,6 +57,94 @@ bool hit_triangle(vec3 org, vec3 dir, uvec3 k, vec3 s, BvhTri tri, float lo, flo
     return true;
 }
 
+#ifdef BVH_PACKET
+// Packet traversal: the lanes of a subgroup (neighbouring rays) walk the
+// tree together; a node is entered when any lane's ray enters it, the near
+// child by majority vote, and every lane tests every triangle of a visited
+// leaf against its own ray and limit. The node stream is subgroup-uniform:
+// one load per node instead of one per lane, branches taken by all. Lanes
+// without a ray take part with an empty interval (lo > hi). The shared
+// stack holds uniform values only; one row per subgroup (subgroups of at
+// least 8 lanes, so at most 8 per 64-invocation workgroup).
+shared uint bvh_stack[8][64];
+
+void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi, bool live) {
+    vec3 dir = r.dir;
+    vec3 ad = abs(dir);
+    uint kz = ad.x > ad.y ? (ad.x > ad.z ? 0u : 2u) : (ad.y > ad.z ? 1u : 2u);
+    uint kx = (kz + 1u) % 3u, ky = (kx + 1u) % 3u;
+    if (dir[kz] < 0.0) { uint tmp = kx; kx = ky; ky = tmp; }
+    uvec3 k = uvec3(kx, ky, kz);
+    vec3 s = vec3(dir[kx] / dir[kz], dir[ky] / dir[kz], 1.0 / dir[kz]);
+    vec3 safe = dir;
+    for (uint i = 0u; i < 3u; i++) {
+        if (ad[i] < 1e-30) safe[i] = dir[i] < 0.0 ? -1e-30 : 1e-30;
+    }
+    vec3 inv = 1.0 / safe;
+    uint row = gl_SubgroupID;
+    uint sp = 0u;
+    uint node = 0u;
+    float limit = live ? hi : -1.0;
+    float lo_ = live ? lo : 1.0;
+    BvhNode root = BvhNodeRef(pc.bvh_nodes).v;
+    bool go = subgroupAny(!isinf(box_entry(r.origin, inv, root.lo, root.hi, lo_, limit)));
+    while (go) {
+        BvhNode n = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(node)).v;
+        bool descend = false;
+        if (n.count > 0u) {
+            for (uint i = 0u; i < n.count; i++) {
+                BvhTri tri = BvhTriRef(pc.bvh_tris + 48ul * uint64_t(n.first + i)).v;
+                float t;
+                vec2 bary;
+                if (hit_triangle(r.origin, dir, k, s, tri, lo_, limit, t, bary)) {
+                    Hit h;
+                    h.t = t;
+                    h.inst = tri.inst;
+                    h.geom = tri.geom;
+                    h.prim = tri.prim;
+                    h.key = key_of(h.inst, h.geom, h.prim);
+#ifdef BARY_ON
+                    h.bary = bary;
+#endif
+                    if (on_candidate(ray, g, h)) limit = min(limit, g.committed + tie_slack(g.committed));
+                }
+            }
+        } else {
+            BvhNode l = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first)).v;
+            BvhNode rr = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first + 1u)).v;
+            float el = box_entry(r.origin, inv, l.lo, l.hi, lo_, limit);
+            float er = box_entry(r.origin, inv, rr.lo, rr.hi, lo_, limit);
+            bool hl = !isinf(el), hr = !isinf(er);
+            bool anyl = subgroupAny(hl), anyr = subgroupAny(hr);
+            if (anyl || anyr) {
+                uint votes_l = subgroupBallotBitCount(subgroupBallot(hl && el <= er));
+                uint votes_r = subgroupBallotBitCount(subgroupBallot(hr && er < el));
+                bool left_first = anyl && (!anyr || votes_l >= votes_r);
+                if (anyl && anyr && sp < 64u) {
+                    bvh_stack[row][sp] = left_first ? n.first + 1u : n.first;
+                    sp++;
+                }
+                node = left_first ? n.first : n.first + 1u;
+                descend = true;
+            }
+        }
+        if (!descend) {
+            // Pop the next node some lane still enters.
+            go = false;
+            while (sp > 0u) {
+                sp--;
+                uint c = bvh_stack[row][sp];
+                BvhNode cn = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(c)).v;
+                if (subgroupAny(!isinf(box_entry(r.origin, inv, cn.lo, cn.hi, lo_, limit)))) {
+                    node = c;
+                    go = true;
+                    break;
+                }
+            }
+        }
+    }
+}
+#else
 // Every candidate of ray `ray` in [lo, hi] to on_candidate; with culling,
 // nodes past the committed N-th hit are pruned as it shrinks.
 void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi) {
@@ -132,3 +220,4 @@ void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi) {
         if (!found) break;
     }
 }
+#endif

@@ -14,6 +14,10 @@
 #ifndef OWN_BVH
 #extension GL_EXT_ray_query : require
 #endif
+#ifdef BVH_PACKET
+#extension GL_KHR_shader_subgroup_vote : require
+#extension GL_KHR_shader_subgroup_ballot : require
+#endif
 #include "multihit.glsl"
 #include "insert.glsl"
 #ifdef OWN_BVH
@@ -27,6 +31,40 @@ layout(local_size_x = 8, local_size_y = 8) in;
 layout(set = 0, binding = BINDING_TLAS) uniform accelerationStructureEXT tlas;
 #endif
 
+#ifdef BVH_PACKET
+// Packet traversal needs every lane of a subgroup in the loop: no early
+// return before it; a lane without a ray traces an empty interval.
+void main() {
+    uint li = gl_LocalInvocationIndex, lane = li % 8u, blk = li / 8u;
+    uvec2 id = gl_WorkGroupID.xy * 8u + uvec2((blk % 2u) * 4u + lane % 4u, (blk / 2u) * 2u + lane / 4u);
+    uint ray = id.y * pc.launch_width + id.x;
+    bool live = id.x < pc.launch_width && ray < pc.ray_count;
+    Ray r;
+    GatherState g;
+    float lo = 1.0, hi = 0.0;
+    if (live) {
+        r = load_ray(ray);
+        lo = r.tmin;
+        hi = r.tmax;
+#ifdef MODE_PROBE
+        live = probe_begin(ray, r, g, lo, hi);
+#else
+        g = gather_begin();
+#endif
+    } else {
+        r.origin = vec3(0.0);
+        r.dir = vec3(0.0, 0.0, 1.0);
+    }
+    bvh_trace(ray, r, g, lo, hi, live);
+    if (live) {
+#ifdef MODE_PROBE
+        probe_end(ray, g);
+#else
+        gather_end(ray, g);
+#endif
+    }
+}
+#else
 void main() {
     uvec2 id = gl_GlobalInvocationID.xy;
     uint ray = id.y * pc.launch_width + id.x;
@@ -57,3 +95,4 @@ void main() {
     gather_end(ray, g);
 #endif
 }
+#endif

@@ -6,7 +6,7 @@
 
 use super::{
     load_scene, progress, report_validation, write_file, BackendArg, DeviceArgs, LayoutArg,
-    MethodArg, QueryArgs, SceneArgs, SortArg,
+    MethodArg, QueryArgs, SceneArgs, SortArg, TraversalArg,
 };
 use anyhow::{bail, Context as _, Result};
 use clap::{Args, ValueEnum};
@@ -93,7 +93,10 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     let out = a.out.clone().unwrap_or_else(default_out);
     let ctx = a.device.context(false)?;
     let info = ctx.info().clone();
-    let mut queries = select_queries(&a, &ctx);
+    let mut queries = multihit::with_traversals(
+        select_queries(&a, &ctx),
+        &a.query.traversals(TraversalArg::All, &ctx),
+    );
     for q in &mut queries {
         apply_flags(q, &a.query);
         q.validate()?;

@@ -12,6 +12,7 @@ use anyhow::{bail, Context as _, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use multihit::{
     Backend, Context, ContextOptions, HitLayout, MaxHits, Method, Query, Rays, Scene, SortMode,
+    Traversal,
 };
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -218,6 +219,18 @@ pub enum BackendArg {
 }
 
 #[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum TraversalArg {
+    /// Per device: packet on CPU devices (lavapipe), per-lane on GPUs.
+    Auto,
+    /// Each lane walks its own ray.
+    Lane,
+    /// The lanes of a subgroup walk the tree together (subgroups of 8+ lanes).
+    Packet,
+    /// Every kernel the device can run (verify and bench compare them).
+    All,
+}
+
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
 pub enum OutputArg {
     /// Slots for the worst case, allocated up front.
     Fixed,
@@ -281,6 +294,10 @@ pub struct QueryArgs {
     /// one allocation of the total; gather only) [default: fixed; bench: both for all-hit gathering].
     #[arg(long = "output", value_enum)]
     pub output_mode: Option<OutputArg>,
+    /// The compute backend's traversal kernel; a comma list where a command runs several
+    /// [default: auto; verify and bench: all].
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub traversal: Vec<TraversalArg>,
     /// Hit-slot memory per launch, e.g. 256M or 2G; larger traces are split into ray tiles
     /// [default: 1G, at most the device's buffer limits].
     #[arg(long, value_name = "BYTES", value_parser = parse_bytes)]
@@ -423,6 +440,33 @@ impl QueryArgs {
         }
     }
 
+    /// Compute-backend kernels asked for; `all` is those the device runs.
+    pub fn traversals(&self, default: TraversalArg, ctx: &Context) -> Vec<Traversal> {
+        let asked = if self.traversal.is_empty() {
+            vec![default]
+        } else {
+            self.traversal.clone()
+        };
+        let mut out = Vec::new();
+        for t in asked {
+            let these: &[Traversal] = match t {
+                TraversalArg::Auto => &[Traversal::Auto],
+                TraversalArg::Lane => &[Traversal::Lane],
+                TraversalArg::Packet => &[Traversal::Packet],
+                TraversalArg::All if Traversal::Packet.resolve(ctx.info()).is_ok() => {
+                    &[Traversal::Lane, Traversal::Packet]
+                }
+                TraversalArg::All => &[Traversal::Lane],
+            };
+            for &x in these {
+                if !out.contains(&x) {
+                    out.push(x);
+                }
+            }
+        }
+        out
+    }
+
     pub fn methods(&self, default: MethodArg) -> Vec<Method> {
         let asked = if self.method.is_empty() {
             vec![default]
@@ -490,10 +534,12 @@ impl QueryArgs {
             || n.len() != 1
             || m.len() != 1
             || self.backend == Some(BackendArg::All)
+            || self.traversal.len() > 1
+            || self.traversal.contains(&TraversalArg::All)
         {
             bail!(
                 "this command traces one configuration: give one --backend, --method, \
-                 --layout, --sort and --max-hits"
+                 --layout, --sort, --max-hits and --traversal"
             );
         }
         let q = Query {
@@ -514,6 +560,11 @@ impl QueryArgs {
             output: self
                 .output_mode
                 .map_or(multihit::Output::Fixed, OutputArg::output),
+            traversal: match self.traversal.first() {
+                Some(TraversalArg::Lane) => Traversal::Lane,
+                Some(TraversalArg::Packet) => Traversal::Packet,
+                _ => Traversal::Auto,
+            },
             ..Query::default()
         };
         q.validate()?;

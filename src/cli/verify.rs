@@ -2,7 +2,7 @@
 
 use super::{
     load_scene, progress, report_validation, write_file, BackendArg, DeviceArgs, LayoutArg,
-    MethodArg, QueryArgs, SceneArgs, SortArg,
+    MethodArg, QueryArgs, SceneArgs, SortArg, TraversalArg,
 };
 use anyhow::{Context as _, Result};
 use clap::Args;
@@ -59,7 +59,10 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
             .output_mode
             .map_or(multihit::Output::Fixed, super::OutputArg::output),
     };
-    let queries = configs.queries();
+    let queries = multihit::with_traversals(
+        configs.queries(),
+        &a.query.traversals(TraversalArg::All, &ctx),
+    );
     let names: Vec<String> = builtin_names()
         .iter()
         .map(|n| format!("builtin:{n}"))
@@ -225,7 +228,10 @@ fn stress(a: &VerifyArgs, ctx: &std::sync::Arc<multihit::Context>) -> Result<Exi
             .tracer(ctx, &case.scene, BackendArg::All)
             .with_context(|| format!("uploading {name}"))?;
         let reference = ReferenceSample::new(&case.scene, &case.rays, usize::MAX);
-        let queries = stress_queries(&backends, reference.max_crossings());
+        let queries = multihit::with_traversals(
+            stress_queries(&backends, reference.max_crossings()),
+            &a.query.traversals(TraversalArg::All, ctx),
+        );
         rows.extend(
             run_case(&tracer, &case, &reference, &queries, |q| {
                 pb.set_message(format!("{name} {}", q.label()))

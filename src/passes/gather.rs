@@ -7,7 +7,7 @@
 
 use super::{gather_defines, simd_define, spirv, GatherMode, Launch};
 use crate::error::Result;
-use crate::query::{Backend, HitLayout, SortMode};
+use crate::query::{Backend, HitLayout, SortMode, Traversal};
 use crate::vk::{AccelStruct, Context, RtShaders};
 use std::sync::Arc;
 
@@ -22,6 +22,7 @@ impl GatherPass {
         sort: SortMode,
         bary: bool,
         mode: GatherMode,
+        walk: Traversal,
     ) -> Result<Launch> {
         let defs = gather_defines(layout, sort, bary, mode);
         let info = ctx.info();
@@ -53,6 +54,10 @@ impl GatherPass {
             Backend::Compute => {
                 let mut d = with_simd(info.ballot_compute);
                 d.push(super::variants::OWN_BVH);
+                d.push(match walk {
+                    Traversal::Packet => super::variants::BVH_DEFINES[1],
+                    _ => super::variants::BVH_DEFINES[0],
+                });
                 Launch::compute(ctx, spirv("query/gather.comp", &d)?)
             }
         }

@@ -23,6 +23,9 @@ pub const SIMD_DEFINES: [&str; 2] = ["SIMD_OFF", "SIMD_ON"];
 /// The compute backend: the ray-query gather body over the library's own
 /// BVH (shaders/include/bvh.glsl) instead of a ray query.
 pub const OWN_BVH: &str = "OWN_BVH";
+/// The compute backend's traversal: each lane walks its own ray, or the
+/// lanes of a subgroup walk the tree together (packet).
+pub const BVH_DEFINES: [&str; 2] = ["BVH_LANE", "BVH_PACKET"];
 
 /// One shader to compile: a source under `shaders/`, its stage (by file
 /// extension) and the defines that select the variant.
@@ -87,11 +90,13 @@ pub fn shader_variants() -> Vec<ShaderVariant> {
                             &[layout, sort, bary, mode, simd],
                         );
                         // The compute backend: its own BVH, same body.
-                        push(
-                            &mut v,
-                            "query/gather.comp",
-                            &[layout, sort, bary, mode, simd, OWN_BVH],
-                        );
+                        for bvh in BVH_DEFINES {
+                            push(
+                                &mut v,
+                                "query/gather.comp",
+                                &[layout, sort, bary, mode, simd, OWN_BVH, bvh],
+                            );
+                        }
                     }
                 }
             }

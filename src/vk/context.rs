@@ -42,6 +42,8 @@ pub struct DeviceInfo {
     /// Subgroup ballots in compute shaders: the ray-query gather and the
     /// post-pass sort measure their sort's SIMD utilisation.
     pub ballot_compute: bool,
+    /// Subgroup votes in compute shaders (with ballots: packet traversal).
+    pub vote_compute: bool,
     /// Subgroup ballots in any-hit shaders (not on lavapipe): the
     /// pipeline's progressive sort measures its SIMD utilisation.
     pub ballot_any_hit: bool,
@@ -176,12 +178,21 @@ unsafe extern "system" fn debug_callback(
     vk::FALSE
 }
 
+const CPU_DEVICE: &str = "CPU (software)";
+
+impl DeviceInfo {
+    /// A software device (lavapipe): invocations are SIMD lanes of CPU cores.
+    pub fn is_cpu(&self) -> bool {
+        self.device_type == CPU_DEVICE
+    }
+}
+
 fn device_type_name(t: vk::PhysicalDeviceType) -> &'static str {
     match t {
         vk::PhysicalDeviceType::DISCRETE_GPU => "discrete GPU",
         vk::PhysicalDeviceType::INTEGRATED_GPU => "integrated GPU",
         vk::PhysicalDeviceType::VIRTUAL_GPU => "virtual GPU",
-        vk::PhysicalDeviceType::CPU => "CPU (software)",
+        vk::PhysicalDeviceType::CPU => CPU_DEVICE,
         _ => "other",
     }
 }
@@ -761,6 +772,10 @@ fn query_info(
         max_memory_allocation_size: m3.max_memory_allocation_size,
         subgroup_size: sg.subgroup_size,
         ballot_compute: ballot && sg.supported_stages.contains(vk::ShaderStageFlags::COMPUTE),
+        vote_compute: sg
+            .supported_operations
+            .contains(vk::SubgroupFeatureFlags::VOTE)
+            && sg.supported_stages.contains(vk::ShaderStageFlags::COMPUTE),
         ballot_any_hit: ballot
             && sg
                 .supported_stages
