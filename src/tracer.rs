@@ -873,9 +873,7 @@ impl Tracer {
         let (ctx, tlas, l) = (&self.ctx, &self.tlas, q.layout);
         let p = Arc::new(match q.method {
             Method::FirstHit => FirstHitPass::build(ctx, tlas, l, bary)?,
-            Method::Gather | Method::Cull => {
-                GatherPass::build(ctx, tlas, q.backend, l, q.sort, bary, mode, walk)?
-            }
+            Method::Gather | Method::Cull => GatherPass::build(ctx, tlas, q, mode, walk)?,
             Method::NextHit => NextHitPass::build(ctx, tlas, q.backend, l, bary)?,
             Method::EpsRetrace => EpsRetracePass::build(ctx, tlas, q.backend, l, bary)?,
         });

@@ -7,24 +7,24 @@
 
 use super::{gather_defines, simd_define, spirv, GatherMode, Launch};
 use crate::error::Result;
-use crate::query::{Backend, HitLayout, SortMode, Traversal};
+use crate::query::{Backend, Query, Traversal};
 use crate::vk::{AccelStruct, Context, RtShaders};
 use std::sync::Arc;
 
 pub struct GatherPass;
 
 impl GatherPass {
+    /// The traversal pass of `q` (backend, layout, sort, barycentrics) in
+    /// `mode`; `walk` is the compute backend's resolved traversal.
     pub fn build(
         ctx: &Arc<Context>,
         tlas: &AccelStruct,
-        backend: Backend,
-        layout: HitLayout,
-        sort: SortMode,
-        bary: bool,
+        q: &Query,
         mode: GatherMode,
         walk: Traversal,
     ) -> Result<Launch> {
-        let defs = gather_defines(layout, sort, bary, mode);
+        let backend = q.backend;
+        let defs = gather_defines(q.layout, q.sort, q.barycentrics, mode);
         let info = ctx.info();
         let with_simd = |ballot: bool| {
             let mut d = defs.to_vec();
