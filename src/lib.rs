@@ -53,7 +53,7 @@ pub use passes::layout::PUSH_CONSTANT_SIZE;
 pub use query::{
     with_traversals, Backend, HitLayout, MaxHits, Method, Output, Query, SortMode, Traversal,
 };
-pub use rays::{Ray, Rays};
+pub use rays::{PacketSpread, Ray, Rays};
 pub use scene::{BlasMode, BuildOptions, BuildOrder, Scene};
 pub use tracer::{GpuHits, GpuRays, PassTimes, Tracer};
 pub use vk::{Context, ContextOptions, DeviceInfo, EnabledFeatures, RawDevice};

@@ -124,12 +124,13 @@ pub enum Traversal {
 }
 
 impl Traversal {
-    /// The kernel this device runs: `Auto` becomes packet traversal on CPU
-    /// devices, where it pays (one node load per subgroup instead of one
-    /// per lane: 1.3-2.4x on lavapipe at 512x512, README "Compute
-    /// backend"), and per-lane traversal elsewhere. `Packet` where the
-    /// device cannot run it is an error.
-    pub fn resolve(self, info: &crate::vk::DeviceInfo) -> Result<Traversal> {
+    /// The kernel this device runs for rays that are `coherent` (see
+    /// [`crate::PacketSpread::suits_packets`]): `Auto` becomes packet
+    /// traversal on CPU devices for coherent rays, where it pays (one node
+    /// load per subgroup instead of one per lane: 1.3-2.4x on lavapipe at
+    /// 512x512, README "Compute backend"), and per-lane traversal
+    /// elsewhere. `Packet` where the device cannot run it is an error.
+    pub fn resolve(self, info: &crate::vk::DeviceInfo, coherent: bool) -> Result<Traversal> {
         let packet_ok = info.subgroup_size >= 8 && info.vote_compute && info.ballot_compute;
         match self {
             Traversal::Lane => Ok(Traversal::Lane),
@@ -145,7 +146,7 @@ impl Traversal {
                     ", no vote/ballot"
                 }
             ))),
-            Traversal::Auto if packet_ok && info.is_cpu() => Ok(Traversal::Packet),
+            Traversal::Auto if packet_ok && coherent && info.is_cpu() => Ok(Traversal::Packet),
             Traversal::Auto => Ok(Traversal::Lane),
         }
     }

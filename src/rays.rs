@@ -33,6 +33,29 @@ impl Ray {
     }
 }
 
+/// See [`Rays::packet_spread`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct PacketSpread {
+    /// Radians.
+    pub angle: f64,
+    /// Scene units.
+    pub origin: f64,
+}
+
+impl PacketSpread {
+    /// Whether packet traversal pays on a scene of size `size` (its
+    /// diagonal, or more far from the origin: `Scene::scale`): the
+    /// rays of a packet diverge by less than 0.006 rad, origins counted as
+    /// their spread over the scene's size. Measured on lavapipe (README
+    /// "Compute backend"): camera rays at 64x64 (spread 0.017) lose
+    /// 1.0-2.3x with packets, at 128x128 (0.0086) 0.9-1.3x, at 256x256
+    /// (0.0043) they gain 1.0-1.5x and at 512x512 1.3-2.4x; random rays
+    /// (2.2) lose 1.3-2.9x.
+    pub fn suits_packets(&self, size: f64) -> bool {
+        self.angle + self.origin / size.max(f64::MIN_POSITIVE) < 0.006
+    }
+}
+
 /// Rays to trace, and the image shape when they come from a camera.
 #[derive(Debug, Clone, Default)]
 pub struct Rays {
@@ -138,6 +161,64 @@ impl Rays {
 
     pub fn is_empty(&self) -> bool {
         self.rays.is_empty()
+    }
+
+    /// How far apart the rays are that packet traversal walks together (the
+    /// 4x2 blocks of a launch `launch_width` rays wide): over up to 4096
+    /// blocks spread through the launch, the median of (largest angle between
+    /// a ray's direction and the block's mean, in radians) and (largest
+    /// distance of an origin from the block's mean origin). Camera rays at
+    /// 128x128 spread ~0.01 rad; random directions ~1.5.
+    pub fn packet_spread(&self, launch_width: u32) -> PacketSpread {
+        let w = launch_width.max(1) as usize;
+        let n = self.rays.len();
+        let rows = n.div_ceil(w);
+        let blocks = (w.div_ceil(4) * rows.div_ceil(2)).max(1);
+        let step = blocks.div_ceil(4096).max(1);
+        let (mut angles, mut dists) = (Vec::new(), Vec::new());
+        for b in (0..blocks).step_by(step) {
+            let (bx, by) = (b % w.div_ceil(4) * 4, b / w.div_ceil(4) * 2);
+            let members: Vec<&Ray> = (0..8)
+                .map(|l| (bx + l % 4, by + l / 4))
+                .filter(|&(x, y)| x < w && y * w + x < n)
+                .map(|(x, y)| &self.rays[y * w + x])
+                .collect();
+            if members.is_empty() {
+                continue;
+            }
+            let dir = |r: &Ray| DVec3::from(r.dir.map(f64::from)).normalize_or_zero();
+            let org = |r: &Ray| DVec3::from(r.origin.map(f64::from));
+            let k = members.len() as f64;
+            let mean_dir = members
+                .iter()
+                .map(|r| dir(r))
+                .sum::<DVec3>()
+                .normalize_or_zero();
+            let mean_org = members.iter().map(|r| org(r)).sum::<DVec3>() / k;
+            angles.push(
+                members
+                    .iter()
+                    .map(|r| dir(r).dot(mean_dir).clamp(-1.0, 1.0).acos())
+                    .fold(0.0, f64::max),
+            );
+            dists.push(
+                members
+                    .iter()
+                    .map(|r| org(r).distance(mean_org))
+                    .fold(0.0, f64::max),
+            );
+        }
+        let median = |v: &mut Vec<f64>| {
+            if v.is_empty() {
+                return 0.0;
+            }
+            let m = v.len() / 2;
+            *v.select_nth_unstable_by(m, f64::total_cmp).1
+        };
+        PacketSpread {
+            angle: median(&mut angles),
+            origin: median(&mut dists),
+        }
     }
 
     /// Rejects what Vulkan leaves undefined: non-finite origins or
@@ -278,6 +359,50 @@ mod tests {
         assert_eq!(c.dir, [0.0, 0.0, -1.0]);
         // Row 0 is the top: its rays point up.
         assert!(r.rays[0].dir[1] > 0.0 && r.rays[0].dir[0] < 0.0);
+    }
+
+    #[test]
+    fn packet_spread_tells_coherent_rays_from_scattered_ones() {
+        let cam = Camera {
+            eye: [0.0, 0.0, 5.0],
+            lookat: [0.0; 3],
+            up: [0.0, 1.0, 0.0],
+            fov_y_deg: 40.0,
+        };
+        let spread = |w: u32| Rays::camera(&cam, w, w).unwrap().packet_spread(w);
+        // A 4x2 block spans about 3 pixels: 3 x 40 deg / w.
+        let s512 = spread(512);
+        assert!(
+            (s512.angle - (3.0 * 40f64 / 512.0).to_radians() / 2.0).abs() < 1e-3,
+            "{s512:?}"
+        );
+        assert_eq!(s512.origin, 0.0);
+        assert!(s512.suits_packets(1.0) && spread(256).suits_packets(1.0));
+        assert!(!spread(64).suits_packets(1.0));
+        // Parallel rays: origins a pixel apart count against the scene size.
+        let beam = |px: f64| {
+            Rays::orthographic(DVec3::ZERO, DVec3::Z, DVec3::Y, px, 1.0, (64, 64))
+                .unwrap()
+                .packet_spread(64)
+        };
+        assert!(beam(1e-4).angle < 1e-9 && beam(1e-4).suits_packets(1.0));
+        assert!(!beam(0.1).suits_packets(1.0));
+        // Scattered directions from one point (a pseudo-random walk).
+        let mut x = 1u64;
+        let mut next = || {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        };
+        let list: Vec<Ray> = (0..4096)
+            .map(|_| Ray::new([0.0; 3], [next(), next(), next() + 1e-3]))
+            .collect();
+        let scattered = Rays::from_list(list).unwrap().packet_spread(4096);
+        assert!(
+            scattered.angle > 0.5 && !scattered.suits_packets(1.0),
+            "{scattered:?}"
+        );
     }
 
     #[test]

@@ -13,7 +13,7 @@ use crate::passes::{
     ScanPass, SortPass, WgslParams,
 };
 use crate::query::{Backend, HitLayout, MaxHits, Method, Output, Query, SortMode, Traversal};
-use crate::rays::Rays;
+use crate::rays::{PacketSpread, Rays};
 use crate::scene::{BlasLimits, BuildOptions, BuildPlan, KeyTable, PlannedGeometry, Scene};
 use crate::vk::{
     build_blases, build_tlas, shader_barrier, AccelStruct, BlasGeometry, Buffer, BuildStats,
@@ -816,10 +816,14 @@ impl Tracer {
             Method::Cull => GatherMode::Cull,
             _ => GatherMode::Keep,
         };
-        let traversal = self.traversal(query, mode)?;
+        let walk = match query.backend {
+            Backend::Compute => self.resolve_traversal(query.traversal, rays)?,
+            _ => Traversal::Auto,
+        };
+        let traversal = self.traversal(query, mode, walk)?;
         // After culling, the tie probe revisits the rays it flagged.
         let probe = (mode == GatherMode::Cull)
-            .then(|| self.traversal(query, GatherMode::Probe))
+            .then(|| self.traversal(query, GatherMode::Probe, walk))
             .transpose()?;
         let gathers = matches!(query.method, Method::Gather | Method::Cull);
         let sort = (gathers && query.sort == SortMode::PostPass)
@@ -854,8 +858,7 @@ impl Tracer {
     }
 
     /// The traversal pass for a query, built once and cached.
-    fn traversal(&self, q: &Query, mode: GatherMode) -> Result<Arc<Launch>> {
-        let walk = self.resolve_traversal(q.traversal)?;
+    fn traversal(&self, q: &Query, mode: GatherMode, walk: Traversal) -> Result<Arc<Launch>> {
         let key = (
             q.method,
             mode,
@@ -881,9 +884,12 @@ impl Tracer {
         Ok(p)
     }
 
-    /// The compute backend's kernel on this device (see [`Traversal::resolve`]).
-    pub fn resolve_traversal(&self, t: Traversal) -> Result<Traversal> {
-        t.resolve(self.ctx.info())
+    /// The compute backend's kernel for these rays on this device (see
+    /// [`Traversal::resolve`]): rays the library did not see count as
+    /// incoherent.
+    pub fn resolve_traversal(&self, t: Traversal, rays: &GpuRays) -> Result<Traversal> {
+        let coherent = rays.spread.is_some_and(|s| s.suits_packets(self.scale));
+        t.resolve(self.ctx.info(), coherent)
     }
 
     fn sort_pass(&self, layout: HitLayout, bary: bool) -> Result<Arc<SortPass>> {
@@ -977,6 +983,8 @@ pub struct GpuRays {
     address: u64,
     count: u32,
     launch_width: u32,
+    /// How far apart packets' rays are, where the library saw the rays.
+    spread: Option<PacketSpread>,
     /// The buffer when the library uploaded the rays (the WGSL backend binds it).
     buffer: Option<Buffer>,
 }
@@ -989,10 +997,12 @@ impl GpuRays {
             return Err(Error::Rays("no rays to upload".into()));
         }
         let buffer = Buffer::upload(ctx, "rays", &rays.rays, vk::BufferUsageFlags::empty())?;
+        let launch_width = launch_width(rays.len(), rays.image.map(|i| i.0));
         Ok(Self {
             address: buffer.address(),
             count: rays.len() as u32,
-            launch_width: launch_width(rays.len(), rays.image.map(|i| i.0)),
+            launch_width,
+            spread: Some(rays.packet_spread(launch_width)),
             buffer: Some(buffer),
         })
     }
@@ -1012,6 +1022,7 @@ impl GpuRays {
             address,
             count,
             launch_width: launch_width(count as usize, image_width),
+            spread: None,
             buffer: None,
         }
     }

@@ -18,7 +18,7 @@ use multihit::{
 /// The kernels this device runs; a device without packet support must say
 /// so in the error, not run something else.
 fn traversals() -> Vec<Traversal> {
-    match Traversal::Packet.resolve(ctx().info()) {
+    match Traversal::Packet.resolve(ctx().info(), true) {
         Ok(_) => vec![Traversal::Lane, Traversal::Packet],
         Err(e) => {
             assert!(e.to_string().contains("packet traversal"), "{e}");
@@ -117,4 +117,37 @@ fn compute_backend_needs_its_bvh_and_offers_only_its_methods() {
         ..Query::default()
     };
     assert!(next.validate().is_err());
+}
+
+#[test]
+fn auto_traversal_follows_the_device_and_the_rays() {
+    let c = ctx();
+    let scene = Scene::load("builtin:grid").unwrap();
+    let t = tracer(&scene);
+    let fine =
+        multihit::GpuRays::upload(&c, &Rays::camera(&scene.camera, 512, 512).unwrap()).unwrap();
+    let coarse =
+        multihit::GpuRays::upload(&c, &Rays::camera(&scene.camera, 32, 32).unwrap()).unwrap();
+    let packet_ok = Traversal::Packet.resolve(c.info(), true).is_ok();
+    let want = if packet_ok && c.info().is_cpu() {
+        Traversal::Packet
+    } else {
+        Traversal::Lane
+    };
+    assert_eq!(t.resolve_traversal(Traversal::Auto, &fine).unwrap(), want);
+    assert_eq!(
+        t.resolve_traversal(Traversal::Auto, &coarse).unwrap(),
+        Traversal::Lane
+    );
+    // An explicit choice is kept, whatever the rays.
+    assert_eq!(
+        t.resolve_traversal(Traversal::Lane, &fine).unwrap(),
+        Traversal::Lane
+    );
+    if packet_ok {
+        assert_eq!(
+            t.resolve_traversal(Traversal::Packet, &coarse).unwrap(),
+            Traversal::Packet
+        );
+    }
 }

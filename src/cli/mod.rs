@@ -453,7 +453,7 @@ impl QueryArgs {
                 TraversalArg::Auto => &[Traversal::Auto],
                 TraversalArg::Lane => &[Traversal::Lane],
                 TraversalArg::Packet => &[Traversal::Packet],
-                TraversalArg::All if Traversal::Packet.resolve(ctx.info()).is_ok() => {
+                TraversalArg::All if Traversal::Packet.resolve(ctx.info(), true).is_ok() => {
                     &[Traversal::Lane, Traversal::Packet]
                 }
                 TraversalArg::All => &[Traversal::Lane],
