@@ -282,6 +282,10 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     for t in tables::paper(&doc.rows) {
         print!("{}", t.to_text());
     }
+    let side = tables::backends(&doc.rows);
+    if side.header.len() > 5 {
+        print!("{}", side.to_text());
+    }
     print!("{}", tables::memory(&doc.rows).to_text());
     if !doc.builds.is_empty() {
         print!("{}", tables::builds(&doc.builds).to_text());

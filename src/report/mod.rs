@@ -121,6 +121,11 @@ pub fn markdown(doc: &crate::bench::BenchDoc) -> String {
     for t in tables::paper(&doc.rows) {
         s += &t.to_markdown();
     }
+    let side = tables::backends(&doc.rows);
+    if side.header.len() > 5 {
+        s += "\n## Backends\n";
+        s += &side.to_markdown();
+    }
     s += "\n## Hit memory\n";
     s += &tables::memory(&doc.rows).to_markdown();
     if !doc.builds.is_empty() {

@@ -468,3 +468,108 @@ pub fn builds(rows: &[crate::bench::BuildRow]) -> Table {
     }
     t
 }
+
+/// The backends side by side (median GPU ms of the same rays): the first-hit
+/// baseline (N = 1 with culling where a backend has no first-hit method),
+/// all hits sorted, keep-N and culling for N = 1, 4, 16; AoS, progressive
+/// sort, fixed output. The last columns: ray queries over the fastest
+/// compute kernel for the same mode, and for culling, ray-query keep-N over
+/// compute culling (the pruning the driver's traversal cannot do).
+pub fn backends(rows: &[BenchRow]) -> Table {
+    use crate::query::{Backend, MaxHits, Output, Traversal};
+    let plain = |r: &&BenchRow| {
+        r.query.layout == crate::query::HitLayout::Aos
+            && (r.query.sort == SortMode::Progressive || r.query.method == Method::FirstHit)
+            && r.query.output == Output::Fixed
+            && r.query.merge
+            && !r.query.barycentrics
+    };
+    // Columns: every (backend, traversal) present, in a fixed order.
+    let mut columns: Vec<(Backend, Traversal)> = Vec::new();
+    for b in [
+        Backend::Pipeline,
+        Backend::RayQuery,
+        Backend::Wgsl,
+        Backend::Compute,
+    ] {
+        for t in [Traversal::Auto, Traversal::Lane, Traversal::Packet] {
+            let present = rows
+                .iter()
+                .filter(plain)
+                .any(|r| r.query.backend == b && r.query.traversal == t);
+            if present && !columns.contains(&(b, t)) {
+                columns.push((b, t));
+            }
+        }
+    }
+    let column_name = |(b, t): (Backend, Traversal)| match (b, t) {
+        (Backend::Pipeline, _) => "pipeline".to_string(),
+        (Backend::RayQuery, _) => "ray query".to_string(),
+        (Backend::Wgsl, _) => "wgsl".to_string(),
+        (Backend::Compute, Traversal::Auto) => "compute".to_string(),
+        (Backend::Compute, t) => format!("compute {}", t.name()),
+    };
+    let mut header: Vec<String> = vec!["scene".into(), "mode".into()];
+    header.extend(columns.iter().map(|&c| column_name(c)));
+    header.push("rq / compute".into());
+    header.push("rq keep-N / compute".into());
+    let header_refs: Vec<&str> = header.iter().map(String::as_str).collect();
+    let mut t = Table::new(
+        "Backends side by side (GPU ms; first hit = N = 1 with culling where there is no first-hit method)",
+        &header_refs,
+    );
+    let modes: Vec<(String, Method, MaxHits)> =
+        [("first hit".to_string(), Method::FirstHit, MaxHits::N(1))]
+            .into_iter()
+            .chain([("all hits".to_string(), Method::Gather, MaxHits::All)])
+            .chain([1, 4, 16].map(|n| (format!("keep-N N={n}"), Method::Gather, MaxHits::N(n))))
+            .chain([1, 4, 16].map(|n| (format!("cull N={n}"), Method::Cull, MaxHits::N(n))))
+            .collect();
+    let cell = |scene: &str, b: Backend, tr: Traversal, m: Method, n: MaxHits| {
+        let pick = |m: Method| {
+            rows.iter().filter(plain).find(|r| {
+                r.scene == scene
+                    && r.query.method == m
+                    && r.query.max_hits == n
+                    && (m == Method::FirstHit || (r.query.backend == b && r.query.traversal == tr))
+            })
+        };
+        match (m, b) {
+            (Method::FirstHit, Backend::Pipeline) => pick(Method::FirstHit),
+            (Method::FirstHit, _) => pick(Method::Cull),
+            _ => pick(m),
+        }
+        .map(|r| r.total_ms.median)
+    };
+    for sc in scenes(rows) {
+        for (name, m, n) in &modes {
+            let ms: Vec<Option<f64>> = columns
+                .iter()
+                .map(|&(b, tr)| cell(sc, b, tr, *m, *n))
+                .collect();
+            if ms.iter().all(Option::is_none) {
+                continue;
+            }
+            let best_compute = columns
+                .iter()
+                .zip(&ms)
+                .filter(|((b, _), _)| *b == Backend::Compute)
+                .filter_map(|(_, v)| *v)
+                .min_by(f64::total_cmp);
+            let rq = cell(sc, Backend::RayQuery, Traversal::Auto, *m, *n);
+            let rq_keep = (*m == Method::Cull)
+                .then(|| cell(sc, Backend::RayQuery, Traversal::Auto, Method::Gather, *n))
+                .flatten();
+            let ratio = |a: Option<f64>, b: Option<f64>| match (a, b) {
+                (Some(a), Some(b)) if b > 0.0 => format!("{:.2}x", a / b),
+                _ => "-".into(),
+            };
+            let mut cells = vec![sc.to_string(), name.clone()];
+            cells.extend(ms.iter().map(|v| opt(*v, 2)));
+            cells.push(ratio(rq, best_compute));
+            cells.push(ratio(rq_keep, best_compute));
+            t.rows.push(cells);
+        }
+    }
+    t
+}
