@@ -85,103 +85,181 @@ fn area(lo: DVec3, hi: DVec3) -> f64 {
     e.x * e.y + e.y * e.z + e.z * e.x
 }
 
+/// Below this many triangles a subtree is built on the current thread.
+const PARALLEL_MIN: usize = 4096;
+
+/// The tree as the recursive build makes it, before flattening.
+enum Subtree {
+    Leaf {
+        bounds: ([f32; 3], [f32; 3]),
+        start: usize,
+        count: usize,
+    },
+    Inner {
+        bounds: ([f32; 3], [f32; 3]),
+        children: Box<[Subtree; 2]>,
+    },
+}
+
+/// What every subtree build reads.
+struct Prims<'a> {
+    boxes: &'a [(DVec3, DVec3)],
+    centroid: &'a [DVec3],
+}
+
+impl Prims<'_> {
+    /// Splits `order` (the triangles at `start..start + order.len()` of the
+    /// final order): SAH to SAH_DEPTH, count halving below; the halves in
+    /// parallel (rayon) while they are large. Deterministic: the same tree
+    /// whatever the thread count.
+    fn build(&self, order: &mut [u32], start: usize, depth: u32) -> Subtree {
+        let (boxes, centroid) = (self.boxes, self.centroid);
+        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        let (mut clo, mut chi) = (lo, hi);
+        for &t in order.iter() {
+            lo = lo.min(boxes[t as usize].0);
+            hi = hi.max(boxes[t as usize].1);
+            clo = clo.min(centroid[t as usize]);
+            chi = chi.max(centroid[t as usize]);
+        }
+        let bounds = (
+            [down(lo.x), down(lo.y), down(lo.z)],
+            [up(hi.x), up(hi.y), up(hi.z)],
+        );
+        let n = order.len();
+        let mid = if n <= LEAF {
+            None
+        } else if depth >= SAH_DEPTH {
+            // Deep enough: halve by count from here (median on the longest
+            // centroid axis), so the tree stays within the kernel's
+            // 64-entry traversal stack whatever the scene.
+            let axis = (chi - clo).max_position();
+            order.select_nth_unstable_by(n / 2, |&a, &b| {
+                centroid[a as usize][axis]
+                    .total_cmp(&centroid[b as usize][axis])
+                    .then(a.cmp(&b))
+            });
+            Some(n / 2)
+        } else {
+            best_split(order, boxes, centroid, clo, chi, area(lo, hi) * n as f64)
+                .map(|(axis, pos)| partition(order, centroid, axis, pos))
+                .filter(|&m| m > 0 && m < n)
+                .or_else(|| (n > 2 * LEAF).then_some(n / 2))
+        };
+        let Some(mid) = mid else {
+            return Subtree::Leaf {
+                bounds,
+                start,
+                count: n,
+            };
+        };
+        let (l, r) = order.split_at_mut(mid);
+        let (left, right) = if n >= PARALLEL_MIN {
+            rayon::join(
+                || self.build(l, start, depth + 1),
+                || self.build(r, start + mid, depth + 1),
+            )
+        } else {
+            (
+                self.build(l, start, depth + 1),
+                self.build(r, start + mid, depth + 1),
+            )
+        };
+        Subtree::Inner {
+            bounds,
+            children: Box::new([left, right]),
+        }
+    }
+}
+
+impl Subtree {
+    fn bounds(&self) -> ([f32; 3], [f32; 3]) {
+        match self {
+            Subtree::Leaf { bounds, .. } | Subtree::Inner { bounds, .. } => *bounds,
+        }
+    }
+}
+
+/// Depth-first layout with siblings side by side (the kernel loads a
+/// node's two children from `first`, `first + 1`).
+fn flatten(root: &Subtree) -> Vec<BvhNode> {
+    let mut nodes = vec![BvhNode::default()];
+    let mut stack = vec![(0usize, root)];
+    while let Some((ni, t)) = stack.pop() {
+        let (lo, hi) = t.bounds();
+        let node = &mut nodes[ni];
+        node.lo = lo;
+        node.hi = hi;
+        match t {
+            Subtree::Leaf { start, count, .. } => {
+                node.first = *start as u32;
+                node.count = *count as u32;
+            }
+            Subtree::Inner { children, .. } => {
+                let left = nodes.len();
+                nodes[ni].first = left as u32;
+                nodes[ni].count = 0;
+                nodes.push(BvhNode::default());
+                nodes.push(BvhNode::default());
+                stack.push((left + 1, &children[1]));
+                stack.push((left, &children[0]));
+            }
+        }
+    }
+    nodes
+}
+
 impl Bvh {
     /// Builds over every instance's triangles (degenerate ones too: the
-    /// triangle test never hits them).
+    /// triangle test never hits them), on all cores (rayon's pool).
     pub fn new(scene: &Scene) -> Self {
+        use rayon::prelude::*;
         let start = std::time::Instant::now();
-        let mut world: Vec<([DVec3; 3], [u32; 3])> = Vec::new();
+        // (instance, geometry, primitive) of every triangle, in scene order.
+        let mut ids: Vec<[u32; 3]> = Vec::new();
         for (i, inst) in scene.instances.iter().enumerate() {
             for (g, geom) in scene.meshes[inst.mesh].geometries.iter().enumerate() {
-                for (p, t) in geom.triangles.iter().enumerate() {
-                    let v = t.map(|k| {
-                        inst.transform.transform_point3(DVec3::from(
-                            geom.positions[k as usize].map(f64::from),
-                        ))
-                    });
-                    world.push((v, [i as u32, g as u32, p as u32]));
-                }
+                ids.extend((0..geom.triangles.len() as u32).map(|p| [i as u32, g as u32, p]));
             }
         }
-        // Boxes of the f32 vertices the kernel tests, in f64.
-        let f32v = |v: DVec3| v.as_vec3().as_dvec3();
-        let boxes: Vec<(DVec3, DVec3)> = world
-            .iter()
-            .map(|(v, _)| {
-                let p = v.map(f32v);
-                (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]))
+        // World-space vertices as the kernel tests them (f32), in f64.
+        let world: Vec<[DVec3; 3]> = ids
+            .par_iter()
+            .map(|&[i, g, p]| {
+                let inst = &scene.instances[i as usize];
+                let geom = &scene.meshes[inst.mesh].geometries[g as usize];
+                geom.triangles[p as usize].map(|k| {
+                    let v = inst
+                        .transform
+                        .transform_point3(DVec3::from(geom.positions[k as usize].map(f64::from)));
+                    v.as_vec3().as_dvec3()
+                })
             })
             .collect();
-        let centroid: Vec<DVec3> = boxes.iter().map(|(l, h)| (*l + *h) * 0.5).collect();
+        let boxes: Vec<(DVec3, DVec3)> = world
+            .par_iter()
+            .map(|p| (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2])))
+            .collect();
+        let centroid: Vec<DVec3> = boxes.par_iter().map(|(l, h)| (*l + *h) * 0.5).collect();
         let mut order: Vec<u32> = (0..world.len() as u32).collect();
-        let mut nodes = vec![BvhNode::default()];
-        // (node, start, end)
-        // (node, start, end, depth)
-        let mut stack = vec![(0usize, 0usize, order.len(), 0u32)];
-        while let Some((ni, s, e, depth)) = stack.pop() {
-            let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-            let (mut clo, mut chi) = (lo, hi);
-            for &t in &order[s..e] {
-                lo = lo.min(boxes[t as usize].0);
-                hi = hi.max(boxes[t as usize].1);
-                clo = clo.min(centroid[t as usize]);
-                chi = chi.max(centroid[t as usize]);
-            }
-            let n = e - s;
-            let node = &mut nodes[ni];
-            node.lo = [down(lo.x), down(lo.y), down(lo.z)];
-            node.hi = [up(hi.x), up(hi.y), up(hi.z)];
-            let mid = if n <= LEAF {
-                None
-            } else if depth >= SAH_DEPTH {
-                // Deep enough: halve by count from here (median on the
-                // longest centroid axis), so the tree stays within the
-                // kernel's 64-entry traversal stack whatever the scene.
-                let axis = (chi - clo).max_position();
-                order[s..e].select_nth_unstable_by(n / 2, |&a, &b| {
-                    centroid[a as usize][axis]
-                        .total_cmp(&centroid[b as usize][axis])
-                        .then(a.cmp(&b))
-                });
-                Some(s + n / 2)
-            } else {
-                best_split(
-                    &order[s..e],
-                    &boxes,
-                    &centroid,
-                    clo,
-                    chi,
-                    area(lo, hi) * n as f64,
-                )
-                .map(|(axis, pos)| s + partition(&mut order[s..e], &centroid, axis, pos))
-                .filter(|&m| m > s && m < e)
-                .or_else(|| (n > 2 * LEAF).then_some(s + n / 2))
-            };
-            let Some(mid) = mid else {
-                node.first = s as u32;
-                node.count = n as u32;
-                continue;
-            };
-            let left = nodes.len();
-            nodes[ni].first = left as u32;
-            nodes[ni].count = 0;
-            nodes.push(BvhNode::default());
-            nodes.push(BvhNode::default());
-            stack.push((left + 1, mid, e, depth + 1));
-            stack.push((left, s, mid, depth + 1));
-        }
+        let prims = Prims {
+            boxes: &boxes,
+            centroid: &centroid,
+        };
+        let root = prims.build(&mut order, 0, 0);
+        let nodes = flatten(&root);
         let tris = order
-            .iter()
+            .par_iter()
             .map(|&t| {
-                let (v, ids) = &world[t as usize];
+                let (v, id) = (&world[t as usize], ids[t as usize]);
                 let f = |p: DVec3| p.as_vec3().to_array();
                 BvhTri {
                     v0: f(v[0]),
-                    inst: ids[0],
+                    inst: id[0],
                     v1: f(v[1]),
-                    geom: ids[1],
+                    geom: id[1],
                     v2: f(v[2]),
-                    prim: ids[2],
+                    prim: id[2],
                 }
             })
             .collect();

@@ -148,9 +148,10 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
         println!("largest build scratch  {}", kib(b.scratch_bytes));
         if b.own_bvh_bytes > 0 {
             println!(
-                "own BVH (compute)      {}, built in {:.1} ms on the host (binned SAH, one thread)",
+                "own BVH (compute)      {}, built in {:.1} ms on the host (binned SAH, {} threads)",
                 kib(b.own_bvh_bytes),
-                b.own_bvh_ms
+                b.own_bvh_ms,
+                rayon::current_num_threads()
             );
         }
         println!(
