@@ -414,6 +414,28 @@ mod tests {
     }
 
     #[test]
+    fn the_tree_does_not_depend_on_the_thread_count() {
+        let scene = crate::scene::builtin_scene("soup").unwrap();
+        let with = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| Bvh::new(&scene))
+        };
+        let (one, four) = (with(1), with(4));
+        assert!(one.tris.len() > 10_000);
+        assert_eq!(
+            bytemuck::cast_slice::<_, u8>(&one.nodes),
+            bytemuck::cast_slice::<_, u8>(&four.nodes)
+        );
+        assert_eq!(
+            bytemuck::cast_slice::<_, u8>(&one.tris),
+            bytemuck::cast_slice::<_, u8>(&four.tris)
+        );
+    }
+
+    #[test]
     fn rounding_goes_outwards() {
         for x in [0.1f64, -0.1, 1e-40, 3.0, -7.25, 1e30] {
             assert!((down(x) as f64) <= x && (up(x) as f64) >= x, "{x}");
