@@ -63,10 +63,9 @@ bool hit_triangle(vec3 org, vec3 dir, uvec3 k, vec3 s, BvhTri tri, float lo, flo
 // child by majority vote, and every lane tests every triangle of a visited
 // leaf against its own ray and limit. The node stream is subgroup-uniform:
 // one load per node instead of one per lane, branches taken by all. Lanes
-// without a ray take part with an empty interval (lo > hi). The shared
-// stack holds uniform values only; one row per subgroup (subgroups of at
-// least 8 lanes, so at most 8 per 64-invocation workgroup).
-shared uint bvh_stack[8][64];
+// without a ray take part with an empty interval (lo > hi). Each lane keeps
+// the (uniform) stack of nodes and its own entry distance into each, so a
+// pop needs no load when culling has moved every lane's limit past it.
 
 void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi, bool live) {
     vec3 dir = r.dir;
@@ -81,7 +80,8 @@ void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi, bool li
         if (ad[i] < 1e-30) safe[i] = dir[i] < 0.0 ? -1e-30 : 1e-30;
     }
     vec3 inv = 1.0 / safe;
-    uint row = gl_SubgroupID;
+    uint stack[64];
+    float stack_t[64];
     uint sp = 0u;
     uint node = 0u;
     float limit = live ? hi : -1.0;
@@ -121,7 +121,8 @@ void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi, bool li
                 uint votes_r = subgroupBallotBitCount(subgroupBallot(hr && er < el));
                 bool left_first = anyl && (!anyr || votes_l >= votes_r);
                 if (anyl && anyr && sp < 64u) {
-                    bvh_stack[row][sp] = left_first ? n.first + 1u : n.first;
+                    stack[sp] = left_first ? n.first + 1u : n.first;
+                    stack_t[sp] = left_first ? er : el;
                     sp++;
                 }
                 node = left_first ? n.first : n.first + 1u;
@@ -133,10 +134,9 @@ void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi, bool li
             go = false;
             while (sp > 0u) {
                 sp--;
-                uint c = bvh_stack[row][sp];
-                BvhNode cn = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(c)).v;
-                if (subgroupAny(!isinf(box_entry(r.origin, inv, cn.lo, cn.hi, lo_, limit)))) {
-                    node = c;
+                // box_entry's test against the limit as it is now.
+                if (subgroupAny(stack_t[sp] <= limit * 1.0000004)) {
+                    node = subgroupBroadcastFirst(stack[sp]);
                     go = true;
                     break;
                 }
