@@ -82,9 +82,10 @@ pub enum Backend {
     /// and compiled by naga; keep-N and culling, no barycentrics, hit
     /// buffers within maxStorageBufferRange (WGSL has no device addresses).
     Wgsl,
-    /// The ray-query gather body over the library's own BVH (src/bvh.rs) in
-    /// a plain compute shader: no ray tracing extension, culling prunes by
-    /// the N-th hit. Keep-N and culling; the tracer must be built with
+    /// The ray-query kernels (gather, next-hit, epsilon re-trace) over the
+    /// library's own BVH (src/bvh.rs) in a plain compute shader: no ray
+    /// tracing extension, culling prunes by the N-th hit. Every method but
+    /// the first-hit baseline; the tracer must be built with
     /// `BuildOptions::own_bvh`.
     Compute,
 }
@@ -305,12 +306,6 @@ impl Query {
                     "the WGSL kernel records no barycentrics".into(),
                 ));
             }
-        }
-        if self.backend == Backend::Compute && !matches!(self.method, Method::Gather | Method::Cull)
-        {
-            return Err(Error::Query(
-                "the compute backend implements keep-N gathering and culling only".into(),
-            ));
         }
         if self.method == Method::Cull && self.max_hits == MaxHits::All {
             return Err(Error::Query(

@@ -877,8 +877,8 @@ impl Tracer {
         let p = Arc::new(match q.method {
             Method::FirstHit => FirstHitPass::build(ctx, tlas, l, bary)?,
             Method::Gather | Method::Cull => GatherPass::build(ctx, tlas, q, mode, walk)?,
-            Method::NextHit => NextHitPass::build(ctx, tlas, q.backend, l, bary)?,
-            Method::EpsRetrace => EpsRetracePass::build(ctx, tlas, q.backend, l, bary)?,
+            Method::NextHit => NextHitPass::build(ctx, tlas, q, walk)?,
+            Method::EpsRetrace => EpsRetracePass::build(ctx, tlas, q, walk)?,
         });
         m.insert(key, p.clone());
         Ok(p)

@@ -100,7 +100,7 @@ fn compute_backend_is_exact_on_the_stress_scenes() {
 }
 
 #[test]
-fn compute_backend_needs_its_bvh_and_offers_only_its_methods() {
+fn compute_backend_needs_its_bvh() {
     let scene = Scene::load("builtin:grid").unwrap();
     let plain = Tracer::new(&ctx(), &scene).unwrap();
     let rays = Rays::camera(&scene.camera, 8, 8).unwrap();
@@ -110,13 +110,52 @@ fn compute_backend_needs_its_bvh_and_offers_only_its_methods() {
     };
     let e = plain.trace(&rays, &q).unwrap_err().to_string();
     assert!(e.contains("own_bvh"), "{e}");
-    let next = Query {
-        backend: Backend::Compute,
-        method: Method::NextHit,
-        max_hits: MaxHits::N(2),
-        ..Query::default()
-    };
-    assert!(next.validate().is_err());
+}
+
+#[test]
+fn compute_next_hit_is_exact_and_eps_retrace_like_the_ray_query_one() {
+    for name in ["shells", "grid", "m35"] {
+        let scene = Scene::load(&format!("builtin:{name}")).unwrap();
+        let t = tracer(&scene);
+        let rays = Rays::camera(&scene.camera, 19, 17).unwrap();
+        let reference = Reference::new(&scene).trace(&rays);
+        for traversal in traversals() {
+            for n in [1, 4] {
+                let q = Query {
+                    backend: Backend::Compute,
+                    method: Method::NextHit,
+                    max_hits: MaxHits::N(n),
+                    traversal,
+                    ..Query::default()
+                };
+                let hits = t.trace(&rays, &q).unwrap();
+                assert_exact_list(&format!("{name} {}", q.label()), &hits, &reference, &q);
+            }
+            // Epsilon re-trace is inexact by design: the same closest hits
+            // as the ray-query kernel on the first pass, the same count of
+            // passes within one per ray.
+            let eps = |backend| Query {
+                backend,
+                method: Method::EpsRetrace,
+                max_hits: MaxHits::N(4),
+                traversal,
+                ..Query::default()
+            };
+            let a = t.trace(&rays, &eps(Backend::Compute)).unwrap();
+            let b = t.trace(&rays, &eps(Backend::RayQuery)).unwrap();
+            for r in 0..rays.len() {
+                let (ha, hb) = (a.ray(r), b.ray(r));
+                assert_eq!(ha.is_empty(), hb.is_empty(), "{name} ray {r}");
+                if let (Some(x), Some(y)) = (ha.first(), hb.first()) {
+                    assert!(
+                        (x.t - y.t).abs() <= 1e-4 * x.t.abs().max(1.0),
+                        "{name} ray {r}: {x:?} {y:?}"
+                    );
+                }
+            }
+        }
+    }
+    assert_validation_silent(&ctx());
 }
 
 #[test]

@@ -1,9 +1,12 @@
 // bvh.glsl: the compute backend's traversal of its own BVH (src/bvh.rs):
 // a BVH2 over world-space triangles, near child first, with a watertight
-// ray/triangle test (Woop, Benthin, Wald 2013). Candidates go through the
-// same on_candidate (insert.glsl) as the driver's; culling prunes every node
-// whose entry distance is past the N-th hit (plus the tie slack), which the
-// driver's traversal cannot do.
+// ray/triangle test (Woop, Benthin, Wald 2013). Every candidate goes to
+//   void bvh_candidate(uint ray, inout BVH_STATE s, Hit h, inout float limit)
+// which the including shader defines first (with BVH_STATE, its state
+// type): the gather hands it to on_candidate (insert.glsl), as the driver's
+// candidates are; next-hit and epsilon re-trace keep the closest. Lowering
+// `limit` prunes every node whose entry distance is past it: culling prunes
+// by the N-th hit (plus the tie slack), which the driver's traversal cannot.
 
 struct BvhNode {
     vec3 lo;
@@ -57,6 +60,20 @@ bool hit_triangle(vec3 org, vec3 dir, uvec3 k, vec3 s, BvhTri tri, float lo, flo
     return true;
 }
 
+// The candidate record of a triangle hit at t.
+Hit bvh_hit(BvhTri tri, float t, vec2 bary) {
+    Hit h;
+    h.t = t;
+    h.inst = tri.inst;
+    h.geom = tri.geom;
+    h.prim = tri.prim;
+    h.key = key_of(h.inst, h.geom, h.prim);
+#ifdef BARY_ON
+    h.bary = bary;
+#endif
+    return h;
+}
+
 #ifdef BVH_PACKET
 // Packet traversal: the lanes of a subgroup (neighbouring rays) walk the
 // tree together; a node is entered when any lane's ray enters it, the near
@@ -67,7 +84,7 @@ bool hit_triangle(vec3 org, vec3 dir, uvec3 k, vec3 s, BvhTri tri, float lo, flo
 // the (uniform) stack of nodes and its own entry distance into each, so a
 // pop needs no load when culling has moved every lane's limit past it.
 
-void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi, bool live) {
+void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool live) {
     vec3 dir = r.dir;
     vec3 ad = abs(dir);
     uint kz = ad.x > ad.y ? (ad.x > ad.z ? 0u : 2u) : (ad.y > ad.z ? 1u : 2u);
@@ -97,16 +114,7 @@ void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi, bool li
                 float t;
                 vec2 bary;
                 if (hit_triangle(r.origin, dir, k, s, tri, lo_, limit, t, bary)) {
-                    Hit h;
-                    h.t = t;
-                    h.inst = tri.inst;
-                    h.geom = tri.geom;
-                    h.prim = tri.prim;
-                    h.key = key_of(h.inst, h.geom, h.prim);
-#ifdef BARY_ON
-                    h.bary = bary;
-#endif
-                    if (on_candidate(ray, g, h)) limit = min(limit, g.committed + tie_slack(g.committed));
+                    bvh_candidate(ray, st, bvh_hit(tri, t, bary), limit);
                 }
             }
         } else {
@@ -145,9 +153,10 @@ void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi, bool li
     }
 }
 #else
-// Every candidate of ray `ray` in [lo, hi] to on_candidate; with culling,
-// nodes past the committed N-th hit are pruned as it shrinks.
-void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi) {
+// Every candidate of ray `ray` in [lo, hi] to bvh_candidate, which may
+// lower the limit and so prune nodes. `live`: the packet variant's flag
+// for lanes without a ray (always true here).
+void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool live) {
     vec3 dir = r.dir;
     // The axis of largest |dir| and the shear of the triangle test.
     vec3 ad = abs(dir);
@@ -177,16 +186,7 @@ void bvh_trace(uint ray, Ray r, inout GatherState g, float lo, float hi) {
                 float t;
                 vec2 bary;
                 if (!hit_triangle(r.origin, dir, k, s, tri, lo, limit, t, bary)) continue;
-                Hit h;
-                h.t = t;
-                h.inst = tri.inst;
-                h.geom = tri.geom;
-                h.prim = tri.prim;
-                h.key = key_of(h.inst, h.geom, h.prim);
-#ifdef BARY_ON
-                h.bary = bary;
-#endif
-                if (on_candidate(ray, g, h)) limit = min(limit, g.committed + tie_slack(g.committed));
+                bvh_candidate(ray, st, bvh_hit(tri, t, bary), limit);
             }
         } else {
             BvhNode l = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first)).v;

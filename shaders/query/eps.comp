@@ -1,12 +1,53 @@
 #version 460
 // Epsilon re-trace as a ray query (see gather/eps.rgen): opaque closest
-// hit, new origin past it by retrace_eps, again.
+// hit, new origin past it by retrace_eps, again. OWN_BVH: the compute
+// backend, the closest hit of the library's own BVH (bvh.glsl).
+#ifndef OWN_BVH
 #extension GL_EXT_ray_query : require
+#endif
+#ifdef BVH_PACKET
+#extension GL_KHR_shader_subgroup_vote : require
+#extension GL_KHR_shader_subgroup_ballot : require
+#endif
 #include "multihit.glsl"
-#include "rayquery.glsl"
 
 layout(local_size_x = 8, local_size_y = 8) in;
+
+#ifdef OWN_BVH
+#define BVH_STATE Hit
+// The closest candidate so far; the limit follows it down.
+void bvh_candidate(uint ray, inout Hit best, Hit h, inout float limit) {
+    if (h.t < best.t) {
+        best = h;
+        limit = h.t;
+    }
+}
+#include "bvh.glsl"
+
+// The closest hit of the ray from o in [lo, hi]: false where none.
+bool closest(uint ray, vec3 o, vec3 dir, float lo, float hi, out Hit h) {
+    Ray q;
+    q.origin = o;
+    q.dir = dir;
+    q.tmin = lo;
+    q.tmax = hi;
+    h.t = 1.0 / 0.0;
+    bvh_trace(ray, q, h, lo, hi, true);
+    return !isinf(h.t);
+}
+#else
+#include "rayquery.glsl"
 layout(set = 0, binding = BINDING_TLAS) uniform accelerationStructureEXT tlas;
+
+bool closest(uint ray, vec3 o, vec3 dir, float lo, float hi, out Hit h) {
+    rayQueryEXT q;
+    rayQueryInitializeEXT(q, tlas, gl_RayFlagsOpaqueEXT, 0xFF, o, lo, dir, hi);
+    while (rayQueryProceedEXT(q)) {}
+    if (rayQueryGetIntersectionTypeEXT(q, true) != gl_RayQueryCommittedIntersectionTriangleEXT) return false;
+    RQ_HIT(h, q, true);
+    return true;
+}
+#endif
 
 void main() {
     uvec2 id = gl_GlobalInvocationID.xy;
@@ -17,16 +58,13 @@ void main() {
     float base = 0.0;
     uint count = 0u, found = 0u, passes = 0u;
     for (;;) {
-        rayQueryEXT q;
         float lo = count == 0u ? r.tmin : 0.0;
-        rayQueryInitializeEXT(q, tlas, gl_RayFlagsOpaqueEXT, 0xFF, o, lo, r.dir, r.tmax - base);
-        while (rayQueryProceedEXT(q)) {}
+        Hit h;
+        bool hit = closest(ray, o, r.dir, lo, r.tmax - base, h);
         passes++;
-        if (rayQueryGetIntersectionTypeEXT(q, true) != gl_RayQueryCommittedIntersectionTriangleEXT) break;
+        if (!hit) break;
         found++;
         if (count == pc.capacity) break;
-        Hit h;
-        RQ_HIT(h, q, true);
         float t = h.t;
         h.t = base + t;
         store_hit(slot_of(ray, count), h);

@@ -21,6 +21,10 @@
 #include "multihit.glsl"
 #include "insert.glsl"
 #ifdef OWN_BVH
+#define BVH_STATE GatherState
+void bvh_candidate(uint ray, inout GatherState g, Hit h, inout float limit) {
+    if (on_candidate(ray, g, h)) limit = min(limit, g.committed + tie_slack(g.committed));
+}
 #include "bvh.glsl"
 #else
 #include "rayquery.glsl"
@@ -78,7 +82,7 @@ void main() {
     g = gather_begin();
 #endif
 #ifdef OWN_BVH
-    bvh_trace(ray, r, g, lo, hi);
+    bvh_trace(ray, r, g, lo, hi, true);
 #else
     rayQueryEXT q;
     rayQueryInitializeEXT(q, tlas, gl_RayFlagsNoOpaqueEXT, 0xFF, r.origin, lo, r.dir, hi);

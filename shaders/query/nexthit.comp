@@ -1,13 +1,31 @@
 #version 460
 // Exact next-hit as a ray query (see nexthit.glsl): the closest phase
 // confirms the best candidate so far, the tie phase confirms nothing.
+// OWN_BVH: the compute backend, the same searches over the library's own
+// BVH (bvh.glsl): the closest phase lowers the limit to the best so far.
+#ifndef OWN_BVH
 #extension GL_EXT_ray_query : require
+#endif
+#ifdef BVH_PACKET
+#extension GL_KHR_shader_subgroup_vote : require
+#extension GL_KHR_shader_subgroup_ballot : require
+#endif
 #include "multihit.glsl"
 #include "insert.glsl"
 #include "nexthit.glsl"
-#include "rayquery.glsl"
 
 layout(local_size_x = 8, local_size_y = 8) in;
+
+#ifdef OWN_BVH
+#define BVH_STATE NextState
+void bvh_candidate(uint ray, inout NextState p, Hit h, inout float limit) {
+    if (next_candidate(p, h)) limit = min(limit, h.t);
+}
+#include "bvh.glsl"
+
+void search(inout NextState p, Ray r, float lo, float hi) { bvh_trace(p.ray, r, p, lo, hi, true); }
+#else
+#include "rayquery.glsl"
 layout(set = 0, binding = BINDING_TLAS) uniform accelerationStructureEXT tlas;
 
 void search(inout NextState p, Ray r, float lo, float hi) {
@@ -20,6 +38,7 @@ void search(inout NextState p, Ray r, float lo, float hi) {
         if (next_candidate(p, h)) rayQueryConfirmIntersectionEXT(q);
     }
 }
+#endif
 
 void main() {
     uvec2 id = gl_GlobalInvocationID.xy;

@@ -211,8 +211,8 @@ pub enum BackendArg {
     Query,
     /// The same ray-query gather in WGSL, compiled by naga.
     Wgsl,
-    /// The GLSL gather over the library's own BVH in a plain compute shader (keep-N and
-    /// culling; no ray tracing extension needed).
+    /// The GLSL kernels over the library's own BVH in a plain compute shader (keep-N,
+    /// culling, next-hit, epsilon re-trace; no ray tracing extension needed).
     Compute,
     /// Every backend the device supports.
     All,

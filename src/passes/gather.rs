@@ -54,10 +54,7 @@ impl GatherPass {
             Backend::Compute => {
                 let mut d = with_simd(info.ballot_compute);
                 d.push(super::variants::OWN_BVH);
-                d.push(match walk {
-                    Traversal::Packet => super::variants::BVH_DEFINES[1],
-                    _ => super::variants::BVH_DEFINES[0],
-                });
+                d.push(super::bvh_define(walk));
                 Launch::compute(ctx, spirv("query/gather.comp", &d)?)
             }
         }

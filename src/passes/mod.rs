@@ -37,6 +37,15 @@ pub(crate) fn spirv(file: &str, defines: &[&str]) -> Result<&'static [u8]> {
         .ok_or_else(|| Error::Query(format!("no compiled shader variant {name}")))
 }
 
+/// The define of the compute backend's resolved traversal (`Auto` is
+/// resolved by the tracer before a kernel is chosen).
+pub(crate) fn bvh_define(walk: crate::query::Traversal) -> &'static str {
+    match walk {
+        crate::query::Traversal::Packet => variants::BVH_DEFINES[1],
+        _ => variants::BVH_DEFINES[0],
+    }
+}
+
 pub(crate) fn layout_define(l: HitLayout) -> &'static str {
     match l {
         HitLayout::Aos => variants::LAYOUT_DEFINES[0],

@@ -3,7 +3,7 @@
 
 use super::{bary_define, layout_define, spirv, Launch};
 use crate::error::{Error, Result};
-use crate::query::{Backend, HitLayout};
+use crate::query::{Backend, Query, Traversal};
 use crate::vk::{AccelStruct, Context, RtShaders};
 use std::sync::Arc;
 
@@ -19,13 +19,12 @@ struct OneHitShaders {
 fn build(
     ctx: &Arc<Context>,
     tlas: &AccelStruct,
-    backend: Backend,
-    layout: HitLayout,
-    bary: bool,
+    q: &Query,
+    walk: Traversal,
     s: OneHitShaders,
 ) -> Result<Launch> {
-    let defs = [layout_define(layout), bary_define(bary)];
-    match backend {
+    let defs = [layout_define(q.layout), bary_define(q.barycentrics)];
+    match q.backend {
         Backend::Pipeline => Launch::pipeline(
             ctx,
             tlas,
@@ -38,22 +37,24 @@ fn build(
         ),
         Backend::RayQuery => Launch::ray_query(ctx, tlas, spirv(s.compute, &defs)?),
         Backend::Wgsl => Err(Error::Query(format!("{} has no WGSL kernel", s.what))),
-        Backend::Compute => Err(Error::Query(format!(
-            "{} has no compute-backend kernel",
-            s.what
-        ))),
+        Backend::Compute => {
+            let mut d = defs.to_vec();
+            d.push(super::variants::OWN_BVH);
+            d.push(super::bvh_define(walk));
+            Launch::compute(ctx, spirv(s.compute, &d)?)
+        }
     }
 }
 
 pub struct NextHitPass;
 
 impl NextHitPass {
+    /// `walk`: the compute backend's resolved traversal.
     pub fn build(
         ctx: &Arc<Context>,
         tlas: &AccelStruct,
-        backend: Backend,
-        layout: HitLayout,
-        bary: bool,
+        q: &Query,
+        walk: Traversal,
     ) -> Result<Launch> {
         let shaders = OneHitShaders {
             what: "next-hit",
@@ -62,19 +63,19 @@ impl NextHitPass {
             closest_hit: None,
             compute: "query/nexthit.comp",
         };
-        build(ctx, tlas, backend, layout, bary, shaders)
+        build(ctx, tlas, q, walk, shaders)
     }
 }
 
 pub struct EpsRetracePass;
 
 impl EpsRetracePass {
+    /// `walk`: the compute backend's resolved traversal.
     pub fn build(
         ctx: &Arc<Context>,
         tlas: &AccelStruct,
-        backend: Backend,
-        layout: HitLayout,
-        bary: bool,
+        q: &Query,
+        walk: Traversal,
     ) -> Result<Launch> {
         let shaders = OneHitShaders {
             what: "epsilon re-trace",
@@ -83,6 +84,6 @@ impl EpsRetracePass {
             closest_hit: Some("gather/firsthit.rchit"),
             compute: "query/eps.comp",
         };
-        build(ctx, tlas, backend, layout, bary, shaders)
+        build(ctx, tlas, q, walk, shaders)
     }
 }

@@ -70,6 +70,10 @@ pub fn shader_variants() -> Vec<ShaderVariant> {
             push(&mut v, "gather/eps.rgen", &[layout, bary]);
             push(&mut v, "query/nexthit.comp", &[layout, bary]);
             push(&mut v, "query/eps.comp", &[layout, bary]);
+            for bvh in BVH_DEFINES {
+                push(&mut v, "query/nexthit.comp", &[layout, bary, OWN_BVH, bvh]);
+                push(&mut v, "query/eps.comp", &[layout, bary, OWN_BVH, bvh]);
+            }
             push(&mut v, "gather/firsthit.rchit", &[layout, bary]);
             for simd in SIMD_DEFINES {
                 push(&mut v, "sort/selection_sort.comp", &[layout, bary, simd]);
