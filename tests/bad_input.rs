@@ -308,6 +308,32 @@ fn trace_takes_one_configuration_and_honours_it() {
     ]);
     assert_eq!(code, 0, "{err}");
     assert!(err.contains("cull/aos/progressive/N=2"), "{err}");
+    // The compute backend's kernel: one, and only with that backend.
+    let grid = ["trace", "--scene", "builtin:grid", "--res", "8x8"];
+    let with = |extra: &[&'static str]| [&grid[..], extra].concat();
+    assert_fails(
+        &with(&["--backend", "compute", "--traversal", "lane,packet"]),
+        "one configuration",
+    );
+    assert_fails(
+        &with(&["--backend", "compute", "--traversal", "all"]),
+        "one configuration",
+    );
+    assert_fails(&with(&["--traversal", "packet"]), "--backend compute");
+    assert_fails(
+        &with(&["--backend", "compute", "--traversal", "diagonal"]),
+        "invalid value",
+    );
+    let (code, err) = multihit(&with(&[
+        "--backend",
+        "compute",
+        "--traversal",
+        "packet",
+        "--max-hits",
+        "3",
+    ]));
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("compute-packet/aos/progressive/N=3"), "{err}");
 }
 
 fn trace_rays(file: &std::path::Path) -> Vec<String> {

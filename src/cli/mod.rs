@@ -542,6 +542,9 @@ impl QueryArgs {
                  --layout, --sort, --max-hits and --traversal"
             );
         }
+        if !self.traversal.is_empty() && self.backend != Some(BackendArg::Compute) {
+            bail!("--traversal picks the compute backend's kernel: add --backend compute");
+        }
         let q = Query {
             method: m[0],
             backend: match self.backend {
