@@ -74,6 +74,50 @@ Hit bvh_hit(BvhTri tri, float t, vec2 bary) {
     return h;
 }
 
+// The shear of the watertight test (the axis of largest |dir| last) and an
+// inverse direction for the slab test.
+struct RaySetup {
+    uvec3 k;
+    vec3 s;
+    vec3 inv;
+};
+RaySetup ray_setup(vec3 dir) {
+    vec3 ad = abs(dir);
+    uint kz = ad.x > ad.y ? (ad.x > ad.z ? 0u : 2u) : (ad.y > ad.z ? 1u : 2u);
+    uint kx = (kz + 1u) % 3u, ky = (kx + 1u) % 3u;
+    if (dir[kz] < 0.0) { uint tmp = kx; kx = ky; ky = tmp; }
+    RaySetup rs;
+    rs.k = uvec3(kx, ky, kz);
+    rs.s = vec3(dir[kx] / dir[kz], dir[ky] / dir[kz], 1.0 / dir[kz]);
+    // Zero direction components: a huge inverse keeps the slab test's
+    // min/max free of NaNs (0 x inf).
+    vec3 safe = dir;
+    for (uint i = 0u; i < 3u; i++) {
+        if (ad[i] < 1e-30) safe[i] = dir[i] < 0.0 ? -1e-30 : 1e-30;
+    }
+    rs.inv = 1.0 / safe;
+    return rs;
+}
+
+// Entry distances of the ray into inner node n's two children (+inf: missed).
+vec2 bvh_child_entries(BvhNode n, vec3 org, vec3 inv, float lo, float limit) {
+    BvhNode l = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first)).v;
+    BvhNode r = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first + 1u)).v;
+    return vec2(box_entry(org, inv, l.lo, l.hi, lo, limit), box_entry(org, inv, r.lo, r.hi, lo, limit));
+}
+
+// Every triangle of leaf n against the ray, hits to bvh_candidate.
+void bvh_leaf(uint ray, Ray r, RaySetup rs, BvhNode n, inout BVH_STATE st, float lo, inout float limit) {
+    for (uint i = 0u; i < n.count; i++) {
+        BvhTri tri = BvhTriRef(pc.bvh_tris + 48ul * uint64_t(n.first + i)).v;
+        float t;
+        vec2 bary;
+        if (hit_triangle(r.origin, r.dir, rs.k, rs.s, tri, lo, limit, t, bary)) {
+            bvh_candidate(ray, st, bvh_hit(tri, t, bary), limit);
+        }
+    }
+}
+
 #ifdef BVH_PACKET
 // Packet traversal: the lanes of a subgroup (neighbouring rays) walk the
 // tree together; a node is entered when any lane's ray enters it, the near
@@ -85,18 +129,8 @@ Hit bvh_hit(BvhTri tri, float t, vec2 bary) {
 // pop needs no load when culling has moved every lane's limit past it.
 
 void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool live) {
-    vec3 dir = r.dir;
-    vec3 ad = abs(dir);
-    uint kz = ad.x > ad.y ? (ad.x > ad.z ? 0u : 2u) : (ad.y > ad.z ? 1u : 2u);
-    uint kx = (kz + 1u) % 3u, ky = (kx + 1u) % 3u;
-    if (dir[kz] < 0.0) { uint tmp = kx; kx = ky; ky = tmp; }
-    uvec3 k = uvec3(kx, ky, kz);
-    vec3 s = vec3(dir[kx] / dir[kz], dir[ky] / dir[kz], 1.0 / dir[kz]);
-    vec3 safe = dir;
-    for (uint i = 0u; i < 3u; i++) {
-        if (ad[i] < 1e-30) safe[i] = dir[i] < 0.0 ? -1e-30 : 1e-30;
-    }
-    vec3 inv = 1.0 / safe;
+    RaySetup rs = ray_setup(r.dir);
+    vec3 inv = rs.inv;
     uint stack[64];
     float stack_t[64];
     uint sp = 0u;
@@ -109,19 +143,10 @@ void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool liv
         BvhNode n = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(node)).v;
         bool descend = false;
         if (n.count > 0u) {
-            for (uint i = 0u; i < n.count; i++) {
-                BvhTri tri = BvhTriRef(pc.bvh_tris + 48ul * uint64_t(n.first + i)).v;
-                float t;
-                vec2 bary;
-                if (hit_triangle(r.origin, dir, k, s, tri, lo_, limit, t, bary)) {
-                    bvh_candidate(ray, st, bvh_hit(tri, t, bary), limit);
-                }
-            }
+            bvh_leaf(ray, r, rs, n, st, lo_, limit);
         } else {
-            BvhNode l = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first)).v;
-            BvhNode rr = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first + 1u)).v;
-            float el = box_entry(r.origin, inv, l.lo, l.hi, lo_, limit);
-            float er = box_entry(r.origin, inv, rr.lo, rr.hi, lo_, limit);
+            vec2 e = bvh_child_entries(n, r.origin, inv, lo_, limit);
+            float el = e.x, er = e.y;
             bool hl = !isinf(el), hr = !isinf(er);
             bool anyl = subgroupAny(hl), anyr = subgroupAny(hr);
             if (anyl || anyr) {
@@ -157,21 +182,8 @@ void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool liv
 // lower the limit and so prune nodes. `live`: the packet variant's flag
 // for lanes without a ray (always true here).
 void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool live) {
-    vec3 dir = r.dir;
-    // The axis of largest |dir| and the shear of the triangle test.
-    vec3 ad = abs(dir);
-    uint kz = ad.x > ad.y ? (ad.x > ad.z ? 0u : 2u) : (ad.y > ad.z ? 1u : 2u);
-    uint kx = (kz + 1u) % 3u, ky = (kx + 1u) % 3u;
-    if (dir[kz] < 0.0) { uint tmp = kx; kx = ky; ky = tmp; }
-    uvec3 k = uvec3(kx, ky, kz);
-    vec3 s = vec3(dir[kx] / dir[kz], dir[ky] / dir[kz], 1.0 / dir[kz]);
-    // Zero direction components: a huge inverse keeps the slab test's
-    // min/max free of NaNs (0 x inf).
-    vec3 safe = dir;
-    for (uint i = 0u; i < 3u; i++) {
-        if (ad[i] < 1e-30) safe[i] = dir[i] < 0.0 ? -1e-30 : 1e-30;
-    }
-    vec3 inv = 1.0 / safe;
+    RaySetup rs = ray_setup(r.dir);
+    vec3 inv = rs.inv;
     uint stack[64];
     uint sp = 0u;
     uint node = 0u;
@@ -181,18 +193,10 @@ void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool liv
     while (true) {
         BvhNode n = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(node)).v;
         if (n.count > 0u) {
-            for (uint i = 0u; i < n.count; i++) {
-                BvhTri tri = BvhTriRef(pc.bvh_tris + 48ul * uint64_t(n.first + i)).v;
-                float t;
-                vec2 bary;
-                if (!hit_triangle(r.origin, dir, k, s, tri, lo, limit, t, bary)) continue;
-                bvh_candidate(ray, st, bvh_hit(tri, t, bary), limit);
-            }
+            bvh_leaf(ray, r, rs, n, st, lo, limit);
         } else {
-            BvhNode l = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first)).v;
-            BvhNode rr = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first + 1u)).v;
-            float el = box_entry(r.origin, inv, l.lo, l.hi, lo, limit);
-            float er = box_entry(r.origin, inv, rr.lo, rr.hi, lo, limit);
+            vec2 e = bvh_child_entries(n, r.origin, inv, lo, limit);
+            float el = e.x, er = e.y;
             uint near = el <= er ? n.first : n.first + 1u;
             uint far = near == n.first ? n.first + 1u : n.first;
             float en = min(el, er), ef = max(el, er);
