@@ -1,9 +1,11 @@
 //! The compute backend's own BVH (issue: a hand-written multi-hit kernel
-//! beside the driver's): a binned-SAH BVH2 over the scene's triangles in
-//! world space (instances flattened: one level, no instance transforms in
-//! the kernel), built on the host in f64 and stored in f32 with boxes
-//! rounded outwards, so a box never misses a triangle it holds.
-//! Traversed by `shaders/include/bvh.glsl`.
+//! beside the driver's): binned-SAH BVH2s built on the host in f64 and
+//! stored in f32 with boxes rounded outwards, so a box never misses a
+//! triangle it holds. Two forms ([`Instancing`]): one level over every
+//! instance's triangles in world space (instances flattened), or two
+//! levels: a BVH per mesh in object space under a BVH of the instances,
+//! whose leaves move the ray into the mesh's space. Traversed by
+//! `shaders/include/bvh.glsl`.
 
 use crate::scene::Scene;
 use glam::DVec3;
@@ -34,14 +36,61 @@ pub struct BvhTri {
 }
 const _: () = assert!(std::mem::size_of::<BvhTri>() == 48);
 
+/// One instance of a two-level BVH, 64 bytes (`BvhInstance` in bvh.glsl):
+/// world to object space (rows of a 3x4 affine) and the root node of its
+/// mesh's BVH.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct BvhInstance {
+    pub to_object: [[f32; 4]; 3],
+    pub root: u32,
+    pub inst: u32,
+    pub pad: [u32; 2],
+}
+const _: () = assert!(std::mem::size_of::<BvhInstance>() == 64);
+
+/// A top-level leaf's `count`: one instance, `first` its [`BvhInstance`].
+pub const INSTANCE_LEAF: u32 = 0x8000_0000;
+/// `BvhTri::inst` of a two-level BVH's triangles: the instance the
+/// traversal is in.
+pub const CURRENT_INSTANCE: u32 = u32::MAX;
+
+/// How the own BVH handles instances.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum Instancing {
+    /// Two levels where flattening would more than double the triangles
+    /// (a mesh used several times), else flattened: one level traces faster
+    /// (no ray transforms, no overlapping instance boxes), two levels keep
+    /// memory to the scene's unique triangles.
+    #[default]
+    Auto,
+    /// Every instance's triangles in world space, one level.
+    Flatten,
+    /// A BVH per mesh under a BVH of the instances.
+    TwoLevel,
+}
+
+impl Instancing {
+    /// Whether `scene` gets two levels.
+    pub fn two_level(self, scene: &Scene) -> bool {
+        match self {
+            Instancing::Flatten => false,
+            Instancing::TwoLevel => true,
+            Instancing::Auto => scene.instance_triangle_count() > 2 * scene.unique_triangle_count(),
+        }
+    }
+}
+
 pub struct Bvh {
     pub nodes: Vec<BvhNode>,
     pub tris: Vec<BvhTri>,
+    /// Two levels: the instances (empty when flattened).
+    pub instances: Vec<BvhInstance>,
     /// Host ms of the build.
     pub build_ms: f64,
 }
 
-/// Largest leaf.
+/// Largest leaf of triangles.
 const LEAF: usize = 4;
 /// SAH splits down to this depth, count halving below it: at most 32 +
 /// log2(2^32 / 4) = 62 levels, within bvh.glsl's 64-entry stack.
@@ -105,6 +154,8 @@ enum Subtree {
 struct Prims<'a> {
     boxes: &'a [(DVec3, DVec3)],
     centroid: &'a [DVec3],
+    /// Largest leaf: LEAF for triangles, 1 for instances.
+    leaf: usize,
 }
 
 impl Prims<'_> {
@@ -127,7 +178,8 @@ impl Prims<'_> {
             [up(hi.x), up(hi.y), up(hi.z)],
         );
         let n = order.len();
-        let mid = if n <= LEAF {
+        let leaf = self.leaf;
+        let mid = if n <= leaf {
             None
         } else if depth >= SAH_DEPTH {
             // Deep enough: halve by count from here (median on the longest
@@ -144,7 +196,9 @@ impl Prims<'_> {
             best_split(order, boxes, centroid, clo, chi, area(lo, hi) * n as f64)
                 .map(|(axis, pos)| partition(order, centroid, axis, pos))
                 .filter(|&m| m > 0 && m < n)
-                .or_else(|| (n > 2 * LEAF).then_some(n / 2))
+                // Coincident centroids: leaves of up to 2 x leaf triangles,
+                // but one instance per instance leaf.
+                .or_else(|| (n > if leaf == 1 { 1 } else { 2 * leaf }).then_some(n / 2))
         };
         let Some(mid) = mid else {
             return Subtree::Leaf {
@@ -245,6 +299,7 @@ impl Bvh {
         let prims = Prims {
             boxes: &boxes,
             centroid: &centroid,
+            leaf: LEAF,
         };
         let root = prims.build(&mut order, 0, 0);
         let nodes = flatten(&root);
@@ -266,9 +321,170 @@ impl Bvh {
         Self {
             nodes,
             tris,
+            instances: Vec::new(),
             build_ms: start.elapsed().as_secs_f64() * 1e3,
         }
     }
+
+    /// The BVH `instancing` asks for.
+    pub fn build(scene: &Scene, instancing: Instancing) -> Self {
+        if instancing.two_level(scene) {
+            Self::two_level(scene)
+        } else {
+            Self::new(scene)
+        }
+    }
+
+    /// Two levels: nodes are the instance BVH (from 0; its leaves hold one
+    /// instance each, `count` = [`INSTANCE_LEAF`]) and then each used
+    /// mesh's BVH over its f32 vertices in object space; triangles carry
+    /// [`CURRENT_INSTANCE`].
+    pub fn two_level(scene: &Scene) -> Self {
+        use rayon::prelude::*;
+        let start = std::time::Instant::now();
+        let mut used = vec![false; scene.meshes.len()];
+        for inst in &scene.instances {
+            used[inst.mesh] = true;
+        }
+        // Each used mesh's BVH, built in parallel, laid out after the top.
+        let meshes: Vec<Option<(Vec<BvhNode>, Vec<BvhTri>)>> = (0..scene.meshes.len())
+            .into_par_iter()
+            .map(|m| used[m].then(|| mesh_bvh(scene, m)))
+            .collect();
+        // Instances: world boxes of their mesh's root box (8 corners,
+        // transformed in f64, rounded outwards by the builder).
+        let corners = |b: BvhNode| {
+            (0..8).map(move |c: u32| {
+                let pick = |axis: usize| {
+                    f64::from(if c >> axis & 1 == 0 {
+                        b.lo[axis]
+                    } else {
+                        b.hi[axis]
+                    })
+                };
+                DVec3::new(pick(0), pick(1), pick(2))
+            })
+        };
+        let boxes: Vec<(DVec3, DVec3)> = scene
+            .instances
+            .iter()
+            .map(|inst| {
+                let root = meshes[inst.mesh].as_ref().expect("used mesh").0[0];
+                corners(root).fold(
+                    (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+                    |(lo, hi), p| {
+                        let w = inst.transform.transform_point3(p);
+                        (lo.min(w), hi.max(w))
+                    },
+                )
+            })
+            .collect();
+        let centroid: Vec<DVec3> = boxes.iter().map(|(l, h)| (*l + *h) * 0.5).collect();
+        let mut order: Vec<u32> = (0..boxes.len() as u32).collect();
+        let prims = Prims {
+            boxes: &boxes,
+            centroid: &centroid,
+            leaf: 1,
+        };
+        let root = prims.build(&mut order, 0, 0);
+        let mut nodes = flatten(&root);
+        for n in nodes.iter_mut().filter(|n| n.count > 0) {
+            // A leaf of one instance: `first` its record (in `order`).
+            n.first = order[n.first as usize];
+            n.count = INSTANCE_LEAF;
+        }
+        let mut tris = Vec::new();
+        let mut root_of = vec![0u32; scene.meshes.len()];
+        for (m, bvh) in meshes.into_iter().enumerate() {
+            let Some((mesh_nodes, mesh_tris)) = bvh else {
+                continue;
+            };
+            let (node_base, tri_base) = (nodes.len() as u32, tris.len() as u32);
+            root_of[m] = node_base;
+            nodes.extend(mesh_nodes.into_iter().map(|mut n| {
+                n.first += if n.count == 0 { node_base } else { tri_base };
+                n
+            }));
+            tris.extend(mesh_tris);
+        }
+        let instances = scene
+            .instances
+            .iter()
+            .enumerate()
+            .map(|(i, inst)| {
+                let m = inst.transform.inverse();
+                let row = |r: usize| {
+                    [
+                        m.matrix3.row(r).x as f32,
+                        m.matrix3.row(r).y as f32,
+                        m.matrix3.row(r).z as f32,
+                        m.translation[r] as f32,
+                    ]
+                };
+                BvhInstance {
+                    to_object: [row(0), row(1), row(2)],
+                    root: root_of[inst.mesh],
+                    inst: i as u32,
+                    pad: [0; 2],
+                }
+            })
+            .collect();
+        Self {
+            nodes,
+            tris,
+            instances,
+            build_ms: start.elapsed().as_secs_f64() * 1e3,
+        }
+    }
+}
+
+/// Mesh `m`'s BVH in object space: nodes from 0, triangles from 0.
+fn mesh_bvh(scene: &Scene, m: usize) -> (Vec<BvhNode>, Vec<BvhTri>) {
+    let mut ids: Vec<[u32; 2]> = Vec::new();
+    let mut verts: Vec<[DVec3; 3]> = Vec::new();
+    for (g, geom) in scene.meshes[m].geometries.iter().enumerate() {
+        for (p, t) in geom.triangles.iter().enumerate() {
+            ids.push([g as u32, p as u32]);
+            verts.push(t.map(|k| DVec3::from(geom.positions[k as usize].map(f64::from))));
+        }
+    }
+    let boxes: Vec<(DVec3, DVec3)> = verts
+        .iter()
+        .map(|p| (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2])))
+        .collect();
+    let centroid: Vec<DVec3> = boxes.iter().map(|(l, h)| (*l + *h) * 0.5).collect();
+    let mut order: Vec<u32> = (0..verts.len() as u32).collect();
+    let prims = Prims {
+        boxes: &boxes,
+        centroid: &centroid,
+        leaf: LEAF,
+    };
+    let nodes = if verts.is_empty() {
+        // An empty mesh: one empty leaf.
+        vec![BvhNode {
+            lo: [f32::INFINITY; 3],
+            hi: [f32::NEG_INFINITY; 3],
+            ..Default::default()
+        }]
+    } else {
+        flatten(&prims.build(&mut order, 0, 0))
+    };
+    let tris = order
+        .iter()
+        .map(|&t| {
+            let (v, id) = (&verts[t as usize], ids[t as usize]);
+            let f = |p: DVec3| p.as_vec3().to_array();
+            BvhTri {
+                v0: f(v[0]),
+                inst: CURRENT_INSTANCE,
+                v1: f(v[1]),
+                geom: id[0],
+                v2: f(v[2]),
+                prim: id[1],
+            }
+        })
+        .collect();
+    (nodes, tris)
 }
 
 /// Puts the primitives whose centroid on `axis` is below `pos` first,
@@ -411,6 +627,60 @@ mod tests {
         let case = crate::scene::stress_case("stress-deep").unwrap();
         let bvh = Bvh::new(&case.scene);
         assert!(depth(&bvh) <= 62, "depth {}", depth(&bvh));
+    }
+
+    #[test]
+    fn two_levels_hold_each_instance_once_over_its_mesh_tree() {
+        for name in ["sheets", "grid", "m35"] {
+            let scene = crate::scene::builtin_scene(name).unwrap();
+            let bvh = Bvh::two_level(&scene);
+            assert_eq!(bvh.instances.len(), scene.instances.len());
+            assert_eq!(bvh.tris.len(), scene.unique_triangle_count(), "{name}");
+            assert!(bvh.tris.iter().all(|t| t.inst == CURRENT_INSTANCE));
+            // The top tree: instance leaves only, each instance once, and
+            // its box holds the instance's world-space vertices.
+            let mut seen = vec![0; scene.instances.len()];
+            let mut stack = vec![0usize];
+            while let Some(n) = stack.pop() {
+                let node = bvh.nodes[n];
+                if node.count == 0 {
+                    stack.extend([node.first as usize, node.first as usize + 1]);
+                    continue;
+                }
+                assert_eq!(node.count, INSTANCE_LEAF, "{name}: a triangle leaf on top");
+                let rec = bvh.instances[node.first as usize];
+                seen[rec.inst as usize] += 1;
+                let inst = &scene.instances[rec.inst as usize];
+                for g in &scene.meshes[inst.mesh].geometries {
+                    for p in &g.positions {
+                        let w = inst
+                            .transform
+                            .transform_point3(DVec3::from(p.map(f64::from)));
+                        for a in 0..3 {
+                            let (lo, hi) = (node.lo[a] as f64, node.hi[a] as f64);
+                            assert!(
+                                lo <= w[a] + 1e-9 * w[a].abs() && w[a] <= hi + 1e-9 * w[a].abs(),
+                                "{name}"
+                            );
+                        }
+                    }
+                }
+                // The mesh tree below holds triangles of that mesh only.
+                let mut below = vec![rec.root as usize];
+                while let Some(m) = below.pop() {
+                    let mn = bvh.nodes[m];
+                    if mn.count == 0 {
+                        below.extend([mn.first as usize, mn.first as usize + 1]);
+                    } else {
+                        let geoms = &scene.meshes[inst.mesh].geometries;
+                        for t in &bvh.tris[mn.first as usize..(mn.first + mn.count) as usize] {
+                            assert!((t.prim as usize) < geoms[t.geom as usize].triangles.len());
+                        }
+                    }
+                }
+            }
+            assert!(seen.iter().all(|&c| c == 1), "{name}: {seen:?}");
+        }
     }
 
     #[test]

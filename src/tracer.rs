@@ -64,6 +64,42 @@ type TraversalKey = (
     Traversal,
 );
 
+/// The compute backend's BVH on the device.
+struct OwnBvh {
+    nodes: Buffer,
+    tris: Buffer,
+    /// Two levels only.
+    instances: Option<Buffer>,
+    /// What it was built from, to build it again when instances move.
+    scene: Scene,
+    instancing: crate::bvh::Instancing,
+}
+
+impl OwnBvh {
+    fn new(
+        ctx: &Arc<Context>,
+        scene: &Scene,
+        instancing: crate::bvh::Instancing,
+        build: &mut BuildStats,
+    ) -> Result<Self> {
+        let storage = vk::BufferUsageFlags::STORAGE_BUFFER;
+        let bvh = crate::bvh::Bvh::build(scene, instancing);
+        build.own_bvh_ms = bvh.build_ms;
+        build.own_bvh_bytes =
+            (32 * bvh.nodes.len() + 48 * bvh.tris.len() + 64 * bvh.instances.len()) as u64;
+        build.own_bvh_levels = if bvh.instances.is_empty() { 1 } else { 2 };
+        Ok(Self {
+            nodes: Buffer::upload(ctx, "BVH nodes", &bvh.nodes, storage)?,
+            tris: Buffer::upload(ctx, "BVH triangles", &bvh.tris, storage)?,
+            instances: (!bvh.instances.is_empty())
+                .then(|| Buffer::upload(ctx, "BVH instances", &bvh.instances, storage))
+                .transpose()?,
+            scene: scene.clone(),
+            instancing,
+        })
+    }
+}
+
 /// A scene on the device, ready to trace.
 pub struct Tracer {
     ctx: Arc<Context>,
@@ -82,7 +118,7 @@ pub struct Tracer {
     keys: Arc<KeyTable>,
     /// The compute backend's own BVH: nodes and triangles
     /// (`BuildOptions::own_bvh`).
-    own_bvh: Option<(Buffer, Buffer)>,
+    own_bvh: Option<OwnBvh>,
     blases: Vec<AccelStruct>,
     tlas: AccelStruct,
     /// The TLAS entries, in build order (custom index = position).
@@ -337,17 +373,10 @@ impl Tracer {
             )?,
             id_table: Buffer::upload(ctx, "id table", &plan.id_table, storage)?,
             keys: Arc::new(plan.keys.clone()),
-            own_bvh: if options.own_bvh {
-                let bvh = crate::bvh::Bvh::new(scene);
-                build.own_bvh_ms = bvh.build_ms;
-                build.own_bvh_bytes = (32 * bvh.nodes.len() + 48 * bvh.tris.len()) as u64;
-                Some((
-                    Buffer::upload(ctx, "BVH nodes", &bvh.nodes, storage)?,
-                    Buffer::upload(ctx, "BVH triangles", &bvh.tris, storage)?,
-                ))
-            } else {
-                None
-            },
+            own_bvh: options
+                .own_bvh
+                .then(|| OwnBvh::new(ctx, scene, options.instancing, &mut build))
+                .transpose()?,
             _vertices: vbuf,
             indices: ibuf,
             blases,
@@ -373,7 +402,8 @@ impl Tracer {
     /// Moves the scene's instances: `transforms[i]` for instance i (all of
     /// them, in the scene's order). The TLAS is rebuilt over the existing
     /// per-mesh BLASes; merged BLASes ([`crate::BlasMode::Merged`]) holding
-    /// a moved part are built again. The cached pipelines, whose descriptor sets name
+    /// a moved part are built again, and so is the compute backend's own
+    /// BVH. The cached pipelines, whose descriptor sets name
     /// the old TLAS, are dropped and made again on next use. Returns the
     /// host wall-clock ms of the rebuilds. No work recorded
     /// with this tracer may still be pending; `GpuHits` made before are
@@ -446,6 +476,19 @@ impl Tracer {
             .expect("pipeline cache poisoned")
             .clear();
         self.tlas = tlas;
+        // The compute backend's BVH is built again around the moved scene.
+        if let Some(own) = self.own_bvh.take() {
+            let mut moved = own.scene;
+            for (inst, t) in moved.instances.iter_mut().zip(transforms) {
+                inst.transform = *t;
+            }
+            self.own_bvh = Some(OwnBvh::new(
+                &self.ctx,
+                &moved,
+                own.instancing,
+                &mut self.build,
+            )?);
+        }
         self.generation += 1;
         self.build.tlas_bytes = stats.tlas_bytes;
         Ok(start.elapsed().as_secs_f64() * 1e3)
@@ -1250,8 +1293,13 @@ impl GpuHits {
                 .unwrap_or_else(|| tracer.default_retrace_eps()),
             offsets: csr.as_ref().map_or(0, |c| c.offsets.address()),
             ids: tracer.id_table.address(),
-            bvh_nodes: tracer.own_bvh.as_ref().map_or(0, |b| b.0.address()),
-            bvh_tris: tracer.own_bvh.as_ref().map_or(0, |b| b.1.address()),
+            bvh_nodes: tracer.own_bvh.as_ref().map_or(0, |b| b.nodes.address()),
+            bvh_tris: tracer.own_bvh.as_ref().map_or(0, |b| b.tris.address()),
+            bvh_instances: tracer
+                .own_bvh
+                .as_ref()
+                .and_then(|b| b.instances.as_ref())
+                .map_or(0, Buffer::address),
         };
         Ok(Self {
             hits,

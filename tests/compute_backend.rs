@@ -7,6 +7,7 @@ mod common;
 
 use common::{assert_exact_list, assert_validation_silent, ctx};
 use multihit::bench::ReferenceSample;
+use multihit::bvh::Instancing;
 use multihit::reference::Reference;
 use multihit::scene::{stress_case, stress_names};
 use multihit::stability::{run_case, stress_queries};
@@ -39,7 +40,12 @@ fn tracer(scene: &Scene) -> Tracer {
 fn compute_backend_matches_the_reference_on_the_builtin_scenes() {
     for name in ["shells", "sheets", "soup", "grid", "m35", "havoc"] {
         let scene = Scene::load(&format!("builtin:{name}")).unwrap();
+        // sheets (one mesh, 16 instances) gets two levels, the rest one.
         let t = tracer(&scene);
+        assert_eq!(
+            t.build_stats().own_bvh_levels,
+            if name == "sheets" { 2 } else { 1 }
+        );
         assert!(t.build_stats().own_bvh_bytes > 0);
         // Not a multiple of the 8x8 tile: packets with lanes that have no ray.
         let rays = Rays::camera(&scene.camera, 23, 21).unwrap();
@@ -93,6 +99,71 @@ fn compute_backend_is_exact_on_the_stress_scenes() {
                 r.accuracy.exact_percent,
                 r.parity_errors,
                 r.parity_checked
+            );
+        }
+    }
+    assert_validation_silent(&ctx());
+}
+
+#[test]
+fn two_level_bvh_is_exact_on_instanced_and_stress_scenes() {
+    let options = BuildOptions {
+        own_bvh: true,
+        instancing: Instancing::TwoLevel,
+        ..Default::default()
+    };
+    for name in ["grid", "m35"] {
+        let scene = Scene::load(&format!("builtin:{name}")).unwrap();
+        let t = Tracer::with_options(&ctx(), &scene, options).unwrap();
+        assert_eq!(t.build_stats().own_bvh_levels, 2);
+        let rays = Rays::camera(&scene.camera, 23, 21).unwrap();
+        let reference = Reference::new(&scene).trace(&rays);
+        for traversal in traversals() {
+            for (method, max_hits) in [
+                (Method::Gather, MaxHits::All),
+                (Method::Cull, MaxHits::N(2)),
+                (Method::NextHit, MaxHits::N(3)),
+            ] {
+                let q = Query {
+                    backend: Backend::Compute,
+                    method,
+                    max_hits,
+                    traversal,
+                    ..Query::default()
+                };
+                let hits = t.trace(&rays, &q).unwrap();
+                assert_exact_list(
+                    &format!("{name} two-level {}", q.label()),
+                    &hits,
+                    &reference,
+                    &q,
+                );
+            }
+        }
+    }
+    // Coincident and coplanar instances, mirrored ones, 10,000 layers.
+    for name in [
+        "stress-coplanar",
+        "stress-degenerate",
+        "stress-edges",
+        "stress-deep",
+    ] {
+        let case = stress_case(name).unwrap();
+        let t = Tracer::with_options(&ctx(), &case.scene, options).unwrap();
+        let reference = ReferenceSample::new(&case.scene, &case.rays, usize::MAX);
+        let queries: Vec<Query> = with_traversals(
+            stress_queries(&[Backend::Compute], reference.max_crossings()),
+            &traversals(),
+        )
+        .into_iter()
+        .filter(|q| q.backend == Backend::Compute && q.method != Method::EpsRetrace)
+        .collect();
+        for r in run_case(&t, &case, &reference, &queries, |_| {}).unwrap() {
+            assert!(
+                r.ok(),
+                "{name} two-level {}: {:.2}% exact",
+                r.config,
+                r.accuracy.exact_percent
             );
         }
     }

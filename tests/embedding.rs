@@ -92,7 +92,12 @@ fn moving_instances_rebuilds_the_tlas_and_traces_the_moved_scene() {
     })
     .unwrap();
     let mut scene = Scene::load("builtin:sheets").unwrap();
-    let mut tracer = Tracer::new(&ctx, &scene).unwrap();
+    // With the compute backend's own BVH (two levels here), which moves too.
+    let options = multihit::BuildOptions {
+        own_bvh: true,
+        ..Default::default()
+    };
+    let mut tracer = Tracer::with_options(&ctx, &scene, options).unwrap();
     let rays = Rays::camera(&scene.camera, 24, 24).unwrap();
     let q = Query::default();
     let gpu_rays = GpuRays::upload(&ctx, &rays).unwrap();
@@ -116,6 +121,15 @@ fn moving_instances_rebuilds_the_tlas_and_traces_the_moved_scene() {
     let hits = tracer.trace(&rays, &q).unwrap();
     let reference = Reference::new(&scene).trace(&rays);
     assert_exact("moved sheets", &hits, &reference);
+    for traversal in [multihit::Traversal::Lane, multihit::Traversal::Auto] {
+        let c = Query {
+            backend: multihit::Backend::Compute,
+            traversal,
+            ..Query::default()
+        };
+        let hits = tracer.trace(&rays, &c).unwrap();
+        assert_exact("moved sheets, compute backend", &hits, &reference);
+    }
     let err = ctx_record_err(&tracer, &gpu_rays, &stale, &q);
     assert!(err.contains("update_transforms"), "{err}");
     assert!(tracer.update_transforms(&moved[1..]).is_err());

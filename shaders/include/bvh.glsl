@@ -22,7 +22,27 @@ struct BvhTri {
     vec3 v2;
     uint prim;
 };
+// A two-level BVH's instance (src/bvh.rs BvhInstance): rows of its world
+// to object affine, and the root node of its mesh's BVH.
+struct BvhInstance {
+    vec4 r0;
+    vec4 r1;
+    vec4 r2;
+    uint root;
+    uint inst;
+    uint pad0;
+    uint pad1;
+};
 layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer BvhNodeRef { BvhNode v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer BvhInstanceRef { BvhInstance v; };
+// A top-level leaf's count: one instance, `first` its BvhInstance.
+#define BVH_INSTANCE_LEAF 0x80000000u
+// BvhTri.inst of a two-level BVH: the instance being traversed.
+#define BVH_CURRENT_INSTANCE 0xffffffffu
+// Stack entry that leaves an instance: back to the world-space ray.
+#define BVH_WORLD 0xffffffffu
+// Deep enough for an instance BVH above a mesh BVH (each at most 62 levels).
+#define BVH_STACK 128u
 layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer BvhTriRef { BvhTri v; };
 
 // Entry distance of the ray into the box, or +inf when it misses within
@@ -60,11 +80,12 @@ bool hit_triangle(vec3 org, vec3 dir, uvec3 k, vec3 s, BvhTri tri, float lo, flo
     return true;
 }
 
-// The candidate record of a triangle hit at t.
-Hit bvh_hit(BvhTri tri, float t, vec2 bary) {
+// The candidate record of a triangle hit at t, in instance `inst` where
+// the triangle is a two-level BVH's.
+Hit bvh_hit(BvhTri tri, float t, vec2 bary, uint inst) {
     Hit h;
     h.t = t;
-    h.inst = tri.inst;
+    h.inst = tri.inst == BVH_CURRENT_INSTANCE ? inst : tri.inst;
     h.geom = tri.geom;
     h.prim = tri.prim;
     h.key = key_of(h.inst, h.geom, h.prim);
@@ -107,15 +128,26 @@ vec2 bvh_child_entries(BvhNode n, vec3 org, vec3 inv, float lo, float limit) {
 }
 
 // Every triangle of leaf n against the ray, hits to bvh_candidate.
-void bvh_leaf(uint ray, Ray r, RaySetup rs, BvhNode n, inout BVH_STATE st, float lo, inout float limit) {
+void bvh_leaf(uint ray, Ray r, RaySetup rs, BvhNode n, uint inst, inout BVH_STATE st, float lo,
+              inout float limit) {
     for (uint i = 0u; i < n.count; i++) {
         BvhTri tri = BvhTriRef(pc.bvh_tris + 48ul * uint64_t(n.first + i)).v;
         float t;
         vec2 bary;
         if (hit_triangle(r.origin, r.dir, rs.k, rs.s, tri, lo, limit, t, bary)) {
-            bvh_candidate(ray, st, bvh_hit(tri, t, bary), limit);
+            bvh_candidate(ray, st, bvh_hit(tri, t, bary, inst), limit);
         }
     }
+}
+
+// The world ray in instance b's object space: the same t along it (the
+// direction is not renormalised), so limits carry over.
+Ray bvh_to_object(BvhInstance b, Ray w) {
+    Ray o = w;
+    o.origin = vec3(dot(b.r0.xyz, w.origin) + b.r0.w, dot(b.r1.xyz, w.origin) + b.r1.w,
+                    dot(b.r2.xyz, w.origin) + b.r2.w);
+    o.dir = vec3(dot(b.r0.xyz, w.dir), dot(b.r1.xyz, w.dir), dot(b.r2.xyz, w.dir));
+    return o;
 }
 
 #ifdef BVH_PACKET
@@ -128,11 +160,15 @@ void bvh_leaf(uint ray, Ray r, RaySetup rs, BvhNode n, inout BVH_STATE st, float
 // the (uniform) stack of nodes and its own entry distance into each, so a
 // pop needs no load when culling has moved every lane's limit past it.
 
-void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool live) {
-    RaySetup rs = ray_setup(r.dir);
+void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool live) {
+    // The ray in the space being traversed: world, or an instance's.
+    Ray r = world;
+    RaySetup world_rs = ray_setup(r.dir);
+    RaySetup rs = world_rs;
     vec3 inv = rs.inv;
-    uint stack[64];
-    float stack_t[64];
+    uint inst = 0u;
+    uint stack[BVH_STACK];
+    float stack_t[BVH_STACK];
     uint sp = 0u;
     uint node = 0u;
     float limit = live ? hi : -1.0;
@@ -142,8 +178,22 @@ void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool liv
     while (go) {
         BvhNode n = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(node)).v;
         bool descend = false;
-        if (n.count > 0u) {
-            bvh_leaf(ray, r, rs, n, st, lo_, limit);
+        if (n.count == BVH_INSTANCE_LEAF) {
+            // Into the instance: its mesh's BVH with the ray in its space.
+            BvhInstance b = BvhInstanceRef(pc.bvh_instances + 64ul * uint64_t(n.first)).v;
+            if (sp < BVH_STACK) {
+                stack[sp] = BVH_WORLD;
+                stack_t[sp] = -1.0 / 0.0;
+                sp++;
+            }
+            r = bvh_to_object(b, world);
+            rs = ray_setup(r.dir);
+            inv = rs.inv;
+            inst = b.inst;
+            node = b.root;
+            descend = true;
+        } else if (n.count > 0u) {
+            bvh_leaf(ray, r, rs, n, inst, st, lo_, limit);
         } else {
             vec2 e = bvh_child_entries(n, r.origin, inv, lo_, limit);
             float el = e.x, er = e.y;
@@ -153,7 +203,7 @@ void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool liv
                 uint votes_l = subgroupBallotBitCount(subgroupBallot(hl && el <= er));
                 uint votes_r = subgroupBallotBitCount(subgroupBallot(hr && er < el));
                 bool left_first = anyl && (!anyr || votes_l >= votes_r);
-                if (anyl && anyr && sp < 64u) {
+                if (anyl && anyr && sp < BVH_STACK) {
                     stack[sp] = left_first ? n.first + 1u : n.first;
                     stack_t[sp] = left_first ? er : el;
                     sp++;
@@ -167,6 +217,12 @@ void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool liv
             go = false;
             while (sp > 0u) {
                 sp--;
+                if (stack[sp] == BVH_WORLD) {
+                    r = world;
+                    rs = world_rs;
+                    inv = rs.inv;
+                    continue;
+                }
                 // box_entry's test against the limit as it is now.
                 if (subgroupAny(stack_t[sp] <= limit * 1.0000004)) {
                     node = subgroupBroadcastFirst(stack[sp]);
@@ -181,10 +237,14 @@ void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool liv
 // Every candidate of ray `ray` in [lo, hi] to bvh_candidate, which may
 // lower the limit and so prune nodes. `live`: the packet variant's flag
 // for lanes without a ray (always true here).
-void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool live) {
-    RaySetup rs = ray_setup(r.dir);
+void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool live) {
+    // The ray in the space being traversed: world, or an instance's.
+    Ray r = world;
+    RaySetup world_rs = ray_setup(r.dir);
+    RaySetup rs = world_rs;
     vec3 inv = rs.inv;
-    uint stack[64];
+    uint inst = 0u;
+    uint stack[BVH_STACK];
     uint sp = 0u;
     uint node = 0u;
     float limit = hi;
@@ -192,8 +252,21 @@ void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool liv
     if (isinf(box_entry(r.origin, inv, root.lo, root.hi, lo, limit))) return;
     while (true) {
         BvhNode n = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(node)).v;
-        if (n.count > 0u) {
-            bvh_leaf(ray, r, rs, n, st, lo, limit);
+        if (n.count == BVH_INSTANCE_LEAF) {
+            // Into the instance: its mesh's BVH with the ray in its space.
+            BvhInstance b = BvhInstanceRef(pc.bvh_instances + 64ul * uint64_t(n.first)).v;
+            if (sp < BVH_STACK) {
+                stack[sp] = BVH_WORLD;
+                sp++;
+            }
+            r = bvh_to_object(b, world);
+            rs = ray_setup(r.dir);
+            inv = rs.inv;
+            inst = b.inst;
+            node = b.root;
+            continue;
+        } else if (n.count > 0u) {
+            bvh_leaf(ray, r, rs, n, inst, st, lo, limit);
         } else {
             vec2 e = bvh_child_entries(n, r.origin, inv, lo, limit);
             float el = e.x, er = e.y;
@@ -201,7 +274,7 @@ void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool liv
             uint far = near == n.first ? n.first + 1u : n.first;
             float en = min(el, er), ef = max(el, er);
             if (!isinf(en)) {
-                if (!isinf(ef) && sp < 64u) {
+                if (!isinf(ef) && sp < BVH_STACK) {
                     stack[sp] = far;
                     sp++;
                 }
@@ -214,6 +287,12 @@ void bvh_trace(uint ray, Ray r, inout BVH_STATE st, float lo, float hi, bool liv
         bool found = false;
         while (sp > 0u) {
             sp--;
+            if (stack[sp] == BVH_WORLD) {
+                r = world;
+                rs = world_rs;
+                inv = rs.inv;
+                continue;
+            }
             BvhNode c = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(stack[sp])).v;
             if (!isinf(box_entry(r.origin, inv, c.lo, c.hi, lo, limit))) {
                 node = stack[sp];

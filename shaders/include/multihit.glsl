@@ -96,7 +96,7 @@ struct GatherState {
     SortSimd simd;
 };
 
-// Push constants shared by every pass; 104 bytes.
+// Push constants shared by every pass; 112 bytes.
 layout(push_constant, scalar) uniform PushConstants {
     uint64_t rays;      // Ray[ray_count]
     uint64_t hits;      // hit slots: ray_count * capacity records (AoS) or field arrays (SoA)
@@ -114,6 +114,7 @@ layout(push_constant, scalar) uniform PushConstants {
     uint64_t ids;       // the id table: driver indices -> the caller's (see caller_ids)
     uint64_t bvh_nodes; // compute backend: its own BVH (src/bvh.rs, bvh.glsl), else 0
     uint64_t bvh_tris;
+    uint64_t bvh_instances; // two levels: BvhInstance per scene instance, else 0
 } pc;
 
 #define FLAG_MERGE 1u

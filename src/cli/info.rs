@@ -148,8 +148,13 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
         println!("largest build scratch  {}", kib(b.scratch_bytes));
         if b.own_bvh_bytes > 0 {
             println!(
-                "own BVH (compute)      {}, built in {:.1} ms on the host (binned SAH, {} threads)",
+                "own BVH (compute)      {}, {}, built in {:.1} ms on the host (binned SAH, {} threads)",
                 kib(b.own_bvh_bytes),
+                if b.own_bvh_levels == 2 {
+                    "two levels (a BVH per mesh under one of instances)"
+                } else {
+                    "one level (instances flattened)"
+                },
                 b.own_bvh_ms,
                 rayon::current_num_threads()
             );

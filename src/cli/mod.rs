@@ -341,6 +341,21 @@ pub struct BuildArgs {
     /// BLAS per mesh, or single-use meshes merged [default: auto].
     #[arg(long, value_enum)]
     pub blas: Option<BlasArg>,
+    /// The compute backend's BVH: instances flattened into one level, or a BVH per mesh under
+    /// one of instances [default: auto: two levels where flattening would more than double
+    /// the triangles].
+    #[arg(long, value_enum)]
+    pub instancing: Option<InstancingArg>,
+}
+
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum InstancingArg {
+    /// Every instance's triangles in world space, one level.
+    Flatten,
+    /// A BVH per mesh in object space under a BVH of the instances.
+    TwoLevel,
+    /// Two levels where flattening would more than double the triangles.
+    Auto,
 }
 
 impl BuildArgs {
@@ -359,6 +374,11 @@ impl BuildArgs {
                 BlasArg::Auto => multihit::BlasMode::Auto,
             }),
             own_bvh: false,
+            instancing: match self.instancing {
+                Some(InstancingArg::Flatten) => multihit::bvh::Instancing::Flatten,
+                Some(InstancingArg::TwoLevel) => multihit::bvh::Instancing::TwoLevel,
+                _ => multihit::bvh::Instancing::Auto,
+            },
         }
     }
 }

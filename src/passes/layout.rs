@@ -28,9 +28,11 @@ pub struct PushConstants {
     /// The compute backend's BVH nodes and triangles (src/bvh.rs), else 0.
     pub bvh_nodes: u64,
     pub bvh_tris: u64,
+    /// Two levels: the instances, else 0.
+    pub bvh_instances: u64,
 }
 /// Bytes of [`PushConstants`].
-pub const PUSH_CONSTANT_SIZE: usize = 104;
+pub const PUSH_CONSTANT_SIZE: usize = 112;
 const _: () = assert!(std::mem::size_of::<PushConstants>() == PUSH_CONSTANT_SIZE);
 const _: () = assert!(std::mem::offset_of!(PushConstants, ray_count) == 48);
 

@@ -42,6 +42,8 @@ pub struct BuildOptions {
     /// Also build the library's own BVH for the compute backend (host time
     /// and 64 bytes or so per triangle on the device).
     pub own_bvh: bool,
+    /// How that BVH handles instances.
+    pub instancing: crate::bvh::Instancing,
 }
 
 /// One geometry of a planned BLAS: mesh geometry `geom` of `mesh`, with the

@@ -110,6 +110,8 @@ pub struct BuildStats {
     /// when not built).
     pub own_bvh_ms: f64,
     pub own_bvh_bytes: u64,
+    /// 1: instances flattened, 2: a BVH per mesh under one of instances.
+    pub own_bvh_levels: u32,
 }
 
 fn scratch_buffer(ctx: &Arc<Context>, size: u64) -> Result<(Buffer, u64)> {
