@@ -111,9 +111,8 @@ impl Backend {
     Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
 )]
 pub enum Traversal {
-    /// Chosen per device: `Packet` on CPU devices (lavapipe), where lanes
-    /// are SIMD slots and one node load per subgroup beats one per lane;
-    /// `Lane` on GPUs.
+    /// Chosen per device and rays ([`Traversal::resolve`]): `Packet` on CPU
+    /// devices (lavapipe) for coherent rays, `Lane` otherwise.
     #[default]
     Auto,
     /// Each lane walks its own ray's path.
@@ -127,10 +126,10 @@ pub enum Traversal {
 impl Traversal {
     /// The kernel this device runs for rays that are `coherent` (see
     /// [`crate::PacketSpread::suits_packets`]): `Auto` becomes packet
-    /// traversal on CPU devices for coherent rays, where it pays (one node
-    /// load per subgroup instead of one per lane: 1.3-2.4x on lavapipe at
-    /// 512x512, README "Compute backend"), and per-lane traversal
-    /// elsewhere. `Packet` where the device cannot run it is an error.
+    /// traversal on CPU devices for coherent rays, where it pays (1.0-2.4x
+    /// on lavapipe at 512x512, README "Compute backend"; SIMD lanes run in
+    /// lockstep, as packets assume), and per-lane traversal elsewhere.
+    /// `Packet` where the device cannot run it is an error.
     pub fn resolve(self, info: &crate::vk::DeviceInfo, coherent: bool) -> Result<Traversal> {
         let packet_ok = info.subgroup_size >= 8 && info.vote_compute && info.ballot_compute;
         match self {

@@ -47,10 +47,10 @@ impl PacketSpread {
     /// diagonal, or more far from the origin: `Scene::scale`): the
     /// rays of a packet diverge by less than 0.006 rad, origins counted as
     /// their spread over the scene's size. Measured on lavapipe (README
-    /// "Compute backend"): camera rays at 64x64 (spread 0.017) lose
-    /// 1.0-2.3x with packets, at 128x128 (0.0086) 0.9-1.3x, at 256x256
-    /// (0.0043) they gain 1.0-1.5x and at 512x512 1.3-2.4x; random rays
-    /// (2.2) lose 1.3-2.9x.
+    /// "Compute backend"): camera rays at 64x64 (spread 0.017) run 0.44-0.97x
+    /// as fast with packets, at 128x128 (0.0086) 0.76-1.14x, at 256x256
+    /// (0.0043) 0.98-1.52x and at 512x512 1.0-2.4x; random rays (2.2)
+    /// 0.35-0.85x.
     pub fn suits_packets(&self, size: f64) -> bool {
         self.angle + self.origin / size.max(f64::MIN_POSITIVE) < 0.006
     }
@@ -168,7 +168,7 @@ impl Rays {
     /// blocks spread through the launch, the median of (largest angle between
     /// a ray's direction and the block's mean, in radians) and (largest
     /// distance of an origin from the block's mean origin). Camera rays at
-    /// 128x128 spread ~0.01 rad; random directions ~1.5.
+    /// 128x128 spread 0.0086 rad, at 512x512 0.0021; random directions 2.2.
     pub fn packet_spread(&self, launch_width: u32) -> PacketSpread {
         let w = launch_width.max(1) as usize;
         let n = self.rays.len();

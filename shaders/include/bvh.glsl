@@ -155,7 +155,8 @@ Ray bvh_to_object(BvhInstance b, Ray w) {
 // tree together; a node is entered when any lane's ray enters it, the near
 // child by majority vote, and every lane tests every triangle of a visited
 // leaf against its own ray and limit. The node stream is subgroup-uniform:
-// one load per node instead of one per lane, branches taken by all. Lanes
+// every branch is taken by all lanes, and neighbouring rays share each
+// node's loads in cache (on lavapipe they stay 8-lane gathers). Lanes
 // without a ray take part with an empty interval (lo > hi). Each lane keeps
 // the (uniform) stack of nodes and its own entry distance into each, so a
 // pop needs no load when culling has moved every lane's limit past it.
