@@ -290,34 +290,7 @@ impl Bvh {
                 })
             })
             .collect();
-        let boxes: Vec<(DVec3, DVec3)> = world
-            .par_iter()
-            .map(|p| (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2])))
-            .collect();
-        let centroid: Vec<DVec3> = boxes.par_iter().map(|(l, h)| (*l + *h) * 0.5).collect();
-        let mut order: Vec<u32> = (0..world.len() as u32).collect();
-        let prims = Prims {
-            boxes: &boxes,
-            centroid: &centroid,
-            leaf: LEAF,
-        };
-        let root = prims.build(&mut order, 0, 0);
-        let nodes = flatten(&root);
-        let tris = order
-            .par_iter()
-            .map(|&t| {
-                let (v, id) = (&world[t as usize], ids[t as usize]);
-                let f = |p: DVec3| p.as_vec3().to_array();
-                BvhTri {
-                    v0: f(v[0]),
-                    inst: id[0],
-                    v1: f(v[1]),
-                    geom: id[1],
-                    v2: f(v[2]),
-                    prim: id[2],
-                }
-            })
-            .collect();
+        let (nodes, tris) = triangle_bvh(&world, &ids);
         Self {
             nodes,
             tris,
@@ -440,19 +413,27 @@ impl Bvh {
 
 /// Mesh `m`'s BVH in object space: nodes from 0, triangles from 0.
 fn mesh_bvh(scene: &Scene, m: usize) -> (Vec<BvhNode>, Vec<BvhTri>) {
-    let mut ids: Vec<[u32; 2]> = Vec::new();
+    let mut ids: Vec<[u32; 3]> = Vec::new();
     let mut verts: Vec<[DVec3; 3]> = Vec::new();
     for (g, geom) in scene.meshes[m].geometries.iter().enumerate() {
         for (p, t) in geom.triangles.iter().enumerate() {
-            ids.push([g as u32, p as u32]);
+            ids.push([CURRENT_INSTANCE, g as u32, p as u32]);
             verts.push(t.map(|k| DVec3::from(geom.positions[k as usize].map(f64::from))));
         }
     }
+    triangle_bvh(&verts, &ids)
+}
+
+/// A BVH over triangles `verts` (f32 values held in f64) with their
+/// (instance, geometry, primitive) `ids`: nodes from 0, the triangles in
+/// leaf order. No triangles: one empty leaf.
+fn triangle_bvh(verts: &[[DVec3; 3]], ids: &[[u32; 3]]) -> (Vec<BvhNode>, Vec<BvhTri>) {
+    use rayon::prelude::*;
     let boxes: Vec<(DVec3, DVec3)> = verts
-        .iter()
+        .par_iter()
         .map(|p| (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2])))
         .collect();
-    let centroid: Vec<DVec3> = boxes.iter().map(|(l, h)| (*l + *h) * 0.5).collect();
+    let centroid: Vec<DVec3> = boxes.par_iter().map(|(l, h)| (*l + *h) * 0.5).collect();
     let mut order: Vec<u32> = (0..verts.len() as u32).collect();
     let prims = Prims {
         boxes: &boxes,
@@ -460,7 +441,6 @@ fn mesh_bvh(scene: &Scene, m: usize) -> (Vec<BvhNode>, Vec<BvhTri>) {
         leaf: LEAF,
     };
     let nodes = if verts.is_empty() {
-        // An empty mesh: one empty leaf.
         vec![BvhNode {
             lo: [f32::INFINITY; 3],
             hi: [f32::NEG_INFINITY; 3],
@@ -470,17 +450,17 @@ fn mesh_bvh(scene: &Scene, m: usize) -> (Vec<BvhNode>, Vec<BvhTri>) {
         flatten(&prims.build(&mut order, 0, 0))
     };
     let tris = order
-        .iter()
+        .par_iter()
         .map(|&t| {
             let (v, id) = (&verts[t as usize], ids[t as usize]);
             let f = |p: DVec3| p.as_vec3().to_array();
             BvhTri {
                 v0: f(v[0]),
-                inst: CURRENT_INSTANCE,
+                inst: id[0],
                 v1: f(v[1]),
-                geom: id[0],
+                geom: id[1],
                 v2: f(v[2]),
-                prim: id[1],
+                prim: id[2],
             }
         })
         .collect();

@@ -150,6 +150,16 @@ Ray bvh_to_object(BvhInstance b, Ray w) {
     return o;
 }
 
+// Into instance `i` of a two-level BVH: the ray in its mesh's space (the
+// caller pushes BVH_WORLD to come back); returns the mesh's root node.
+uint bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uint inst) {
+    BvhInstance b = BvhInstanceRef(pc.bvh_instances + 64ul * uint64_t(i)).v;
+    r = bvh_to_object(b, world);
+    rs = ray_setup(r.dir);
+    inst = b.inst;
+    return b.root;
+}
+
 #ifdef BVH_PACKET
 // Packet traversal: the lanes of a subgroup (neighbouring rays) walk the
 // tree together; a node is entered when any lane's ray enters it, the near
@@ -166,7 +176,6 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     Ray r = world;
     RaySetup world_rs = ray_setup(r.dir);
     RaySetup rs = world_rs;
-    vec3 inv = rs.inv;
     uint inst = 0u;
     uint stack[BVH_STACK];
     float stack_t[BVH_STACK];
@@ -175,28 +184,23 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     float limit = live ? hi : -1.0;
     float lo_ = live ? lo : 1.0;
     BvhNode root = BvhNodeRef(pc.bvh_nodes).v;
-    bool go = subgroupAny(!isinf(box_entry(r.origin, inv, root.lo, root.hi, lo_, limit)));
+    bool go = subgroupAny(!isinf(box_entry(r.origin, rs.inv, root.lo, root.hi, lo_, limit)));
     while (go) {
         BvhNode n = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(node)).v;
         bool descend = false;
         if (n.count == BVH_INSTANCE_LEAF) {
             // Into the instance: its mesh's BVH with the ray in its space.
-            BvhInstance b = BvhInstanceRef(pc.bvh_instances + 64ul * uint64_t(n.first)).v;
             if (sp < BVH_STACK) {
                 stack[sp] = BVH_WORLD;
                 stack_t[sp] = -1.0 / 0.0;
                 sp++;
             }
-            r = bvh_to_object(b, world);
-            rs = ray_setup(r.dir);
-            inv = rs.inv;
-            inst = b.inst;
-            node = b.root;
+            node = bvh_enter(n.first, world, r, rs, inst);
             descend = true;
         } else if (n.count > 0u) {
             bvh_leaf(ray, r, rs, n, inst, st, lo_, limit);
         } else {
-            vec2 e = bvh_child_entries(n, r.origin, inv, lo_, limit);
+            vec2 e = bvh_child_entries(n, r.origin, rs.inv, lo_, limit);
             float el = e.x, er = e.y;
             bool hl = !isinf(el), hr = !isinf(er);
             bool anyl = subgroupAny(hl), anyr = subgroupAny(hr);
@@ -221,7 +225,6 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
                 if (stack[sp] == BVH_WORLD) {
                     r = world;
                     rs = world_rs;
-                    inv = rs.inv;
                     continue;
                 }
                 // box_entry's test against the limit as it is now.
@@ -243,33 +246,27 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     Ray r = world;
     RaySetup world_rs = ray_setup(r.dir);
     RaySetup rs = world_rs;
-    vec3 inv = rs.inv;
     uint inst = 0u;
     uint stack[BVH_STACK];
     uint sp = 0u;
     uint node = 0u;
     float limit = hi;
     BvhNode root = BvhNodeRef(pc.bvh_nodes).v;
-    if (isinf(box_entry(r.origin, inv, root.lo, root.hi, lo, limit))) return;
+    if (isinf(box_entry(r.origin, rs.inv, root.lo, root.hi, lo, limit))) return;
     while (true) {
         BvhNode n = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(node)).v;
         if (n.count == BVH_INSTANCE_LEAF) {
             // Into the instance: its mesh's BVH with the ray in its space.
-            BvhInstance b = BvhInstanceRef(pc.bvh_instances + 64ul * uint64_t(n.first)).v;
             if (sp < BVH_STACK) {
                 stack[sp] = BVH_WORLD;
                 sp++;
             }
-            r = bvh_to_object(b, world);
-            rs = ray_setup(r.dir);
-            inv = rs.inv;
-            inst = b.inst;
-            node = b.root;
+            node = bvh_enter(n.first, world, r, rs, inst);
             continue;
         } else if (n.count > 0u) {
             bvh_leaf(ray, r, rs, n, inst, st, lo, limit);
         } else {
-            vec2 e = bvh_child_entries(n, r.origin, inv, lo, limit);
+            vec2 e = bvh_child_entries(n, r.origin, rs.inv, lo, limit);
             float el = e.x, er = e.y;
             uint near = el <= er ? n.first : n.first + 1u;
             uint far = near == n.first ? n.first + 1u : n.first;
@@ -291,11 +288,10 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
             if (stack[sp] == BVH_WORLD) {
                 r = world;
                 rs = world_rs;
-                inv = rs.inv;
                 continue;
             }
             BvhNode c = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(stack[sp])).v;
-            if (!isinf(box_entry(r.origin, inv, c.lo, c.hi, lo, limit))) {
+            if (!isinf(box_entry(r.origin, rs.inv, c.lo, c.hi, lo, limit))) {
                 node = stack[sp];
                 found = true;
                 break;
