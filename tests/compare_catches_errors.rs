@@ -86,3 +86,70 @@ fn planted_errors_are_caught() {
     assert!(compare(&swapped, &reference, unsorted).exact());
     assert_validation_silent(&ctx);
 }
+
+/// Two triangles of one geometry meeting at a vertex the ray passes through:
+/// one crossing. Seen head-on, a second hit for it is an error; where the ray
+/// grazes one member, f32 may put that member's t past merge_eps from the
+/// other's, so both may be kept (`Crossing::merge_certain`).
+#[test]
+fn grazed_member_may_keep_apart_when_merging() {
+    use multihit::reference::{compare_ray, CompareOptions};
+    use multihit::scene::{Geometry, Instance, Mesh};
+    let crossing = |b2: [f32; 3]| {
+        let g = Geometry::new(
+            &[
+                [0.0; 3],
+                [1.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [-1.0, 0.0, 0.0],
+                b2,
+            ],
+            &[[0, 1, 2], [0, 3, 4]],
+        )
+        .unwrap();
+        let mesh = Mesh {
+            name: "m".into(),
+            geometries: vec![g],
+        };
+        let inst = Instance {
+            name: "i".into(),
+            mesh: 0,
+            transform: glam::DAffine3::IDENTITY,
+        };
+        let scene = Scene::new("vertex", vec![mesh], vec![inst]).unwrap();
+        let ray = multihit::Ray::new([0.0, 0.0, 5.0], [0.0, 0.0, -1.0]);
+        Reference::new(&scene).trace_ray(&ray)
+    };
+    let hit = |prim| multihit::Hit {
+        t: 5.0,
+        prim,
+        geom: 0,
+        inst: 0,
+        bary: [0.0; 2],
+    };
+    let both = [hit(0), hit(1)];
+    let opts = CompareOptions {
+        merge: true,
+        sorted: true,
+    };
+
+    // Second member in the plane z = 0 too: seen head-on.
+    let flat = crossing([0.0, -1.0, 0.0]);
+    assert_eq!(flat.len(), 1, "{flat:?}");
+    assert_eq!(flat[0].members, vec![0, 1]);
+    assert!(flat[0].merge_certain);
+    assert_eq!(compare_ray(&both, &flat, false, opts).extra, 1);
+    assert!(compare_ray(&both[..1], &flat, false, opts).exact());
+
+    // Second member nearly along the ray (|cos| = 1e-3).
+    let grazed = crossing([0.0, -1.0, 1000.0]);
+    assert_eq!(grazed.len(), 1, "{grazed:?}");
+    assert!(!grazed[0].merge_certain);
+    assert!(compare_ray(&both, &grazed, false, opts).exact());
+    assert!(compare_ray(&both[..1], &grazed, false, opts).exact());
+    // Still one hit per member.
+    assert_eq!(
+        compare_ray(&[hit(0), hit(0)], &grazed, false, opts).extra,
+        1
+    );
+}

@@ -4,7 +4,8 @@
 //! its primitive is one of the crossing's members and |Δt| is within the
 //! crossing's tolerance. Then:
 //! - extra: a GPU hit matching no crossing (or a second hit for one crossing
-//!   when merging, unless its members only chain through neighbours);
+//!   when merging, unless its members only chain through neighbours or f32
+//!   may put them farther apart than merge_eps: `Crossing::merge_certain`);
 //! - missed: a required crossing no GPU hit matched, among those the ray
 //!   should have returned (all of them, or those clearly before the last
 //!   returned hit when the ray's N slots are full);
@@ -55,6 +56,8 @@ pub struct Comparison {
     /// Reference crossings, and how many of them f32 may decide either way.
     pub ref_crossings: u64,
     pub optional_crossings: u64,
+    /// Crossings whose members f32 may keep apart when merging.
+    pub uncertain_merges: u64,
     /// Up to 5 rays that differ, described for a person.
     pub examples: Vec<String>,
 }
@@ -94,7 +97,10 @@ pub fn compare_ray(
         });
         match m {
             Some(ci)
-                if (opts.merge && used[ci] > 0 && reference[ci].clique)
+                if (opts.merge
+                    && used[ci] > 0
+                    && reference[ci].clique
+                    && reference[ci].merge_certain)
                     || seen_prims.contains(&(ci, h.prim)) =>
             {
                 d.extra += 1;
@@ -160,6 +166,7 @@ pub fn compare(gpu: &HitList, reference: &[Vec<Crossing>], opts: CompareOptions)
         c.gpu_hits += hits.len() as u64;
         c.ref_crossings += crossings.len() as u64;
         c.optional_crossings += crossings.iter().filter(|x| !x.required).count() as u64;
+        c.uncertain_merges += crossings.iter().filter(|x| !x.merge_certain).count() as u64;
         c.missed += d.missed as u64;
         c.extra += d.extra as u64;
         c.order_errors += d.order as u64;

@@ -49,6 +49,11 @@ pub struct Crossing {
     /// in CAD meshes); greedy merging in any-hit order may then keep more
     /// than one of them, each a distinct member.
     pub clique: bool,
+    /// Its members' t lie within merge_eps of each other by a margin f32
+    /// rounding cannot close (`Reference::eps_round`). When false, an f32
+    /// intersector may see two members farther apart than merge_eps (a
+    /// grazing member's t moves by eps_round / cos) and keep both.
+    pub merge_certain: bool,
 }
 
 /// The reference for one scene.
@@ -59,6 +64,10 @@ pub struct Reference {
     pub eps_pos: f64,
     /// Same-surface merge tolerance in t (the library's default).
     pub merge_eps: f64,
+    /// Rounding of a world-space coordinate in f32 (4 ulps of the largest):
+    /// moves a triangle's t by eps_round / cos, which decides whether two
+    /// members of a crossing are within merge_eps on the GPU.
+    pub eps_round: f64,
 }
 
 impl Reference {
@@ -106,6 +115,7 @@ impl Reference {
             tris,
             bvh,
             eps_pos,
+            eps_round: magnitude * (-21f64).exp2(),
             // The GPU default, rounded to f32 as the GPU sees it.
             merge_eps: (scale * (-17f64).exp2()) as f32 as f64,
         }
@@ -206,6 +216,18 @@ impl Reference {
                     g.iter()
                         .all(|&j| cands[i].0.vi.iter().any(|v| cands[j].0.vi.contains(v)))
                 });
+                // f32 error of each member's t (vertex rounding, amplified
+                // as the ray grazes), against the group's spread in t.
+                let dt_f32 = g
+                    .iter()
+                    .map(|&i| self.eps_round * (1.0 + 1.0 / cands[i].1.cos.max(1e-3)) / dl)
+                    .fold(0.0, f64::max);
+                let (t_lo, t_hi) = g
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &i| {
+                        (a.min(cands[i].1.t), b.max(cands[i].1.t))
+                    });
+                let merge_certain = g.len() == 1 || t_hi - t_lo + 2.0 * dt_f32 <= self.merge_eps;
                 Crossing {
                     t: cands[lowest].1.t,
                     inst: cands[lowest].0.inst,
@@ -215,6 +237,7 @@ impl Reference {
                     required,
                     tol,
                     clique,
+                    merge_certain,
                 }
             })
             .collect();
