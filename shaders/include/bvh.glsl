@@ -61,9 +61,9 @@ float box_entry(vec3 org, vec3 inv, vec3 blo, vec3 bhi, float lo, float hi) {
 // Watertight ray/triangle test: t and the barycentrics of vertices 1 and 2,
 // or false. Edges shared by two triangles are hit by one or both, never by
 // neither; the merge rule folds a double report into one crossing.
-bool hit_triangle(vec3 org, vec3 dir, uvec3 k, vec3 s, BvhTri tri, float lo, float hi,
-                  out float t, out vec2 bary) {
-    vec3 a = tri.v0 - org, b = tri.v1 - org, c = tri.v2 - org;
+bool hit_triangle(vec3 org, vec3 dir, uvec3 k, vec3 s, vec3 v0, vec3 v1, vec3 v2, float lo,
+                  float hi, out float t, out vec2 bary) {
+    vec3 a = v0 - org, b = v1 - org, c = v2 - org;
     float ax = a[k.x] - s.x * a[k.z], ay = a[k.y] - s.y * a[k.z];
     float bx = b[k.x] - s.x * b[k.z], by = b[k.y] - s.y * b[k.z];
     float cx = c[k.x] - s.x * c[k.z], cy = c[k.y] - s.y * c[k.z];
@@ -80,14 +80,14 @@ bool hit_triangle(vec3 org, vec3 dir, uvec3 k, vec3 s, BvhTri tri, float lo, flo
     return true;
 }
 
-// The candidate record of a triangle hit at t, in instance `inst` where
-// the triangle is a two-level BVH's.
-Hit bvh_hit(BvhTri tri, float t, vec2 bary, uint inst) {
+// The candidate record of a hit at t on the triangle with ids (ti, geom,
+// prim), in instance `inst` where the triangle is a two-level BVH's.
+Hit bvh_hit(uvec3 ids, float t, vec2 bary, uint inst) {
     Hit h;
     h.t = t;
-    h.inst = tri.inst == BVH_CURRENT_INSTANCE ? inst : tri.inst;
-    h.geom = tri.geom;
-    h.prim = tri.prim;
+    h.inst = ids.x == BVH_CURRENT_INSTANCE ? inst : ids.x;
+    h.geom = ids.y;
+    h.prim = ids.z;
     h.key = key_of(h.inst, h.geom, h.prim);
 #ifdef BARY_ON
     h.bary = bary;
@@ -120,22 +120,105 @@ RaySetup ray_setup(vec3 dir) {
     return rs;
 }
 
-// Entry distances of the ray into inner node n's two children (+inf: missed).
-vec2 bvh_child_entries(BvhNode n, vec3 org, vec3 inv, float lo, float limit) {
-    BvhNode l = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first)).v;
-    BvhNode r = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(n.first + 1u)).v;
+// What traversal needs of a node it has entered (its box is tested by the
+// parent): children or triangles. Loaded alone (two words, not the node's
+// eight) where only the index is known: a popped node, an instance's root.
+struct BvhRef {
+    uint first;
+    uint count;
+};
+BvhRef bvh_ref(BvhNode n) { return BvhRef(n.first, n.count); }
+
+// A triangle's vertices and ids as traversal loads them.
+struct BvhTriLoad {
+    vec3 v0, v1, v2;
+    uvec3 ids;
+};
+
+#ifdef BVH_PACKET
+// A packet kernel's ray: the 8 lanes of a subgroup are a 4x2 block of the
+// workgroup's 8x8 tile. Packet kernels keep every lane in the traversal
+// (no early return; a lane without a ray passes live = false), so loop
+// conditions go through BVH_ANY_LANE.
+uvec2 bvh_packet_pixel() {
+    uint li = gl_LocalInvocationIndex, lane = li % 8u, blk = li / 8u;
+    return gl_WorkGroupID.xy * 8u + uvec2((blk % 2u) * 4u + lane % 4u, (blk / 2u) * 2u + lane / 4u);
+}
+#define BVH_ANY_LANE(b) subgroupAny(b)
+
+// Packet loads are cooperative: every lane wants the same record, so lane
+// k loads its word k % 8 (one 8-lane gather fetches 8 words) and each word
+// reaches every lane by a broadcast from a constant lane, where loading
+// the record into every lane costs a gather per word on a CPU device.
+// Needs all lanes active (the packet loop is subgroup-uniform) and
+// subgroups of at least 8 (the tracer's condition for packets).
+layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer BvhWordRef { uint v; };
+uint bvh_lane_word(uint64_t a) { return BvhWordRef(a + 4ul * uint64_t(gl_SubgroupInvocationID & 7u)).v; }
+#define BVH_W(w, k) subgroupBroadcast(w, k)
+#define BVH_F(w, k) uintBitsToFloat(subgroupBroadcast(w, k))
+BvhNode bvh_node_at(uint i) {
+    uint w = bvh_lane_word(pc.bvh_nodes + 32ul * uint64_t(i));
+    return BvhNode(vec3(BVH_F(w, 0u), BVH_F(w, 1u), BVH_F(w, 2u)), BVH_W(w, 3u),
+                   vec3(BVH_F(w, 4u), BVH_F(w, 5u), BVH_F(w, 6u)), BVH_W(w, 7u));
+}
+BvhTriLoad bvh_tri_at(uint i) {
+    uint64_t a = pc.bvh_tris + 48ul * uint64_t(i);
+    uint w = bvh_lane_word(a);         // v0, inst, v1, geom
+    uint x = bvh_lane_word(a + 32ul);  // v2, prim (and the next record's words)
+    return BvhTriLoad(vec3(BVH_F(w, 0u), BVH_F(w, 1u), BVH_F(w, 2u)),
+                      vec3(BVH_F(w, 4u), BVH_F(w, 5u), BVH_F(w, 6u)),
+                      vec3(BVH_F(x, 0u), BVH_F(x, 1u), BVH_F(x, 2u)),
+                      uvec3(BVH_W(w, 3u), BVH_W(w, 7u), BVH_W(x, 3u)));
+}
+#else
+#define BVH_ANY_LANE(b) (b)
+BvhNode bvh_node_at(uint i) { return BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(i)).v; }
+// The vertices alone: the ids are loaded for hits only (bvh_tri_ids).
+BvhTriLoad bvh_tri_at(uint i) {
+    uint64_t a = pc.bvh_tris + 48ul * uint64_t(i);
+    return BvhTriLoad(BvhTriRef(a).v.v0, BvhTriRef(a).v.v1, BvhTriRef(a).v.v2, uvec3(0u));
+}
+#endif
+// The ids of triangle i, where bvh_tri_at has not loaded them.
+uvec3 bvh_tri_ids(uint i, BvhTriLoad t) {
+#ifdef BVH_PACKET
+    return t.ids;
+#else
+    uint64_t a = pc.bvh_tris + 48ul * uint64_t(i);
+    return uvec3(BvhTriRef(a).v.inst, BvhTriRef(a).v.geom, BvhTriRef(a).v.prim);
+#endif
+}
+// Where only the index is known (a popped node, an instance's root); the
+// lane kernel loads the two words it needs, not the node's eight.
+BvhRef bvh_ref_at(uint i) {
+#ifdef BVH_PACKET
+    return bvh_ref(bvh_node_at(i));
+#else
+    uint64_t a = pc.bvh_nodes + 32ul * uint64_t(i);
+    return BvhRef(BvhNodeRef(a).v.first, BvhNodeRef(a).v.count);
+#endif
+}
+
+// Entry distances of the ray into inner node n's two children (+inf:
+// missed), and the children: the one entered next needs no second load.
+vec2 bvh_child_entries(BvhRef n, vec3 org, vec3 inv, float lo, float limit, out BvhRef cl,
+                       out BvhRef cr) {
+    BvhNode l = bvh_node_at(n.first);
+    BvhNode r = bvh_node_at(n.first + 1u);
+    cl = bvh_ref(l);
+    cr = bvh_ref(r);
     return vec2(box_entry(org, inv, l.lo, l.hi, lo, limit), box_entry(org, inv, r.lo, r.hi, lo, limit));
 }
 
 // Every triangle of leaf n against the ray, hits to bvh_candidate.
-void bvh_leaf(uint ray, Ray r, RaySetup rs, BvhNode n, uint inst, inout BVH_STATE st, float lo,
+void bvh_leaf(uint ray, Ray r, RaySetup rs, BvhRef n, uint inst, inout BVH_STATE st, float lo,
               inout float limit) {
     for (uint i = 0u; i < n.count; i++) {
-        BvhTri tri = BvhTriRef(pc.bvh_tris + 48ul * uint64_t(n.first + i)).v;
+        BvhTriLoad tri = bvh_tri_at(n.first + i);
         float t;
         vec2 bary;
-        if (hit_triangle(r.origin, r.dir, rs.k, rs.s, tri, lo, limit, t, bary)) {
-            bvh_candidate(ray, st, bvh_hit(tri, t, bary, inst), limit);
+        if (hit_triangle(r.origin, r.dir, rs.k, rs.s, tri.v0, tri.v1, tri.v2, lo, limit, t, bary)) {
+            bvh_candidate(ray, st, bvh_hit(bvh_tri_ids(n.first + i, tri), t, bary, inst), limit);
         }
     }
 }
@@ -152,12 +235,12 @@ Ray bvh_to_object(BvhInstance b, Ray w) {
 
 // Into instance `i` of a two-level BVH: the ray in its mesh's space (the
 // caller pushes BVH_WORLD to come back); returns the mesh's root node.
-uint bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uint inst) {
+BvhRef bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uint inst) {
     BvhInstance b = BvhInstanceRef(pc.bvh_instances + 64ul * uint64_t(i)).v;
     r = bvh_to_object(b, world);
     rs = ray_setup(r.dir);
     inst = b.inst;
-    return b.root;
+    return bvh_ref_at(b.root);
 }
 
 #ifdef BVH_PACKET
@@ -180,13 +263,12 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     uint stack[BVH_STACK];
     float stack_t[BVH_STACK];
     uint sp = 0u;
-    uint node = 0u;
     float limit = live ? hi : -1.0;
     float lo_ = live ? lo : 1.0;
     BvhNode root = BvhNodeRef(pc.bvh_nodes).v;
+    BvhRef n = bvh_ref(root);
     bool go = subgroupAny(!isinf(box_entry(r.origin, rs.inv, root.lo, root.hi, lo_, limit)));
     while (go) {
-        BvhNode n = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(node)).v;
         bool descend = false;
         if (n.count == BVH_INSTANCE_LEAF) {
             // Into the instance: its mesh's BVH with the ray in its space.
@@ -195,12 +277,13 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
                 stack_t[sp] = -1.0 / 0.0;
                 sp++;
             }
-            node = bvh_enter(n.first, world, r, rs, inst);
+            n = bvh_enter(n.first, world, r, rs, inst);
             descend = true;
         } else if (n.count > 0u) {
             bvh_leaf(ray, r, rs, n, inst, st, lo_, limit);
         } else {
-            vec2 e = bvh_child_entries(n, r.origin, rs.inv, lo_, limit);
+            BvhRef cl, cr;
+            vec2 e = bvh_child_entries(n, r.origin, rs.inv, lo_, limit, cl, cr);
             float el = e.x, er = e.y;
             bool hl = !isinf(el), hr = !isinf(er);
             bool anyl = subgroupAny(hl), anyr = subgroupAny(hr);
@@ -213,7 +296,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
                     stack_t[sp] = left_first ? er : el;
                     sp++;
                 }
-                node = left_first ? n.first : n.first + 1u;
+                n = left_first ? cl : cr;
                 descend = true;
             }
         }
@@ -229,7 +312,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
                 }
                 // box_entry's test against the limit as it is now.
                 if (subgroupAny(stack_t[sp] <= limit * 1.0000004)) {
-                    node = subgroupBroadcastFirst(stack[sp]);
+                    n = bvh_ref_at(subgroupBroadcastFirst(stack[sp]));
                     go = true;
                     break;
                 }
@@ -247,41 +330,45 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     RaySetup world_rs = ray_setup(r.dir);
     RaySetup rs = world_rs;
     uint inst = 0u;
+    // Pushed nodes with the ray's entry distance into each: a pop tests it
+    // against the limit as it is then, with no load.
     uint stack[BVH_STACK];
+    float stack_t[BVH_STACK];
     uint sp = 0u;
-    uint node = 0u;
     float limit = hi;
     BvhNode root = BvhNodeRef(pc.bvh_nodes).v;
     if (isinf(box_entry(r.origin, rs.inv, root.lo, root.hi, lo, limit))) return;
+    BvhRef n = bvh_ref(root);
     while (true) {
-        BvhNode n = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(node)).v;
         if (n.count == BVH_INSTANCE_LEAF) {
             // Into the instance: its mesh's BVH with the ray in its space.
             if (sp < BVH_STACK) {
                 stack[sp] = BVH_WORLD;
+                stack_t[sp] = -1.0 / 0.0;
                 sp++;
             }
-            node = bvh_enter(n.first, world, r, rs, inst);
+            n = bvh_enter(n.first, world, r, rs, inst);
             continue;
         } else if (n.count > 0u) {
             bvh_leaf(ray, r, rs, n, inst, st, lo, limit);
         } else {
-            vec2 e = bvh_child_entries(n, r.origin, rs.inv, lo, limit);
+            BvhRef cl, cr;
+            vec2 e = bvh_child_entries(n, r.origin, rs.inv, lo, limit, cl, cr);
             float el = e.x, er = e.y;
-            uint near = el <= er ? n.first : n.first + 1u;
-            uint far = near == n.first ? n.first + 1u : n.first;
+            bool left_first = el <= er;
             float en = min(el, er), ef = max(el, er);
             if (!isinf(en)) {
                 if (!isinf(ef) && sp < BVH_STACK) {
-                    stack[sp] = far;
+                    stack[sp] = left_first ? n.first + 1u : n.first;
+                    stack_t[sp] = ef;
                     sp++;
                 }
-                node = near;
+                n = left_first ? cl : cr;
                 continue;
             }
         }
         // Pop the next node still in range (entries may now be past the
-        // shrunken limit: culling prunes them here).
+        // shrunken limit: culling prunes them here; box_entry's test).
         bool found = false;
         while (sp > 0u) {
             sp--;
@@ -290,9 +377,8 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
                 rs = world_rs;
                 continue;
             }
-            BvhNode c = BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(stack[sp])).v;
-            if (!isinf(box_entry(r.origin, rs.inv, c.lo, c.hi, lo, limit))) {
-                node = stack[sp];
+            if (stack_t[sp] <= limit * 1.0000004) {
+                n = bvh_ref_at(stack[sp]);
                 found = true;
                 break;
             }

@@ -25,21 +25,27 @@ void bvh_candidate(uint ray, inout Hit best, Hit h, inout float limit) {
 #include "bvh.glsl"
 
 // The closest hit of the ray from o in [lo, hi]: false where none.
-bool closest(uint ray, vec3 o, vec3 dir, float lo, float hi, out Hit h) {
+// `live`: false for lanes with nothing to trace (packets need them in).
+bool closest(uint ray, vec3 o, vec3 dir, float lo, float hi, bool live, out Hit h) {
+    h.t = 1.0 / 0.0;
+#ifndef BVH_PACKET
+    if (!live) return false;
+#endif
     Ray q;
     q.origin = o;
     q.dir = dir;
     q.tmin = lo;
     q.tmax = hi;
-    h.t = 1.0 / 0.0;
-    bvh_trace(ray, q, h, lo, hi, true);
+    bvh_trace(ray, q, h, lo, hi, live);
     return !isinf(h.t);
 }
 #else
 #include "rayquery.glsl"
 layout(set = 0, binding = BINDING_TLAS) uniform accelerationStructureEXT tlas;
 
-bool closest(uint ray, vec3 o, vec3 dir, float lo, float hi, out Hit h) {
+#define BVH_ANY_LANE(b) (b)
+bool closest(uint ray, vec3 o, vec3 dir, float lo, float hi, bool live, out Hit h) {
+    if (!live) return false;
     rayQueryEXT q;
     rayQueryInitializeEXT(q, tlas, gl_RayFlagsOpaqueEXT, 0xFF, o, lo, dir, hi);
     while (rayQueryProceedEXT(q)) {}
@@ -50,29 +56,56 @@ bool closest(uint ray, vec3 o, vec3 dir, float lo, float hi, out Hit h) {
 #endif
 
 void main() {
+#ifdef BVH_PACKET
+    uvec2 id = bvh_packet_pixel();
+#else
     uvec2 id = gl_GlobalInvocationID.xy;
+#endif
     uint ray = id.y * pc.launch_width + id.x;
-    if (id.x >= pc.launch_width || ray >= pc.ray_count) return;
-    Ray r = load_ray(ray);
+    bool live = id.x < pc.launch_width && ray < pc.ray_count;
+#ifndef BVH_PACKET
+    if (!live) return;
+#endif
+    Ray r;
+    if (live) {
+        r = load_ray(ray);
+    } else {
+        r.origin = vec3(0.0);
+        r.dir = vec3(0.0, 0.0, 1.0);
+        r.tmin = 0.0;
+        r.tmax = 0.0;
+    }
     vec3 o = r.origin;
     float base = 0.0;
     uint count = 0u, found = 0u, passes = 0u;
-    for (;;) {
+    // `done` lanes sit the rest out (a packet goes on while any lane traces).
+    bool done = !live;
+    while (BVH_ANY_LANE(!done)) {
         float lo = count == 0u ? r.tmin : 0.0;
         Hit h;
-        bool hit = closest(ray, o, r.dir, lo, r.tmax - base, h);
+        bool hit = closest(ray, o, r.dir, lo, r.tmax - base, !done, h);
+        if (done) continue;
         passes++;
-        if (!hit) break;
+        if (!hit) {
+            done = true;
+            continue;
+        }
         found++;
-        if (count == pc.capacity) break;
+        if (count == pc.capacity) {
+            done = true;
+            continue;
+        }
         float t = h.t;
         h.t = base + t;
         store_hit(slot_of(ray, count), h);
         count++;
-        if (count == pc.capacity && (pc.flags & FLAG_ALL_HITS) == 0u) break;
+        if (count == pc.capacity && (pc.flags & FLAG_ALL_HITS) == 0u) {
+            done = true;
+            continue;
+        }
         float step = t + pc.retrace_eps;
         o += step * r.dir;
         base += step;
     }
-    store_stats(ray, RayStats(count, found, 0u, found, 0u, passes, 1.0 / 0.0, NO_SIMD));
+    if (live) store_stats(ray, RayStats(count, found, 0u, found, 0u, passes, 1.0 / 0.0, NO_SIMD));
 }

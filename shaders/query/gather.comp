@@ -39,8 +39,7 @@ layout(set = 0, binding = BINDING_TLAS) uniform accelerationStructureEXT tlas;
 // Packet traversal needs every lane of a subgroup in the loop: no early
 // return before it; a lane without a ray traces an empty interval.
 void main() {
-    uint li = gl_LocalInvocationIndex, lane = li % 8u, blk = li / 8u;
-    uvec2 id = gl_WorkGroupID.xy * 8u + uvec2((blk % 2u) * 4u + lane % 4u, (blk / 2u) * 2u + lane / 4u);
+    uvec2 id = bvh_packet_pixel();
     uint ray = id.y * pc.launch_width + id.x;
     bool live = id.x < pc.launch_width && ray < pc.ray_count;
     Ray r;

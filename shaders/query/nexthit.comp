@@ -23,12 +23,20 @@ void bvh_candidate(uint ray, inout NextState p, Hit h, inout float limit) {
 }
 #include "bvh.glsl"
 
-void search(inout NextState p, Ray r, float lo, float hi) { bvh_trace(p.ray, r, p, lo, hi, true); }
+// `live`: false for lanes with nothing to search (packets need them in).
+void search(inout NextState p, Ray r, float lo, float hi, bool live) {
+#ifndef BVH_PACKET
+    if (!live) return;
+#endif
+    bvh_trace(p.ray, r, p, lo, hi, live);
+}
 #else
 #include "rayquery.glsl"
 layout(set = 0, binding = BINDING_TLAS) uniform accelerationStructureEXT tlas;
 
-void search(inout NextState p, Ray r, float lo, float hi) {
+#define BVH_ANY_LANE(b) (b)
+void search(inout NextState p, Ray r, float lo, float hi, bool live) {
+    if (!live) return;
     rayQueryEXT q;
     rayQueryInitializeEXT(q, tlas, gl_RayFlagsNoOpaqueEXT, 0xFF, r.origin, lo, r.dir, hi);
     while (rayQueryProceedEXT(q)) {
@@ -41,35 +49,60 @@ void search(inout NextState p, Ray r, float lo, float hi) {
 #endif
 
 void main() {
+#ifdef BVH_PACKET
+    uvec2 id = bvh_packet_pixel();
+#else
     uvec2 id = gl_GlobalInvocationID.xy;
+#endif
     uint ray = id.y * pc.launch_width + id.x;
-    if (id.x >= pc.launch_width || ray >= pc.ray_count) return;
-    Ray r = load_ray(ray);
+    bool live = id.x < pc.launch_width && ray < pc.ray_count;
+#ifndef BVH_PACKET
+    if (!live) return;
+#endif
+    Ray r;
+    if (live) {
+        r = load_ray(ray);
+    } else {
+        r.origin = vec3(0.0);
+        r.dir = vec3(0.0, 0.0, 1.0);
+    }
     NextState p;
     p.last = before_all();
     p.candidates = 0u;
     p.ray = ray;
     p.count = 0u;
     uint count = 0u, found = 0u, passes = 0u;
-    for (;;) {
+    // Each round: the closest hit past the last, then its ties. `done`
+    // lanes sit the rest out (a packet goes on while any lane searches).
+    bool done = !live;
+    while (BVH_ANY_LANE(!done)) {
         float lo = count == 0u ? r.tmin : max(r.tmin, p.last.t - tie_window(p.last.t));
         p.best = no_hit();
         p.phase = PHASE_CLOSEST;
-        search(p, r, lo, r.tmax);
-        passes++;
-        if (isinf(p.best.t)) break;
-        found++;
-        if (count == pc.capacity) break;
+        search(p, r, lo, r.tmax, !done);
+        bool ties = false;
+        if (!done) {
+            passes++;
+            if (isinf(p.best.t)) {
+                done = true;
+            } else {
+                found++;
+                done = count == pc.capacity;
+                ties = !done;
+            }
+        }
         float t = p.best.t;
-        p.phase = PHASE_TIES;
         float w = tie_window(t);
-        search(p, r, max(lo, t - w), min(r.tmax, t + w));
-        passes++;
-        store_hit(slot_of(ray, count), p.best);
-        count++;
-        p.count = count;
-        p.last = p.best;
-        if (count == pc.capacity && (pc.flags & FLAG_ALL_HITS) == 0u) break;
+        if (ties) p.phase = PHASE_TIES;
+        search(p, r, max(lo, t - w), min(r.tmax, t + w), ties);
+        if (ties) {
+            passes++;
+            store_hit(slot_of(ray, count), p.best);
+            count++;
+            p.count = count;
+            p.last = p.best;
+            if (count == pc.capacity && (pc.flags & FLAG_ALL_HITS) == 0u) done = true;
+        }
     }
-    store_stats(ray, RayStats(count, found, 0u, p.candidates, 0u, passes, 1.0 / 0.0, NO_SIMD));
+    if (live) store_stats(ray, RayStats(count, found, 0u, p.candidates, 0u, passes, 1.0 / 0.0, NO_SIMD));
 }
