@@ -248,8 +248,8 @@ BvhRef bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uint inst) {
 // tree together; a node is entered when any lane's ray enters it, the near
 // child by majority vote, and every lane tests every triangle of a visited
 // leaf against its own ray and limit. The node stream is subgroup-uniform:
-// every branch is taken by all lanes, and neighbouring rays share each
-// node's loads in cache (on lavapipe they stay 8-lane gathers). Lanes
+// every branch is taken by all lanes, so a node's words are loaded once
+// for the subgroup (cooperative loads, bvh_node_at). Lanes
 // without a ray take part with an empty interval (lo > hi). Each lane keeps
 // the (uniform) stack of nodes and its own entry distance into each, so a
 // pop needs no load when culling has moved every lane's limit past it.
