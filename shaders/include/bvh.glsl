@@ -80,8 +80,9 @@ bool hit_triangle(vec3 org, vec3 dir, uvec3 k, vec3 s, vec3 v0, vec3 v1, vec3 v2
     return true;
 }
 
-// The candidate record of a hit at t on the triangle with ids (ti, geom,
-// prim), in instance `inst` where the triangle is a two-level BVH's.
+// The candidate record of a hit at t on the triangle with `ids` (instance
+// or BVH_CURRENT_INSTANCE, geometry, primitive); `inst`: the instance the
+// traversal is in.
 Hit bvh_hit(uvec3 ids, float t, vec2 bary, uint inst) {
     Hit h;
     h.t = t;
@@ -120,9 +121,8 @@ RaySetup ray_setup(vec3 dir) {
     return rs;
 }
 
-// What traversal needs of a node it has entered (its box is tested by the
-// parent): children or triangles. Loaded alone (two words, not the node's
-// eight) where only the index is known: a popped node, an instance's root.
+// What traversal needs of a node it has entered (its box was tested by
+// the parent): its children or its triangles.
 struct BvhRef {
     uint first;
     uint count;
@@ -153,18 +153,21 @@ uvec2 bvh_packet_pixel() {
 // Needs all lanes active (the packet loop is subgroup-uniform) and
 // subgroups of at least 8 (the tracer's condition for packets).
 layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer BvhWordRef { uint v; };
-uint bvh_lane_word(uint64_t a) { return BvhWordRef(a + 4ul * uint64_t(gl_SubgroupInvocationID & 7u)).v; }
+// Word k & mask of the record at a (mask 7: 8 words, 3: 4 words).
+uint bvh_lane_word(uint64_t a, uint mask) {
+    return BvhWordRef(a + 4ul * uint64_t(gl_SubgroupInvocationID & mask)).v;
+}
 #define BVH_W(w, k) subgroupBroadcast(w, k)
 #define BVH_F(w, k) uintBitsToFloat(subgroupBroadcast(w, k))
 BvhNode bvh_node_at(uint i) {
-    uint w = bvh_lane_word(pc.bvh_nodes + 32ul * uint64_t(i));
+    uint w = bvh_lane_word(pc.bvh_nodes + 32ul * uint64_t(i), 7u);
     return BvhNode(vec3(BVH_F(w, 0u), BVH_F(w, 1u), BVH_F(w, 2u)), BVH_W(w, 3u),
                    vec3(BVH_F(w, 4u), BVH_F(w, 5u), BVH_F(w, 6u)), BVH_W(w, 7u));
 }
 BvhTriLoad bvh_tri_at(uint i) {
     uint64_t a = pc.bvh_tris + 48ul * uint64_t(i);
-    uint w = bvh_lane_word(a);         // v0, inst, v1, geom
-    uint x = bvh_lane_word(a + 32ul);  // v2, prim (and the next record's words)
+    uint w = bvh_lane_word(a, 7u);         // v0, inst, v1, geom
+    uint x = bvh_lane_word(a + 32ul, 3u);  // v2, prim (not past the record)
     return BvhTriLoad(vec3(BVH_F(w, 0u), BVH_F(w, 1u), BVH_F(w, 2u)),
                       vec3(BVH_F(w, 4u), BVH_F(w, 5u), BVH_F(w, 6u)),
                       vec3(BVH_F(x, 0u), BVH_F(x, 1u), BVH_F(x, 2u)),
