@@ -369,7 +369,7 @@ fn summarise(
 }
 
 /// The default benchmark: the paper's baselines (first-hit, unsorted
-/// all-hit), AoS/SoA x progressive/post-pass x N in {4, all} on each
+/// all-hit), each backend's first-hit kernel, AoS/SoA x progressive/post-pass x N in {4, all} on each
 /// backend, and keep-N vs culling for
 /// N in {1, 4, 16} on each backend, exact next-hit for the same N, and
 /// epsilon re-trace for N = 16.
@@ -388,6 +388,11 @@ pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
         }
     };
     for &backend in backends {
+        // Each backend's first-hit kernel (none in WGSL).
+        push(Query {
+            backend,
+            ..Query::first_hit()
+        });
         for layout in [HitLayout::Aos, HitLayout::Soa] {
             for sort in [SortMode::Progressive, SortMode::PostPass] {
                 for max_hits in [MaxHits::N(4), MaxHits::All] {
@@ -494,8 +499,8 @@ pub struct BuildRow {
     pub order_ms: f64,
     pub build_ms: f64,
     pub backend: Backend,
-    /// Median GPU ms and rates of first-hit (the pipeline's closest-hit
-    /// baseline; ray queries: N = 1 with culling) and of all-hit gathering
+    /// Median GPU ms and rates of first-hit (the backend's closest-hit
+    /// kernel; WGSL: N = 1 with culling) and of all-hit gathering
     /// (AoS, progressive sort).
     pub first_hit_ms: f64,
     pub first_hit_mrays_per_s: f64,
@@ -566,10 +571,13 @@ pub fn measure_builds(
         let tracer = Tracer::with_options(ctx, s, options)?;
         let b = tracer.build_stats().clone();
         for &backend in backends {
-            // Ray queries have no first-hit baseline: N = 1 with culling is
-            // the closest hit there.
-            let first = if backend == Backend::Pipeline {
-                Query::first_hit()
+            // WGSL has no first-hit kernel: N = 1 with culling is the
+            // closest hit there.
+            let first = if backend != Backend::Wgsl {
+                Query {
+                    backend,
+                    ..Query::first_hit()
+                }
             } else {
                 Query {
                     backend,

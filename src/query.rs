@@ -51,7 +51,8 @@ pub enum Method {
     /// new ray from the hit point moved `retrace_eps` along the ray. Inexact
     /// by design; measured, not recommended.
     EpsRetrace,
-    /// Baseline: opaque traversal with a closest-hit shader, one hit per ray.
+    /// Baseline: opaque traversal with a closest-hit shader, one hit per ray
+    /// (ray queries and the compute backend: one closest-hit traversal).
     FirstHit,
 }
 
@@ -289,9 +290,9 @@ impl Query {
                 "the first-hit baseline returns one hit per ray: use max hits 1".into(),
             ));
         }
-        if self.method == Method::FirstHit && self.backend != Backend::Pipeline {
+        if self.method == Method::FirstHit && self.backend == Backend::Wgsl {
             return Err(Error::Query(
-                "the first-hit baseline runs on the ray tracing pipeline backend only".into(),
+                "the WGSL kernel has no first-hit baseline (use culling with max hits 1)".into(),
             ));
         }
         if self.backend == Backend::Wgsl {
@@ -347,12 +348,9 @@ impl Query {
     }
 
     /// A short name for tables: `aos/progressive/N=4`, `first-hit`,
-    /// `rq/cull/soa/post/N=1` (backend and method prefixes only when not
-    /// the defaults).
+    /// `rq/first-hit`, `rq/cull/soa/post/N=1` (backend and method prefixes
+    /// only when not the defaults).
     pub fn label(&self) -> String {
-        if self.method == Method::FirstHit {
-            return "first-hit".into();
-        }
         let mut prefix = String::new();
         match self.backend {
             Backend::RayQuery => prefix += "rq/",
@@ -362,6 +360,9 @@ impl Query {
                 t => prefix += &format!("compute-{}/", t.name()),
             },
             Backend::Pipeline => {}
+        }
+        if self.method == Method::FirstHit {
+            return prefix + "first-hit";
         }
         match self.method {
             Method::Cull => prefix += "cull/",

@@ -18,6 +18,8 @@ pub struct Configurations {
     pub layouts: Vec<HitLayout>,
     pub sorts: Vec<SortMode>,
     pub max_hits: Vec<MaxHits>,
+    /// The first-hit baseline: the pipeline's, and the closest-hit kernel
+    /// of every other backend in `backends` that has one (not WGSL).
     pub first_hit: bool,
     /// Per-ray slots for `MaxHits::All`.
     pub capacity: u32,
@@ -53,6 +55,17 @@ impl Configurations {
                 merge: self.merge,
                 ..Query::first_hit()
             });
+            // Ray queries and the compute backend: their closest-hit kernel.
+            for &backend in &self.backends {
+                let q = Query {
+                    backend,
+                    merge: self.merge,
+                    ..Query::first_hit()
+                };
+                if backend != Backend::Pipeline && q.validate().is_ok() {
+                    out.push(q);
+                }
+            }
         }
         for &backend in &self.backends {
             for &method in &self.methods {

@@ -261,10 +261,14 @@ fn verify_reports_inexact_methods_without_failing() {
         stdout.contains("inexact methods (reported, not failed)"),
         "{stdout}"
     );
-    // Only the first-hit baseline is owed exactness here.
+    // Only the first-hit baselines (one per backend with a first-hit
+    // kernel: pipeline, ray query, compute per traversal) are owed
+    // exactness here.
+    let first_hits = stdout.lines().filter(|l| l.contains("first-hit ")).count();
+    assert!(first_hits >= 3, "{stdout}");
     assert_eq!(
         stdout.lines().last(),
-        Some("verify: 1/1 configurations exact"),
+        Some(format!("verify: {first_hits}/{first_hits} configurations exact").as_str()),
         "{stdout}"
     );
 }

@@ -184,7 +184,7 @@ fn compute_backend_needs_its_bvh() {
 }
 
 #[test]
-fn compute_next_hit_is_exact_and_eps_retrace_like_the_ray_query_one() {
+fn compute_next_hit_and_first_hit_are_exact_and_eps_retrace_like_the_ray_query_one() {
     for name in ["shells", "grid", "m35"] {
         let scene = Scene::load(&format!("builtin:{name}")).unwrap();
         let t = tracer(&scene);
@@ -200,6 +200,18 @@ fn compute_next_hit_is_exact_and_eps_retrace_like_the_ray_query_one() {
                     ..Query::default()
                 };
                 let hits = t.trace(&rays, &q).unwrap();
+                assert_exact_list(&format!("{name} {}", q.label()), &hits, &reference, &q);
+            }
+            // The first-hit kernel: one closest-hit traversal, on both
+            // backends without a closest-hit shader.
+            for backend in [Backend::Compute, Backend::RayQuery] {
+                let q = Query {
+                    backend,
+                    traversal,
+                    ..Query::first_hit()
+                };
+                let hits = t.trace(&rays, &q).unwrap();
+                assert!(q.label().ends_with("first-hit"), "{}", q.label());
                 assert_exact_list(&format!("{name} {}", q.label()), &hits, &reference, &q);
             }
             // Epsilon re-trace is inexact by design: the same closest hits

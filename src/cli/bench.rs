@@ -388,6 +388,14 @@ fn select_queries(a: &BenchArgs, ctx: &multihit::Context) -> Vec<Query> {
         },
     ];
     for backend in backends {
+        // Each backend's first-hit kernel (the pipeline's is above).
+        let first = Query {
+            backend,
+            ..Query::first_hit()
+        };
+        if first.validate().is_ok() && !out.contains(&first) {
+            out.push(first);
+        }
         for method in q.methods(MethodArg::Gather) {
             for layout in q.layouts(LayoutArg::Aos) {
                 for sort in q.sorts(SortArg::Progressive) {

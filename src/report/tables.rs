@@ -469,8 +469,8 @@ pub fn builds(rows: &[crate::bench::BuildRow]) -> Table {
     t
 }
 
-/// The backends side by side (median GPU ms of the same rays): the first-hit
-/// baseline (N = 1 with culling where a backend has no first-hit method),
+/// The backends side by side (median GPU ms of the same rays): each
+/// backend's first-hit kernel (N = 1 with culling where it has none: WGSL),
 /// all hits sorted, keep-N and culling for N = 1, 4, 16; AoS, progressive
 /// sort, fixed output. The last columns: ray queries over the fastest
 /// compute kernel for the same mode, and for culling, ray-query keep-N over
@@ -515,7 +515,7 @@ pub fn backends(rows: &[BenchRow]) -> Table {
     header.push("rq keep-N / compute".into());
     let header_refs: Vec<&str> = header.iter().map(String::as_str).collect();
     let mut t = Table::new(
-        "Backends side by side (GPU ms; first hit = N = 1 with culling where there is no first-hit method)",
+        "Backends side by side (GPU ms; first hit: each backend's closest-hit kernel, N = 1 culling in WGSL)",
         &header_refs,
     );
     let modes: Vec<(String, Method, MaxHits)> =
@@ -531,12 +531,12 @@ pub fn backends(rows: &[BenchRow]) -> Table {
                 r.scene == scene
                     && r.query.method == m
                     && r.query.max_hits == n
-                    && (m == Method::FirstHit || (r.query.backend == b && r.query.traversal == tr))
+                    && r.query.backend == b
+                    && r.query.traversal == tr
             })
         };
-        match (m, b) {
-            (Method::FirstHit, Backend::Pipeline) => pick(Method::FirstHit),
-            (Method::FirstHit, _) => pick(Method::Cull),
+        match m {
+            Method::FirstHit => pick(Method::FirstHit).or_else(|| pick(Method::Cull)),
             _ => pick(m),
         }
         .map(|r| r.total_ms.median)
