@@ -246,6 +246,15 @@ BvhRef bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uint inst) {
     return bvh_ref_at(b.root);
 }
 
+// Pushes a node and the ray's entry distance into it (bvh_trace's stack,
+// stack_t and sp; a full stack drops the node).
+#define BVH_PUSH(node, t)              \
+    if (sp < BVH_STACK) {              \
+        stack[sp] = node;              \
+        stack_t[sp] = t;               \
+        sp++;                          \
+    }
+
 #ifdef BVH_PACKET
 // Packet traversal: the lanes of a subgroup (neighbouring rays) walk the
 // tree together; a node is entered when any lane's ray enters it, the near
@@ -275,11 +284,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
         bool descend = false;
         if (n.count == BVH_INSTANCE_LEAF) {
             // Into the instance: its mesh's BVH with the ray in its space.
-            if (sp < BVH_STACK) {
-                stack[sp] = BVH_WORLD;
-                stack_t[sp] = -1.0 / 0.0;
-                sp++;
-            }
+            BVH_PUSH(BVH_WORLD, -1.0 / 0.0);
             n = bvh_enter(n.first, world, r, rs, inst);
             descend = true;
         } else if (n.count > 0u) {
@@ -294,10 +299,8 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
                 uint votes_l = subgroupBallotBitCount(subgroupBallot(hl && el <= er));
                 uint votes_r = subgroupBallotBitCount(subgroupBallot(hr && er < el));
                 bool left_first = anyl && (!anyr || votes_l >= votes_r);
-                if (anyl && anyr && sp < BVH_STACK) {
-                    stack[sp] = left_first ? n.first + 1u : n.first;
-                    stack_t[sp] = left_first ? er : el;
-                    sp++;
+                if (anyl && anyr) {
+                    BVH_PUSH(left_first ? n.first + 1u : n.first, left_first ? er : el);
                 }
                 n = left_first ? cl : cr;
                 descend = true;
@@ -345,11 +348,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     while (true) {
         if (n.count == BVH_INSTANCE_LEAF) {
             // Into the instance: its mesh's BVH with the ray in its space.
-            if (sp < BVH_STACK) {
-                stack[sp] = BVH_WORLD;
-                stack_t[sp] = -1.0 / 0.0;
-                sp++;
-            }
+            BVH_PUSH(BVH_WORLD, -1.0 / 0.0);
             n = bvh_enter(n.first, world, r, rs, inst);
             continue;
         } else if (n.count > 0u) {
@@ -361,10 +360,8 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
             bool left_first = el <= er;
             float en = min(el, er), ef = max(el, er);
             if (!isinf(en)) {
-                if (!isinf(ef) && sp < BVH_STACK) {
-                    stack[sp] = left_first ? n.first + 1u : n.first;
-                    stack_t[sp] = ef;
-                    sp++;
+                if (!isinf(ef)) {
+                    BVH_PUSH(left_first ? n.first + 1u : n.first, ef);
                 }
                 n = left_first ? cl : cr;
                 continue;

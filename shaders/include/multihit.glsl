@@ -154,6 +154,12 @@ uint ray_capacity(uint ray) {
 }
 
 Ray load_ray(uint ray) { return RayRef(pc.rays + 32ul * uint64_t(ray)).v; }
+// Packet kernels keep lanes without a ray in the loop: they get an empty
+// ray (tmin = tmax = 0) instead of a load past the ray buffer.
+Ray load_ray_or_none(uint ray, bool live) {
+    if (live) return load_ray(ray);
+    return Ray(vec3(0.0), 0.0, vec3(0.0, 0.0, 1.0), 0.0);
+}
 
 void store_stats(uint ray, RayStats s) { StatsRef(pc.stats + STATS_SIZE * uint64_t(ray)).v = s; }
 RayStats load_stats(uint ray) { return StatsRef(pc.stats + STATS_SIZE * uint64_t(ray)).v; }

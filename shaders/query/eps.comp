@@ -66,15 +66,7 @@ void main() {
 #ifndef BVH_PACKET
     if (!live) return;
 #endif
-    Ray r;
-    if (live) {
-        r = load_ray(ray);
-    } else {
-        r.origin = vec3(0.0);
-        r.dir = vec3(0.0, 0.0, 1.0);
-        r.tmin = 0.0;
-        r.tmax = 0.0;
-    }
+    Ray r = load_ray_or_none(ray, live);
     vec3 o = r.origin;
     float base = 0.0;
     uint count = 0u, found = 0u, passes = 0u;

@@ -42,11 +42,10 @@ void main() {
     uvec2 id = bvh_packet_pixel();
     uint ray = id.y * pc.launch_width + id.x;
     bool live = id.x < pc.launch_width && ray < pc.ray_count;
-    Ray r;
+    Ray r = load_ray_or_none(ray, live);
     GatherState g;
     float lo = 1.0, hi = 0.0;
     if (live) {
-        r = load_ray(ray);
         lo = r.tmin;
         hi = r.tmax;
 #ifdef MODE_PROBE
@@ -54,9 +53,6 @@ void main() {
 #else
         g = gather_begin();
 #endif
-    } else {
-        r.origin = vec3(0.0);
-        r.dir = vec3(0.0, 0.0, 1.0);
     }
     bvh_trace(ray, r, g, lo, hi, live);
     if (live) {

@@ -59,13 +59,7 @@ void main() {
 #ifndef BVH_PACKET
     if (!live) return;
 #endif
-    Ray r;
-    if (live) {
-        r = load_ray(ray);
-    } else {
-        r.origin = vec3(0.0);
-        r.dir = vec3(0.0, 0.0, 1.0);
-    }
+    Ray r = load_ray_or_none(ray, live);
     NextState p;
     p.last = before_all();
     p.candidates = 0u;
