@@ -5,7 +5,7 @@
 use crate::error::{Error, Result};
 use crate::hits::{Hit, HitList, RayStats};
 use crate::passes::layout::{
-    HitRecord, HitRecordBary, PushConstants, FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE,
+    HitRecord, HitRecordBary, PushConstants, FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE, FLAG_SPREAD,
     PUSH_CONSTANT_SIZE,
 };
 use crate::passes::{
@@ -872,7 +872,13 @@ impl Tracer {
         let sort = (gathers && query.sort == SortMode::PostPass)
             .then(|| self.sort_pass(query.layout, query.barycentrics))
             .transpose()?;
-        let push = out.push;
+        let (mut push, mut probe_push) = (out.push, out.push);
+        if let Some(c) = &out.tiles {
+            c.record_zero(cmd);
+            shader_barrier(&self.ctx, cmd);
+            push.tiles = c.address();
+            probe_push.tiles = c.address() + 4;
+        }
         let (width, height) = (rays.launch_width, rays.count.div_ceil(rays.launch_width));
         let set = out.wgsl.as_ref().map(|w| &w.1);
         let stamp = |i| {
@@ -888,7 +894,7 @@ impl Tracer {
         shader_barrier(&self.ctx, cmd);
         stamp(1);
         if let Some(p) = &probe {
-            p.record(cmd, &push, set, width, height);
+            p.record(cmd, &probe_push, set, width, height);
             shader_barrier(&self.ctx, cmd);
         }
         stamp(2);
@@ -1130,6 +1136,8 @@ pub struct GpuHits {
     /// Exact-size output: the offsets (and the scan's buffers) the slots
     /// follow.
     csr: Option<ScanBuffers>,
+    /// CPU devices, ray-query and compute backends: the tile counters.
+    tiles: Option<Buffer>,
 }
 
 impl GpuHits {
@@ -1279,6 +1287,9 @@ impl GpuHits {
         if csr.is_some() {
             flags |= FLAG_CSR;
         }
+        if ctx.info().is_cpu() {
+            flags |= FLAG_SPREAD;
+        }
         let push = PushConstants {
             rays: rays.address,
             hits: hits.address(),
@@ -1305,7 +1316,23 @@ impl GpuHits {
                 .as_ref()
                 .and_then(|b| b.instances.as_ref())
                 .map_or(0, Buffer::address),
+            tiles: 0,
         };
+        // A CPU device's compute kernels share out their tiles
+        // (shaders/include/tiles.glsl): a counter for the traversal and one
+        // for the tie probe, zeroed where the passes are recorded.
+        let tiles = (ctx.info().shares_tiles()
+            && matches!(query.backend, Backend::RayQuery | Backend::Compute))
+        .then(|| {
+            Buffer::new(
+                ctx,
+                "tile counters",
+                8,
+                vk::BufferUsageFlags::empty(),
+                MemoryLocation::GpuOnly,
+            )
+        })
+        .transpose()?;
         Ok(Self {
             hits,
             stats,
@@ -1319,6 +1346,7 @@ impl GpuHits {
             generation: tracer.generation,
             keys: tracer.keys.clone(),
             csr,
+            tiles,
         })
     }
 

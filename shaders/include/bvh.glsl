@@ -140,9 +140,9 @@ struct BvhTriLoad {
 // workgroup's 8x8 tile. Packet kernels keep every lane in the traversal
 // (no early return; a lane without a ray passes live = false), so loop
 // conditions go through BVH_ANY_LANE.
-uvec2 bvh_packet_pixel() {
-    uint li = gl_LocalInvocationIndex, lane = li % 8u, blk = li / 8u;
-    return gl_WorkGroupID.xy * 8u + uvec2((blk % 2u) * 4u + lane % 4u, (blk / 2u) * 2u + lane / 4u);
+uvec2 bvh_packet_pixel(uvec2 tile, uint li) {
+    uint lane = li % 8u, blk = li / 8u;
+    return tile * 8u + uvec2((blk % 2u) * 4u + lane % 4u, (blk / 2u) * 2u + lane / 4u);
 }
 #define BVH_ANY_LANE(b) subgroupAny(b)
 

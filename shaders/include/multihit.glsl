@@ -16,8 +16,10 @@
 #extension GL_EXT_scalar_block_layout : require
 #extension GL_EXT_shader_explicit_arithmetic_types_int64 : require
 #ifdef SIMD_ON
-// Sort SIMD utilisation (SORT_STEP): where the device has subgroup ballots
-// in this stage (src/vk/context.rs decides per stage).
+// Where the device has subgroup ballots in this stage (src/vk/context.rs
+// decides per stage): sort SIMD utilisation (SORT_STEP), and compute
+// kernels sharing out tiles on CPU devices (tiles.glsl).
+#extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_ballot : require
 #endif
 
@@ -96,7 +98,7 @@ struct GatherState {
     SortSimd simd;
 };
 
-// Push constants shared by every pass; 112 bytes.
+// Push constants shared by every pass; 120 bytes.
 layout(push_constant, scalar) uniform PushConstants {
     uint64_t rays;      // Ray[ray_count]
     uint64_t hits;      // hit slots: ray_count * capacity records (AoS) or field arrays (SoA)
@@ -115,11 +117,13 @@ layout(push_constant, scalar) uniform PushConstants {
     uint64_t bvh_nodes; // compute backend: its own BVH (src/bvh.rs, bvh.glsl), else 0
     uint64_t bvh_tris;
     uint64_t bvh_instances; // two levels: BvhInstance per scene instance, else 0
+    uint64_t tiles;     // compute kernels on a CPU device: the tile counter (tiles.glsl), else 0
 } pc;
 
 #define FLAG_MERGE 1u
 #define FLAG_ALL_HITS 2u  // max hits = all: detect overflow past capacity
 #define FLAG_CSR 4u       // exact-size output: per-ray slots from a prefix sum of counts
+#define FLAG_SPREAD 8u    // CPU device: rows of work in spread order (spread_row)
 
 // A ray with more crossings than its slots (all-hit), in RayStats.flags.
 #define RAY_OVERFLOWED 2u
@@ -152,6 +156,46 @@ uint ray_capacity(uint ray) {
     if ((pc.flags & FLAG_CSR) != 0u) return csr_offset(ray + 1u) - csr_offset(ray);
     return pc.capacity;
 }
+
+// The row of a dispatch's `rows` rows that its i-th row of workgroups
+// works on. A CPU driver's thread pool hands each of its T threads one
+// contiguous 1/T of a dispatch's workgroups (lavapipe's lp_cs_tpool, x
+// fastest), so a scene that fills one part of the image leaves threads
+// idle: on m35 at 512x512 the top half holds 81% of the traversal work.
+// With FLAG_SPREAD (set on CPU devices) rows go in a bit-reversal-like
+// order (even rows first, recursively), so any contiguous share of them
+// interleaves over the whole image. A bijection on [0, rows) for every
+// rows. For the passes whose invocations cannot share out their work
+// (ray tracing launches, the post-pass sort); compute traversal kernels
+// take tiles from a counter instead (tiles.glsl), which also keeps each
+// core on neighbouring tiles.
+uint spread_row(uint i, uint rows) {
+    if ((pc.flags & FLAG_SPREAD) == 0u) return i;
+    uint row = 0u, step = 1u;
+    while (rows > 1u) {
+        uint evens = (rows + 1u) / 2u;
+        if (i < evens) {
+            rows = evens;
+        } else {
+            i -= evens;
+            rows -= evens;
+            row += step;
+        }
+        step *= 2u;
+    }
+    return row;
+}
+// Launch row y of `rows`: bands of 8 rows (as tall as a compute tile, so
+// a core keeps to neighbouring rows) in spread_row order; the rows past
+// the last full band stay where they are.
+uint spread_launch_row(uint y, uint rows) {
+    uint bands = rows / 8u;
+    if (y >= bands * 8u) return y;
+    return spread_row(y / 8u, bands) * 8u + y % 8u;
+}
+// A ray tracing stage's ray.
+#define LAUNCH_RAY() \
+    (spread_launch_row(gl_LaunchIDEXT.y, gl_LaunchSizeEXT.y) * pc.launch_width + gl_LaunchIDEXT.x)
 
 Ray load_ray(uint ray) { return RayRef(pc.rays + 32ul * uint64_t(ray)).v; }
 // Packet kernels keep lanes without a ray in the loop: they get an empty

@@ -55,11 +55,11 @@ bool closest(uint ray, vec3 o, vec3 dir, float lo, float hi, bool live, out Hit 
 }
 #endif
 
-void main() {
+void trace_at(uvec2 tile, uint li) {
 #ifdef BVH_PACKET
-    uvec2 id = bvh_packet_pixel();
+    uvec2 id = bvh_packet_pixel(tile, li);
 #else
-    uvec2 id = gl_GlobalInvocationID.xy;
+    uvec2 id = tile * 8u + uvec2(li % 8u, li / 8u);
 #endif
     uint ray = id.y * pc.launch_width + id.x;
     bool live = id.x < pc.launch_width && ray < pc.ray_count;
@@ -101,3 +101,5 @@ void main() {
     }
     if (live) store_stats(ray, RayStats(count, found, 0u, found, 0u, passes, 1.0 / 0.0, NO_SIMD));
 }
+
+#include "tiles.glsl"

@@ -38,8 +38,8 @@ layout(set = 0, binding = BINDING_TLAS) uniform accelerationStructureEXT tlas;
 #ifdef BVH_PACKET
 // Packet traversal needs every lane of a subgroup in the loop: no early
 // return before it; a lane without a ray traces an empty interval.
-void main() {
-    uvec2 id = bvh_packet_pixel();
+void trace_at(uvec2 tile, uint li) {
+    uvec2 id = bvh_packet_pixel(tile, li);
     uint ray = id.y * pc.launch_width + id.x;
     bool live = id.x < pc.launch_width && ray < pc.ray_count;
     Ray r = load_ray_or_none(ray, live);
@@ -64,8 +64,8 @@ void main() {
     }
 }
 #else
-void main() {
-    uvec2 id = gl_GlobalInvocationID.xy;
+void trace_at(uvec2 tile, uint li) {
+    uvec2 id = tile * 8u + uvec2(li % 8u, li / 8u);
     uint ray = id.y * pc.launch_width + id.x;
     if (id.x >= pc.launch_width || ray >= pc.ray_count) return;
     Ray r = load_ray(ray);
@@ -95,3 +95,5 @@ void main() {
 #endif
 }
 #endif
+
+#include "tiles.glsl"

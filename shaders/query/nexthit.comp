@@ -48,11 +48,11 @@ void search(inout NextState p, Ray r, float lo, float hi, bool live) {
 }
 #endif
 
-void main() {
+void trace_at(uvec2 tile, uint li) {
 #ifdef BVH_PACKET
-    uvec2 id = bvh_packet_pixel();
+    uvec2 id = bvh_packet_pixel(tile, li);
 #else
-    uvec2 id = gl_GlobalInvocationID.xy;
+    uvec2 id = tile * 8u + uvec2(li % 8u, li / 8u);
 #endif
     uint ray = id.y * pc.launch_width + id.x;
     bool live = id.x < pc.launch_width && ray < pc.ray_count;
@@ -100,3 +100,5 @@ void main() {
     }
     if (live) store_stats(ray, RayStats(count, found, 0u, p.candidates, 0u, passes, 1.0 / 0.0, NO_SIMD));
 }
+
+#include "tiles.glsl"

@@ -7,7 +7,9 @@
 layout(local_size_x = 64) in;
 
 void main() {
-    uint group = gl_WorkGroupID.y * gl_NumWorkGroups.x + gl_WorkGroupID.x;
+    // A ray's sort costs its hits squared: spread, as traversal is.
+    uint group = spread_row(gl_WorkGroupID.y * gl_NumWorkGroups.x + gl_WorkGroupID.x,
+                            gl_NumWorkGroups.x * gl_NumWorkGroups.y);
     uint ray = group * 64u + gl_LocalInvocationID.x;
     if (ray >= pc.ray_count) return;
     RayStats s = load_stats(ray);

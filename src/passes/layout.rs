@@ -30,15 +30,20 @@ pub struct PushConstants {
     pub bvh_tris: u64,
     /// Two levels: the instances, else 0.
     pub bvh_instances: u64,
+    /// Compute kernels on a CPU device: the counter their workgroups take
+    /// tiles from (shaders/include/tiles.glsl), else 0.
+    pub tiles: u64,
 }
 /// Bytes of [`PushConstants`].
-pub const PUSH_CONSTANT_SIZE: usize = 112;
+pub const PUSH_CONSTANT_SIZE: usize = 120;
 const _: () = assert!(std::mem::size_of::<PushConstants>() == PUSH_CONSTANT_SIZE);
 const _: () = assert!(std::mem::offset_of!(PushConstants, ray_count) == 48);
 
 pub const FLAG_MERGE: u32 = 1;
 pub const FLAG_ALL_HITS: u32 = 2;
 pub const FLAG_CSR: u32 = 4;
+/// Rows of work in `spread_row` order (multihit.glsl): set on CPU devices.
+pub const FLAG_SPREAD: u32 = 8;
 
 // The stored hit records, generated from src/passes/record.rs.
 include!(concat!(env!("OUT_DIR"), "/record.rs"));

@@ -111,6 +111,11 @@ const _: () = assert!(std::mem::size_of::<WgslParams>() == 32);
 /// (`local_size_x/y` in shaders/query/*.comp).
 const TILE: u32 = 8;
 
+/// Workgroups dispatched where they share out the tiles from a counter
+/// (`PushConstants::tiles`): at least the CPU driver's threads (lavapipe
+/// runs at most 32); the ones past the threads find no tile left.
+const SHARING_WORKGROUPS: u32 = 64;
+
 /// One traversal pass in either form: a ray tracing pipeline launch or a
 /// ray-query compute dispatch over the same 2D ray grid.
 pub enum Launch {
@@ -175,7 +180,12 @@ impl Launch {
             }
             Self::Pipeline(p) => p.record(cmd, bytes, width, height),
             Self::RayQuery(p) | Self::Compute(p) => {
-                p.record_2d(cmd, bytes, width.div_ceil(TILE), height.div_ceil(TILE))
+                let (x, y) = (width.div_ceil(TILE), height.div_ceil(TILE));
+                if push.tiles != 0 {
+                    p.record_2d(cmd, bytes, x.saturating_mul(y).min(SHARING_WORKGROUPS), 1)
+                } else {
+                    p.record_2d(cmd, bytes, x, y)
+                }
             }
         }
     }

@@ -1,7 +1,7 @@
 //! Exact next-hit (multi-pass) and epsilon re-trace: the methods that find
 //! hits one traversal at a time (`nexthit.glsl`, `gather/eps.rgen`).
 
-use super::{bary_define, layout_define, spirv, Launch};
+use super::{bary_define, layout_define, simd_define, spirv, Launch};
 use crate::error::{Error, Result};
 use crate::query::{Backend, Query, Traversal};
 use crate::vk::{AccelStruct, Context, RtShaders};
@@ -24,6 +24,7 @@ fn build(
     s: OneHitShaders,
 ) -> Result<Launch> {
     let defs = [layout_define(q.layout), bary_define(q.barycentrics)];
+    let compute_defs = [defs[0], defs[1], simd_define(ctx.info().ballot_compute)];
     match q.backend {
         Backend::Pipeline => Launch::pipeline(
             ctx,
@@ -35,10 +36,10 @@ fn build(
                 closest_hit: s.closest_hit.map(|f| spirv(f, &defs)).transpose()?,
             },
         ),
-        Backend::RayQuery => Launch::ray_query(ctx, tlas, spirv(s.compute, &defs)?),
+        Backend::RayQuery => Launch::ray_query(ctx, tlas, spirv(s.compute, &compute_defs)?),
         Backend::Wgsl => Err(Error::Query(format!("{} has no WGSL kernel", s.what))),
         Backend::Compute => {
-            let mut d = defs.to_vec();
+            let mut d = compute_defs.to_vec();
             d.push(super::variants::OWN_BVH);
             d.push(super::bvh_define(walk));
             Launch::compute(ctx, spirv(s.compute, &d)?)

@@ -16,8 +16,10 @@ pub const BARY_DEFINES: [&str; 2] = ["BARY_OFF", "BARY_ON"];
 /// N-th of a full buffer), and the tie probe that follows culling.
 pub const MODE_DEFINES: [&str; 3] = ["MODE_KEEP", "MODE_CULL", "MODE_PROBE"];
 
-/// Whether a sort measures its SIMD utilisation with subgroup ballots
-/// (`SORT_STEP` in multihit.glsl); on where the device has ballots in the stage.
+/// Whether a stage may use subgroup ballots, on where the device has them
+/// there: sorts measure their SIMD utilisation (`SORT_STEP` in
+/// multihit.glsl), compute kernels share out tiles on CPU devices
+/// (tiles.glsl).
 pub const SIMD_DEFINES: [&str; 2] = ["SIMD_OFF", "SIMD_ON"];
 
 /// The compute backend: the ray-query gather body over the library's own
@@ -68,11 +70,21 @@ pub fn shader_variants() -> Vec<ShaderVariant> {
             push(&mut v, "gather/nexthit.rgen", &[layout, bary]);
             push(&mut v, "gather/nexthit.rahit", &[layout, bary]);
             push(&mut v, "gather/eps.rgen", &[layout, bary]);
-            push(&mut v, "query/nexthit.comp", &[layout, bary]);
-            push(&mut v, "query/eps.comp", &[layout, bary]);
-            for bvh in BVH_DEFINES {
-                push(&mut v, "query/nexthit.comp", &[layout, bary, OWN_BVH, bvh]);
-                push(&mut v, "query/eps.comp", &[layout, bary, OWN_BVH, bvh]);
+            for simd in SIMD_DEFINES {
+                push(&mut v, "query/nexthit.comp", &[layout, bary, simd]);
+                push(&mut v, "query/eps.comp", &[layout, bary, simd]);
+                for bvh in BVH_DEFINES {
+                    push(
+                        &mut v,
+                        "query/nexthit.comp",
+                        &[layout, bary, simd, OWN_BVH, bvh],
+                    );
+                    push(
+                        &mut v,
+                        "query/eps.comp",
+                        &[layout, bary, simd, OWN_BVH, bvh],
+                    );
+                }
             }
             push(&mut v, "gather/firsthit.rchit", &[layout, bary]);
             for simd in SIMD_DEFINES {

@@ -40,7 +40,8 @@ pub struct DeviceInfo {
     pub max_memory_allocation_size: u64,
     pub subgroup_size: u32,
     /// Subgroup ballots in compute shaders: the ray-query gather and the
-    /// post-pass sort measure their sort's SIMD utilisation.
+    /// post-pass sort measure their sort's SIMD utilisation, and compute
+    /// kernels on a CPU device share out their tiles.
     pub ballot_compute: bool,
     /// Subgroup votes in compute shaders (with ballots: packet traversal).
     pub vote_compute: bool,
@@ -184,6 +185,13 @@ impl DeviceInfo {
     /// A software device (lavapipe): invocations are SIMD lanes of CPU cores.
     pub fn is_cpu(&self) -> bool {
         self.device_type == CPU_DEVICE
+    }
+
+    /// Whether compute traversal kernels take their tiles from a shared
+    /// counter (shaders/include/tiles.glsl): on CPU devices, whose thread
+    /// pools split a dispatch into fixed contiguous shares.
+    pub fn shares_tiles(&self) -> bool {
+        self.is_cpu() && self.ballot_compute
     }
 }
 
