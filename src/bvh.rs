@@ -9,6 +9,7 @@
 
 use crate::scene::Scene;
 use glam::DVec3;
+use std::collections::HashMap;
 
 /// One node, 32 bytes (`BvhNode` in bvh.glsl): inner nodes have `count` 0
 /// and children `first`, `first + 1`; leaves hold triangles `first ..
@@ -297,6 +298,35 @@ impl Bvh {
             instances: Vec::new(),
             build_ms: start.elapsed().as_secs_f64() * 1e3,
         }
+    }
+
+    /// The most loop steps one traversal can take: each node is visited at
+    /// most once per entry of its tree, so the instance BVH's nodes plus,
+    /// for each instance, its mesh BVH's (the flattened node count). The
+    /// kernels end a traversal past it as a bug (`BvhStatus` in bvh.glsl).
+    pub fn max_visits(&self) -> u64 {
+        // Nodes of the tree under `root`, stopping at instance leaves.
+        let subtree = |root: u32| {
+            let (mut n, mut stack) = (0u64, vec![root]);
+            while let Some(i) = stack.pop() {
+                n += 1;
+                let node = &self.nodes[i as usize];
+                if node.count == 0 {
+                    stack.extend([node.first, node.first + 1]);
+                }
+            }
+            n
+        };
+        if self.instances.is_empty() {
+            return self.nodes.len() as u64;
+        }
+        let mut mesh_nodes = HashMap::new();
+        let meshes: u64 = self
+            .instances
+            .iter()
+            .map(|b| *mesh_nodes.entry(b.root).or_insert_with(|| subtree(b.root)))
+            .sum();
+        subtree(0) + meshes
     }
 
     /// The BVH `instancing` asks for.

@@ -33,6 +33,8 @@ pub enum Error {
     Query(String),
     #[error("exceeds device limit: {0}")]
     Limit(String),
+    #[error("traversal failed: {0}")]
+    Traversal(String),
     #[error("cannot draw {path}: {message}")]
     Draw { path: String, message: String },
 }

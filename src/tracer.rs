@@ -5,8 +5,8 @@
 use crate::error::{Error, Result};
 use crate::hits::{Hit, HitList, RayStats};
 use crate::passes::layout::{
-    HitRecord, HitRecordBary, PushConstants, FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE, FLAG_SPREAD,
-    PUSH_CONSTANT_SIZE,
+    BvhStatus, HitRecord, HitRecordBary, PushConstants, FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE,
+    FLAG_SPREAD, PUSH_CONSTANT_SIZE,
 };
 use crate::passes::{
     EpsRetracePass, FirstHitPass, GatherMode, GatherPass, Launch, NextHitPass, ScanBuffers,
@@ -70,6 +70,8 @@ struct OwnBvh {
     tris: Buffer,
     /// Two levels only.
     instances: Option<Buffer>,
+    /// `BvhStatus::max_steps` of its traversals.
+    max_steps: u32,
     /// What it was built from, to build it again when instances move.
     scene: Scene,
     instancing: crate::bvh::Instancing,
@@ -94,6 +96,7 @@ impl OwnBvh {
             instances: (!bvh.instances.is_empty())
                 .then(|| Buffer::upload(ctx, "BVH instances", &bvh.instances, storage))
                 .transpose()?,
+            max_steps: bvh.max_visits().min(u32::MAX as u64) as u32,
             scene: scene.clone(),
             instancing,
         })
@@ -494,6 +497,16 @@ impl Tracer {
         Ok(start.elapsed().as_secs_f64() * 1e3)
     }
 
+    /// Lowers the compute backend's traversal step guard (`BvhStatus`) for
+    /// the hits made after this call, so tests can check that a traversal
+    /// running past it ends in an error.
+    #[doc(hidden)]
+    pub fn cap_traversal_steps_for_tests(&mut self, steps: u32) {
+        if let Some(b) = &mut self.own_bvh {
+            b.max_steps = steps;
+        }
+    }
+
     /// What building the acceleration structures cost.
     pub fn build_stats(&self) -> &BuildStats {
         &self.build
@@ -879,6 +892,10 @@ impl Tracer {
             push.tiles = c.address();
             probe_push.tiles = c.address() + 4;
         }
+        if let Some(s) = &out.bvh_status {
+            s.record_zero_prefix(cmd, 4);
+            shader_barrier(&self.ctx, cmd);
+        }
         let (width, height) = (rays.launch_width, rays.count.div_ceil(rays.launch_width));
         let set = out.wgsl.as_ref().map(|w| &w.1);
         let stamp = |i| {
@@ -1138,6 +1155,8 @@ pub struct GpuHits {
     csr: Option<ScanBuffers>,
     /// CPU devices, ray-query and compute backends: the tile counters.
     tiles: Option<Buffer>,
+    /// The compute backend: its traversal guard (`BvhStatus`).
+    bvh_status: Option<Buffer>,
 }
 
 impl GpuHits {
@@ -1290,7 +1309,7 @@ impl GpuHits {
         if ctx.info().is_cpu() {
             flags |= FLAG_SPREAD;
         }
-        let push = PushConstants {
+        let mut push = PushConstants {
             rays: rays.address,
             hits: hits.address(),
             stats: stats.address(),
@@ -1317,6 +1336,7 @@ impl GpuHits {
                 .and_then(|b| b.instances.as_ref())
                 .map_or(0, Buffer::address),
             tiles: 0,
+            bvh_status: 0,
         };
         // A CPU device's compute kernels share out their tiles
         // (shaders/include/tiles.glsl): a counter for the traversal and one
@@ -1333,6 +1353,21 @@ impl GpuHits {
             )
         })
         .transpose()?;
+        let bvh_status = tracer
+            .own_bvh
+            .as_ref()
+            .filter(|_| query.backend == Backend::Compute)
+            .map(|b| {
+                let status = BvhStatus {
+                    aborted: 0,
+                    max_steps: b.max_steps,
+                };
+                Buffer::upload(ctx, "BVH status", &[status], vk::BufferUsageFlags::empty())
+            })
+            .transpose()?;
+        if let Some(b) = &bvh_status {
+            push.bvh_status = b.address();
+        }
         Ok(Self {
             hits,
             stats,
@@ -1347,6 +1382,7 @@ impl GpuHits {
             keys: tracer.keys.clone(),
             csr,
             tiles,
+            bvh_status,
         })
     }
 
@@ -1391,6 +1427,16 @@ impl GpuHits {
     /// Copies the hits and statistics back and unpacks them into CSR; call
     /// once the recorded work has finished.
     pub fn read(&self) -> Result<HitList> {
+        if let Some(s) = &self.bvh_status {
+            let status: BvhStatus = bytemuck::pod_read_unaligned(&s.read(0, 8)?);
+            if status.aborted > 0 {
+                return Err(Error::Traversal(format!(
+                    "{} rays took more than {} steps, the most a correct traversal of this BVH \
+                     can take (a kernel or BVH bug); their hits are incomplete",
+                    status.aborted, status.max_steps
+                )));
+            }
+        }
         let stats_bytes = self.ray_count as u64 * std::mem::size_of::<RayStats>() as u64;
         let stats: Vec<RayStats> = bytemuck::pod_collect_to_vec(&self.stats.read(0, stats_bytes)?);
         let raw = self.hits.read(0, self.hit_bytes)?;

@@ -171,6 +171,35 @@ fn two_level_bvh_is_exact_on_instanced_and_stress_scenes() {
 }
 
 #[test]
+fn a_traversal_past_the_step_guard_is_an_error() {
+    // The guard: one visit per node and instance entry, the flattened size.
+    let sheets = Scene::load("builtin:sheets").unwrap();
+    let two = multihit::bvh::Bvh::build(&sheets, Instancing::TwoLevel);
+    let flat = multihit::bvh::Bvh::build(&sheets, Instancing::Flatten);
+    assert_eq!(flat.max_visits(), flat.nodes.len() as u64);
+    assert!(two.max_visits() < two.nodes.len() as u64 * sheets.instances.len() as u64);
+    assert!(two.max_visits() > two.nodes.len() as u64);
+    let scene = Scene::load("builtin:shells").unwrap();
+    let rays = Rays::camera(&scene.camera, 16, 16).unwrap();
+    let mut t = tracer(&scene);
+    t.cap_traversal_steps_for_tests(3);
+    for traversal in traversals() {
+        for method in [Method::Gather, Method::NextHit] {
+            let q = Query {
+                backend: Backend::Compute,
+                method,
+                traversal,
+                ..Query::default()
+            };
+            let e = t.trace(&rays, &q).unwrap_err();
+            assert!(matches!(e, multihit::Error::Traversal(_)), "{e}");
+            assert!(e.to_string().contains("more than 3 steps"), "{e}");
+        }
+    }
+    assert_validation_silent(&ctx());
+}
+
+#[test]
 fn compute_backend_needs_its_bvh() {
     let scene = Scene::load("builtin:grid").unwrap();
     let plain = Tracer::new(&ctx(), &scene).unwrap();

@@ -44,6 +44,19 @@ layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer Bvh
 // Deep enough for an instance BVH above a mesh BVH (each at most 62 levels).
 #define BVH_STACK 128u
 layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer BvhTriRef { BvhTri v; };
+// A trace's guard against a kernel or BVH bug looping for ever (no device
+// times out on lavapipe; elsewhere the device would be lost): a traversal
+// visits each node at most once per entry of its instance, so more steps
+// than max_steps (src/bvh.rs Bvh::max_visits) end it and count the ray in
+// `aborted`, which the host turns into an error.
+layout(buffer_reference, scalar, buffer_reference_align = 4) buffer BvhStatusRef {
+    uint aborted;
+    uint max_steps;
+};
+uint bvh_max_steps() { return BvhStatusRef(pc.bvh_status).max_steps; }
+void bvh_abort(bool live) {
+    if (live) atomicAdd(BvhStatusRef(pc.bvh_status).aborted, 1u);
+}
 
 // Entry distance of the ray into the box, or +inf when it misses within
 // [lo, hi]. The far distance is widened by 2 ulps x 3 (Ize 2013) so
@@ -280,7 +293,12 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     BvhNode root = BvhNodeRef(pc.bvh_nodes).v;
     BvhRef n = bvh_ref(root);
     bool go = subgroupAny(!isinf(box_entry(r.origin, rs.inv, root.lo, root.hi, lo_, limit)));
+    uint steps = bvh_max_steps();
     while (go) {
+        if (steps-- == 0u) {
+            bvh_abort(live);
+            break;
+        }
         bool descend = false;
         if (n.count == BVH_INSTANCE_LEAF) {
             // Into the instance: its mesh's BVH with the ray in its space.
@@ -345,7 +363,12 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     BvhNode root = BvhNodeRef(pc.bvh_nodes).v;
     if (isinf(box_entry(r.origin, rs.inv, root.lo, root.hi, lo, limit))) return;
     BvhRef n = bvh_ref(root);
+    uint steps = bvh_max_steps();
     while (true) {
+        if (steps-- == 0u) {
+            bvh_abort(true);
+            break;
+        }
         if (n.count == BVH_INSTANCE_LEAF) {
             // Into the instance: its mesh's BVH with the ray in its space.
             BVH_PUSH(BVH_WORLD, -1.0 / 0.0);

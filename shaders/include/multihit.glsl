@@ -98,7 +98,8 @@ struct GatherState {
     SortSimd simd;
 };
 
-// Push constants shared by every pass; 120 bytes.
+// Push constants shared by every pass; 128 bytes (the least
+// maxPushConstantsSize a device may have).
 layout(push_constant, scalar) uniform PushConstants {
     uint64_t rays;      // Ray[ray_count]
     uint64_t hits;      // hit slots: ray_count * capacity records (AoS) or field arrays (SoA)
@@ -118,6 +119,7 @@ layout(push_constant, scalar) uniform PushConstants {
     uint64_t bvh_tris;
     uint64_t bvh_instances; // two levels: BvhInstance per scene instance, else 0
     uint64_t tiles;     // compute kernels on a CPU device: the tile counter (tiles.glsl), else 0
+    uint64_t bvh_status; // compute backend: BvhStatus (bvh.glsl), else 0
 } pc;
 
 #define FLAG_MERGE 1u

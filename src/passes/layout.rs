@@ -33,11 +33,25 @@ pub struct PushConstants {
     /// Compute kernels on a CPU device: the counter their workgroups take
     /// tiles from (shaders/include/tiles.glsl), else 0.
     pub tiles: u64,
+    /// The compute backend: its traversal guard (`BvhStatus` in bvh.glsl,
+    /// [`BvhStatus`] here), else 0.
+    pub bvh_status: u64,
 }
 /// Bytes of [`PushConstants`].
-pub const PUSH_CONSTANT_SIZE: usize = 120;
+pub const PUSH_CONSTANT_SIZE: usize = 128;
 const _: () = assert!(std::mem::size_of::<PushConstants>() == PUSH_CONSTANT_SIZE);
 const _: () = assert!(std::mem::offset_of!(PushConstants, ray_count) == 48);
+
+/// The compute backend's traversal guard (`BvhStatusRef` in bvh.glsl).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct BvhStatus {
+    /// Rays whose traversal took more than `max_steps` steps.
+    pub aborted: u32,
+    /// Steps (nodes visited) a traversal may take: `Bvh::max_visits`.
+    pub max_steps: u32,
+}
+const _: () = assert!(std::mem::size_of::<BvhStatus>() == 8);
 
 pub const FLAG_MERGE: u32 = 1;
 pub const FLAG_ALL_HITS: u32 = 2;

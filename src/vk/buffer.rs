@@ -206,12 +206,13 @@ impl Buffer {
 
     /// Fills the buffer with zero bytes on the device.
     pub fn record_zero(&self, cmd: vk::CommandBuffer) {
+        self.record_zero_prefix(cmd, vk::WHOLE_SIZE);
+    }
+
+    /// Fills the first `bytes` (a multiple of 4, or `WHOLE_SIZE`) with zeros.
+    pub fn record_zero_prefix(&self, cmd: vk::CommandBuffer, bytes: u64) {
         // SAFETY: the buffer is alive; size is a multiple of 4 by construction.
-        unsafe {
-            self.ctx
-                .device
-                .cmd_fill_buffer(cmd, self.raw, 0, vk::WHOLE_SIZE, 0)
-        };
+        unsafe { self.ctx.device.cmd_fill_buffer(cmd, self.raw, 0, bytes, 0) };
     }
 }
 
