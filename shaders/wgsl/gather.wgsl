@@ -45,7 +45,7 @@ struct Params {
     launch_width: u32,
     capacity: u32,      // hit slots per ray (N, or the all-hit capacity)
     merge_eps: f32,
-    flags: u32,         // 1: merge duplicates
+    flags: u32,         // 1: merge duplicates; 8: FLAG_SPREAD
     slots: u32,         // ray_count * capacity (SoA array length)
     pad0: u32,
     pad1: u32,
@@ -100,6 +100,7 @@ struct State {
 @group(0) @binding(8) var<storage, read> ids: array<u32>;
 
 const FLAG_MERGE: u32 = 1u;
+const FLAG_SPREAD: u32 = 8u;  // rows of workgroups in spread order (CPU devices)
 const RAY_TIED: u32 = 1u;
 fn inf() -> f32 { return bitcast<f32>(0x7f800000u); }
 
@@ -269,8 +270,33 @@ fn tie_slack(t: f32) -> f32 {
     return max(params.merge_eps, 4.0 * abs(t) * 1.1920929e-7);
 }
 
+// Workgroup row i of `rows` under FLAG_SPREAD: even rows first,
+// recursively, so each CPU thread's contiguous share of the dispatch
+// interleaves over the image (spread_row in shaders/include/multihit.glsl).
+fn spread_row(i0: u32, rows0: u32) -> u32 {
+    if (params.flags & FLAG_SPREAD) == 0u { return i0; }
+    var i = i0;
+    var rows = rows0;
+    var row = 0u;
+    var step = 1u;
+    while rows > 1u {
+        let evens = (rows + 1u) / 2u;
+        if i < evens {
+            rows = evens;
+        } else {
+            i -= evens;
+            rows -= evens;
+            row += step;
+        }
+        step *= 2u;
+    }
+    return row;
+}
+
 @compute @workgroup_size(8, 8)
-fn main(@builtin(global_invocation_id) id: vec3<u32>) {
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>,
+        @builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    let id = vec2<u32>(gid.x, spread_row(wid.y, groups.y) * 8u + lid.y);
     let ray = id.y * params.launch_width + id.x;
     if id.x >= params.launch_width || ray >= params.ray_count { return; }
     let r = rays[ray];
