@@ -136,6 +136,8 @@ pub struct Tracer {
     generation: u64,
     /// See [`Tracer::set_memory_budget`].
     memory_budget: u64,
+    /// Compute kernels share out tiles (`DeviceInfo::shares_tiles`).
+    share_tiles: bool,
     build: BuildStats,
     scale: f64,
     traversals: Mutex<HashMap<TraversalKey, Arc<Launch>>>,
@@ -390,6 +392,7 @@ impl Tracer {
             transforms: scene.instances.iter().map(|i| i.transform).collect(),
             generation: 0,
             memory_budget: DEFAULT_MEMORY_BUDGET,
+            share_tiles: ctx.info().shares_tiles(),
             build,
             scale: scene.scale(),
             traversals: Mutex::default(),
@@ -495,6 +498,13 @@ impl Tracer {
         self.generation += 1;
         self.build.tlas_bytes = stats.tlas_bytes;
         Ok(start.elapsed().as_secs_f64() * 1e3)
+    }
+
+    /// Turns work sharing off for the hits made after this call, so tests
+    /// on a CPU device also run the one-tile-per-workgroup path GPUs take.
+    #[doc(hidden)]
+    pub fn share_no_tiles_for_tests(&mut self) {
+        self.share_tiles = false;
     }
 
     /// Lowers the compute backend's traversal step guard (`BvhStatus`) for
@@ -1341,7 +1351,7 @@ impl GpuHits {
         // A CPU device's compute kernels share out their tiles
         // (shaders/include/tiles.glsl): a counter for the traversal and one
         // for the tie probe, zeroed where the passes are recorded.
-        let tiles = (ctx.info().shares_tiles()
+        let tiles = (tracer.share_tiles
             && matches!(query.backend, Backend::RayQuery | Backend::Compute))
         .then(|| {
             Buffer::new(
@@ -1431,8 +1441,8 @@ impl GpuHits {
             let status: BvhStatus = bytemuck::pod_read_unaligned(&s.read(0, 8)?);
             if status.aborted > 0 {
                 return Err(Error::Traversal(format!(
-                    "{} rays took more than {} steps, the most a correct traversal of this BVH \
-                     can take (a kernel or BVH bug); their hits are incomplete",
+                    "{} traversals took more than {} steps, the most a correct traversal of \
+                     this BVH can take (a kernel or BVH bug); their rays' hits are incomplete",
                     status.aborted, status.max_steps
                 )));
             }

@@ -171,6 +171,43 @@ fn two_level_bvh_is_exact_on_instanced_and_stress_scenes() {
 }
 
 #[test]
+fn shared_tiles_give_the_hits_of_one_tile_per_workgroup() {
+    // On a CPU device workgroups share out tiles; GPUs trace one each.
+    let scene = Scene::load("builtin:m35").unwrap();
+    let rays = Rays::camera(&scene.camera, 37, 19).unwrap();
+    let reference = Reference::new(&scene).trace(&rays);
+    let shared = tracer(&scene);
+    let mut own = tracer(&scene);
+    own.share_no_tiles_for_tests();
+    let mut queries = Vec::new();
+    for traversal in traversals() {
+        for method in [Method::Gather, Method::Cull, Method::NextHit] {
+            queries.push(Query {
+                backend: Backend::Compute,
+                method,
+                max_hits: MaxHits::N(4),
+                traversal,
+                ..Query::default()
+            });
+        }
+    }
+    if ctx().info().ray_query {
+        queries.push(Query {
+            backend: Backend::RayQuery,
+            ..Query::default()
+        });
+    }
+    for q in &queries {
+        let a = shared.trace(&rays, q).unwrap();
+        let b = own.trace(&rays, q).unwrap();
+        assert_exact_list(&format!("shared tiles {}", q.label()), &a, &reference, q);
+        assert_eq!(a.hits, b.hits, "{}", q.label());
+        assert_eq!(a.offsets, b.offsets, "{}", q.label());
+    }
+    assert_validation_silent(&ctx());
+}
+
+#[test]
 fn a_traversal_past_the_step_guard_is_an_error() {
     // The guard: one visit per node and instance entry, the flattened size.
     let sheets = Scene::load("builtin:sheets").unwrap();

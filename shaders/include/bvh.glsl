@@ -47,7 +47,7 @@ layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer Bvh
 // A trace's guard against a kernel or BVH bug looping for ever (no device
 // times out on lavapipe; elsewhere the device would be lost): a traversal
 // visits each node at most once per entry of its instance, so more steps
-// than max_steps (src/bvh.rs Bvh::max_visits) end it and count the ray in
+// than max_steps (src/bvh.rs Bvh::max_visits) end it and count it in
 // `aborted`, which the host turns into an error.
 layout(buffer_reference, scalar, buffer_reference_align = 4) buffer BvhStatusRef {
     uint aborted;

@@ -46,7 +46,8 @@ const _: () = assert!(std::mem::offset_of!(PushConstants, ray_count) == 48);
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct BvhStatus {
-    /// Rays whose traversal took more than `max_steps` steps.
+    /// Traversals that took more than `max_steps` steps (next-hit and
+    /// epsilon re-trace trace a ray several times).
     pub aborted: u32,
     /// Steps (nodes visited) a traversal may take: `Bvh::max_visits`.
     pub max_steps: u32,
