@@ -895,15 +895,18 @@ impl Tracer {
         let sort = (gathers && query.sort == SortMode::PostPass)
             .then(|| self.sort_pass(query.layout, query.barycentrics))
             .transpose()?;
+        // Zero the tile counters and the traversal guard's count (one
+        // barrier for both) before the passes use them.
         let (mut push, mut probe_push) = (out.push, out.push);
         if let Some(c) = &out.tiles {
             c.record_zero(cmd);
-            shader_barrier(&self.ctx, cmd);
             push.tiles = c.address();
             probe_push.tiles = c.address() + 4;
         }
         if let Some(s) = &out.bvh_status {
             s.record_zero_prefix(cmd, 4);
+        }
+        if out.tiles.is_some() || out.bvh_status.is_some() {
             shader_barrier(&self.ctx, cmd);
         }
         let (width, height) = (rays.launch_width, rays.count.div_ceil(rays.launch_width));
