@@ -82,6 +82,22 @@ impl Instancing {
     }
 }
 
+/// How the builder splits a node's triangles.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum Splits {
+    /// Object splits, and spatial splits (Stich, Friedrich, Dietrich 2009)
+    /// where the two sides' boxes overlap: a triangle may then sit in
+    /// several leaves, clipped to each one's box. Long thin triangles (CAD
+    /// slivers) then stop widening every box above them: m35 and havoc
+    /// take 30-40% fewer traversal steps, for up to 50% more triangle
+    /// references. A ray may meet such a triangle twice, with the same t
+    /// and ids: the gather drops the repeat (FLAG_REPEATS).
+    #[default]
+    Spatial,
+    /// Object splits only (binned SAH): each triangle in one leaf.
+    Object,
+}
+
 pub struct Bvh {
     pub nodes: Vec<BvhNode>,
     pub tris: Vec<BvhTri>,
@@ -89,6 +105,9 @@ pub struct Bvh {
     pub instances: Vec<BvhInstance>,
     /// Host ms of the build.
     pub build_ms: f64,
+    /// Distinct triangles (`tris` holds more where spatial splits
+    /// referenced one from several leaves).
+    pub triangles: usize,
 }
 
 /// Largest leaf of triangles.
@@ -267,7 +286,7 @@ fn flatten(root: &Subtree) -> Vec<BvhNode> {
 impl Bvh {
     /// Builds over every instance's triangles (degenerate ones too: the
     /// triangle test never hits them), on all cores (rayon's pool).
-    pub fn new(scene: &Scene) -> Self {
+    pub fn new(scene: &Scene, splits: Splits) -> Self {
         use rayon::prelude::*;
         let start = std::time::Instant::now();
         // (instance, geometry, primitive) of every triangle, in scene order.
@@ -291,12 +310,13 @@ impl Bvh {
                 })
             })
             .collect();
-        let (nodes, tris) = triangle_bvh(&world, &ids);
+        let (nodes, tris) = triangle_bvh(&world, &ids, splits);
         Self {
             nodes,
             tris,
             instances: Vec::new(),
             build_ms: start.elapsed().as_secs_f64() * 1e3,
+            triangles: world.len(),
         }
     }
 
@@ -330,19 +350,24 @@ impl Bvh {
     }
 
     /// The BVH `instancing` asks for.
-    pub fn build(scene: &Scene, instancing: Instancing) -> Self {
+    pub fn build(scene: &Scene, instancing: Instancing, splits: Splits) -> Self {
         if instancing.two_level(scene) {
-            Self::two_level(scene)
+            Self::two_level(scene, splits)
         } else {
-            Self::new(scene)
+            Self::new(scene, splits)
         }
+    }
+
+    /// Whether a ray may meet one triangle in two leaves (spatial splits).
+    pub fn repeats(&self) -> bool {
+        self.tris.len() > self.triangles
     }
 
     /// Two levels: nodes are the instance BVH (from 0; its leaves hold one
     /// instance each, `count` = [`INSTANCE_LEAF`]) and then each used
     /// mesh's BVH over its f32 vertices in object space; triangles carry
     /// [`CURRENT_INSTANCE`].
-    pub fn two_level(scene: &Scene) -> Self {
+    pub fn two_level(scene: &Scene, splits: Splits) -> Self {
         use rayon::prelude::*;
         let start = std::time::Instant::now();
         let mut used = vec![false; scene.meshes.len()];
@@ -352,7 +377,7 @@ impl Bvh {
         // Each used mesh's BVH, built in parallel, laid out after the top.
         let meshes: Vec<Option<(Vec<BvhNode>, Vec<BvhTri>)>> = (0..scene.meshes.len())
             .into_par_iter()
-            .map(|m| used[m].then(|| mesh_bvh(scene, m)))
+            .map(|m| used[m].then(|| mesh_bvh(scene, m, splits)))
             .collect();
         // Instances: world boxes of their mesh's root box (8 corners,
         // transformed in f64, rounded outwards by the builder).
@@ -437,12 +462,17 @@ impl Bvh {
             tris,
             instances,
             build_ms: start.elapsed().as_secs_f64() * 1e3,
+            triangles: (0..scene.meshes.len())
+                .filter(|&m| used[m])
+                .flat_map(|m| &scene.meshes[m].geometries)
+                .map(|g| g.triangles.len())
+                .sum(),
         }
     }
 }
 
 /// Mesh `m`'s BVH in object space: nodes from 0, triangles from 0.
-fn mesh_bvh(scene: &Scene, m: usize) -> (Vec<BvhNode>, Vec<BvhTri>) {
+fn mesh_bvh(scene: &Scene, m: usize, splits: Splits) -> (Vec<BvhNode>, Vec<BvhTri>) {
     let mut ids: Vec<[u32; 3]> = Vec::new();
     let mut verts: Vec<[DVec3; 3]> = Vec::new();
     for (g, geom) in scene.meshes[m].geometries.iter().enumerate() {
@@ -451,14 +481,21 @@ fn mesh_bvh(scene: &Scene, m: usize) -> (Vec<BvhNode>, Vec<BvhTri>) {
             verts.push(t.map(|k| DVec3::from(geom.positions[k as usize].map(f64::from))));
         }
     }
-    triangle_bvh(&verts, &ids)
+    triangle_bvh(&verts, &ids, splits)
 }
 
 /// A BVH over triangles `verts` (f32 values held in f64) with their
 /// (instance, geometry, primitive) `ids`: nodes from 0, the triangles in
 /// leaf order. No triangles: one empty leaf.
-fn triangle_bvh(verts: &[[DVec3; 3]], ids: &[[u32; 3]]) -> (Vec<BvhNode>, Vec<BvhTri>) {
+fn triangle_bvh(
+    verts: &[[DVec3; 3]],
+    ids: &[[u32; 3]],
+    splits: Splits,
+) -> (Vec<BvhNode>, Vec<BvhTri>) {
     use rayon::prelude::*;
+    if splits == Splits::Spatial && !verts.is_empty() {
+        return spatial_triangle_bvh(verts, ids);
+    }
     let boxes: Vec<(DVec3, DVec3)> = verts
         .par_iter()
         .map(|p| (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2])))
@@ -479,6 +516,523 @@ fn triangle_bvh(verts: &[[DVec3; 3]], ids: &[[u32; 3]]) -> (Vec<BvhNode>, Vec<Bv
     } else {
         flatten(&prims.build(&mut order, 0, 0))
     };
+    let tris = order
+        .par_iter()
+        .map(|&t| {
+            let (v, id) = (&verts[t as usize], ids[t as usize]);
+            let f = |p: DVec3| p.as_vec3().to_array();
+            BvhTri {
+                v0: f(v[0]),
+                inst: id[0],
+                v1: f(v[1]),
+                geom: id[1],
+                v2: f(v[2]),
+                prim: id[2],
+            }
+        })
+        .collect();
+    (nodes, tris)
+}
+
+/// How many references spatial splits may add, as a fraction of the
+/// triangles, shared out down the tree in proportion to the references;
+/// the last split of each subtree may overspend it (SpatialBuild::build),
+/// so the total stays below 2 x (1 + SPATIAL_BUDGET) x the triangles.
+const SPATIAL_BUDGET: f64 = 0.5;
+/// Spatial splits are tried where the object split's children overlap by
+/// more than this fraction of the root's area (Stich et al.'s alpha).
+const SPATIAL_ALPHA: f64 = 1e-5;
+
+/// A triangle reference of a spatial-split build: a triangle, or the part
+/// of it inside `lo..hi` (spatial splits clip references; a triangle may
+/// be referenced by several leaves).
+#[derive(Clone, Copy)]
+struct Ref {
+    tri: u32,
+    lo: DVec3,
+    hi: DVec3,
+}
+
+impl Ref {
+    fn centroid(&self) -> DVec3 {
+        (self.lo + self.hi) * 0.5
+    }
+}
+
+/// The tree of a spatial-split build: leaves own their references.
+enum SpatialTree {
+    Leaf {
+        bounds: ([f32; 3], [f32; 3]),
+        refs: Vec<u32>,
+    },
+    Inner {
+        bounds: ([f32; 3], [f32; 3]),
+        children: Box<[SpatialTree; 2]>,
+    },
+}
+
+/// The box of the part of triangle `v` between `a` and `b` on `axis`,
+/// within `lo..hi`, or None where it has no such part. In f64, widened by
+/// far more than its rounding, so the f32 boxes still hold the triangle.
+fn clip_box(
+    v: &[DVec3; 3],
+    axis: usize,
+    a: f64,
+    b: f64,
+    lo: DVec3,
+    hi: DVec3,
+) -> Option<(DVec3, DVec3)> {
+    let (mut blo, mut bhi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+    let mut add = |p: DVec3| {
+        blo = blo.min(p);
+        bhi = bhi.max(p);
+    };
+    for i in 0..3 {
+        let (p, q) = (v[i], v[(i + 1) % 3]);
+        if p[axis] >= a && p[axis] <= b {
+            add(p);
+        }
+        // Where edge p-q crosses the slab's planes.
+        for plane in [a, b] {
+            if (p[axis] < plane) != (q[axis] < plane) && p[axis] != q[axis] {
+                let s = (plane - p[axis]) / (q[axis] - p[axis]);
+                let mut x = p + (q - p) * s;
+                x[axis] = plane;
+                add(x);
+            }
+        }
+    }
+    if blo.x > bhi.x {
+        return None;
+    }
+    let slack = (blo.abs().max(bhi.abs())) * 1e-12;
+    let (blo, bhi) = ((blo - slack).max(lo), (bhi + slack).min(hi));
+    let mut blo = blo;
+    let mut bhi = bhi;
+    blo[axis] = blo[axis].max(a);
+    bhi[axis] = bhi[axis].min(b);
+    (blo.cmple(bhi).all()).then_some((blo, bhi))
+}
+
+struct SpatialBuild<'a> {
+    verts: &'a [[DVec3; 3]],
+    root_area: f64,
+}
+
+/// A split of a spatial-split build.
+enum Split {
+    Object { axis: usize, pos: f64 },
+    Spatial { axis: usize, plane: f64 },
+}
+
+impl SpatialBuild<'_> {
+    fn build(&self, refs: Vec<Ref>, depth: u32, budget: usize) -> SpatialTree {
+        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        let (mut clo, mut chi) = (lo, hi);
+        for r in &refs {
+            lo = lo.min(r.lo);
+            hi = hi.max(r.hi);
+            clo = clo.min(r.centroid());
+            chi = chi.max(r.centroid());
+        }
+        let bounds = (
+            [down(lo.x), down(lo.y), down(lo.z)],
+            [up(hi.x), up(hi.y), up(hi.z)],
+        );
+        let n = refs.len();
+        let leaf = || SpatialTree::Leaf {
+            bounds,
+            refs: refs.iter().map(|r| r.tri).collect(),
+        };
+        if n <= LEAF {
+            return leaf();
+        }
+        let (left, right) = if depth >= SAH_DEPTH {
+            let axis = (chi - clo).max_position();
+            let mut refs = refs;
+            refs.sort_by(|a, b| {
+                a.centroid()[axis]
+                    .total_cmp(&b.centroid()[axis])
+                    .then(a.tri.cmp(&b.tri))
+            });
+            let right = refs.split_off(n / 2);
+            (refs, right)
+        } else {
+            let leaf_cost = area(lo, hi) * n as f64;
+            let object = self.object_split(&refs, clo, chi);
+            let mut best = object.map(|(cost, axis, pos, _)| (cost, Split::Object { axis, pos }));
+            let overlap = object.map_or(0.0, |o| o.3);
+            if budget > 0 && overlap > SPATIAL_ALPHA * self.root_area {
+                if let Some((cost, axis, plane)) = self.spatial_split(&refs, lo, hi) {
+                    if best.as_ref().map_or(true, |b| cost < b.0) {
+                        best = Some((cost, Split::Spatial { axis, plane }));
+                    }
+                }
+            }
+            let by_object = |axis: usize, pos: f64| -> (Vec<Ref>, Vec<Ref>) {
+                refs.iter().partition(|r| r.centroid()[axis] < pos)
+            };
+            let sides = match best.filter(|b| b.0 < leaf_cost) {
+                Some((_, Split::Object { axis, pos })) => by_object(axis, pos),
+                Some((_, Split::Spatial { axis, plane })) => {
+                    self.spatial_partition(&refs, axis, plane)
+                }
+                None => (Vec::new(), Vec::new()),
+            };
+            if sides.0.is_empty() || sides.1.is_empty() {
+                return self.halve_or_leaf(refs, bounds, depth, budget);
+            }
+            sides
+        };
+        // A node with budget left may spend more than it has (up to all of
+        // its references; its subtrees then get none): capping each split at
+        // the budget starves the deep nodes where bundles of slivers
+        // straddle every plane (havoc: a third more triangle tests).
+        let budget = (n + budget).saturating_sub(left.len() + right.len());
+        let lb = budget * left.len() / (left.len() + right.len());
+        let (bl, br) = (lb, budget - lb);
+        let (a, b) = if n >= PARALLEL_MIN {
+            rayon::join(
+                || self.build(left, depth + 1, bl),
+                || self.build(right, depth + 1, br),
+            )
+        } else {
+            (
+                self.build(left, depth + 1, bl),
+                self.build(right, depth + 1, br),
+            )
+        };
+        SpatialTree::Inner {
+            bounds,
+            children: Box::new([a, b]),
+        }
+    }
+
+    /// No split pays: a leaf, or halves by count where it would be too big.
+    fn halve_or_leaf(
+        &self,
+        mut refs: Vec<Ref>,
+        bounds: ([f32; 3], [f32; 3]),
+        depth: u32,
+        budget: usize,
+    ) -> SpatialTree {
+        let n = refs.len();
+        if n <= 2 * LEAF {
+            return SpatialTree::Leaf {
+                bounds,
+                refs: refs.iter().map(|r| r.tri).collect(),
+            };
+        }
+        let right = refs.split_off(n / 2);
+        let (a, b) = (
+            self.build(refs, depth + 1, budget / 2),
+            self.build(right, depth + 1, budget - budget / 2),
+        );
+        SpatialTree::Inner {
+            bounds,
+            children: Box::new([a, b]),
+        }
+    }
+
+    /// Binned SAH over the references' centroids: (cost, axis, position,
+    /// overlap area of the two sides' boxes).
+    fn object_split(&self, refs: &[Ref], clo: DVec3, chi: DVec3) -> Option<(f64, usize, f64, f64)> {
+        let ext = chi - clo;
+        let mut best: Option<(f64, usize, f64, f64)> = None;
+        for axis in 0..3 {
+            if ext[axis] <= 0.0 {
+                continue;
+            }
+            let k = BINS as f64 / ext[axis];
+            let mut count = [0usize; BINS];
+            let mut blo = [DVec3::splat(f64::INFINITY); BINS];
+            let mut bhi = [DVec3::splat(f64::NEG_INFINITY); BINS];
+            for r in refs {
+                let b = (((r.centroid()[axis] - clo[axis]) * k) as usize).min(BINS - 1);
+                count[b] += 1;
+                blo[b] = blo[b].min(r.lo);
+                bhi[b] = bhi[b].max(r.hi);
+            }
+            if let Some((cost, i, l, r)) = sweep(&count, &count, &blo, &bhi) {
+                if best.map_or(true, |b| cost < b.0) {
+                    let ov = area(l.0.max(r.0), l.1.min(r.1));
+                    best = Some((cost, axis, clo[axis] + (i + 1) as f64 / k, ov));
+                }
+            }
+        }
+        best
+    }
+
+    /// Binned spatial split (Stich et al. 2009): (cost, axis, plane).
+    fn spatial_split(&self, refs: &[Ref], lo: DVec3, hi: DVec3) -> Option<(f64, usize, f64)> {
+        let mut best: Option<(f64, usize, f64)> = None;
+        for axis in 0..3 {
+            let ext = hi[axis] - lo[axis];
+            if ext <= 0.0 {
+                continue;
+            }
+            // Planes at f32 values, so partitions and boxes agree on them;
+            // the outer two unbounded.
+            let planes: [f64; BINS + 1] = std::array::from_fn(|i| match i {
+                0 => f64::NEG_INFINITY,
+                BINS => f64::INFINITY,
+                _ => (lo[axis] + ext * i as f64 / BINS as f64) as f32 as f64,
+            });
+            let bin_of = |x: f64| {
+                let mut b = (((x - lo[axis]) / ext * BINS as f64) as usize).min(BINS - 1);
+                while x < planes[b] {
+                    b -= 1;
+                }
+                while x >= planes[b + 1] {
+                    b += 1;
+                }
+                b
+            };
+            let mut enter = [0usize; BINS];
+            let mut exit = [0usize; BINS];
+            let mut blo = [DVec3::splat(f64::INFINITY); BINS];
+            let mut bhi = [DVec3::splat(f64::NEG_INFINITY); BINS];
+            for r in refs {
+                let (b0, b1) = (bin_of(r.lo[axis]), bin_of(r.hi[axis]));
+                enter[b0] += 1;
+                exit[b1] += 1;
+                if b0 == b1 {
+                    blo[b0] = blo[b0].min(r.lo);
+                    bhi[b0] = bhi[b0].max(r.hi);
+                    continue;
+                }
+                // The box of the triangle's part in each bin: its vertices
+                // there and its edges' crossings of the bin's two planes
+                // (each crossing found once for both bins), within the
+                // reference's box. Only costs depend on these boxes: the
+                // partition clips exactly (spatial_partition).
+                let v = &self.verts[r.tri as usize];
+                let vb = [0, 1, 2].map(|i| bin_of(v[i][axis]));
+                let mut plo = [DVec3::splat(f64::INFINITY); BINS];
+                let mut phi = [DVec3::splat(f64::NEG_INFINITY); BINS];
+                let mut add = |b: usize, x: DVec3| {
+                    if (b0..=b1).contains(&b) {
+                        plo[b] = plo[b].min(x);
+                        phi[b] = phi[b].max(x);
+                    }
+                };
+                for i in 0..3 {
+                    add(vb[i], v[i]);
+                    let (j, p, q) = ((i + 1) % 3, v[i], v[(i + 1) % 3]);
+                    let (lo_b, hi_b) = (vb[i].min(vb[j]), vb[i].max(vb[j]));
+                    for k in (lo_b + 1).max(b0)..=hi_b.min(b1 + 1) {
+                        let t = (planes[k] - p[axis]) / (q[axis] - p[axis]);
+                        let mut x = p + (q - p) * t;
+                        x[axis] = planes[k];
+                        add(k - 1, x);
+                        add(k, x);
+                    }
+                }
+                for b in b0..=b1 {
+                    if plo[b].x <= phi[b].x {
+                        blo[b] = blo[b].min(plo[b].max(r.lo));
+                        bhi[b] = bhi[b].max(phi[b].min(r.hi));
+                    }
+                }
+            }
+            if let Some((cost, i, _, _)) = sweep(&enter, &exit, &blo, &bhi) {
+                if best.map_or(true, |b| cost < b.0) {
+                    best = Some((cost, axis, planes[i + 1]));
+                }
+            }
+        }
+        best
+    }
+
+    /// The references left and right of `plane`; one straddling it goes to
+    /// both sides, clipped, unless one side alone costs less (reference
+    /// unsplitting).
+    fn spatial_partition(&self, refs: &[Ref], axis: usize, plane: f64) -> (Vec<Ref>, Vec<Ref>) {
+        let (mut l, mut r) = (Vec::new(), Vec::new());
+        let (mut llo, mut lhi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        let (mut rlo, mut rhi) = (llo, lhi);
+        let mut straddle = Vec::new();
+        for x in refs {
+            if x.hi[axis] <= plane {
+                llo = llo.min(x.lo);
+                lhi = lhi.max(x.hi);
+                l.push(*x);
+            } else if x.lo[axis] >= plane {
+                rlo = rlo.min(x.lo);
+                rhi = rhi.max(x.hi);
+                r.push(*x);
+            } else {
+                straddle.push(*x);
+            }
+        }
+        let v = self.verts;
+        let mut parts = Vec::with_capacity(straddle.len());
+        for x in &straddle {
+            let a = clip_box(
+                &v[x.tri as usize],
+                axis,
+                f64::NEG_INFINITY,
+                plane,
+                x.lo,
+                x.hi,
+            );
+            let b = clip_box(&v[x.tri as usize], axis, plane, f64::INFINITY, x.lo, x.hi);
+            if let Some((a0, a1)) = a {
+                llo = llo.min(a0);
+                lhi = lhi.max(a1);
+            }
+            if let Some((b0, b1)) = b {
+                rlo = rlo.min(b0);
+                rhi = rhi.max(b1);
+            }
+            parts.push((a, b));
+        }
+        let (mut nl, mut nr) = (l.len() + straddle.len(), r.len() + straddle.len());
+        for (x, (a, b)) in straddle.iter().zip(parts) {
+            match (a, b) {
+                (Some((a0, a1)), Some((b0, b1))) => {
+                    let split = area(llo, lhi) * nl as f64 + area(rlo, rhi) * nr as f64;
+                    let to_l = area(llo.min(x.lo), lhi.max(x.hi)) * nl as f64
+                        + area(rlo, rhi) * (nr - 1) as f64;
+                    let to_r = area(llo, lhi) * (nl - 1) as f64
+                        + area(rlo.min(x.lo), rhi.max(x.hi)) * nr as f64;
+                    if to_l < split && to_l <= to_r {
+                        llo = llo.min(x.lo);
+                        lhi = lhi.max(x.hi);
+                        nr -= 1;
+                        l.push(*x);
+                    } else if to_r < split {
+                        rlo = rlo.min(x.lo);
+                        rhi = rhi.max(x.hi);
+                        nl -= 1;
+                        r.push(*x);
+                    } else {
+                        l.push(Ref {
+                            tri: x.tri,
+                            lo: a0,
+                            hi: a1,
+                        });
+                        r.push(Ref {
+                            tri: x.tri,
+                            lo: b0,
+                            hi: b1,
+                        });
+                    }
+                }
+                (Some(_), None) => {
+                    nr -= 1;
+                    l.push(*x)
+                }
+                _ => {
+                    nl -= 1;
+                    r.push(*x)
+                }
+            }
+        }
+        (l, r)
+    }
+}
+
+/// The best plane of a binned sweep: bins `0..=i` left (counted by
+/// `enter`), the rest right (counted by `exit`): (cost, i, left box,
+/// right box).
+#[allow(clippy::type_complexity)]
+fn sweep(
+    enter: &[usize; BINS],
+    exit: &[usize; BINS],
+    blo: &[DVec3; BINS],
+    bhi: &[DVec3; BINS],
+) -> Option<(f64, usize, (DVec3, DVec3), (DVec3, DVec3))> {
+    let mut right = [(0f64, DVec3::ZERO, DVec3::ZERO); BINS];
+    let (mut lo, mut hi, mut c) = (
+        DVec3::splat(f64::INFINITY),
+        DVec3::splat(f64::NEG_INFINITY),
+        0,
+    );
+    for b in (1..BINS).rev() {
+        lo = lo.min(blo[b]);
+        hi = hi.max(bhi[b]);
+        c += exit[b];
+        right[b] = (if c > 0 { area(lo, hi) * c as f64 } else { -1.0 }, lo, hi);
+    }
+    let (mut lo, mut hi, mut c) = (
+        DVec3::splat(f64::INFINITY),
+        DVec3::splat(f64::NEG_INFINITY),
+        0,
+    );
+    let mut best: Option<(f64, usize, (DVec3, DVec3), (DVec3, DVec3))> = None;
+    for b in 0..BINS - 1 {
+        lo = lo.min(blo[b]);
+        hi = hi.max(bhi[b]);
+        c += enter[b];
+        let (rc, rlo, rhi) = right[b + 1];
+        if c == 0 || rc < 0.0 {
+            continue;
+        }
+        let cost = area(lo, hi) * c as f64 + rc;
+        if best.as_ref().map_or(true, |x| cost < x.0) {
+            best = Some((cost, b, (lo, hi), (rlo, rhi)));
+        }
+    }
+    best
+}
+
+/// Depth-first layout of a spatial-split tree; the triangles of leaves in
+/// leaf order (a triangle once per leaf that references it).
+fn flatten_spatial(root: &SpatialTree) -> (Vec<BvhNode>, Vec<u32>) {
+    let mut nodes = vec![BvhNode::default()];
+    let mut order = Vec::new();
+    let mut stack = vec![(0usize, root)];
+    while let Some((ni, t)) = stack.pop() {
+        let (lo, hi) = match t {
+            SpatialTree::Leaf { bounds, .. } | SpatialTree::Inner { bounds, .. } => *bounds,
+        };
+        nodes[ni].lo = lo;
+        nodes[ni].hi = hi;
+        match t {
+            SpatialTree::Leaf { refs, .. } => {
+                nodes[ni].first = order.len() as u32;
+                nodes[ni].count = refs.len() as u32;
+                order.extend_from_slice(refs);
+            }
+            SpatialTree::Inner { children, .. } => {
+                let left = nodes.len();
+                nodes[ni].first = left as u32;
+                nodes[ni].count = 0;
+                nodes.push(BvhNode::default());
+                nodes.push(BvhNode::default());
+                stack.push((left + 1, &children[1]));
+                stack.push((left, &children[0]));
+            }
+        }
+    }
+    (nodes, order)
+}
+
+/// triangle_bvh with spatial splits: fewer overlapping boxes around long
+/// thin triangles, at the price of triangles in several leaves (a ray may
+/// report one twice, with the same t: the gather drops exact repeats).
+fn spatial_triangle_bvh(verts: &[[DVec3; 3]], ids: &[[u32; 3]]) -> (Vec<BvhNode>, Vec<BvhTri>) {
+    use rayon::prelude::*;
+    let refs: Vec<Ref> = verts
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| Ref {
+            tri: i as u32,
+            lo: p[0].min(p[1]).min(p[2]),
+            hi: p[0].max(p[1]).max(p[2]),
+        })
+        .collect();
+    let (lo, hi) = refs.iter().fold(
+        (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+        |(l, h), r| (l.min(r.lo), h.max(r.hi)),
+    );
+    let b = SpatialBuild {
+        verts,
+        root_area: area(lo, hi),
+    };
+    let budget = (verts.len() as f64 * SPATIAL_BUDGET) as usize;
+    let (nodes, order) = flatten_spatial(&b.build(refs, 0, budget));
     let tris = order
         .par_iter()
         .map(|&t| {
@@ -578,7 +1132,7 @@ mod tests {
     fn every_triangle_is_in_one_leaf_inside_its_boxes() {
         for name in ["soup", "m35", "grid"] {
             let scene = crate::scene::builtin_scene(name).unwrap();
-            let bvh = Bvh::new(&scene);
+            let bvh = Bvh::new(&scene, Splits::Object);
             assert_eq!(bvh.tris.len(), scene.instance_triangle_count());
             let mut seen = vec![0u32; bvh.tris.len()];
             // Walk with the path's boxes: every vertex of a leaf's triangles
@@ -616,6 +1170,81 @@ mod tests {
         }
     }
 
+    #[test]
+    fn spatial_splits_cover_every_triangle_with_its_leaves_boxes() {
+        for name in ["m35", "soup", "grid"] {
+            let scene = crate::scene::builtin_scene(name).unwrap();
+            let bvh = Bvh::new(&scene, Splits::Spatial);
+            let n = scene.instance_triangle_count();
+            assert_eq!(bvh.triangles, n);
+            assert!(
+                bvh.tris.len() as f64 <= 2.0 * n as f64 * (1.0 + SPATIAL_BUDGET),
+                "{name}"
+            );
+            if name == "m35" {
+                // CAD slivers: the case spatial splits are for.
+                assert!(bvh.repeats(), "{name}: no spatial split");
+            }
+            // Every reference of each triangle, as the boxes on the path
+            // from the root to its leaf.
+            let mut paths: HashMap<[u32; 3], Vec<Vec<usize>>> = HashMap::new();
+            let mut stack = vec![(0usize, Vec::<usize>::new())];
+            while let Some((i, mut path)) = stack.pop() {
+                let node = bvh.nodes[i];
+                path.push(i);
+                if node.count == 0 {
+                    stack.push((node.first as usize, path.clone()));
+                    stack.push((node.first as usize + 1, path));
+                    continue;
+                }
+                assert!(
+                    node.count as usize <= 2 * LEAF,
+                    "{name}: leaf of {}",
+                    node.count
+                );
+                for t in &bvh.tris[node.first as usize..(node.first + node.count) as usize] {
+                    paths
+                        .entry([t.inst, t.geom, t.prim])
+                        .or_default()
+                        .push(path.clone());
+                }
+            }
+            assert_eq!(paths.len(), n, "{name}: triangles in no leaf");
+            // Points all over each triangle (vertices, edges, inside): each
+            // lies in every box above one of the triangle's leaves, so any
+            // ray that hits the triangle reaches a leaf that tests it.
+            let inside = |p: DVec3, slack: DVec3, path: &[usize]| {
+                path.iter().all(|&i| {
+                    let b = bvh.nodes[i];
+                    (0..3).all(|a| {
+                        b.lo[a] as f64 - slack[a] <= p[a] && p[a] <= b.hi[a] as f64 + slack[a]
+                    })
+                })
+            };
+            for t in &bvh.tris {
+                let v = [t.v0, t.v1, t.v2].map(|v| DVec3::from(v.map(f64::from)));
+                let ps = &paths[&[t.inst, t.geom, t.prim]];
+                for i in 0..=4 {
+                    for j in 0..=4 - i {
+                        let (a, b) = (i as f64 / 4.0, j as f64 / 4.0);
+                        let p = v[0] + (v[1] - v[0]) * a + (v[2] - v[0]) * b;
+                        // Interpolation in f64 may round outside an
+                        // exact f32 bound: vertices exactly, others loosely.
+                        let p = match (i, j) {
+                            (0, 0) => v[0],
+                            (4, 0) => v[1],
+                            (0, 4) => v[2],
+                            _ => p,
+                        };
+                        let slack = p.abs() * 1e-13;
+                        let ok = ps.iter().any(|path| inside(p, slack, path));
+                        assert!(ok, "{name}: a point of {t:?} outside its leaves");
+                    }
+                }
+            }
+        }
+    }
+
     fn depth(bvh: &Bvh) -> usize {
         let mut deepest = 0;
         let mut stack = vec![(0usize, 1usize)];
@@ -635,15 +1264,17 @@ mod tests {
         // 10,000 parallel layers (stress-deep): SAH alone would peel them
         // off one by one.
         let case = crate::scene::stress_case("stress-deep").unwrap();
-        let bvh = Bvh::new(&case.scene);
-        assert!(depth(&bvh) <= 62, "depth {}", depth(&bvh));
+        for splits in [Splits::Object, Splits::Spatial] {
+            let bvh = Bvh::new(&case.scene, splits);
+            assert!(depth(&bvh) <= 62, "{splits:?}: depth {}", depth(&bvh));
+        }
     }
 
     #[test]
     fn two_levels_hold_each_instance_once_over_its_mesh_tree() {
         for name in ["sheets", "grid", "m35"] {
             let scene = crate::scene::builtin_scene(name).unwrap();
-            let bvh = Bvh::two_level(&scene);
+            let bvh = Bvh::two_level(&scene, Splits::Object);
             assert_eq!(bvh.instances.len(), scene.instances.len());
             assert_eq!(bvh.tris.len(), scene.unique_triangle_count(), "{name}");
             assert!(bvh.tris.iter().all(|t| t.inst == CURRENT_INSTANCE));
@@ -701,18 +1332,23 @@ mod tests {
                 .num_threads(threads)
                 .build()
                 .unwrap();
-            pool.install(|| Bvh::new(&scene))
+            (
+                pool.install(|| Bvh::new(&scene, Splits::Object)),
+                pool.install(|| Bvh::new(&scene, Splits::Spatial)),
+            )
         };
         let (one, four) = (with(1), with(4));
-        assert!(one.tris.len() > 10_000);
-        assert_eq!(
-            bytemuck::cast_slice::<_, u8>(&one.nodes),
-            bytemuck::cast_slice::<_, u8>(&four.nodes)
-        );
-        assert_eq!(
-            bytemuck::cast_slice::<_, u8>(&one.tris),
-            bytemuck::cast_slice::<_, u8>(&four.tris)
-        );
+        for (a, b) in [(&one.0, &four.0), (&one.1, &four.1)] {
+            assert!(a.tris.len() > 10_000);
+            assert_eq!(
+                bytemuck::cast_slice::<_, u8>(&a.nodes),
+                bytemuck::cast_slice::<_, u8>(&b.nodes)
+            );
+            assert_eq!(
+                bytemuck::cast_slice::<_, u8>(&a.tris),
+                bytemuck::cast_slice::<_, u8>(&b.tris)
+            );
+        }
     }
 
     #[test]

@@ -6,7 +6,7 @@ use crate::error::{Error, Result};
 use crate::hits::{Hit, HitList, RayStats};
 use crate::passes::layout::{
     BvhStatus, HitRecord, HitRecordBary, PushConstants, FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE,
-    FLAG_SPREAD, PUSH_CONSTANT_SIZE,
+    FLAG_REPEATS, FLAG_SPREAD, PUSH_CONSTANT_SIZE,
 };
 use crate::passes::{
     EpsRetracePass, FirstHitPass, GatherMode, GatherPass, Launch, NextHitPass, ScanBuffers,
@@ -72,9 +72,12 @@ struct OwnBvh {
     instances: Option<Buffer>,
     /// `BvhStatus::max_steps` of its traversals.
     max_steps: u32,
+    /// Whether a ray may meet a triangle twice (`FLAG_REPEATS`).
+    repeats: bool,
     /// What it was built from, to build it again when instances move.
     scene: Scene,
     instancing: crate::bvh::Instancing,
+    splits: crate::bvh::Splits,
 }
 
 impl OwnBvh {
@@ -82,14 +85,17 @@ impl OwnBvh {
         ctx: &Arc<Context>,
         scene: &Scene,
         instancing: crate::bvh::Instancing,
+        splits: crate::bvh::Splits,
         build: &mut BuildStats,
     ) -> Result<Self> {
         let storage = vk::BufferUsageFlags::STORAGE_BUFFER;
-        let bvh = crate::bvh::Bvh::build(scene, instancing);
+        let bvh = crate::bvh::Bvh::build(scene, instancing, splits);
         build.own_bvh_ms = bvh.build_ms;
         build.own_bvh_bytes =
             (32 * bvh.nodes.len() + 48 * bvh.tris.len() + 64 * bvh.instances.len()) as u64;
         build.own_bvh_levels = if bvh.instances.is_empty() { 1 } else { 2 };
+        build.own_bvh_triangles = bvh.triangles as u64;
+        build.own_bvh_references = bvh.tris.len() as u64;
         Ok(Self {
             nodes: Buffer::upload(ctx, "BVH nodes", &bvh.nodes, storage)?,
             tris: Buffer::upload(ctx, "BVH triangles", &bvh.tris, storage)?,
@@ -97,8 +103,10 @@ impl OwnBvh {
                 .then(|| Buffer::upload(ctx, "BVH instances", &bvh.instances, storage))
                 .transpose()?,
             max_steps: bvh.max_visits().min(u32::MAX as u64) as u32,
+            repeats: bvh.repeats(),
             scene: scene.clone(),
             instancing,
+            splits,
         })
     }
 }
@@ -380,7 +388,7 @@ impl Tracer {
             keys: Arc::new(plan.keys.clone()),
             own_bvh: options
                 .own_bvh
-                .then(|| OwnBvh::new(ctx, scene, options.instancing, &mut build))
+                .then(|| OwnBvh::new(ctx, scene, options.instancing, options.splits, &mut build))
                 .transpose()?,
             _vertices: vbuf,
             indices: ibuf,
@@ -492,6 +500,7 @@ impl Tracer {
                 &self.ctx,
                 &moved,
                 own.instancing,
+                own.splits,
                 &mut self.build,
             )?);
         }
@@ -1321,6 +1330,9 @@ impl GpuHits {
         }
         if ctx.info().is_cpu() {
             flags |= FLAG_SPREAD;
+        }
+        if query.backend == Backend::Compute && tracer.own_bvh.as_ref().is_some_and(|b| b.repeats) {
+            flags |= FLAG_REPEATS;
         }
         let mut push = PushConstants {
             rays: rays.address,

@@ -7,7 +7,7 @@ mod common;
 
 use common::{assert_exact_list, assert_validation_silent, ctx};
 use multihit::bench::ReferenceSample;
-use multihit::bvh::Instancing;
+use multihit::bvh::{Instancing, Splits};
 use multihit::reference::Reference;
 use multihit::scene::{stress_case, stress_names};
 use multihit::stability::{run_case, stress_queries};
@@ -208,11 +208,65 @@ fn shared_tiles_give_the_hits_of_one_tile_per_workgroup() {
 }
 
 #[test]
+fn spatial_splits_give_the_hits_of_object_splits_and_no_repeats() {
+    // m35's slivers get split: rays meet many triangles in two leaves.
+    let scene = Scene::load("builtin:m35").unwrap();
+    let rays = Rays::camera(&scene.camera, 40, 32).unwrap();
+    let reference = Reference::new(&scene).trace(&rays);
+    let spatial = tracer(&scene);
+    let stats = spatial.build_stats();
+    assert!(stats.own_bvh_references > stats.own_bvh_triangles);
+    let object = Tracer::with_options(
+        &ctx(),
+        &scene,
+        BuildOptions {
+            own_bvh: true,
+            splits: Splits::Object,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let stats = object.build_stats();
+    assert_eq!(stats.own_bvh_references, stats.own_bvh_triangles);
+    for traversal in traversals() {
+        // Unmerged, so only the repeat rule drops a triangle met twice.
+        for merge in [false, true] {
+            for (method, sort, max_hits) in [
+                (Method::Gather, SortMode::Progressive, MaxHits::All),
+                (Method::Gather, SortMode::None, MaxHits::All),
+                (Method::Gather, SortMode::PostPass, MaxHits::N(3)),
+                (Method::Cull, SortMode::Progressive, MaxHits::N(2)),
+                (Method::Cull, SortMode::None, MaxHits::N(2)),
+            ] {
+                let q = Query {
+                    backend: Backend::Compute,
+                    method,
+                    sort,
+                    max_hits,
+                    traversal,
+                    merge,
+                    ..Query::default()
+                };
+                let a = spatial.trace(&rays, &q).unwrap();
+                assert_exact_list(&format!("spatial {}", q.label()), &a, &reference, &q);
+                if sort != SortMode::None {
+                    // The same triangles, t and order as object splits.
+                    let b = object.trace(&rays, &q).unwrap();
+                    assert_eq!(a.hits, b.hits, "{}", q.label());
+                    assert_eq!(a.offsets, b.offsets, "{}", q.label());
+                }
+            }
+        }
+    }
+    assert_validation_silent(&ctx());
+}
+
+#[test]
 fn a_traversal_past_the_step_guard_is_an_error() {
     // The guard: one visit per node and instance entry, the flattened size.
     let sheets = Scene::load("builtin:sheets").unwrap();
-    let two = multihit::bvh::Bvh::build(&sheets, Instancing::TwoLevel);
-    let flat = multihit::bvh::Bvh::build(&sheets, Instancing::Flatten);
+    let two = multihit::bvh::Bvh::build(&sheets, Instancing::TwoLevel, Splits::Spatial);
+    let flat = multihit::bvh::Bvh::build(&sheets, Instancing::Flatten, Splits::Spatial);
     assert_eq!(flat.max_visits(), flat.nodes.len() as u64);
     assert!(two.max_visits() < two.nodes.len() as u64 * sheets.instances.len() as u64);
     assert!(two.max_visits() > two.nodes.len() as u64);

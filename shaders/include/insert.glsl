@@ -28,6 +28,9 @@ bool same_crossing(Hit e, Hit h) {
     return triangles_adjacent(h.inst, h.geom, ep, h.prim);
 }
 
+// The same triangle reported twice (FLAG_REPEATS): the same t and key.
+bool same_report(Hit e, Hit h) { return e.t == h.t && e.key == h.key; }
+
 // The probe re-reports candidates the first pass already stored.
 bool is_repeat(uint64_t base, GatherState g, Hit h) {
 #ifdef MODE_PROBE
@@ -49,6 +52,9 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
     // Insertion position: after every entry not greater than h.
     uint j = g.count;
     while (j > 0u && hit_less(h, load_hit(base + uint64_t(j - 1u)))) { SORT_STEP(g.simd); j--; }
+    // A triangle met again in another leaf (spatial splits) has the same t
+    // and key as its first report, which then sits just before j.
+    if ((pc.flags & FLAG_REPEATS) != 0u && j > 0u && same_report(load_hit(base + uint64_t(j - 1u)), h)) return false;
     // A duplicate of an existing crossing lies within merge_eps in t, so it
     // is next to j in the sorted slots.
     if ((pc.flags & FLAG_MERGE) != 0u) {
@@ -114,10 +120,12 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
     uint64_t base = slot_of(ray, 0u);
     uint cap = ray_capacity(ray);
     if (is_repeat(base, g, h)) return false;
-    if ((pc.flags & FLAG_MERGE) != 0u) {
+    if ((pc.flags & (FLAG_MERGE | FLAG_REPEATS)) != 0u) {
         for (uint i = 0u; i < g.count; i++) {
-            if (abs(load_t(base + uint64_t(i)) - h.t) > pc.merge_eps) continue;
+            float t = load_t(base + uint64_t(i));
+            if (t != h.t && abs(t - h.t) > pc.merge_eps) continue;
             Hit e = load_hit(base + uint64_t(i));
+            if (same_report(e, h)) return false;
             if (same_crossing(e, h)) {
                 if (h.key < e.key) store_hit(base + uint64_t(i), h);
                 return false;

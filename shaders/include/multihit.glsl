@@ -126,6 +126,7 @@ layout(push_constant, scalar) uniform PushConstants {
 #define FLAG_ALL_HITS 2u  // max hits = all: detect overflow past capacity
 #define FLAG_CSR 4u       // exact-size output: per-ray slots from a prefix sum of counts
 #define FLAG_SPREAD 8u    // CPU device: rows of work in spread order (spread_row)
+#define FLAG_REPEATS 16u  // own BVH with spatial splits: a triangle may be met twice
 
 // A ray with more crossings than its slots (all-hit), in RayStats.flags.
 #define RAY_OVERFLOWED 2u

@@ -158,6 +158,12 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
                 b.own_bvh_ms,
                 rayon::current_num_threads()
             );
+            println!(
+                "own BVH references     {} to {} triangles (+{:.0}% from spatial splits)",
+                b.own_bvh_references,
+                b.own_bvh_triangles,
+                100.0 * (b.own_bvh_references as f64 / b.own_bvh_triangles.max(1) as f64 - 1.0)
+            );
         }
         println!(
             "build time             {:.1} ms BLAS + TLAS (host clock, with waits), {:.1} ms ordering",

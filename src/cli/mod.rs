@@ -346,6 +346,19 @@ pub struct BuildArgs {
     /// the triangles].
     #[arg(long, value_enum)]
     pub instancing: Option<InstancingArg>,
+    /// The compute backend's BVH: spatial splits where boxes would overlap (a triangle may sit
+    /// in several leaves; fewer traversal steps around long thin triangles), or object splits
+    /// only [default: spatial].
+    #[arg(long, value_enum)]
+    pub splits: Option<SplitsArg>,
+}
+
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum SplitsArg {
+    /// Object and spatial splits (SBVH).
+    Spatial,
+    /// Object splits only (binned SAH), each triangle in one leaf.
+    Object,
 }
 
 #[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
@@ -378,6 +391,10 @@ impl BuildArgs {
                 Some(InstancingArg::Flatten) => multihit::bvh::Instancing::Flatten,
                 Some(InstancingArg::TwoLevel) => multihit::bvh::Instancing::TwoLevel,
                 _ => multihit::bvh::Instancing::Auto,
+            },
+            splits: match self.splits {
+                Some(SplitsArg::Object) => multihit::bvh::Splits::Object,
+                _ => multihit::bvh::Splits::Spatial,
             },
         }
     }

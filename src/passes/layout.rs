@@ -59,6 +59,9 @@ pub const FLAG_ALL_HITS: u32 = 2;
 pub const FLAG_CSR: u32 = 4;
 /// Rows of work in `spread_row` order (multihit.glsl): set on CPU devices.
 pub const FLAG_SPREAD: u32 = 8;
+/// The compute backend's BVH may report a triangle twice (spatial splits):
+/// the gather drops exact repeats.
+pub const FLAG_REPEATS: u32 = 16;
 
 // The stored hit records, generated from src/passes/record.rs.
 include!(concat!(env!("OUT_DIR"), "/record.rs"));

@@ -44,6 +44,8 @@ pub struct BuildOptions {
     pub own_bvh: bool,
     /// How that BVH handles instances.
     pub instancing: crate::bvh::Instancing,
+    /// How that BVH splits its nodes.
+    pub splits: crate::bvh::Splits,
 }
 
 /// One geometry of a planned BLAS: mesh geometry `geom` of `mesh`, with the

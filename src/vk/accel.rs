@@ -112,6 +112,10 @@ pub struct BuildStats {
     pub own_bvh_bytes: u64,
     /// 1: instances flattened, 2: a BVH per mesh under one of instances.
     pub own_bvh_levels: u32,
+    /// Distinct triangles in it, and its triangle references (more where
+    /// spatial splits put a triangle in several leaves).
+    pub own_bvh_triangles: u64,
+    pub own_bvh_references: u64,
 }
 
 fn scratch_buffer(ctx: &Arc<Context>, size: u64) -> Result<(Buffer, u64)> {
