@@ -820,10 +820,16 @@ impl SpatialBuild<'_> {
                     add(vb[i], v[i]);
                     let (j, p, q) = ((i + 1) % 3, v[i], v[(i + 1) % 3]);
                     let (lo_b, hi_b) = (vb[i].min(vb[j]), vb[i].max(vb[j]));
-                    for k in (lo_b + 1).max(b0)..=hi_b.min(b1 + 1) {
-                        let t = (planes[k] - p[axis]) / (q[axis] - p[axis]);
+                    let first = (lo_b + 1).max(b0);
+                    for (k, &plane) in planes
+                        .iter()
+                        .enumerate()
+                        .take(hi_b.min(b1 + 1) + 1)
+                        .skip(first)
+                    {
+                        let t = (plane - p[axis]) / (q[axis] - p[axis]);
                         let mut x = p + (q - p) * t;
-                        x[axis] = planes[k];
+                        x[axis] = plane;
                         add(k - 1, x);
                         add(k, x);
                     }
