@@ -896,8 +896,10 @@ impl Tracer {
             _ => Traversal::Auto,
         };
         let traversal = self.traversal(query, mode, walk)?;
-        // After culling, the tie probe revisits the rays it flagged.
-        let probe = (mode == GatherMode::Cull)
+        // After culling, the tie probe revisits the rays it flagged; the
+        // compute backend's culling keeps the probe's interval in its own
+        // traversal (gather.comp) and flags none.
+        let probe = (mode == GatherMode::Cull && query.backend != Backend::Compute)
             .then(|| self.traversal(query, GatherMode::Probe, walk))
             .transpose()?;
         let gathers = matches!(query.method, Method::Gather | Method::Cull);

@@ -262,6 +262,53 @@ fn spatial_splits_give_the_hits_of_object_splits_and_no_repeats() {
 }
 
 #[test]
+fn culling_keeps_the_records_of_keep_n_without_a_probe() {
+    // The own BVH culls at the N-th stored hit plus the probe's interval
+    // (gather.comp), so it must keep the very records keep-N keeps,
+    // including which triangle of a shared edge or vertex stands for the
+    // crossing (the lowest primitive id) when it is the N-th.
+    let mut cases: Vec<(String, Scene, Rays)> = Vec::new();
+    for name in ["grid", "m35"] {
+        let scene = Scene::load(&format!("builtin:{name}")).unwrap();
+        let rays = Rays::camera(&scene.camera, 32, 24).unwrap();
+        cases.push((name.into(), scene, rays));
+    }
+    for name in ["stress-edges", "stress-coplanar", "stress-layers"] {
+        let c = stress_case(name).unwrap();
+        cases.push((name.into(), c.scene, c.rays));
+    }
+    for (name, scene, rays) in &cases {
+        let t = tracer(scene);
+        for traversal in traversals() {
+            for n in [1, 2, 3, 5] {
+                for sort in [SortMode::Progressive, SortMode::PostPass] {
+                    let q = |method| Query {
+                        backend: Backend::Compute,
+                        method,
+                        sort,
+                        max_hits: MaxHits::N(n),
+                        traversal,
+                        ..Query::default()
+                    };
+                    let cull = t.trace(rays, &q(Method::Cull)).unwrap();
+                    let keep = t.trace(rays, &q(Method::Gather)).unwrap();
+                    let label = format!("{name} {}", q(Method::Cull).label());
+                    if let Some(i) = (0..keep.len()).find(|&i| cull.ray(i) != keep.ray(i)) {
+                        panic!(
+                            "{label}: ray {i}\n  cull {:?}\n  keep {:?}",
+                            cull.ray(i),
+                            keep.ray(i)
+                        );
+                    }
+                    assert!(cull.stats.iter().all(|s| s.passes == 1), "{label}: probed");
+                }
+            }
+        }
+    }
+    assert_validation_silent(&ctx());
+}
+
+#[test]
 fn a_traversal_past_the_step_guard_is_an_error() {
     // The guard: one visit per node and instance entry, the flattened size.
     let sheets = Scene::load("builtin:sheets").unwrap();

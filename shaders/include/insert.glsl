@@ -175,13 +175,14 @@ bool on_candidate(uint ray, inout GatherState g, Hit h) {
 // inside tmax; merge_eps (scene scale x 2^-17) covers both.
 float tie_slack(float t) { return max(pc.merge_eps, 4.0 * abs(t) * 1.1920929e-7); }
 
-// Per ray, after traversal: statistics, and whether culling may have
-// dropped a candidate tied with the N-th hit (see RAY_TIED).
+// Per ray, after traversal: statistics, and whether culling through the
+// driver may have dropped a candidate tied with the N-th hit (see
+// RAY_TIED; the own BVH's culling reports them all, gather.comp).
 void gather_end(uint ray, GatherState g) {
     uint flags = 0u;
     uint cap = ray_capacity(ray);
     if ((pc.flags & FLAG_ALL_HITS) != 0u && g.found > cap) flags |= RAY_OVERFLOWED;
-#ifdef MODE_CULL
+#if defined(MODE_CULL) && !defined(OWN_BVH)
     if (g.count == cap && !isinf(g.committed)) {
         if (g.committed - farthest_t(ray, g.count) <= tie_slack(g.committed)) flags |= RAY_TIED;
     }

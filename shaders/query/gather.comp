@@ -22,8 +22,24 @@
 #include "insert.glsl"
 #ifdef OWN_BVH
 #define BVH_STATE GatherState
+// Culling on our own traversal needs no accept: the limit follows the N-th
+// closest stored hit whenever the slots are full (true N-th culling), and
+// keeps OWN_CULL_SLACK x tie_slack beyond it, the interval the driver's
+// path leaves to its tie probe (probe_begin: + 2 slack, and one more for a
+// merge that moves the N-th hit by up to merge_eps), so every candidate
+// that could be kept or merged into the N closest is still reported and
+// no ray needs probing (gather_end flags none).
+#define OWN_CULL_SLACK 3.0
 void bvh_candidate(uint ray, inout GatherState g, Hit h, inout float limit) {
-    if (on_candidate(ray, g, h)) limit = min(limit, g.committed + tie_slack(g.committed));
+    on_candidate(ray, g, h);
+#ifdef MODE_CULL
+    if (g.count > 0u && g.count == ray_capacity(ray)) {
+        // on_candidate committed h if it is the N-th; a closer one moves
+        // the N-th hit nearer.
+        g.committed = farthest_t(ray, g.count);
+        limit = min(limit, g.committed + OWN_CULL_SLACK * tie_slack(g.committed));
+    }
+#endif
 }
 #include "bvh.glsl"
 #else
