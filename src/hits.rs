@@ -37,7 +37,10 @@ impl Hit {
 pub struct RayStats {
     /// Hits stored (and returned) for this ray.
     pub count: u32,
-    /// Distinct crossings seen, stored or not (after merging).
+    /// Distinct crossings seen, stored or not (after merging). Past a full
+    /// buffer nothing is left to merge with, so a crossing met twice there
+    /// (an edge's two triangles; with spatial splits, one triangle in two
+    /// leaves) counts twice: overflow is still detected exactly.
     pub found: u32,
     /// Record moves made by the sort.
     pub swaps: u32,
