@@ -96,6 +96,7 @@ impl OwnBvh {
         build.own_bvh_levels = if bvh.instances.is_empty() { 1 } else { 2 };
         build.own_bvh_triangles = bvh.triangles as u64;
         build.own_bvh_references = bvh.tris.len() as u64;
+        build.own_bvh_splits = splits;
         Ok(Self {
             nodes: Buffer::upload(ctx, "BVH nodes", &bvh.nodes, storage)?,
             tris: Buffer::upload(ctx, "BVH triangles", &bvh.tris, storage)?,

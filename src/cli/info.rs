@@ -148,7 +148,7 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
         println!("largest build scratch  {}", kib(b.scratch_bytes));
         if b.own_bvh_bytes > 0 {
             println!(
-                "own BVH (compute)      {}, {}, built in {:.1} ms on the host (binned SAH, {} threads)",
+                "own BVH (compute)      {}, {}, built in {:.1} ms on the host (binned SAH{}, {} threads)",
                 kib(b.own_bvh_bytes),
                 if b.own_bvh_levels == 2 {
                     "two levels (a BVH per mesh under one of instances)"
@@ -156,6 +156,11 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
                     "one level (instances flattened)"
                 },
                 b.own_bvh_ms,
+                if b.own_bvh_splits == multihit::bvh::Splits::Spatial {
+                    " and spatial splits"
+                } else {
+                    ""
+                },
                 rayon::current_num_threads()
             );
             println!(

@@ -116,6 +116,8 @@ pub struct BuildStats {
     /// spatial splits put a triangle in several leaves).
     pub own_bvh_triangles: u64,
     pub own_bvh_references: u64,
+    /// How it split its nodes.
+    pub own_bvh_splits: crate::bvh::Splits,
 }
 
 fn scratch_buffer(ctx: &Arc<Context>, size: u64) -> Result<(Buffer, u64)> {
