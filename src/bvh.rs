@@ -157,12 +157,13 @@ fn area(lo: DVec3, hi: DVec3) -> f64 {
 /// Below this many triangles a subtree is built on the current thread.
 const PARALLEL_MIN: usize = 4096;
 
-/// The tree as the recursive build makes it, before flattening.
+/// The tree as the recursive builds make it, before flattening: leaves
+/// list their primitives (a triangle may be in several with spatial
+/// splits).
 enum Subtree {
     Leaf {
         bounds: ([f32; 3], [f32; 3]),
-        start: usize,
-        count: usize,
+        prims: Vec<u32>,
     },
     Inner {
         bounds: ([f32; 3], [f32; 3]),
@@ -179,11 +180,10 @@ struct Prims<'a> {
 }
 
 impl Prims<'_> {
-    /// Splits `order` (the triangles at `start..start + order.len()` of the
-    /// final order): SAH to SAH_DEPTH, count halving below; the halves in
-    /// parallel (rayon) while they are large. Deterministic: the same tree
-    /// whatever the thread count.
-    fn build(&self, order: &mut [u32], start: usize, depth: u32) -> Subtree {
+    /// Splits `order` in place: SAH to SAH_DEPTH, count halving below; the
+    /// halves in parallel (rayon) while they are large. Deterministic: the
+    /// same tree whatever the thread count.
+    fn build(&self, order: &mut [u32], depth: u32) -> Subtree {
         let (boxes, centroid) = (self.boxes, self.centroid);
         let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
         let (mut clo, mut chi) = (lo, hi);
@@ -223,21 +223,14 @@ impl Prims<'_> {
         let Some(mid) = mid else {
             return Subtree::Leaf {
                 bounds,
-                start,
-                count: n,
+                prims: order.to_vec(),
             };
         };
         let (l, r) = order.split_at_mut(mid);
         let (left, right) = if n >= PARALLEL_MIN {
-            rayon::join(
-                || self.build(l, start, depth + 1),
-                || self.build(r, start + mid, depth + 1),
-            )
+            rayon::join(|| self.build(l, depth + 1), || self.build(r, depth + 1))
         } else {
-            (
-                self.build(l, start, depth + 1),
-                self.build(r, start + mid, depth + 1),
-            )
+            (self.build(l, depth + 1), self.build(r, depth + 1))
         };
         Subtree::Inner {
             bounds,
@@ -255,19 +248,21 @@ impl Subtree {
 }
 
 /// Depth-first layout with siblings side by side (the kernel loads a
-/// node's two children from `first`, `first + 1`).
-fn flatten(root: &Subtree) -> Vec<BvhNode> {
+/// node's two children from `first`, `first + 1`), and the leaves'
+/// primitives in leaf order, each leaf's `first` its first among them.
+fn flatten(root: &Subtree) -> (Vec<BvhNode>, Vec<u32>) {
     let mut nodes = vec![BvhNode::default()];
+    let mut order = Vec::new();
     let mut stack = vec![(0usize, root)];
     while let Some((ni, t)) = stack.pop() {
         let (lo, hi) = t.bounds();
-        let node = &mut nodes[ni];
-        node.lo = lo;
-        node.hi = hi;
+        nodes[ni].lo = lo;
+        nodes[ni].hi = hi;
         match t {
-            Subtree::Leaf { start, count, .. } => {
-                node.first = *start as u32;
-                node.count = *count as u32;
+            Subtree::Leaf { prims, .. } => {
+                nodes[ni].first = order.len() as u32;
+                nodes[ni].count = prims.len() as u32;
+                order.extend_from_slice(prims);
             }
             Subtree::Inner { children, .. } => {
                 let left = nodes.len();
@@ -280,7 +275,7 @@ fn flatten(root: &Subtree) -> Vec<BvhNode> {
             }
         }
     }
-    nodes
+    (nodes, order)
 }
 
 impl Bvh {
@@ -414,10 +409,9 @@ impl Bvh {
             centroid: &centroid,
             leaf: 1,
         };
-        let root = prims.build(&mut order, 0, 0);
-        let mut nodes = flatten(&root);
+        let (mut nodes, order) = flatten(&prims.build(&mut order, 0));
         for n in nodes.iter_mut().filter(|n| n.count > 0) {
-            // A leaf of one instance: `first` its record (in `order`).
+            // A leaf of one instance: `first` its record.
             n.first = order[n.first as usize];
             n.count = INSTANCE_LEAF;
         }
@@ -507,14 +501,15 @@ fn triangle_bvh(
         centroid: &centroid,
         leaf: LEAF,
     };
-    let nodes = if verts.is_empty() {
-        vec![BvhNode {
+    let (nodes, order) = if verts.is_empty() {
+        let empty = BvhNode {
             lo: [f32::INFINITY; 3],
             hi: [f32::NEG_INFINITY; 3],
             ..Default::default()
-        }]
+        };
+        (vec![empty], Vec::new())
     } else {
-        flatten(&prims.build(&mut order, 0, 0))
+        flatten(&prims.build(&mut order, 0))
     };
     let tris = order
         .par_iter()
@@ -557,18 +552,6 @@ impl Ref {
     fn centroid(&self) -> DVec3 {
         (self.lo + self.hi) * 0.5
     }
-}
-
-/// The tree of a spatial-split build: leaves own their references.
-enum SpatialTree {
-    Leaf {
-        bounds: ([f32; 3], [f32; 3]),
-        refs: Vec<u32>,
-    },
-    Inner {
-        bounds: ([f32; 3], [f32; 3]),
-        children: Box<[SpatialTree; 2]>,
-    },
 }
 
 /// The box of the part of triangle `v` between `a` and `b` on `axis`,
@@ -626,7 +609,7 @@ enum Split {
 }
 
 impl SpatialBuild<'_> {
-    fn build(&self, refs: Vec<Ref>, depth: u32, budget: usize) -> SpatialTree {
+    fn build(&self, refs: Vec<Ref>, depth: u32, budget: usize) -> Subtree {
         let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
         let (mut clo, mut chi) = (lo, hi);
         for r in &refs {
@@ -640,9 +623,9 @@ impl SpatialBuild<'_> {
             [up(hi.x), up(hi.y), up(hi.z)],
         );
         let n = refs.len();
-        let leaf = || SpatialTree::Leaf {
+        let leaf = || Subtree::Leaf {
             bounds,
-            refs: refs.iter().map(|r| r.tri).collect(),
+            prims: refs.iter().map(|r| r.tri).collect(),
         };
         if n <= LEAF {
             return leaf();
@@ -702,7 +685,7 @@ impl SpatialBuild<'_> {
                 self.build(right, depth + 1, br),
             )
         };
-        SpatialTree::Inner {
+        Subtree::Inner {
             bounds,
             children: Box::new([a, b]),
         }
@@ -715,12 +698,12 @@ impl SpatialBuild<'_> {
         bounds: ([f32; 3], [f32; 3]),
         depth: u32,
         budget: usize,
-    ) -> SpatialTree {
+    ) -> Subtree {
         let n = refs.len();
         if n <= 2 * LEAF {
-            return SpatialTree::Leaf {
+            return Subtree::Leaf {
                 bounds,
-                refs: refs.iter().map(|r| r.tri).collect(),
+                prims: refs.iter().map(|r| r.tri).collect(),
             };
         }
         let right = refs.split_off(n / 2);
@@ -728,7 +711,7 @@ impl SpatialBuild<'_> {
             self.build(refs, depth + 1, budget / 2),
             self.build(right, depth + 1, budget - budget / 2),
         );
-        SpatialTree::Inner {
+        Subtree::Inner {
             bounds,
             children: Box::new([a, b]),
         }
@@ -737,30 +720,7 @@ impl SpatialBuild<'_> {
     /// Binned SAH over the references' centroids: (cost, axis, position,
     /// overlap area of the two sides' boxes).
     fn object_split(&self, refs: &[Ref], clo: DVec3, chi: DVec3) -> Option<(f64, usize, f64, f64)> {
-        let ext = chi - clo;
-        let mut best: Option<(f64, usize, f64, f64)> = None;
-        for axis in 0..3 {
-            if ext[axis] <= 0.0 {
-                continue;
-            }
-            let k = BINS as f64 / ext[axis];
-            let mut count = [0usize; BINS];
-            let mut blo = [DVec3::splat(f64::INFINITY); BINS];
-            let mut bhi = [DVec3::splat(f64::NEG_INFINITY); BINS];
-            for r in refs {
-                let b = (((r.centroid()[axis] - clo[axis]) * k) as usize).min(BINS - 1);
-                count[b] += 1;
-                blo[b] = blo[b].min(r.lo);
-                bhi[b] = bhi[b].max(r.hi);
-            }
-            if let Some((cost, i, l, r)) = sweep(&count, &count, &blo, &bhi) {
-                if best.map_or(true, |b| cost < b.0) {
-                    let ov = area(l.0.max(r.0), l.1.min(r.1));
-                    best = Some((cost, axis, clo[axis] + (i + 1) as f64 / k, ov));
-                }
-            }
-        }
-        best
+        object_bins(refs.iter().map(|r| (r.lo, r.hi, r.centroid())), clo, chi)
     }
 
     /// Binned spatial split (Stich et al. 2009): (cost, axis, plane).
@@ -983,38 +943,6 @@ fn sweep(
     best
 }
 
-/// Depth-first layout of a spatial-split tree; the triangles of leaves in
-/// leaf order (a triangle once per leaf that references it).
-fn flatten_spatial(root: &SpatialTree) -> (Vec<BvhNode>, Vec<u32>) {
-    let mut nodes = vec![BvhNode::default()];
-    let mut order = Vec::new();
-    let mut stack = vec![(0usize, root)];
-    while let Some((ni, t)) = stack.pop() {
-        let (lo, hi) = match t {
-            SpatialTree::Leaf { bounds, .. } | SpatialTree::Inner { bounds, .. } => *bounds,
-        };
-        nodes[ni].lo = lo;
-        nodes[ni].hi = hi;
-        match t {
-            SpatialTree::Leaf { refs, .. } => {
-                nodes[ni].first = order.len() as u32;
-                nodes[ni].count = refs.len() as u32;
-                order.extend_from_slice(refs);
-            }
-            SpatialTree::Inner { children, .. } => {
-                let left = nodes.len();
-                nodes[ni].first = left as u32;
-                nodes[ni].count = 0;
-                nodes.push(BvhNode::default());
-                nodes.push(BvhNode::default());
-                stack.push((left + 1, &children[1]));
-                stack.push((left, &children[0]));
-            }
-        }
-    }
-    (nodes, order)
-}
-
 /// triangle_bvh with spatial splits: fewer overlapping boxes around long
 /// thin triangles, at the price of triangles in several leaves (a ray may
 /// report one twice, with the same t: the gather drops exact repeats).
@@ -1038,7 +966,7 @@ fn spatial_triangle_bvh(verts: &[[DVec3; 3]], ids: &[[u32; 3]]) -> (Vec<BvhNode>
         root_area: area(lo, hi),
     };
     let budget = (verts.len() as f64 * SPATIAL_BUDGET) as usize;
-    let (nodes, order) = flatten_spatial(&b.build(refs, 0, budget));
+    let (nodes, order) = flatten(&b.build(refs, 0, budget));
     let tris = order
         .par_iter()
         .map(|&t| {
@@ -1079,55 +1007,52 @@ pub(crate) fn best_split(
     chi: DVec3,
     leaf_cost: f64,
 ) -> Option<(usize, f64)> {
+    let best = object_bins(
+        tris.iter().map(|&t| {
+            (
+                boxes[t as usize].0,
+                boxes[t as usize].1,
+                centroid[t as usize],
+            )
+        }),
+        clo,
+        chi,
+    );
+    // Traversal step ~ one triangle test: split when it pays.
+    best.filter(|b| b.0 < leaf_cost).map(|b| (b.1, b.2))
+}
+
+/// Binned SAH over primitives (box lo, box hi, centroid) whose centroids
+/// span `clo..chi`: the cheapest split plane over the three axes as (cost,
+/// axis, centroid position, overlap area of the two sides' boxes).
+fn object_bins<I>(prims: I, clo: DVec3, chi: DVec3) -> Option<(f64, usize, f64, f64)>
+where
+    I: Iterator<Item = (DVec3, DVec3, DVec3)> + Clone,
+{
     let ext = chi - clo;
-    let mut best: Option<(f64, usize, f64)> = None;
+    let mut best: Option<(f64, usize, f64, f64)> = None;
     for axis in 0..3 {
         if ext[axis] <= 0.0 {
             continue;
         }
         let k = BINS as f64 / ext[axis];
-        let bin = |t: u32| (((centroid[t as usize][axis] - clo[axis]) * k) as usize).min(BINS - 1);
         let mut count = [0usize; BINS];
         let mut blo = [DVec3::splat(f64::INFINITY); BINS];
         let mut bhi = [DVec3::splat(f64::NEG_INFINITY); BINS];
-        for &t in tris {
-            let b = bin(t);
+        for (lo, hi, c) in prims.clone() {
+            let b = (((c[axis] - clo[axis]) * k) as usize).min(BINS - 1);
             count[b] += 1;
-            blo[b] = blo[b].min(boxes[t as usize].0);
-            bhi[b] = bhi[b].max(boxes[t as usize].1);
+            blo[b] = blo[b].min(lo);
+            bhi[b] = bhi[b].max(hi);
         }
-        let mut right = [0f64; BINS];
-        let (mut lo, mut hi, mut c) = (
-            DVec3::splat(f64::INFINITY),
-            DVec3::splat(f64::NEG_INFINITY),
-            0,
-        );
-        for b in (1..BINS).rev() {
-            lo = lo.min(blo[b]);
-            hi = hi.max(bhi[b]);
-            c += count[b];
-            right[b] = if c > 0 { area(lo, hi) * c as f64 } else { 0.0 };
-        }
-        let (mut lo, mut hi, mut c) = (
-            DVec3::splat(f64::INFINITY),
-            DVec3::splat(f64::NEG_INFINITY),
-            0,
-        );
-        for b in 0..BINS - 1 {
-            lo = lo.min(blo[b]);
-            hi = hi.max(bhi[b]);
-            c += count[b];
-            if c == 0 || c == tris.len() {
-                continue;
-            }
-            let cost = area(lo, hi) * c as f64 + right[b + 1];
+        if let Some((cost, i, l, r)) = sweep(&count, &count, &blo, &bhi) {
             if best.map_or(true, |b| cost < b.0) {
-                best = Some((cost, axis, clo[axis] + (b + 1) as f64 / k));
+                let overlap = area(l.0.max(r.0), l.1.min(r.1));
+                best = Some((cost, axis, clo[axis] + (i + 1) as f64 / k, overlap));
             }
         }
     }
-    // Traversal step ~ one triangle test: split when it pays.
-    best.filter(|b| b.0 < leaf_cost).map(|b| (b.1, b.2))
+    best
 }
 
 #[cfg(test)]

@@ -94,7 +94,7 @@ struct GatherState {
     uint found;
     uint swaps;
     uint candidates;
-    float committed;  // t of the last accepted candidate (culling), else +inf
+    float committed;  // culling: t of the last accepted candidate (own BVH: of the N-th stored hit), else +inf
     SortSimd simd;
 };
 
