@@ -487,9 +487,6 @@ fn triangle_bvh(
     splits: Splits,
 ) -> (Vec<BvhNode>, Vec<BvhTri>) {
     use rayon::prelude::*;
-    if splits == Splits::Spatial && !verts.is_empty() {
-        return spatial_triangle_bvh(verts, ids);
-    }
     let boxes: Vec<(DVec3, DVec3)> = verts
         .par_iter()
         .map(|p| (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2])))
@@ -508,6 +505,8 @@ fn triangle_bvh(
             ..Default::default()
         };
         (vec![empty], Vec::new())
+    } else if splits == Splits::Spatial {
+        spatial_tree(verts, &boxes)
     } else {
         flatten(&prims.build(&mut order, 0))
     };
@@ -943,18 +942,18 @@ fn sweep(
     best
 }
 
-/// triangle_bvh with spatial splits: fewer overlapping boxes around long
-/// thin triangles, at the price of triangles in several leaves (a ray may
-/// report one twice, with the same t: the gather drops exact repeats).
-fn spatial_triangle_bvh(verts: &[[DVec3; 3]], ids: &[[u32; 3]]) -> (Vec<BvhNode>, Vec<BvhTri>) {
-    use rayon::prelude::*;
-    let refs: Vec<Ref> = verts
-        .par_iter()
+/// triangle_bvh's tree with spatial splits, flattened: fewer overlapping
+/// boxes around long thin triangles, at the price of triangles in several
+/// leaves (a ray may report one twice, with the same t: the gather drops
+/// exact repeats).
+fn spatial_tree(verts: &[[DVec3; 3]], boxes: &[(DVec3, DVec3)]) -> (Vec<BvhNode>, Vec<u32>) {
+    let refs: Vec<Ref> = boxes
+        .iter()
         .enumerate()
-        .map(|(i, p)| Ref {
+        .map(|(i, &(lo, hi))| Ref {
             tri: i as u32,
-            lo: p[0].min(p[1]).min(p[2]),
-            hi: p[0].max(p[1]).max(p[2]),
+            lo,
+            hi,
         })
         .collect();
     let (lo, hi) = refs.iter().fold(
@@ -966,23 +965,7 @@ fn spatial_triangle_bvh(verts: &[[DVec3; 3]], ids: &[[u32; 3]]) -> (Vec<BvhNode>
         root_area: area(lo, hi),
     };
     let budget = (verts.len() as f64 * SPATIAL_BUDGET) as usize;
-    let (nodes, order) = flatten(&b.build(refs, 0, budget));
-    let tris = order
-        .par_iter()
-        .map(|&t| {
-            let (v, id) = (&verts[t as usize], ids[t as usize]);
-            let f = |p: DVec3| p.as_vec3().to_array();
-            BvhTri {
-                v0: f(v[0]),
-                inst: id[0],
-                v1: f(v[1]),
-                geom: id[1],
-                v2: f(v[2]),
-                prim: id[2],
-            }
-        })
-        .collect();
-    (nodes, tris)
+    flatten(&b.build(refs, 0, budget))
 }
 
 /// Puts the primitives whose centroid on `axis` is below `pos` first,
@@ -1066,23 +1049,8 @@ mod tests {
             let bvh = Bvh::new(&scene, Splits::Object);
             assert_eq!(bvh.tris.len(), scene.instance_triangle_count());
             let mut seen = vec![0u32; bvh.tris.len()];
-            // Walk with the path's boxes: every vertex of a leaf's triangles
-            // lies inside every box above it.
-            let mut stack = vec![(0usize, Vec::<usize>::new())];
-            while let Some((n, path)) = stack.pop() {
-                let node = bvh.nodes[n];
-                let mut path = path.clone();
-                path.push(n);
-                if node.count == 0 {
-                    stack.push((node.first as usize, path.clone()));
-                    stack.push((node.first as usize + 1, path));
-                    continue;
-                }
-                assert!(
-                    node.count as usize <= 2 * LEAF,
-                    "{name}: leaf of {}",
-                    node.count
-                );
+            // Every vertex of a leaf's triangles lies inside every box above it.
+            for (node, path) in leaves(&bvh, name) {
                 for t in node.first..node.first + node.count {
                     seen[t as usize] += 1;
                     let tri = bvh.tris[t as usize];
@@ -1119,20 +1087,7 @@ mod tests {
             // Every reference of each triangle, as the boxes on the path
             // from the root to its leaf.
             let mut paths: HashMap<[u32; 3], Vec<Vec<usize>>> = HashMap::new();
-            let mut stack = vec![(0usize, Vec::<usize>::new())];
-            while let Some((i, mut path)) = stack.pop() {
-                let node = bvh.nodes[i];
-                path.push(i);
-                if node.count == 0 {
-                    stack.push((node.first as usize, path.clone()));
-                    stack.push((node.first as usize + 1, path));
-                    continue;
-                }
-                assert!(
-                    node.count as usize <= 2 * LEAF,
-                    "{name}: leaf of {}",
-                    node.count
-                );
+            for (node, path) in leaves(&bvh, name) {
                 for t in &bvh.tris[node.first as usize..(node.first + node.count) as usize] {
                     paths
                         .entry([t.inst, t.geom, t.prim])
@@ -1174,6 +1129,29 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Every leaf with the nodes from the root down to it; leaves hold at
+    /// most 2 x LEAF triangles.
+    fn leaves(bvh: &Bvh, name: &str) -> Vec<(BvhNode, Vec<usize>)> {
+        let mut out = Vec::new();
+        let mut stack = vec![(0usize, Vec::<usize>::new())];
+        while let Some((i, mut path)) = stack.pop() {
+            let node = bvh.nodes[i];
+            path.push(i);
+            if node.count == 0 {
+                stack.push((node.first as usize, path.clone()));
+                stack.push((node.first as usize + 1, path));
+                continue;
+            }
+            assert!(
+                node.count as usize <= 2 * LEAF,
+                "{name}: leaf of {}",
+                node.count
+            );
+            out.push((node, path));
+        }
+        out
     }
 
     fn depth(bvh: &Bvh) -> usize {
