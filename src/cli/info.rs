@@ -17,6 +17,11 @@ pub struct InfoArgs {
     /// Also build the compute backend's own BVH and report its build time and size.
     #[arg(long)]
     own_bvh: bool,
+    /// Also walk that BVH on the host with the scene's camera rays at this resolution (e.g.
+    /// 256x256), as an all-hit traversal: nodes entered and triangles tested per ray, per
+    /// 8-ray group (lane kernel) and per 4x2 packet, the work a build variant should lower.
+    #[arg(long, value_name = "RES", value_parser = super::parse_res, requires = "own_bvh")]
+    walk: Option<(u32, u32)>,
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
@@ -31,13 +36,23 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
             let mut options = a.build.options();
             options.own_bvh = a.own_bvh;
             let tracer = multihit::Tracer::with_options(&ctx, &scene, options)?;
-            Some((scene, tracer.build_stats().clone()))
+            // The walk builds the same tree again on the host: the tracer
+            // keeps only the device copy.
+            let walk = match a.walk {
+                Some((w, h)) => {
+                    let rays = multihit::Rays::camera(&scene.camera, w, h)?;
+                    let bvh = multihit::bvh::Bvh::build(&scene, options.instancing, options.splits);
+                    Some(bvh.walk(&rays.rays, w as usize))
+                }
+                None => None,
+            };
+            Some((scene, tracer.build_stats().clone(), walk))
         }
         None => None,
     };
     if a.json {
         let doc = match &scene {
-            Some((s, b)) => serde_json::json!({
+            Some((s, b, walk)) => serde_json::json!({
                 "device": i,
                 "scene": {
                     "name": s.name,
@@ -47,6 +62,7 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
                     "triangles_instanced": s.instance_triangle_count(),
                     "bounds": [s.bounds().0.to_array(), s.bounds().1.to_array()],
                     "memory": b,
+                    "own_bvh_walk": walk,
                 },
             }),
             None => serde_json::to_value(i)?,
@@ -103,7 +119,7 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
         "validation layer       {}",
         if i.validation { "on" } else { "off" }
     );
-    if let Some((s, b)) = &scene {
+    if let Some((s, b, walk)) = &scene {
         let kib = |x: u64| format!("{x} bytes ({:.1} MiB)", x as f64 / (1u64 << 20) as f64);
         println!(
             "scene                  {}: {} meshes, {} instances",
@@ -168,6 +184,19 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
                 b.own_bvh_references,
                 b.own_bvh_triangles,
                 100.0 * (b.own_bvh_references as f64 / b.own_bvh_triangles.max(1) as f64 - 1.0)
+            );
+        }
+        if let Some(w) = walk {
+            println!(
+                "own BVH walk (all hits, {} camera rays, host): per ray {:.1} nodes, {:.1} triangle tests; \
+                 per 8-ray group (lanes) {:.1} nodes, {:.1} tests; per 4x2 packet {:.1} nodes, {:.1} tests",
+                w.rays,
+                w.steps_per_ray,
+                w.tests_per_ray,
+                w.lane_group_steps,
+                w.lane_group_tests,
+                w.packet_steps,
+                w.packet_tests
             );
         }
         println!(
