@@ -1,11 +1,12 @@
 //! The stability report: every method on every stress scene
 //! (`builtin:stress-*`), against the reference, with parity checks on
-//! closed meshes. Exact methods must be exact; ε re-trace and capped
+//! closed shells (`reference::parity`). Exact methods must be exact; ε re-trace and capped
 //! buffers show where they break.
 
 use crate::bench::{Accuracy, ReferenceSample};
 use crate::error::Result;
-use crate::hits::HitList;
+use crate::rays::Rays;
+use crate::reference::ParityOracle;
 use crate::query::{Backend, MaxHits, Query, SortMode};
 use crate::scene::StressCase;
 use crate::tracer::Tracer;
@@ -19,8 +20,10 @@ pub struct StabilityRow {
     pub rays: usize,
     pub accuracy: Accuracy,
     pub overflowed_rays: usize,
-    /// Rays whose hits on a closed mesh were counted (all-hit rows that did
-    /// not overflow), and how many of them crossed one an odd number of times.
+    /// Rays whose hits on a closed shell were checked (all-hit rows that did
+    /// not overflow), and on how many of them a shell's entries and exits
+    /// did not alternate where the reference is certain of its crossings
+    /// (`reference::parity`).
     pub parity_checked: usize,
     pub parity_errors: usize,
     /// Whether this method promises the reference's answer here.
@@ -71,48 +74,6 @@ pub fn stress_queries(backends: &[Backend], deepest: usize) -> Vec<Query> {
     out
 }
 
-/// Parity on closed meshes: rays from outside cross each closed
-/// `(instance, geometry)` an even number of times. Checked where the
-/// reference's crossings of that mesh are all required (a ray touching a
-/// silhouette or grazing a face may legitimately cross once); returns the
-/// rays checked and those the GPU crossed an odd number of times.
-pub fn parity(
-    hits: &HitList,
-    reference: &[Vec<crate::reference::Crossing>],
-    closed: &[(u32, u32)],
-) -> (usize, usize) {
-    if closed.is_empty() || hits.max_hits != Some(MaxHits::All) {
-        return (0, 0);
-    }
-    let mut checked = 0;
-    let mut odd = 0;
-    for (i, crossings) in reference.iter().enumerate().take(hits.len()) {
-        if hits.overflowed(i) {
-            continue;
-        }
-        let robust = closed.iter().all(|&(inst, geom)| {
-            crossings
-                .iter()
-                .filter(|c| c.inst == inst && c.geom == geom)
-                .all(|c| c.required)
-        });
-        if !robust {
-            continue;
-        }
-        checked += 1;
-        let bad = closed.iter().any(|&(inst, geom)| {
-            hits.ray(i)
-                .iter()
-                .filter(|h| h.inst == inst && h.geom == geom)
-                .count()
-                % 2
-                == 1
-        });
-        odd += bad as usize;
-    }
-    (checked, odd)
-}
-
 /// Runs `queries` on one stress case; `each` is told every configuration
 /// before it runs (progress).
 pub fn run_case(
@@ -123,14 +84,27 @@ pub fn run_case(
     mut each: impl FnMut(&Query),
 ) -> Result<Vec<StabilityRow>> {
     let mut rows = Vec::with_capacity(queries.len());
+    let oracle = ParityOracle::new(
+        &case.scene,
+        reference.run.eps_pos,
+        reference.run.merge_eps,
+    );
     for q in queries {
         each(q);
         let hits = tracer.trace(&case.rays, q)?;
         let accuracy = reference.check(&hits, q);
-        let (parity_checked, parity_errors) = match &reference.indices {
-            None => parity(&hits, &reference.run.crossings, &case.closed),
-            Some(ix) => parity(&hits.select(ix), &reference.run.crossings, &case.closed),
+        let rays = match &reference.indices {
+            None => case.rays.clone(),
+            Some(ix) => Rays {
+                rays: ix.iter().map(|&i| case.rays.rays[i]).collect(),
+                image: None,
+            },
         };
+        let checked = match &reference.indices {
+            None => hits.clone(),
+            Some(ix) => hits.select(ix),
+        };
+        let parity = oracle.check(&rays, &checked, Some(&reference.run.crossings));
         let capped =
             q.max_hits == MaxHits::All && (q.capacity as usize) < reference.max_crossings();
         rows.push(StabilityRow {
@@ -140,8 +114,8 @@ pub fn run_case(
             rays: hits.len(),
             accuracy,
             overflowed_rays: hits.overflowed_rays(),
-            parity_checked,
-            parity_errors,
+            parity_checked: parity.rays_checked,
+            parity_errors: parity.failures,
             must_be_exact: q.method.is_exact() && !capped,
         });
     }

@@ -5,8 +5,8 @@
 use crate::error::{Error, Result};
 use crate::hits::{Hit, HitList, RayStats};
 use crate::passes::layout::{
-    BvhStatus, HitRecord, HitRecordBary, PushConstants, FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE,
-    FLAG_REPEATS, FLAG_SPREAD, PUSH_CONSTANT_SIZE,
+    BvhStatus, GeometryEntry, HitRecord, HitRecordBary, InstanceEntry, PushConstants,
+    FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE, FLAG_REPEATS, FLAG_SPREAD, PUSH_CONSTANT_SIZE,
 };
 use crate::passes::{
     EpsRetracePass, FirstHitPass, GatherMode, GatherPass, Launch, NextHitPass, ScanBuffers,
@@ -115,15 +115,20 @@ impl OwnBvh {
 /// A scene on the device, ready to trace.
 pub struct Tracer {
     ctx: Arc<Context>,
-    /// Read by the BLASes' (re)builds through their addresses.
-    _vertices: Buffer,
+    /// Read by the BLASes' (re)builds through their addresses, and by the
+    /// merge rule (shared edges and vertices) through the geometry table.
+    vertices: Buffer,
     /// Triangles in the caller's order: the merge rule (and the WGSL
     /// kernel) look triangles up by the caller's primitive id.
     indices: Buffer,
     geometry_table: Buffer,
-    /// Per geometry-table entry, its first index word (WGSL kernel).
+    /// Per geometry-table entry, its first index word and first vertex
+    /// word (WGSL kernel).
     geometry_words: Buffer,
+    /// Per scene instance: its transform and first geometry-table entry
+    /// (`InstanceEntry`); made again when instances move.
     instance_table: Buffer,
+    instance_first_geometry: Vec<u32>,
     /// Driver indices -> the caller's (`caller_ids` in multihit.glsl).
     id_table: Buffer,
     /// Record keys -> the caller's ids, on the host.
@@ -190,6 +195,16 @@ fn row_major_3x4(t: &glam::DAffine3) -> [f32; 12] {
     out
 }
 
+/// The instance table: per scene instance its transform and its mesh's
+/// first geometry-table entry.
+fn upload_instance_table(ctx: &Arc<Context>, entries: &[(glam::DAffine3, u32)]) -> Result<Buffer> {
+    let table: Vec<InstanceEntry> = entries
+        .iter()
+        .map(|(t, first)| InstanceEntry::new(t, *first))
+        .collect();
+    Buffer::upload(ctx, "instance table", &table, vk::BufferUsageFlags::empty())
+}
+
 impl Tracer {
     /// Uploads `scene` and builds its acceleration structures with the
     /// default [`BuildOptions`] (spatial order, automatic BLAS merging).
@@ -238,7 +253,9 @@ impl Tracer {
         let mut build_indices: Vec<[u32; 3]> = Vec::new();
         // Per mesh, per geometry: where its data went.
         let mut at: Vec<Vec<GeometryAt>> = Vec::new();
-        let mut geometry_table_words = Vec::new();
+        // Per geometry-table entry: its first index word and first vertex
+        // word (3 each per triangle and vertex).
+        let mut geometry_table_words: Vec<[u32; 2]> = Vec::new();
         let mut mesh_first_entry = Vec::with_capacity(scene.meshes.len());
         for (m, mesh) in scene.meshes.iter().enumerate() {
             mesh_first_entry.push(geometry_table_words.len() as u32);
@@ -250,7 +267,7 @@ impl Tracer {
                     o
                 });
                 geoms.push((vertices.len(), geom.positions.len(), indices.len(), built));
-                geometry_table_words.push(3 * indices.len() as u32);
+                geometry_table_words.push([3 * indices.len() as u32, 3 * vertices.len() as u32]);
                 vertices.extend_from_slice(&geom.positions);
                 indices.extend_from_slice(&geom.triangles);
             }
@@ -269,9 +286,12 @@ impl Tracer {
                 input,
             )?)
         };
-        let geometry_table: Vec<u64> = geometry_table_words
+        let geometry_table: Vec<GeometryEntry> = geometry_table_words
             .iter()
-            .map(|&w| ibuf.address() + 4 * w as u64)
+            .map(|&[i, v]| GeometryEntry {
+                indices: ibuf.address() + 4 * i as u64,
+                vertices: vbuf.address() + 4 * v as u64,
+            })
             .collect();
         let geometry_input = |pg: &PlannedGeometry, transform_address: u64| {
             let (vo, vc, io, built) = at[pg.mesh][pg.geom];
@@ -375,23 +395,26 @@ impl Tracer {
                 &geometry_table_words,
                 storage,
             )?,
-            instance_table: Buffer::upload(
+            instance_table: upload_instance_table(
                 ctx,
-                "instance table",
                 &scene
                     .instances
                     .iter()
-                    .map(|i| mesh_first_entry[i.mesh])
-                    .collect::<Vec<u32>>(),
-                storage,
+                    .map(|i| (i.transform, mesh_first_entry[i.mesh]))
+                    .collect::<Vec<_>>(),
             )?,
+            instance_first_geometry: scene
+                .instances
+                .iter()
+                .map(|i| mesh_first_entry[i.mesh])
+                .collect(),
             id_table: Buffer::upload(ctx, "id table", &plan.id_table, storage)?,
             keys: Arc::new(plan.keys.clone()),
             own_bvh: options
                 .own_bvh
                 .then(|| OwnBvh::new(ctx, scene, options.instancing, options.splits, &mut build))
                 .transpose()?,
-            _vertices: vbuf,
+            vertices: vbuf,
             indices: ibuf,
             blases,
             tlas,
@@ -483,6 +506,12 @@ impl Tracer {
             }
         }
         self.transforms = transforms.to_vec();
+        let entries: Vec<_> = transforms
+            .iter()
+            .zip(&self.instance_first_geometry)
+            .map(|(t, &f)| (*t, f))
+            .collect();
+        self.instance_table = upload_instance_table(&self.ctx, &entries)?;
         let raw: Vec<TlasInstance> = self.tlas_instances.iter().map(|x| x.raw).collect();
         let mut stats = BuildStats::default();
         let tlas = build_tlas(&self.ctx, &raw, &mut stats)?;
@@ -1266,6 +1295,7 @@ impl GpuHits {
                     &tracer.geometry_words,
                     &tracer.instance_table,
                     &tracer.id_table,
+                    &tracer.vertices,
                 ],
             )?;
             Some((params, set))

@@ -4,7 +4,9 @@
 use crate::error::Result;
 use crate::query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
 use crate::rays::Rays;
-use crate::reference::{compare, CompareOptions, Comparison, Crossing, Reference};
+use crate::reference::{
+    compare, CompareOptions, Comparison, Crossing, Parity, ParityOracle, Reference,
+};
 use crate::scene::Scene;
 use crate::tracer::Tracer;
 
@@ -115,11 +117,15 @@ pub struct VerifyRow {
     pub merge_eps: f64,
     #[serde(flatten)]
     pub comparison: Comparison,
+    /// Entries and exits alternating on closed shells (all-hit queries).
+    pub parity: Option<Parity>,
 }
 
 impl VerifyRow {
+    /// Hit by hit as the reference, and parity kept wherever the reference
+    /// is certain.
     pub fn exact(&self) -> bool {
-        self.comparison.exact()
+        self.comparison.exact() && self.parity.as_ref().map_or(true, Parity::ok)
     }
 
     /// Whether this row's method must be exact (epsilon re-trace need not).
@@ -148,20 +154,25 @@ impl ReferenceRun {
     }
 }
 
-/// Traces `rays` with `query` and compares the result with the reference.
+/// Traces `rays` with `query` and compares the result with the reference,
+/// and, for all-hit queries, checks parity on the closed shells.
 pub fn verify_one(
     tracer: &Tracer,
     rays: &Rays,
     reference: &ReferenceRun,
+    oracle: &ParityOracle,
     query: &Query,
-) -> Result<Comparison> {
+) -> Result<(Comparison, Option<Parity>)> {
     let hits = tracer.trace(rays, query)?;
-    Ok(compare(
+    let comparison = compare(
         &hits,
         &reference.crossings,
         CompareOptions {
             merge: query.merge,
             sorted: query.method.always_sorted() || query.sort != SortMode::None,
         },
-    ))
+    );
+    let parity = (query.max_hits == MaxHits::All)
+        .then(|| oracle.check(rays, &hits, Some(&reference.crossings)));
+    Ok((comparison, parity))
 }

@@ -7,25 +7,65 @@
 // points. insert_hit returns true when the candidate is now the farthest
 // entry of a full buffer, i.e. the N-th hit, which culling accepts.
 
-// Triangles of one geometry that share a vertex index (vertices are welded
-// on load, so this is also "share a vertex position").
-bool triangles_adjacent(uint inst, uint geom, uint pa, uint pb) {
-    uint geom_base = UintRef(pc.instances + 4ul * uint64_t(inst)).v;
-    uint64_t ib = AddrRef(pc.geoms + 8ul * uint64_t(geom_base + geom)).v;
-    uvec3 a = TriRef(ib + 12ul * uint64_t(pa)).v;
-    uvec3 b = TriRef(ib + 12ul * uint64_t(pb)).v;
-    return any(equal(a, b.xxx)) || any(equal(a, b.yyy)) || any(equal(a, b.zzz));
+vec3 to_world(InstanceEntry ie, vec3 p) {
+    return vec3(dot(ie.row0.xyz, p) + ie.row0.w, dot(ie.row1.xyz, p) + ie.row1.w,
+                dot(ie.row2.xyz, p) + ie.row2.w);
+}
+vec3 world_vertex(InstanceEntry ie, GeometryEntry ge, uint v) {
+    return to_world(ie, Vec3Ref(ge.vertices + 12ul * uint64_t(v)).v);
+}
+float max_abs(vec3 p) { return max(max(abs(p.x), abs(p.y)), abs(p.z)); }
+
+// Distance from the line through o along the unit vector dn to the segment
+// [p, q] (p == q: to the point).
+float line_segment_distance(vec3 o, vec3 dn, vec3 p, vec3 q) {
+    vec3 w = p - o, u = q - p;
+    vec3 wp = w - dot(w, dn) * dn, up = u - dot(u, dn) * dn;
+    float uu = dot(up, up);
+    float s = uu > 0.0 ? clamp(-dot(wp, up) / uu, 0.0, 1.0) : 0.0;
+    return length(wp + s * up);
 }
 
-// One crossing of one surface: the driver may report both triangles at a
-// shared edge and all triangles at a shared vertex (VULKAN-NOTES.md). `e`
-// may be a stored hit (key only); `h` is a candidate (ids known): e is in
-// h's instance and geometry when its key falls in that geometry's range.
-bool same_crossing(Hit e, Hit h) {
+// Whether two reports are one crossing of one surface (README, "Hit
+// semantics"). The driver may report every triangle at a shared edge or
+// vertex (VULKAN-NOTES.md); those reports are one crossing when
+//  - their triangles are of one instance and geometry and share a vertex
+//    (vertices are welded on load), and |dt| <= merge_eps;
+//  - they face the ray the same way (sign of d.n): an entry and an exit
+//    are two crossings even at one point (a silhouette touch, a fold, the
+//    two faces of a thin wall that share a corner);
+//  - the ray passes through the feature they share, the vertex or edge,
+//    within merge_eps |d| (+ 2^-20 of the coordinates' magnitude for f32
+//    rounding): reports far from it are separate crossings however close
+//    their t.
+// Triangles with all three vertices shared are one triangle twice.
+// `e` may be a stored hit (key only); `h` is a candidate (ids known): e is
+// in h's instance and geometry when its key falls in that geometry's range.
+bool same_crossing(uint ray, Hit e, Hit h) {
     if ((pc.flags & FLAG_MERGE) == 0u || abs(e.t - h.t) > pc.merge_eps) return false;
     uint ep = e.key - (h.key - h.prim);  // e's primitive, if in h's geometry
     if (ep >= geometry_triangles(h.inst, h.geom)) return false;
-    return triangles_adjacent(h.inst, h.geom, ep, h.prim);
+    InstanceEntry ie = instance_entry(h.inst);
+    GeometryEntry ge = GeometryEntryRef(pc.geoms + GEOMETRY_ENTRY_SIZE * uint64_t(ie.first_geometry + h.geom)).v;
+    uvec3 a = TriRef(ge.indices + 12ul * uint64_t(ep)).v;
+    uvec3 b = TriRef(ge.indices + 12ul * uint64_t(h.prim)).v;
+    // a's corners that b has too.
+    bvec3 both = bvec3(any(equal(b, a.xxx)), any(equal(b, a.yyy)), any(equal(b, a.zzz)));
+    if (!any(both)) return false;
+    vec3 a0 = world_vertex(ie, ge, a.x), a1 = world_vertex(ie, ge, a.y), a2 = world_vertex(ie, ge, a.z);
+    vec3 b0 = world_vertex(ie, ge, b.x), b1 = world_vertex(ie, ge, b.y), b2 = world_vertex(ie, ge, b.z);
+    Ray r = load_ray(ray);
+    float fa = dot(r.dir, cross(a1 - a0, a2 - a0));
+    float fb = dot(r.dir, cross(b1 - b0, b2 - b0));
+    if (fa == 0.0 || fb == 0.0 || (fa < 0.0) != (fb < 0.0)) return false;
+    if (all(both)) return true;
+    // The shared feature: from a's first shared corner to its last.
+    vec3 p = both.x ? a0 : (both.y ? a1 : a2);
+    vec3 q = both.z ? a2 : (both.y ? a1 : a0);
+    float dl = length(r.dir);
+    float dist = line_segment_distance(r.origin, r.dir / dl, p, q);
+    float mag = max(max_abs(r.origin), max(max_abs(p), max_abs(q)));
+    return dist <= pc.merge_eps * dl + mag * 9.5367431640625e-7;
 }
 
 // The same triangle reported twice (FLAG_REPEATS): the same t and key.
@@ -62,13 +102,13 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
         for (int i = int(j) - 1; i >= 0; i--) {
             Hit e = load_hit(base + uint64_t(i));
             if (e.t < h.t - pc.merge_eps) break;
-            if (same_crossing(e, h)) { m = i; break; }
+            if (same_crossing(ray, e, h)) { m = i; break; }
         }
         if (m < 0) {
             for (uint i = j; i < g.count; i++) {
                 Hit e = load_hit(base + uint64_t(i));
                 if (e.t > h.t + pc.merge_eps) break;
-                if (same_crossing(e, h)) { m = int(i); break; }
+                if (same_crossing(ray, e, h)) { m = int(i); break; }
             }
         }
         if (m >= 0) {
@@ -126,7 +166,7 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
             if (t != h.t && abs(t - h.t) > pc.merge_eps) continue;
             Hit e = load_hit(base + uint64_t(i));
             if (same_report(e, h)) return false;
-            if (same_crossing(e, h)) {
+            if (same_crossing(ray, e, h)) {
                 if (h.key < e.key) store_hit(base + uint64_t(i), h);
                 return false;
             }

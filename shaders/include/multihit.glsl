@@ -104,8 +104,8 @@ layout(push_constant, scalar) uniform PushConstants {
     uint64_t rays;      // Ray[ray_count]
     uint64_t hits;      // hit slots: ray_count * capacity records (AoS) or field arrays (SoA)
     uint64_t stats;     // RayStats[ray_count]
-    uint64_t geoms;     // uint64 index-buffer address per geometry of the scene
-    uint64_t instances; // uint first `geoms` entry of each instance's mesh
+    uint64_t geoms;     // GeometryEntry per geometry of each mesh (indices, vertices)
+    uint64_t instances; // InstanceEntry per scene instance (transform, first `geoms` entry)
     uint64_t slots;     // ray_count * capacity, the SoA field array length
     uint ray_count;
     uint launch_width;  // rays are launched as a 2D grid; ray = y * launch_width + x
@@ -145,6 +145,34 @@ layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer U
 layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer Vec2Ref { vec2 v; };
 layout(buffer_reference, scalar, buffer_reference_align = 8) buffer AddrRef { uint64_t v; };
 layout(buffer_reference, scalar, buffer_reference_align = 4) buffer TriRef { uvec3 v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) buffer Vec3Ref { vec3 v; };
+
+// One entry of the geometry table (pc.geoms), per mesh geometry: where its
+// triangles (vertex indices, the caller's order) and its vertices (mesh
+// space, welded) are. 16 bytes; GeometryEntry in src/passes/layout.rs.
+struct GeometryEntry {
+    uint64_t indices;
+    uint64_t vertices;
+};
+// One entry of the instance table (pc.instances), per scene instance: the
+// rows of its object-to-world transform (3x4 affine) and its mesh's first
+// geometry-table entry. 64 bytes; InstanceEntry in src/passes/layout.rs.
+struct InstanceEntry {
+    vec4 row0;
+    vec4 row1;
+    vec4 row2;
+    uint first_geometry;
+    uint pad0;
+    uint pad1;
+    uint pad2;
+};
+#define GEOMETRY_ENTRY_SIZE 16ul
+#define INSTANCE_ENTRY_SIZE 64ul
+layout(buffer_reference, scalar, buffer_reference_align = 8) readonly buffer GeometryEntryRef { GeometryEntry v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer InstanceEntryRef { InstanceEntry v; };
+InstanceEntry instance_entry(uint inst) {
+    return InstanceEntryRef(pc.instances + INSTANCE_ENTRY_SIZE * uint64_t(inst)).v;
+}
 
 
 // All addressing is 64-bit so buffers past maxStorageBufferRange (and 2^32
@@ -253,12 +281,13 @@ void store_hit(uint64_t s, Hit h) {
 //                        (map = 0xffffffff: the caller's order);
 //   [K + i]            = first key of scene instance i;
 //   [G + 2e], [G + 2e + 1] = first triangle and triangle count of geometry-
-//                        table entry e (pc.instances[i] + geometry).
+//                        table entry e (instance i's first_geometry + geometry).
 // Every stage maps a candidate before anything compares or stores it, so
 // ids, keys, ties and merging all follow the caller's numbering.
 uint id_word(uint64_t w) { return UintRef(pc.ids + 4ul * w).v; }
 uint64_t geometry_entry(uint inst, uint geom) {
-    return uint64_t(UintRef(pc.instances + 4ul * uint64_t(inst)).v) + uint64_t(geom);
+    uint first = InstanceEntryRef(pc.instances + INSTANCE_ENTRY_SIZE * uint64_t(inst)).v.first_geometry;
+    return uint64_t(first) + uint64_t(geom);
 }
 // Triangles in geometry `geom` of instance `inst`.
 uint geometry_triangles(uint inst, uint geom) {

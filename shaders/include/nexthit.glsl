@@ -51,7 +51,7 @@ bool after_last(NextState p, Hit h) {
     for (int k = int(p.count) - 1; k >= 0; k--) {
         Hit e = load_hit(slot_of(p.ray, uint(k)));
         if (e.t < h.t - pc.merge_eps) break;
-        if (same_crossing(e, h)) return false;
+        if (same_crossing(p.ray, e, h)) return false;
     }
     return true;
 }

@@ -9,7 +9,8 @@
 // [committed t - eps, committed t + 2 eps] for the rays it flags. Same
 // order (t, instance, geometry, primitive), same merging of the driver's
 // duplicate reports at shared edges and vertices (same instance and
-// geometry, triangles sharing a vertex index, |dt| <= merge_eps; the lowest
+// geometry, triangles sharing a vertex index, |dt| <= merge_eps, the same
+// facing and the ray through the shared vertex or edge; the lowest
 // primitive id is kept), same overflow rule (keep the closest `capacity`).
 //
 // Pipeline-overridable constants (naga `override`, SPIR-V-free at run time:
@@ -29,9 +30,13 @@
 //   4  array<RayStats> (read_write) 40 bytes per ray
 //   5  array<u32> (read)           every geometry's triangle indices, 3 per
 //                                  triangle, all geometries back to back
-//   6  array<u32> (read)           per geometry: index of its first word in 5
-//   7  array<u32> (read)           per instance: its mesh's first entry in 6
+//   6  array<vec2<u32>> (read)     per geometry: its first word in 5 and
+//                                  its first word in 9
+//   7  array<InstanceEntry> (read) per instance: rows of its object-to-world
+//                                  transform, its mesh's first entry in 6
 //   8  array<u32> (read)           the id table (caller_ids in multihit.glsl)
+//   9  array<f32> (read)           every geometry's vertices (mesh space), 3
+//                                  floats each, all geometries back to back
 // Workgroups are 8x8 tiles of a launch grid `launch_width` rays wide.
 
 enable wgpu_ray_query;
@@ -79,6 +84,17 @@ struct Hit {
     inst: u32,
 }
 
+// InstanceEntry in multihit.glsl: 64 bytes.
+struct InstanceEntry {
+    row0: vec4<f32>,
+    row1: vec4<f32>,
+    row2: vec4<f32>,
+    first_geometry: u32,
+    pad0: u32,
+    pad1: u32,
+    pad2: u32,
+}
+
 struct State {
     count: u32,
     found: u32,
@@ -94,10 +110,11 @@ struct State {
 @group(0) @binding(3) var<storage, read_write> hits: array<u32>;
 @group(0) @binding(4) var<storage, read_write> stats: array<RayStats>;
 @group(0) @binding(5) var<storage, read> indices: array<u32>;
-@group(0) @binding(6) var<storage, read> geom_first: array<u32>;
-@group(0) @binding(7) var<storage, read> inst_geoms: array<u32>;
+@group(0) @binding(6) var<storage, read> geom_first: array<vec2<u32>>;
+@group(0) @binding(7) var<storage, read> instances: array<InstanceEntry>;
 // The id table (multihit.glsl, caller_ids): driver indices -> the caller's.
 @group(0) @binding(8) var<storage, read> ids: array<u32>;
+@group(0) @binding(9) var<storage, read> vertices: array<f32>;
 
 const FLAG_MERGE: u32 = 1u;
 const FLAG_SPREAD: u32 = 8u;  // rows of workgroups in spread order (CPU devices)
@@ -116,7 +133,7 @@ fn store_hit(s: u32, h: Hit) {
 }
 
 // Same table and arithmetic as caller_ids in multihit.glsl.
-fn geometry_entry(inst: u32, geom: u32) -> u32 { return inst_geoms[inst] + geom; }
+fn geometry_entry(inst: u32, geom: u32) -> u32 { return instances[inst].first_geometry + geom; }
 fn geometry_triangles(inst: u32, geom: u32) -> u32 { return ids[ids[3] + 2u * geometry_entry(inst, geom) + 1u]; }
 fn caller_ids(d: Hit) -> Hit {
     var h = d;
@@ -148,20 +165,58 @@ fn triangle(base: u32, p: u32) -> vec3<u32> {
     return vec3<u32>(indices[w], indices[w + 1u], indices[w + 2u]);
 }
 
-// Triangles of one geometry sharing a vertex index (vertices are welded).
-fn triangles_adjacent(inst: u32, geom: u32, pa: u32, pb: u32) -> bool {
-    let base = geom_first[inst_geoms[inst] + geom];
-    let a = triangle(base, pa);
-    let b = triangle(base, pb);
-    return any(a == vec3<u32>(b.x)) || any(a == vec3<u32>(b.y)) || any(a == vec3<u32>(b.z));
+fn world_vertex(ie: InstanceEntry, base: u32, v: u32) -> vec3<f32> {
+    let w = base + 3u * v;
+    let p = vec4<f32>(vertices[w], vertices[w + 1u], vertices[w + 2u], 1.0);
+    return vec3<f32>(dot(ie.row0, p), dot(ie.row1, p), dot(ie.row2, p));
 }
 
-// `e` may be stored (key only), `h` is a candidate: see multihit.glsl.
-fn same_crossing(e: Hit, h: Hit) -> bool {
+fn max_abs(p: vec3<f32>) -> f32 { return max(max(abs(p.x), abs(p.y)), abs(p.z)); }
+
+// Distance from the line through o along the unit vector dn to the segment
+// [p, q] (p == q: to the point).
+fn line_segment_distance(o: vec3<f32>, dn: vec3<f32>, p: vec3<f32>, q: vec3<f32>) -> f32 {
+    let w = p - o;
+    let u = q - p;
+    let wp = w - dot(w, dn) * dn;
+    let up = u - dot(u, dn) * dn;
+    let uu = dot(up, up);
+    var s = 0.0;
+    if uu > 0.0 { s = clamp(-dot(wp, up) / uu, 0.0, 1.0); }
+    return length(wp + s * up);
+}
+
+// One crossing of one surface: same_crossing in shaders/include/insert.glsl
+// (one instance and geometry, a shared vertex, |dt| <= merge_eps, the same
+// facing, the ray through the shared vertex or edge). `e` may be stored
+// (key only), `h` is a candidate.
+fn same_crossing(r: Ray, e: Hit, h: Hit) -> bool {
     if (params.flags & FLAG_MERGE) == 0u || abs(e.t - h.t) > params.merge_eps { return false; }
     let ep = e.key - (h.key - h.prim);
     if ep >= geometry_triangles(h.inst, h.geom) { return false; }
-    return triangles_adjacent(h.inst, h.geom, ep, h.prim);
+    let ie = instances[h.inst];
+    let first = geom_first[ie.first_geometry + h.geom];
+    let a = triangle(first.x, ep);
+    let b = triangle(first.x, h.prim);
+    // a's corners that b has too.
+    let both = vec3<bool>(any(b == vec3<u32>(a.x)), any(b == vec3<u32>(a.y)), any(b == vec3<u32>(a.z)));
+    if !any(both) { return false; }
+    let a0 = world_vertex(ie, first.y, a.x);
+    let a1 = world_vertex(ie, first.y, a.y);
+    let a2 = world_vertex(ie, first.y, a.z);
+    let b0 = world_vertex(ie, first.y, b.x);
+    let b1 = world_vertex(ie, first.y, b.y);
+    let b2 = world_vertex(ie, first.y, b.z);
+    let fa = dot(r.dir, cross(a1 - a0, a2 - a0));
+    let fb = dot(r.dir, cross(b1 - b0, b2 - b0));
+    if fa == 0.0 || fb == 0.0 || (fa < 0.0) != (fb < 0.0) { return false; }
+    if all(both) { return true; }
+    let p = select(select(a2, a1, both.y), a0, both.x);
+    let q = select(select(a0, a1, both.y), a2, both.z);
+    let dl = length(r.dir);
+    let dist = line_segment_distance(r.origin, r.dir / dl, p, q);
+    let mag = max(max_abs(r.origin), max(max_abs(p), max_abs(q)));
+    return dist <= params.merge_eps * dl + mag * 9.5367431640625e-7;
 }
 
 // The probe re-reports candidates the first pass already stored.
@@ -181,7 +236,7 @@ fn insertion_point(base: u32, g: ptr<function, State>, h: Hit) -> u32 {
 }
 
 // Progressive insertion; true when h is now the N-th of a full buffer.
-fn insert_sorted(base: u32, g: ptr<function, State>, h: Hit) -> bool {
+fn insert_sorted(r: Ray, base: u32, g: ptr<function, State>, h: Hit) -> bool {
     if is_repeat(base, (*g).count, h) { return false; }
     var j = insertion_point(base, g, h);
     if (params.flags & FLAG_MERGE) != 0u {
@@ -189,13 +244,13 @@ fn insert_sorted(base: u32, g: ptr<function, State>, h: Hit) -> bool {
         for (var i = i32(j) - 1; i >= 0; i--) {
             let e = load_hit(base + u32(i));
             if e.t < h.t - params.merge_eps { break; }
-            if same_crossing(e, h) { m = i; break; }
+            if same_crossing(r, e, h) { m = i; break; }
         }
         if m < 0 {
             for (var i = j; i < (*g).count; i++) {
                 let e = load_hit(base + i);
                 if e.t > h.t + params.merge_eps { break; }
-                if same_crossing(e, h) { m = i32(i); break; }
+                if same_crossing(r, e, h) { m = i32(i); break; }
             }
         }
         if m >= 0 {
@@ -233,13 +288,13 @@ fn farthest_slot(base: u32, count: u32) -> u32 {
 }
 
 // Unsorted gathering: append; when full, replace the farthest if closer.
-fn insert_unsorted(base: u32, g: ptr<function, State>, h: Hit) -> bool {
+fn insert_unsorted(r: Ray, base: u32, g: ptr<function, State>, h: Hit) -> bool {
     if is_repeat(base, (*g).count, h) { return false; }
     if (params.flags & FLAG_MERGE) != 0u {
         for (var i = 0u; i < (*g).count; i++) {
             let e = load_hit(base + i);
             if abs(e.t - h.t) > params.merge_eps { continue; }
-            if same_crossing(e, h) {
+            if same_crossing(r, e, h) {
                 if h.key < e.key { store_hit(base + i, h); }
                 return false;
             }
@@ -320,9 +375,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation
         g.candidates++;
         var nth: bool;
         if SORTED {
-            nth = insert_sorted(base, &g, h);
+            nth = insert_sorted(r, base, &g, h);
         } else {
-            nth = insert_unsorted(base, &g, h);
+            nth = insert_unsorted(r, base, &g, h);
         }
         if MODE == 1u && nth {
             g.committed = h.t;

@@ -7,6 +7,7 @@ use super::{
 use anyhow::{Context as _, Result};
 use clap::Args;
 use multihit::bench::ReferenceSample;
+use multihit::reference::{Parity, ParityOracle};
 use multihit::report::tables;
 use multihit::scene::{builtin_names, grid_stress_rays, stress_case, stress_names};
 use multihit::stability::{run_case, stress_queries};
@@ -73,6 +74,7 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     let cases = specs.len() + stress as usize;
     let pb = progress((cases * queries.len()) as u64, "verify");
     let mut rows: Vec<VerifyRow> = Vec::new();
+    let mut parity: Vec<ParityRows> = Vec::new();
     for ci in 0..cases {
         let (spec, stress_case) = if ci < specs.len() {
             (specs[ci].as_str(), false)
@@ -94,9 +96,11 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
         };
         pb.set_message(format!("{} reference", scene.name));
         let reference = ReferenceRun::new(&scene, &rays);
+        let oracle = ParityOracle::new(&scene, reference.eps_pos, reference.merge_eps);
+        let first = rows.len();
         for q in &queries {
             pb.set_message(format!("{} {}", scene.name, q.label()));
-            let comparison = verify_one(&tracer, &rays, &reference, q)
+            let (comparison, parity) = verify_one(&tracer, &rays, &reference, &oracle, q)
                 .with_context(|| format!("{} {}", scene.name, q.label()))?;
             rows.push(VerifyRow {
                 scene: scene.name.clone(),
@@ -106,12 +110,44 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
                 eps_pos: reference.eps_pos,
                 merge_eps: reference.merge_eps,
                 comparison,
+                parity,
             });
             pb.inc(1);
         }
+        // The same check without merging, per backend (the merge's effect),
+        // and on the reference's own crossings.
+        let mut no_merge = Vec::new();
+        for &backend in &configs.backends {
+            let q = multihit::Query {
+                backend,
+                max_hits: MaxHits::All,
+                capacity: configs.capacity,
+                merge: false,
+                ..multihit::Query::default()
+            };
+            pb.set_message(format!("{} {} --no-merge", scene.name, q.label()));
+            let hits = tracer
+                .trace(&rays, &q)
+                .with_context(|| format!("{} {} without merging", scene.name, q.label()))?;
+            no_merge.push((
+                q.label(),
+                oracle.check(&rays, &hits, Some(&reference.crossings)),
+            ));
+        }
+        parity.push(ParityRows {
+            scene: scene.name.clone(),
+            rays: desc.clone(),
+            reference: oracle.check_reference(&rays, &reference.crossings),
+            merged: rows[first..]
+                .iter()
+                .filter_map(|r| Some((r.config.clone(), r.parity.clone()?, r.must_be_exact())))
+                .collect(),
+            no_merge,
+        });
     }
     pb.finish_and_clear();
     print_table(&rows);
+    print_parity(&parity);
     println!("tolerance: |dt| <= eps * (2 + 1/cos(angle to normal)) / |d| + merge_eps, eps = diagonal * 2^-17 + max|coordinate| * 2^-20:");
     let mut seen = Vec::new();
     for r in &rows {
@@ -131,6 +167,7 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
         let doc = serde_json::json!({
             "device": ctx.info(),
             "rows": rows,
+            "parity": parity,
             "exact": exact,
             "total": owed.len(),
         });
@@ -139,6 +176,9 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     for r in owed.iter().filter(|r| !r.exact()) {
         for e in r.comparison.examples.iter().take(2) {
             eprintln!("{} {} {}: {e}", r.scene, r.rays, r.config);
+        }
+        for e in r.parity.iter().flat_map(|p| p.examples.iter().take(2)) {
+            eprintln!("{} {} {}: parity: {e}", r.scene, r.rays, r.config);
         }
     }
     if ctx.info().validation {
@@ -202,6 +242,71 @@ fn print_table(rows: &[VerifyRow]) {
             c.overflowed_rays,
             c.gpu_hits
         );
+    }
+}
+
+/// One scene's parity checks: the reference's own crossings, every
+/// all-hit configuration, and gathering without merging per backend.
+#[derive(serde::Serialize)]
+struct ParityRows {
+    scene: String,
+    rays: String,
+    reference: Parity,
+    /// Label, parity, and whether the method must be exact.
+    merged: Vec<(String, Parity, bool)>,
+    no_merge: Vec<(String, Parity)>,
+}
+
+fn print_parity(scenes: &[ParityRows]) {
+    println!();
+    println!(
+        "parity on closed shells (entries and exits alternate along each ray; uncertain: the \
+         reference has a crossing there that f32 may decide either way):"
+    );
+    println!(
+        "{:<10} {:<18} {:>6} {:>7} {:>7}  {:<36} {:>7} {:>8} {:>9}",
+        "scene", "rays", "parts", "closed", "shells", "checked", "rays", "failures", "uncertain"
+    );
+    for s in scenes {
+        let r = &s.reference;
+        let mut lines = vec![("reference crossings".to_string(), r)];
+        // The worst of the merged configurations, exact methods and epsilon
+        // re-trace (reported, not failed) apart.
+        for exact in [true, false] {
+            let of: Vec<_> = s.merged.iter().filter(|m| m.2 == exact).collect();
+            if let Some(worst) = of.iter().max_by_key(|m| (m.1.failures, m.1.uncertain)) {
+                lines.push((
+                    format!("{} all-hit configs, worst: {}", of.len(), worst.0),
+                    &worst.1,
+                ));
+            }
+        }
+        for (label, p) in &s.no_merge {
+            lines.push((format!("{label} --no-merge"), p));
+        }
+        for (i, (what, p)) in lines.iter().enumerate() {
+            let (parts, closed, shells) = if i == 0 {
+                (
+                    r.parts.to_string(),
+                    r.closed_parts.to_string(),
+                    r.closed_shells.to_string(),
+                )
+            } else {
+                Default::default()
+            };
+            println!(
+                "{:<10} {:<18} {:>6} {:>7} {:>7}  {:<36} {:>7} {:>8} {:>9}",
+                if i == 0 { s.scene.as_str() } else { "" },
+                if i == 0 { s.rays.as_str() } else { "" },
+                parts,
+                closed,
+                shells,
+                what,
+                p.rays_checked,
+                p.failures,
+                p.uncertain
+            );
+        }
     }
 }
 

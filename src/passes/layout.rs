@@ -42,6 +42,51 @@ pub const PUSH_CONSTANT_SIZE: usize = 128;
 const _: () = assert!(std::mem::size_of::<PushConstants>() == PUSH_CONSTANT_SIZE);
 const _: () = assert!(std::mem::offset_of!(PushConstants, ray_count) == 48);
 
+/// One entry of the geometry table (`GeometryEntry` in multihit.glsl), per
+/// mesh geometry: the device addresses of its triangles' vertex indices
+/// (the caller's order) and of its vertices (mesh space).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct GeometryEntry {
+    pub indices: u64,
+    pub vertices: u64,
+}
+const _: () = assert!(std::mem::size_of::<GeometryEntry>() == 16);
+const _: () = assert!(std::mem::offset_of!(GeometryEntry, vertices) == 8);
+
+/// One entry of the instance table (`InstanceEntry` in multihit.glsl and
+/// gather.wgsl), per scene instance: the rows of its object-to-world
+/// transform, which the merge rule needs to place a stored hit's triangle,
+/// and its mesh's first geometry-table entry.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct InstanceEntry {
+    pub rows: [[f32; 4]; 3],
+    pub first_geometry: u32,
+    pub pad: [u32; 3],
+}
+const _: () = assert!(std::mem::size_of::<InstanceEntry>() == 64);
+const _: () = assert!(std::mem::offset_of!(InstanceEntry, first_geometry) == 48);
+
+impl InstanceEntry {
+    pub fn new(transform: &glam::DAffine3, first_geometry: u32) -> Self {
+        let m = transform.matrix3;
+        let c = [m.x_axis, m.y_axis, m.z_axis];
+        let mut rows = [[0f32; 4]; 3];
+        for (r, row) in rows.iter_mut().enumerate() {
+            for k in 0..3 {
+                row[k] = c[k][r] as f32;
+            }
+            row[3] = transform.translation[r] as f32;
+        }
+        Self {
+            rows,
+            first_geometry,
+            pad: [0; 3],
+        }
+    }
+}
+
 /// The compute backend's traversal guard (`BvhStatusRef` in bvh.glsl).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]

@@ -88,10 +88,10 @@ pub(crate) fn gather_defines(
     ]
 }
 
-/// Storage buffers of the WGSL kernel after the TLAS (bindings 1..=8 in
+/// Storage buffers of the WGSL kernel after the TLAS (bindings 1..=9 in
 /// shaders/wgsl/gather.wgsl): params, rays, hits, stats, indices, geometry
-/// first words, instance first geometries, the id table.
-pub const WGSL_BUFFERS: u32 = 8;
+/// first words, the instance table, the id table, vertices.
+pub const WGSL_BUFFERS: u32 = 9;
 
 /// The WGSL kernel's `Params` (binding 1).
 #[repr(C)]

@@ -8,7 +8,8 @@
 //!   may put them farther apart than merge_eps: `Crossing::merge_certain`);
 //! - missed: a required crossing no GPU hit matched, among those the ray
 //!   should have returned (all of them, or those clearly before the last
-//!   returned hit when the ray's N slots are full);
+//!   returned hit when the ray's N slots are full), or one crossing of a
+//!   silhouette touch without the other (`Crossing::touch`);
 //! - order: consecutive GPU hits out of the library's order, or matched to
 //!   crossings whose reference t go backwards by more than the tolerance.
 //!   Crossings whose t agree within tolerance form a tie group in which
@@ -87,14 +88,16 @@ pub fn compare_ray(
     let mut d = RayDiff::default();
     let mut used = vec![0u32; reference.len()];
     let mut seen_prims: Vec<(usize, u32)> = Vec::new();
-    let mut matched: Vec<Option<usize>> = Vec::with_capacity(gpu.len());
+    // Per GPU hit: the crossing it matched, and its member's t there.
+    let mut matched: Vec<Option<(usize, f64)>> = Vec::with_capacity(gpu.len());
     for h in gpu {
-        let m = reference.iter().position(|c| {
-            c.inst == h.inst
-                && c.geom == h.geom
-                && c.members.binary_search(&h.prim).is_ok()
-                && (h.t as f64 - c.t).abs() <= c.tol
-        });
+        let member_t = |c: &Crossing| {
+            if c.inst != h.inst || c.geom != h.geom {
+                return None;
+            }
+            c.t_of(h.prim).filter(|t| (h.t as f64 - t).abs() <= c.tol)
+        };
+        let m = reference.iter().position(|c| member_t(c).is_some());
         match m {
             Some(ci)
                 if (opts.merge
@@ -109,8 +112,9 @@ pub fn compare_ray(
             Some(ci) => {
                 used[ci] += 1;
                 seen_prims.push((ci, h.prim));
-                d.max_dt = d.max_dt.max((h.t as f64 - reference[ci].t).abs());
-                matched.push(Some(ci));
+                let t = member_t(&reference[ci]).expect("matched");
+                d.max_dt = d.max_dt.max((h.t as f64 - t).abs());
+                matched.push(Some((ci, t)));
             }
             None => {
                 d.extra += 1;
@@ -126,7 +130,19 @@ pub fn compare_ray(
         f64::INFINITY
     };
     for (ci, c) in reference.iter().enumerate() {
-        if c.required && used[ci] == 0 && c.t < cut - c.tol {
+        if c.required && used[ci] == 0 && c.t_last() < cut - c.tol {
+            d.missed += 1;
+        }
+    }
+    // A silhouette touch comes back as both of its crossings or neither:
+    // one alone is an entry without its exit (or the reverse).
+    for (ci, c) in reference.iter().enumerate() {
+        let Some(id) = c.touch else { continue };
+        let Some(cj) = (ci + 1..reference.len()).find(|&j| reference[j].touch == Some(id)) else {
+            continue;
+        };
+        let owed = c.t_last().max(reference[cj].t_last()) < cut - c.tol.max(reference[cj].tol);
+        if owed && (used[ci] > 0) != (used[cj] > 0) {
             d.missed += 1;
         }
     }
@@ -136,9 +152,8 @@ pub fn compare_ray(
                 d.order += 1;
                 continue;
             }
-            if let (Some(a), Some(b)) = (matched[i - 1], matched[i]) {
-                let (ca, cb) = (&reference[a], &reference[b]);
-                if cb.t < ca.t - (ca.tol + cb.tol) {
+            if let (Some((a, ta)), Some((b, tb))) = (matched[i - 1], matched[i]) {
+                if tb < ta - (reference[a].tol + reference[b].tol) {
                     d.order += 1;
                 }
             }

@@ -1,6 +1,8 @@
 //! The exact CPU reference, independent of everything GPU: world-space
 //! triangles in f64, its own BVH, the watertight test, every crossing of
-//! every ray, merged and ordered by the same rules the library documents.
+//! every ray, in the library's order. Where a ray passes through an edge or
+//! vertex that triangles share, how many crossings it makes there is decided
+//! from the geometry around it (`features`), never by the GPU's merge rule.
 //!
 //! Each crossing also says whether f32 arithmetic must find it (`required`):
 //! a ray passing within `eps_pos` of a triangle's boundary, or grazing it,
@@ -9,9 +11,12 @@
 
 mod bvh;
 mod compare;
+mod features;
+pub mod parity;
 mod triangle;
 
 pub use compare::{compare, compare_ray, CompareOptions, Comparison, RayDiff};
+pub use parity::{Parity, ParityOracle, RayParity};
 pub use triangle::{intersect, Candidate, PreparedRay};
 
 use crate::rays::{Ray, Rays};
@@ -28,8 +33,10 @@ struct RefTriangle {
     prim: u32,
 }
 
-/// One crossing of one surface: the triangles of one geometry that the ray
-/// meets at (nearly) one t at a shared edge or vertex.
+/// One crossing of one surface as the world counts it (see `features`):
+/// the triangles of one geometry, all facing the ray one way, that the ray
+/// meets at (nearly) one t where it passes through an edge or vertex they
+/// share, or a single triangle.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Crossing {
     /// t of the lowest-id member (the one the library reports when merging).
@@ -38,9 +45,12 @@ pub struct Crossing {
     pub geom: u32,
     /// The lowest member primitive id.
     pub prim: u32,
-    /// Every member primitive, ascending.
+    /// Every member primitive, ascending, and each one's t: members near
+    /// an edge that the ray grazes may meet it some way apart.
     pub members: Vec<u32>,
-    /// False where f32 may legitimately miss it (near an edge, grazing, at tmin/tmax).
+    pub member_t: Vec<f64>,
+    /// False where f32 may legitimately miss it (near an edge, grazing, at
+    /// tmin/tmax, a silhouette touch).
     pub required: bool,
     /// |Δt| allowed against this crossing.
     pub tol: f64,
@@ -54,6 +64,27 @@ pub struct Crossing {
     /// intersector may see two members farther apart than merge_eps (a
     /// grazing member's t moves by eps_round / cos) and keep both.
     pub merge_certain: bool,
+    /// The ray meets the members' front (d·n < 0, n by the winding: glTF's
+    /// counter-clockwise front face points out of a closed mesh).
+    pub entering: bool,
+    /// A silhouette touch: the ray grazes an edge or vertex between front
+    /// and back faces, and every ray displaced across it meets both or
+    /// neither. The two crossings with the same id come back together or
+    /// not at all (0 or 2 hits, never 1).
+    pub touch: Option<u32>,
+}
+
+impl Crossing {
+    /// t at which member `prim` meets the ray, if it is a member.
+    pub fn t_of(&self, prim: u32) -> Option<f64> {
+        let i = self.members.binary_search(&prim).ok()?;
+        Some(self.member_t[i])
+    }
+
+    /// The last of its members' t.
+    pub fn t_last(&self) -> f64 {
+        self.member_t.iter().copied().fold(self.t, f64::max)
+    }
 }
 
 /// The reference for one scene.
@@ -151,123 +182,32 @@ impl Reference {
                 .total_cmp(&b.1.t)
                 .then((a.0.inst, a.0.geom, a.0.prim).cmp(&(b.0.inst, b.0.geom, b.0.prim)))
         });
-        // Group same-surface duplicates: same instance and geometry, sharing a
-        // vertex, |Δt| <= merge_eps (union-find over a sliding window).
-        let n = cands.len();
-        let mut parent: Vec<usize> = (0..n).collect();
-        fn find(p: &mut [usize], mut i: usize) -> usize {
-            while p[i] != i {
-                p[i] = p[p[i]];
-                i = p[i];
-            }
-            i
-        }
-        for i in 0..n {
-            for j in i + 1..n {
-                if cands[j].1.t - cands[i].1.t > self.merge_eps {
-                    break;
-                }
-                let (a, b) = (&cands[i].0, &cands[j].0);
-                if a.inst == b.inst && a.geom == b.geom && a.vi.iter().any(|v| b.vi.contains(v)) {
-                    let (ri, rj) = (find(&mut parent, i), find(&mut parent, j));
-                    parent[ri.max(rj)] = ri.min(rj);
-                }
-            }
-        }
-        let mut groups: Vec<Vec<usize>> = Vec::new();
-        let mut group_of = vec![usize::MAX; n];
-        for i in 0..n {
-            let r = find(&mut parent, i);
-            if group_of[r] == usize::MAX {
-                group_of[r] = groups.len();
-                groups.push(Vec::new());
-            }
-            groups[group_of[r]].push(i);
-        }
-        let mut out: Vec<Crossing> = groups
+        let cands: Vec<features::Cand> = cands
             .into_iter()
-            .map(|g| {
-                let lowest = *g.iter().min_by_key(|&&i| cands[i].0.prim).unwrap();
-                let robust = |i: usize| {
-                    let (_, c, tol) = &cands[i];
-                    c.inside
-                        && c.margin > self.eps_pos
-                        && c.cos > 1e-3
-                        && c.t > tmin + tol
-                        && c.t < tmax - tol
-                };
-                // At a shared edge or vertex inside the surface, a watertight
-                // intersector must report at least one member: test that rays
-                // moved a little across the ray in eight directions all still
-                // hit a member (false on the mesh's boundary, at folds and
-                // silhouettes, and on triangles smaller than the offset).
-                let covered = g
-                    .iter()
-                    .any(|&i| cands[i].1.inside && cands[i].1.cos > 1e-3)
-                    && g.iter().all(|&i| {
-                        cands[i].1.t > tmin + cands[i].2 && cands[i].1.t < tmax - cands[i].2
-                    })
-                    && self.surrounded(o, d, g.iter().map(|&i| &cands[i].0));
-                let required = g.iter().any(|&i| robust(i)) || covered;
-                let mut members: Vec<u32> = g.iter().map(|&i| cands[i].0.prim).collect();
-                members.sort_unstable();
-                let tol = g.iter().map(|&i| cands[i].2).fold(0.0, f64::max) + self.merge_eps;
-                let clique = g.iter().all(|&i| {
-                    g.iter()
-                        .all(|&j| cands[i].0.vi.iter().any(|v| cands[j].0.vi.contains(v)))
-                });
-                // f32 error of each member's t (vertex rounding, amplified
-                // as the ray grazes), against the group's spread in t.
-                let dt_f32 = g
-                    .iter()
-                    .map(|&i| self.eps_round * (1.0 + 1.0 / cands[i].1.cos.max(1e-3)) / dl)
-                    .fold(0.0, f64::max);
-                let (t_lo, t_hi) = g
-                    .iter()
-                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &i| {
-                        (a.min(cands[i].1.t), b.max(cands[i].1.t))
-                    });
-                let merge_certain = g.len() == 1 || t_hi - t_lo + 2.0 * dt_f32 <= self.merge_eps;
-                Crossing {
-                    t: cands[lowest].1.t,
-                    inst: cands[lowest].0.inst,
-                    geom: cands[lowest].0.geom,
-                    prim: cands[lowest].0.prim,
-                    members,
-                    required,
+            .map(|(tri, c, tol)| {
+                let n = (tri.v[1] - tri.v[0]).cross(tri.v[2] - tri.v[0]);
+                features::Cand {
+                    tri,
+                    c,
                     tol,
-                    clique,
-                    merge_certain,
+                    entering: n.dot(d) < 0.0,
                 }
             })
             .collect();
-        out.sort_by(|a, b| {
-            a.t.total_cmp(&b.t)
-                .then((a.inst, a.geom, a.prim).cmp(&(b.inst, b.geom, b.prim)))
-        });
-        out
-    }
-
-    /// Whether rays offset by 4 eps_pos across `d`, in eight directions, each
-    /// pass inside one of `members`.
-    fn surrounded<'a>(
-        &self,
-        o: DVec3,
-        d: DVec3,
-        members: impl Iterator<Item = &'a RefTriangle>,
-    ) -> bool {
-        let members: Vec<&RefTriangle> = members.collect();
-        let n = d.normalize();
-        let u = n.any_orthonormal_vector();
-        let v = n.cross(u);
-        (0..8).all(|k| {
-            let a = (k as f64 + 0.5) * std::f64::consts::FRAC_PI_4;
-            let off = (u * a.cos() + v * a.sin()) * (4.0 * self.eps_pos);
-            let pr = PreparedRay::new(o + off, d);
-            members
-                .iter()
-                .any(|t| intersect(&pr, t.v[0], t.v[1], t.v[2], 0.0).is_some_and(|c| c.inside))
-        })
+        features::crossings(
+            o,
+            d,
+            &cands,
+            &features::Scales {
+                eps_pos: self.eps_pos,
+                merge_eps: self.merge_eps,
+                eps_round: self.eps_round,
+                link: 2.0 * self.eps_pos + self.merge_eps * dl,
+                tmin,
+                tmax,
+                dl,
+            },
+        )
     }
 
     /// Every ray's crossings, on all cores.

@@ -7,6 +7,7 @@ mod gltf_load;
 mod order;
 mod plan;
 mod stress;
+pub mod topology;
 
 pub use builtin::{box_geometry, builtin_names, builtin_scene, grid_stress_rays, torus_geometry};
 pub use order::BuildOrder;
