@@ -5,9 +5,9 @@
 
 use crate::bench::{Accuracy, ReferenceSample};
 use crate::error::Result;
+use crate::query::{Backend, MaxHits, Query, SortMode};
 use crate::rays::Rays;
 use crate::reference::ParityOracle;
-use crate::query::{Backend, MaxHits, Query, SortMode};
 use crate::scene::StressCase;
 use crate::tracer::Tracer;
 
@@ -84,11 +84,7 @@ pub fn run_case(
     mut each: impl FnMut(&Query),
 ) -> Result<Vec<StabilityRow>> {
     let mut rows = Vec::with_capacity(queries.len());
-    let oracle = ParityOracle::new(
-        &case.scene,
-        reference.run.eps_pos,
-        reference.run.merge_eps,
-    );
+    let oracle = ParityOracle::new(&case.scene, reference.run.eps_pos, reference.run.merge_eps);
     for q in queries {
         each(q);
         let hits = tracer.trace(&case.rays, q)?;
