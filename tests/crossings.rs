@@ -319,7 +319,7 @@ fn merging_an_entry_into_an_exit_is_caught() {
     // The whole list, through `compare` and `check`.
     let rays = Rays::from_list(vec![ray]).unwrap();
     let list = HitList::from_rays(vec![merged], 128, Some(MaxHits::All));
-    assert_eq!(compare(&list, &[c.clone()], opts).missed, 1);
+    assert_eq!(compare(&list, std::slice::from_ref(&c), opts).missed, 1);
     assert_eq!(oracle.check(&rays, &list, Some(&[c])).failures, 1);
 }
 
