@@ -1,5 +1,6 @@
 # Two entry points; both set up lavapipe (or use the GPU present) first.
-#   make test   - every test, with the Khronos validation layer on
+#   make test   - every test, with the Khronos validation layer on, and the
+#                 Embree 3 peer (libembree-dev, installed by the set-up)
 #   make bench  - the main job: multihit bench (quick profile) on every built-in
 #                 scene; results in bench-results/<UTC time>/
 SHELL := /bin/bash
@@ -10,10 +11,14 @@ CARGO ?= cargo
 setup:
 	bash scripts/setup.sh
 
+# Tests link the Embree 3 peer (feature `embree`); one set of features for
+# every step, so the library is built once.
+FEATURES ?= --features embree
+
 test: setup
-	$(CARGO) test --release
-	$(CARGO) run --release --quiet --example xray -- out/xray.png
-	$(CARGO) run --release --quiet -- verify --res 64x64
+	$(CARGO) test --release $(FEATURES)
+	$(CARGO) run --release --quiet $(FEATURES) --example xray -- out/xray.png
+	$(CARGO) run --release --quiet $(FEATURES) -- verify --res 64x64 --peer embree
 
 bench: setup
 	$(CARGO) run --release --quiet -- bench
@@ -24,3 +29,4 @@ verify: setup
 lint:
 	$(CARGO) fmt --check
 	$(CARGO) clippy --all-targets -- -D warnings
+	$(CARGO) clippy --all-targets $(FEATURES) -- -D warnings

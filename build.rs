@@ -61,7 +61,42 @@ fn stage_of(file: &str) -> ShaderStage {
     }
 }
 
+/// Feature `embree`: the C shim over Embree 3 (src/peer/embree_shim.c),
+/// for the peer comparison; needs libembree-dev (Debian) or Embree 3's
+/// headers and library where the C compiler finds them.
+#[cfg(feature = "embree")]
+fn embree_shim() {
+    println!("cargo:rerun-if-changed=src/peer/embree_shim.c");
+    let header = [
+        "/usr/include/embree3/rtcore.h",
+        "/usr/local/include/embree3/rtcore.h",
+    ];
+    if !header.iter().any(|h| Path::new(h).exists()) && std::env::var_os("EMBREE_DIR").is_none() {
+        println!(
+            "cargo:warning=feature embree: no embree3/rtcore.h in /usr/include or /usr/local/include \
+             (install libembree-dev, or set EMBREE_DIR to an Embree 3 install)"
+        );
+    }
+    let mut build = cc::Build::new();
+    build
+        .file("src/peer/embree_shim.c")
+        .warnings(true)
+        .warnings_into_errors(true);
+    if let Some(dir) = std::env::var_os("EMBREE_DIR") {
+        let dir = PathBuf::from(dir);
+        build.include(dir.join("include"));
+        println!(
+            "cargo:rustc-link-search=native={}",
+            dir.join("lib").display()
+        );
+    }
+    build.compile("multihit_embree_shim");
+    println!("cargo:rustc-link-lib=dylib=embree3");
+}
+
 fn main() {
+    #[cfg(feature = "embree")]
+    embree_shim();
     let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap()).join("shaders");
     println!("cargo:rerun-if-changed=src/passes/variants.rs");
     println!("cargo:rerun-if-changed=src/passes/record.rs");

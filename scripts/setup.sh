@@ -17,13 +17,34 @@ have_validation_layer() {
   ls /usr/share/vulkan/explicit_layer.d/VkLayer_khronos_validation.json >/dev/null 2>&1
 }
 
+have_embree() {
+  [ -f /usr/include/embree3/rtcore.h ] || [ -n "${EMBREE_DIR:-}" ]
+}
+
+# Embree 3 is the peer `make test` compares with (the `embree` feature):
+# a test-only dependency, from Debian's libembree-dev.
+ensure_embree() {
+  if have_embree; then return 0; fi
+  if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+    echo "setup: installing Embree 3 (libembree-dev) for the peer tests"
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libembree-dev || {
+      apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libembree-dev
+    }
+  fi
+  if ! have_embree; then
+    echo "setup: Embree 3 not found: install libembree-dev (or set EMBREE_DIR); make test needs it" >&2
+    return 1
+  fi
+}
+
 if have_rt_device && have_validation_layer; then
   echo "setup: Vulkan ray tracing device present"
+  ensure_embree
   exit 0
 fi
 
 if ! command -v apt-get >/dev/null 2>&1 || [ "$(id -u)" != 0 ]; then
-  if have_rt_device; then exit 0; fi
+  if have_rt_device; then ensure_embree; exit $?; fi
   echo "setup: no Vulkan device with VK_KHR_ray_tracing_pipeline, and cannot install one" >&2
   echo "setup: install Mesa >= 24.1 (mesa-vulkan-drivers) and the Vulkan loader, or run as root on Debian" >&2
   exit 1
@@ -50,6 +71,7 @@ apt-get update -qq
 apt-get install -y -qq "${extra[@]}" mesa-vulkan-drivers
 apt-get install -y -qq libvulkan1 vulkan-tools vulkan-validationlayers
 
+ensure_embree
 if have_rt_device; then
   echo "setup: Vulkan ray tracing device ready"
 else

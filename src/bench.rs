@@ -6,7 +6,9 @@ use crate::error::Result;
 use crate::hits::{HitList, RayStats};
 use crate::query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
 use crate::rays::Rays;
-use crate::reference::{compare, CompareOptions};
+use crate::reference::parity::scene_shells;
+use crate::reference::{compare, CompareOptions, ParityOracle};
+use crate::scene::topology::MeshShells;
 use crate::scene::{BlasMode, BuildOptions, BuildOrder, Scene};
 use crate::tracer::{PassTimes, Tracer};
 use crate::verify::ReferenceRun;
@@ -118,23 +120,40 @@ pub struct Accuracy {
     pub out_of_order: u64,
     /// Largest |t - t_ref| of a matched hit.
     pub max_dt: f64,
+    /// Parity on closed shells (all-hit queries): rays checked, rays where
+    /// entries and exits do not alternate though the reference is certain,
+    /// and those next to a crossing f32 may decide either way
+    /// (`reference::parity`).
+    #[serde(default)]
+    pub parity_checked: usize,
+    #[serde(default)]
+    pub parity_failures: usize,
+    #[serde(default)]
+    pub parity_uncertain: usize,
 }
 
 /// The CPU reference for a scene's rays, on all of them or an even sample.
 pub struct ReferenceSample {
     /// The checked rays' indices; `None`: every ray.
     pub indices: Option<Vec<usize>>,
+    /// The checked rays.
+    pub rays: Rays,
     pub run: ReferenceRun,
+    /// The scene's shells, for the parity oracle.
+    pub shells: Vec<MeshShells>,
 }
 
 impl ReferenceSample {
     /// Traces the reference for at most `max_rays` rays, evenly spaced.
     pub fn new(scene: &Scene, rays: &Rays, max_rays: usize) -> Self {
         let n = rays.len();
+        let shells = scene_shells(scene);
         if n <= max_rays.max(1) {
             return Self {
                 indices: None,
+                rays: rays.clone(),
                 run: ReferenceRun::new(scene, rays),
+                shells,
             };
         }
         let k = max_rays.max(1);
@@ -145,7 +164,9 @@ impl ReferenceSample {
         };
         Self {
             run: ReferenceRun::new(scene, &sample),
+            rays: sample,
             indices: Some(indices),
+            shells,
         }
     }
 
@@ -162,7 +183,7 @@ impl ReferenceSample {
     /// overflowed its buffer counts the dropped hits as missed (the
     /// library's overflow rule keeps the closest, but the question here is
     /// what the caller got against what is there).
-    pub fn check(&self, hits: &HitList, query: &Query) -> Accuracy {
+    pub fn check(&self, scene: &Scene, hits: &HitList, query: &Query) -> Accuracy {
         let opts = CompareOptions {
             merge: query.merge,
             sorted: query.method.always_sorted() || query.sort != SortMode::None,
@@ -178,6 +199,9 @@ impl ReferenceSample {
             }
         }
         let c = compare(&checked, &self.run.crossings, opts);
+        let oracle =
+            ParityOracle::with_shells(scene, &self.shells, self.run.eps_pos, self.run.merge_eps);
+        let p = oracle.check(&self.rays, &checked, Some(&self.run.crossings));
         Accuracy {
             checked_rays: c.rays,
             exact_percent: c.exact_percent(),
@@ -185,6 +209,9 @@ impl ReferenceSample {
             extra: c.extra,
             out_of_order: c.order_errors,
             max_dt: c.max_dt,
+            parity_checked: p.rays_checked,
+            parity_failures: p.failures,
+            parity_uncertain: p.uncertain,
         }
     }
 }
@@ -272,7 +299,7 @@ pub fn measure(
         let warmup = protocol.warmup.saturating_sub(1);
         (hits, times) = tracer.trace_frames(rays, query, warmup, protocol.frames)?;
     }
-    let accuracy = reference.map(|r| r.check(&hits, query));
+    let accuracy = reference.map(|r| r.check(scene, &hits, query));
     let mut row = summarise(
         &scene.name,
         scene.instance_triangle_count(),
@@ -815,6 +842,18 @@ pub fn to_csv(rows: &[BenchRow]) -> String {
         ("out_of_order", |r| {
             r.accuracy
                 .map_or(String::new(), |a| a.out_of_order.to_string())
+        }),
+        ("parity_checked", |r| {
+            r.accuracy
+                .map_or(String::new(), |a| a.parity_checked.to_string())
+        }),
+        ("parity_failures", |r| {
+            r.accuracy
+                .map_or(String::new(), |a| a.parity_failures.to_string())
+        }),
+        ("parity_uncertain", |r| {
+            r.accuracy
+                .map_or(String::new(), |a| a.parity_uncertain.to_string())
         }),
     ];
     let mut s = cols.iter().map(|c| c.0).collect::<Vec<_>>().join(",");

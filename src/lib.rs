@@ -36,6 +36,7 @@ pub mod bvh;
 pub mod error;
 pub mod hits;
 pub mod passes;
+pub mod peer;
 pub mod query;
 pub mod rays;
 pub mod reference;

@@ -6,8 +6,6 @@
 use crate::bench::{Accuracy, ReferenceSample};
 use crate::error::Result;
 use crate::query::{Backend, MaxHits, Query, SortMode};
-use crate::rays::Rays;
-use crate::reference::ParityOracle;
 use crate::scene::StressCase;
 use crate::tracer::Tracer;
 
@@ -84,23 +82,10 @@ pub fn run_case(
     mut each: impl FnMut(&Query),
 ) -> Result<Vec<StabilityRow>> {
     let mut rows = Vec::with_capacity(queries.len());
-    let oracle = ParityOracle::new(&case.scene, reference.run.eps_pos, reference.run.merge_eps);
     for q in queries {
         each(q);
         let hits = tracer.trace(&case.rays, q)?;
-        let accuracy = reference.check(&hits, q);
-        let rays = match &reference.indices {
-            None => case.rays.clone(),
-            Some(ix) => Rays {
-                rays: ix.iter().map(|&i| case.rays.rays[i]).collect(),
-                image: None,
-            },
-        };
-        let checked = match &reference.indices {
-            None => hits.clone(),
-            Some(ix) => hits.select(ix),
-        };
-        let parity = oracle.check(&rays, &checked, Some(&reference.run.crossings));
+        let accuracy = reference.check(&case.scene, &hits, q);
         let capped =
             q.max_hits == MaxHits::All && (q.capacity as usize) < reference.max_crossings();
         rows.push(StabilityRow {
@@ -110,8 +95,8 @@ pub fn run_case(
             rays: hits.len(),
             accuracy,
             overflowed_rays: hits.overflowed_rays(),
-            parity_checked: parity.rays_checked,
-            parity_errors: parity.failures,
+            parity_checked: accuracy.parity_checked,
+            parity_errors: accuracy.parity_failures,
             must_be_exact: q.method.is_exact() && !capped,
         });
     }

@@ -62,7 +62,7 @@ fn inexact_methods_fail_where_expected() {
         let tracer = Tracer::new(&ctx, &case.scene).unwrap();
         let reference = ReferenceSample::new(&case.scene, &case.rays, usize::MAX);
         let hits = tracer.trace(&case.rays, &eps).unwrap();
-        let a = reference.check(&hits, &eps);
+        let a = reference.check(&case.scene, &hits, &eps);
         assert!(
             a.exact_percent <= at_most,
             "{name}: eps re-trace {:.2}%",
@@ -256,4 +256,37 @@ fn traces_over_the_memory_budget_are_tiled_with_the_same_result() {
         }
     }
     assert_validation_silent(&ctx);
+}
+
+/// The parity oracle finds exactly the closed geometries each stress scene
+/// was built with (stress-far's sphere has 3 bits of position left: what
+/// welds there is not the sphere it was).
+#[test]
+fn the_oracle_finds_the_closed_meshes_the_scenes_declare() {
+    use multihit::scene::topology::MeshShells;
+    for name in multihit::scene::stress_names() {
+        if *name == "stress-far" {
+            continue;
+        }
+        let case = stress_case(name).unwrap();
+        for (ii, inst) in case.scene.instances.iter().enumerate() {
+            let mesh = &case.scene.meshes[inst.mesh];
+            let shells = MeshShells::new(mesh);
+            for (gi, g) in mesh.geometries.iter().enumerate() {
+                let declared = case.closed.contains(&(ii as u32, gi as u32));
+                let closed = (0..g.triangles.len() as u32)
+                    .filter(|&p| shells.closed_shell(gi as u32, p).is_some())
+                    .count();
+                if declared {
+                    assert_eq!(
+                        closed,
+                        g.triangles.len(),
+                        "{name} instance {ii} geometry {gi}"
+                    );
+                } else {
+                    assert_eq!(closed, 0, "{name} instance {ii} geometry {gi}");
+                }
+            }
+        }
+    }
 }

@@ -35,6 +35,17 @@ pub struct VerifyArgs {
     /// (builtin:stress-*, or those given with --scene), with its own rays.
     #[arg(long)]
     stress: bool,
+    /// Also trace every scene with a peer engine and compare per-ray hit
+    /// counts with each backend's all-hit gather, every difference
+    /// classified (needs a build with `--features embree`).
+    #[arg(long, value_enum)]
+    peer: Option<PeerArg>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum PeerArg {
+    /// Embree 3 (robust mode), from libembree-dev.
+    Embree,
 }
 
 pub fn run(a: VerifyArgs) -> Result<ExitCode> {
@@ -75,6 +86,13 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     let pb = progress((cases * queries.len()) as u64, "verify");
     let mut rows: Vec<VerifyRow> = Vec::new();
     let mut parity: Vec<ParityRows> = Vec::new();
+    let mut peers: Vec<PeerRow> = Vec::new();
+    if a.peer.is_some() && !cfg!(feature = "embree") {
+        anyhow::bail!(
+            "--peer embree: this multihit was built without Embree; build with \
+             `cargo run --release --features embree -- verify --peer embree` (needs libembree-dev)"
+        );
+    }
     for ci in 0..cases {
         let (spec, stress_case) = if ci < specs.len() {
             (specs[ci].as_str(), false)
@@ -134,6 +152,19 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
                 oracle.check(&rays, &hits, Some(&reference.crossings)),
             ));
         }
+        if let Some(PeerArg::Embree) = a.peer {
+            pb.set_message(format!("{} Embree", scene.name));
+            peers.extend(
+                embree_counts(&scene, &tracer, &rays, &configs, &reference, &oracle)?
+                    .into_iter()
+                    .map(|(config, counts)| PeerRow {
+                        scene: scene.name.clone(),
+                        rays: desc.clone(),
+                        config,
+                        counts,
+                    }),
+            );
+        }
         parity.push(ParityRows {
             scene: scene.name.clone(),
             rays: desc.clone(),
@@ -148,6 +179,9 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     pb.finish_and_clear();
     print_table(&rows);
     print_parity(&parity);
+    if a.peer.is_some() {
+        print_peers(&peers);
+    }
     println!("tolerance: |dt| <= eps * (2 + 1/cos(angle to normal)) / |d| + merge_eps, eps = diagonal * 2^-17 + max|coordinate| * 2^-20:");
     let mut seen = Vec::new();
     for r in &rows {
@@ -168,6 +202,7 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
             "device": ctx.info(),
             "rows": rows,
             "parity": parity,
+            "peer": peers,
             "exact": exact,
             "total": owed.len(),
         });
@@ -204,7 +239,15 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
         );
     }
     println!("verify: {exact}/{} configurations exact", owed.len());
-    Ok(if exact == owed.len() && !invalid {
+    let peers_ok = peers.iter().all(|p| p.counts.ok());
+    if !peers.is_empty() {
+        println!(
+            "peer: {}/{} comparisons with every difference explained",
+            peers.iter().filter(|p| p.counts.ok()).count(),
+            peers.len()
+        );
+    }
+    Ok(if exact == owed.len() && !invalid && peers_ok {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(1)
@@ -309,6 +352,111 @@ fn print_parity(scenes: &[ParityRows]) {
         }
     }
 }
+
+/// One scene and backend against a peer engine.
+#[derive(serde::Serialize)]
+struct PeerRow {
+    scene: String,
+    rays: String,
+    config: String,
+    counts: CountComparison,
+}
+
+#[cfg(feature = "embree")]
+type CountComparison = multihit::peer::embree::CountComparison;
+/// Without Embree nothing is ever compared (`--peer` is refused first).
+#[cfg(not(feature = "embree"))]
+#[derive(serde::Serialize)]
+struct CountComparison;
+#[cfg(not(feature = "embree"))]
+impl CountComparison {
+    fn ok(&self) -> bool {
+        true
+    }
+}
+
+/// Embree's hits against each backend's all-hit gather, per ray by count.
+#[cfg(feature = "embree")]
+fn embree_counts(
+    scene: &multihit::Scene,
+    tracer: &multihit::Tracer,
+    rays: &Rays,
+    configs: &Configurations,
+    reference: &ReferenceRun,
+    oracle: &ParityOracle,
+) -> Result<Vec<(String, CountComparison)>> {
+    use multihit::peer::embree::{compare_counts, Embree};
+    let theirs = Embree::new(scene)?.trace(rays);
+    let mut out = Vec::new();
+    for &backend in &configs.backends {
+        let q = multihit::Query {
+            backend,
+            max_hits: MaxHits::All,
+            capacity: configs.capacity,
+            merge: configs.merge,
+            ..multihit::Query::default()
+        };
+        let ours = tracer.trace(rays, &q)?;
+        let c = compare_counts(rays, &ours, &theirs, oracle, &reference.crossings);
+        out.push((q.label(), c));
+    }
+    Ok(out)
+}
+
+#[cfg(not(feature = "embree"))]
+fn embree_counts(
+    _: &multihit::Scene,
+    _: &multihit::Tracer,
+    _: &Rays,
+    _: &Configurations,
+    _: &ReferenceRun,
+    _: &ParityOracle,
+) -> Result<Vec<(String, CountComparison)>> {
+    anyhow::bail!("built without the embree feature")
+}
+
+#[cfg(feature = "embree")]
+fn print_peers(rows: &[PeerRow]) {
+    println!();
+    println!(
+        "per-ray hit counts against Embree 3 (robust): equal, or a difference explained by \
+         parity on closed shells and the reference (Embree crack / double) or by a crossing f32 \
+         may decide either way; errors: multihit's (fail verify):"
+    );
+    println!(
+        "{:<10} {:<18} {:<26} {:>7} {:>7} {:>6} {:>6} {:>7} {:>6} {:>6}",
+        "scene", "rays", "config", "rays", "equal", "crack", "double", "f32-unc", "errors", "ovf"
+    );
+    for r in rows {
+        let c = &r.counts;
+        println!(
+            "{:<10} {:<18} {:<26} {:>7} {:>7} {:>6} {:>6} {:>7} {:>6} {:>6}",
+            r.scene,
+            r.rays,
+            r.config,
+            c.rays,
+            c.equal,
+            c.embree_crack,
+            c.embree_double,
+            c.f32_uncertain,
+            c.multihit_errors,
+            c.overflowed
+        );
+        for (class, list) in [
+            ("Embree crack", &c.crack_rays),
+            ("Embree double", &c.double_rays),
+            ("f32-uncertain", &c.uncertain_rays),
+            ("multihit error", &c.error_rays),
+        ] {
+            if !list.is_empty() {
+                println!("    {class}: rays {list:?}");
+            }
+        }
+    }
+}
+
+#[cfg(not(feature = "embree"))]
+fn print_peers(_: &[PeerRow]) {}
 
 /// `verify --stress`: the stability report.
 fn stress(a: &VerifyArgs, ctx: &std::sync::Arc<multihit::Context>) -> Result<ExitCode> {

@@ -17,6 +17,7 @@ use crate::rays::{Ray, Rays};
 use crate::scene::topology::MeshShells;
 use crate::scene::Scene;
 use glam::DVec3;
+use std::borrow::Cow;
 
 /// Parity over a set of rays.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -55,9 +56,14 @@ pub struct RayParity {
 /// The closed shells of a scene and the tolerances of its ties.
 pub struct ParityOracle<'a> {
     scene: &'a Scene,
-    shells: Vec<MeshShells>,
+    shells: Cow<'a, [MeshShells]>,
     eps_pos: f64,
     merge_eps: f64,
+}
+
+/// Every mesh's shells (`MeshShells`), for [`ParityOracle::with_shells`].
+pub fn scene_shells(scene: &Scene) -> Vec<MeshShells> {
+    scene.meshes.iter().map(MeshShells::new).collect()
 }
 
 impl<'a> ParityOracle<'a> {
@@ -65,7 +71,22 @@ impl<'a> ParityOracle<'a> {
     pub fn new(scene: &'a Scene, eps_pos: f64, merge_eps: f64) -> Self {
         Self {
             scene,
-            shells: scene.meshes.iter().map(MeshShells::new).collect(),
+            shells: Cow::Owned(scene_shells(scene)),
+            eps_pos,
+            merge_eps,
+        }
+    }
+
+    /// The same with the shells found once before (`scene_shells`).
+    pub fn with_shells(
+        scene: &'a Scene,
+        shells: &'a [MeshShells],
+        eps_pos: f64,
+        merge_eps: f64,
+    ) -> Self {
+        Self {
+            scene,
+            shells: Cow::Borrowed(shells),
             eps_pos,
             merge_eps,
         }

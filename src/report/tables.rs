@@ -296,7 +296,8 @@ pub fn accuracy(rows: &[BenchRow]) -> Table {
     let mut t = Table::new(
         "Speed against accuracy (inexact settings, and the fastest exact configuration per N)",
         &[
-            "scene", "config", "Mhits/s", "exact %", "missed", "extra", "order", "checked",
+            "scene", "config", "Mhits/s", "exact %", "missed", "extra", "order", "parity",
+            "checked",
         ],
     );
     for sc in scenes(rows) {
@@ -331,6 +332,7 @@ pub fn accuracy(rows: &[BenchRow]) -> Table {
                 a.missed.to_string(),
                 a.extra.to_string(),
                 a.out_of_order.to_string(),
+                parity_cell(&a),
                 a.checked_rays.to_string(),
             ]);
         }
@@ -377,6 +379,19 @@ pub fn compare(a: &[BenchRow], b: &[BenchRow], a_name: &str, b_name: &str) -> Ta
 }
 
 /// Whether a row is one of the sort comparisons' rows (for heatmaps).
+/// Parity failures / rays checked (+ uncertain), or "-" where none was
+/// checked (N-limited queries).
+fn parity_cell(a: &crate::bench::Accuracy) -> String {
+    if a.parity_checked == 0 {
+        return "-".into();
+    }
+    let mut s = format!("{}/{}", a.parity_failures, a.parity_checked);
+    if a.parity_uncertain > 0 {
+        s += &format!(" (+{} unc.)", a.parity_uncertain);
+    }
+    s
+}
+
 pub fn is_sort_pair(r: &BenchRow) -> bool {
     r.query.method == Method::Gather
         && matches!(r.query.sort, SortMode::Progressive | SortMode::PostPass)

@@ -1,0 +1,284 @@
+//! Embree 3 (robust, watertight mode) as a peer: every triangle a ray
+//! meets, through an intersection filter that records and rejects each
+//! candidate (`embree_shim.c`). Embree does not merge reports at shared
+//! edges: it is the engine the field trusts, compared here per ray by hit
+//! count, with the differences classified (`compare_counts`).
+//!
+//! The scene is flattened: one Embree geometry per (instance, geometry),
+//! its vertices placed in world space in f64 and rounded to f32.
+
+use crate::error::{Error, Result};
+use crate::hits::{Hit, HitList};
+use crate::rays::Rays;
+use crate::reference::{compare_ray, CompareOptions, Crossing, ParityOracle};
+use crate::scene::Scene;
+use glam::DVec3;
+use std::ffi::CStr;
+use std::os::raw::{c_char, c_uint};
+
+#[repr(C)]
+#[derive(Clone, Copy, Default)]
+struct RawHit {
+    t: f32,
+    geom: c_uint,
+    prim: c_uint,
+}
+
+#[repr(C)]
+struct RawEmbree {
+    _private: [u8; 0],
+}
+
+extern "C" {
+    fn mh_embree_new() -> *mut RawEmbree;
+    fn mh_embree_error(e: *const RawEmbree) -> *const c_char;
+    fn mh_embree_add_mesh(
+        e: *mut RawEmbree,
+        vertices: *const f32,
+        nv: usize,
+        indices: *const c_uint,
+        nt: usize,
+    ) -> c_uint;
+    fn mh_embree_commit(e: *mut RawEmbree);
+    fn mh_embree_all_hits(
+        e: *const RawEmbree,
+        org: *const f32,
+        dir: *const f32,
+        tnear: f32,
+        tfar: f32,
+        out: *mut RawHit,
+        cap: usize,
+    ) -> usize;
+    fn mh_embree_free(e: *mut RawEmbree);
+}
+
+/// A scene committed to an Embree device.
+pub struct Embree {
+    raw: *mut RawEmbree,
+    /// Per Embree geometry id: (instance, geometry).
+    ids: Vec<(u32, u32)>,
+}
+
+// SAFETY: a committed Embree scene may be traversed from any number of
+// threads at once (Embree 3 API: rtcIntersect1 is thread safe); nothing
+// mutates it after `new`.
+unsafe impl Send for Embree {}
+unsafe impl Sync for Embree {}
+
+impl Embree {
+    /// Builds the scene in Embree (robust mode, medium build quality).
+    pub fn new(scene: &Scene) -> Result<Self> {
+        // SAFETY: no arguments; the result is checked and freed in Drop.
+        let raw = unsafe { mh_embree_new() };
+        if raw.is_null() {
+            return Err(Error::Scene("Embree: out of memory".into()));
+        }
+        let mut e = Self {
+            raw,
+            ids: Vec::new(),
+        };
+        e.check("creating the device")?;
+        for (ii, inst) in scene.instances.iter().enumerate() {
+            for (gi, g) in scene.meshes[inst.mesh].geometries.iter().enumerate() {
+                if g.triangles.is_empty() {
+                    continue;
+                }
+                let world: Vec<f32> = g
+                    .positions
+                    .iter()
+                    .flat_map(|p| {
+                        let w = inst
+                            .transform
+                            .transform_point3(DVec3::from(p.map(f64::from)));
+                        [w.x as f32, w.y as f32, w.z as f32]
+                    })
+                    .collect();
+                let indices: Vec<c_uint> = g.triangles.iter().flatten().copied().collect();
+                // SAFETY: both slices are alive for the call and hold
+                // 3 x positions and 3 x triangles elements; Embree copies them.
+                let id = unsafe {
+                    mh_embree_add_mesh(
+                        e.raw,
+                        world.as_ptr(),
+                        g.positions.len(),
+                        indices.as_ptr(),
+                        g.triangles.len(),
+                    )
+                };
+                e.check("adding a mesh")?;
+                let id = id as usize;
+                if id >= e.ids.len() {
+                    e.ids.resize(id + 1, (u32::MAX, u32::MAX));
+                }
+                e.ids[id] = (ii as u32, gi as u32);
+            }
+        }
+        // SAFETY: a valid device and scene.
+        unsafe { mh_embree_commit(e.raw) };
+        e.check("building the scene")?;
+        Ok(e)
+    }
+
+    fn check(&self, what: &str) -> Result<()> {
+        // SAFETY: `raw` is valid; the string lives as long as it.
+        let msg = unsafe { mh_embree_error(self.raw) };
+        if msg.is_null() {
+            return Ok(());
+        }
+        // SAFETY: a NUL-terminated string owned by the shim.
+        let text = unsafe { CStr::from_ptr(msg) }.to_string_lossy();
+        Err(Error::Scene(format!("Embree, {what}: {text}")))
+    }
+
+    /// Every hit of every ray (caller's ids, sorted in the library's order),
+    /// on all cores; a triangle Embree reports twice for one ray counts once.
+    pub fn trace(&self, rays: &Rays) -> HitList {
+        use rayon::prelude::*;
+        let per_ray: Vec<Vec<Hit>> = rays
+            .rays
+            .par_iter()
+            .map(|r| {
+                let mut buf = vec![RawHit::default(); 64];
+                let n = loop {
+                    // SAFETY: `raw` is committed; the arrays have 3 floats and
+                    // `buf.len()` hits.
+                    let n = unsafe {
+                        mh_embree_all_hits(
+                            self.raw,
+                            r.origin.as_ptr(),
+                            r.dir.as_ptr(),
+                            r.tmin,
+                            r.tmax,
+                            buf.as_mut_ptr(),
+                            buf.len(),
+                        )
+                    };
+                    if n <= buf.len() {
+                        break n;
+                    }
+                    buf.resize(n, RawHit::default());
+                };
+                let mut hits: Vec<Hit> = buf[..n]
+                    .iter()
+                    .map(|h| {
+                        let (inst, geom) = self.ids[h.geom as usize];
+                        Hit {
+                            t: h.t,
+                            prim: h.prim,
+                            geom,
+                            inst,
+                            bary: [0.0; 2],
+                        }
+                    })
+                    .collect();
+                hits.sort_by(|a, b| a.key().partial_cmp(&b.key()).expect("finite t"));
+                hits.dedup_by(|a, b| (a.inst, a.geom, a.prim) == (b.inst, b.geom, b.prim));
+                hits
+            })
+            .collect();
+        HitList::from_rays(per_ray, u32::MAX, Some(crate::MaxHits::All))
+    }
+}
+
+impl Drop for Embree {
+    fn drop(&mut self) {
+        // SAFETY: created by mh_embree_new, freed once.
+        unsafe { mh_embree_free(self.raw) };
+    }
+}
+
+/// Per-ray hit counts of multihit and Embree, and why they differ: each
+/// ray whose counts differ is put in one class, by parity on closed shells
+/// and by each side's hits against the reference (merging on, so a second
+/// report of one crossing is an extra hit).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct CountComparison {
+    pub rays: usize,
+    /// Rays multihit's buffer could not hold (not compared).
+    pub overflowed: usize,
+    /// Rays with the same number of hits.
+    pub equal: usize,
+    /// Embree missed a crossing the reference requires, or broke parity
+    /// with fewer hits than multihit.
+    pub embree_crack: usize,
+    /// Embree reported a crossing twice (both triangles at a shared edge
+    /// or vertex) or one the reference does not have, or broke parity
+    /// with more hits.
+    pub embree_double: usize,
+    /// Both sides agree with the reference and keep parity: they decided
+    /// a crossing f32 may decide either way (near an edge, a touch)
+    /// differently.
+    pub f32_uncertain: usize,
+    /// multihit differs from the reference or breaks parity where it is
+    /// certain: an error.
+    pub multihit_errors: usize,
+    /// Up to 8 rays of each class.
+    pub crack_rays: Vec<usize>,
+    pub double_rays: Vec<usize>,
+    pub uncertain_rays: Vec<usize>,
+    pub error_rays: Vec<usize>,
+}
+
+impl CountComparison {
+    /// Every difference explained, and none of them multihit's.
+    pub fn ok(&self) -> bool {
+        self.multihit_errors == 0
+    }
+}
+
+/// Compares per-ray hit counts: `ours` (merged, all hits, sorted) with
+/// Embree's.
+pub fn compare_counts(
+    rays: &Rays,
+    ours: &HitList,
+    embree: &HitList,
+    oracle: &ParityOracle,
+    reference: &[Vec<Crossing>],
+) -> CountComparison {
+    let opts = CompareOptions {
+        merge: true,
+        sorted: true,
+    };
+    let mut c = CountComparison {
+        rays: rays.len(),
+        ..Default::default()
+    };
+    let none = Vec::new();
+    for i in 0..rays.len() {
+        if ours.overflowed(i) {
+            c.overflowed += 1;
+            continue;
+        }
+        let (a, b) = (ours.ray(i), embree.ray(i));
+        if a.len() == b.len() {
+            c.equal += 1;
+            continue;
+        }
+        let r = &rays.rays[i];
+        let refs = reference.get(i).unwrap_or(&none);
+        let (pa, pb) = (
+            oracle.check_ray(r, a, true, Some(refs)),
+            oracle.check_ray(r, b, true, Some(refs)),
+        );
+        let (da, db) = (
+            compare_ray(a, refs, false, opts),
+            compare_ray(b, refs, false, opts),
+        );
+        let (count, list) = if pa.failed || !da.exact() {
+            (&mut c.multihit_errors, &mut c.error_rays)
+        } else if pb.failed || !db.exact() {
+            if b.len() < a.len() {
+                (&mut c.embree_crack, &mut c.crack_rays)
+            } else {
+                (&mut c.embree_double, &mut c.double_rays)
+            }
+        } else {
+            (&mut c.f32_uncertain, &mut c.uncertain_rays)
+        };
+        *count += 1;
+        if list.len() < 8 {
+            list.push(i);
+        }
+    }
+    c
+}
