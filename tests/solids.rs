@@ -117,6 +117,59 @@ fn touching_cubes_give_adjacent_segments_without_gap_or_overlap() {
     assert!(close(s.material_length, 2.0));
 }
 
+/// A ray grazing a cube's edge (a silhouette touch) gets the entry and the
+/// exit at one t, whichever the library's order puts first: a segment of
+/// length 0, nothing unmatched, and no overlap with the part it runs
+/// through.
+#[test]
+fn a_touch_is_a_segment_of_length_zero() {
+    let scene = scene_of(vec![
+        box_geometry([0.0; 3], [1.0; 3]).unwrap(),
+        // A slab the ray runs through, around the touch.
+        box_geometry([0.5, -1.0, -1.0], [1.5, 2.0, 0.9]).unwrap(),
+    ]);
+    // In the plane y = 0.5, through the edge x = 1, z = 1, tangent to it.
+    let ray = Ray::new([0.0, 0.5, 2.0], [1.0, 0.0, -1.0]);
+    // The device may report the touch as both hits or neither.
+    let s = &segments(&scene, &[ray], Pairing::Normals)[0];
+    assert_eq!(s.warnings(), 0, "{s:?}");
+    let touch: Vec<_> = s.segments.iter().filter(|g| g.part == 0).collect();
+    assert!(touch.len() <= 1, "{s:?}");
+    assert!(
+        touch
+            .iter()
+            .all(|g| close(g.t_in, 1.0) && g.length.abs() < 1e-5),
+        "{s:?}"
+    );
+    assert_eq!(s.overlaps, 0, "{s:?}");
+    // Both hits, in either order at their common t: the same pairing.
+    let crossings = multihit::reference::Reference::new(&scene).trace_ray(&ray);
+    let hits: Vec<multihit::Hit> = crossings
+        .iter()
+        .map(|c| multihit::Hit {
+            t: c.t as f32,
+            prim: c.prim,
+            geom: c.geom,
+            inst: c.inst,
+            bary: [0.0; 2],
+        })
+        .collect();
+    let pairer = Pairer::new(&scene, Pairing::Normals);
+    for order in [false, true] {
+        let mut h = hits.clone();
+        h.sort_by(|a, b| {
+            let ids = (a.inst, a.prim).cmp(&(b.inst, b.prim));
+            a.t.total_cmp(&b.t)
+                .then(if order { ids.reverse() } else { ids })
+        });
+        let p = pairer.pair(&ray, &h);
+        assert_eq!(p.warnings(), 0, "{h:?}: {p:?}");
+        let touch: Vec<_> = p.segments.iter().filter(|g| g.part == 0).collect();
+        assert_eq!(touch.len(), 1, "{h:?}: {p:?}");
+        assert!(touch[0].length.abs() < 1e-5 && p.overlaps == 0, "{p:?}");
+    }
+}
+
 #[test]
 fn rays_starting_inside_and_open_parts_are_reported_not_guessed() {
     let quad = Geometry::new(

@@ -126,6 +126,9 @@ pub struct Pairer<'a> {
     /// cannot start inside a closed part.
     lo: DVec3,
     hi: DVec3,
+    /// One part's hits this close in t are a tie (the default merge_eps:
+    /// scene scale x 2^-17).
+    tie: f64,
 }
 
 impl<'a> Pairer<'a> {
@@ -137,7 +140,54 @@ impl<'a> Pairer<'a> {
             pairing,
             lo: lo - pad,
             hi: hi + pad,
+            tie: scene.scale() * (-17f64).exp2(),
         }
+    }
+
+    /// The hits of each part in ray order, with (hit, normal, d.n), where
+    /// a run of one part's hits whose t agree within `tie` (a touch: entry
+    /// and exit at one point, which the library's order sorts by id) is
+    /// put entries first where the ray is outside the part and exits first
+    /// where it is inside, so pairing sees them as the ray meets them.
+    /// Grazing hits (|d.n| < 1e-9) are left out and counted.
+    fn tie_order(&self, hits: &[Hit], d: DVec3, grazing: &mut u32) -> Vec<(Hit, DVec3, f64)> {
+        let mut by_part: Vec<(u32, Vec<(Hit, DVec3, f64)>)> = Vec::new();
+        for h in hits {
+            let n = self
+                .scene
+                .geometric_normal(h.inst, h.geom, h.prim)
+                .unwrap_or(DVec3::ZERO);
+            let c = d.dot(n);
+            if c.abs() < 1e-9 {
+                *grazing += 1;
+                continue;
+            }
+            match by_part.iter_mut().find(|(p, _)| *p == h.inst) {
+                Some((_, v)) => v.push((*h, n, c)),
+                None => by_part.push((h.inst, vec![(*h, n, c)])),
+            }
+        }
+        let mut out = Vec::with_capacity(hits.len());
+        for (_, mut v) in by_part {
+            let mut depth = 0i64;
+            let mut s = 0;
+            while s < v.len() {
+                let mut e = s + 1;
+                while e < v.len() && v[e].0.t as f64 - v[e - 1].0.t as f64 <= self.tie {
+                    e += 1;
+                }
+                // Entries (d.n < 0) first from outside, exits first from inside.
+                let outside = depth <= 0;
+                v[s..e].sort_by_key(|x| (x.2 < 0.0) != outside);
+                for x in &v[s..e] {
+                    depth += if x.2 < 0.0 { 1 } else { -1 };
+                }
+                depth = depth.max(0);
+                s = e;
+            }
+            out.extend(v);
+        }
+        out
     }
 
     /// Pairs one ray's hits (sorted in ray order, as a trace with a sort
@@ -185,13 +235,8 @@ impl<'a> Pairer<'a> {
                     seen: bool,
                 }
                 let mut parts: Vec<(u32, State)> = Vec::new();
-                for h in hits {
-                    let n = normal(h);
-                    let c = d.dot(n);
-                    if c.abs() < 1e-9 {
-                        out.grazing += 1;
-                        continue;
-                    }
+                for (h, n, c) in pairer.tie_order(hits, d, &mut out.grazing) {
+                    let h = &h;
                     let k = match parts.iter().position(|(p, _)| *p == h.inst) {
                         Some(k) => k,
                         None => {
@@ -260,7 +305,9 @@ impl<'a> Pairer<'a> {
                 if b.t_in >= a.t_out - slack(a.t_out) {
                     break;
                 }
-                if a.part != b.part {
+                // By more than rounding: a touch (a segment of length 0)
+                // inside another part's overlaps nothing.
+                if a.part != b.part && a.t_out.min(b.t_out) - b.t_in > slack(a.t_out) {
                     out.overlaps += 1;
                 }
             }
