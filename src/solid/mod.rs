@@ -118,6 +118,9 @@ fn obliquity(d: DVec3, n: DVec3) -> f64 {
     d.dot(n).abs().min(1.0).acos().to_degrees()
 }
 
+/// A hit with its geometric normal and d.n (< 0: entering).
+type Sided = (Hit, DVec3, f64);
+
 /// Pairs rays' hits with one scene's normals (in f64).
 pub struct Pairer<'a> {
     scene: &'a Scene,
@@ -150,8 +153,8 @@ impl<'a> Pairer<'a> {
     /// put entries first where the ray is outside the part and exits first
     /// where it is inside, so pairing sees them as the ray meets them.
     /// Grazing hits (|d.n| < 1e-9) are left out and counted.
-    fn tie_order(&self, hits: &[Hit], d: DVec3, grazing: &mut u32) -> Vec<(Hit, DVec3, f64)> {
-        let mut by_part: Vec<(u32, Vec<(Hit, DVec3, f64)>)> = Vec::new();
+    fn tie_order(&self, hits: &[Hit], d: DVec3, grazing: &mut u32) -> Vec<Sided> {
+        let mut by_part: Vec<(u32, Vec<Sided>)> = Vec::new();
         for h in hits {
             let n = self
                 .scene
