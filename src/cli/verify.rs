@@ -318,8 +318,9 @@ fn print_parity(scenes: &[ParityRows]) {
         for exact in [true, false] {
             let of: Vec<_> = s.merged.iter().filter(|m| m.2 == exact).collect();
             if let Some(worst) = of.iter().max_by_key(|m| (m.1.failures, m.1.uncertain)) {
+                let kind = if exact { "exact" } else { "inexact" };
                 lines.push((
-                    format!("{} all-hit configs, worst: {}", of.len(), worst.0),
+                    format!("{} {kind} all-hit, worst: {}", of.len(), worst.0),
                     &worst.1,
                 ));
             }
