@@ -35,8 +35,6 @@ pub enum Error {
     Limit(String),
     #[error("traversal failed: {0}")]
     Traversal(String),
-    #[error("cannot draw {path}: {message}")]
-    Draw { path: String, message: String },
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

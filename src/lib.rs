@@ -31,7 +31,6 @@
 //! [`Tracer::record`] must finish before the rays, hits or tracer it used
 //! are dropped, and before [`Tracer::update_transforms`].
 
-pub mod bench;
 pub mod bvh;
 pub mod error;
 pub mod hits;
@@ -40,10 +39,8 @@ pub mod peer;
 pub mod query;
 pub mod rays;
 pub mod reference;
-pub mod report;
 pub mod scene;
 pub mod solid;
-pub mod stability;
 pub mod tracer;
 pub mod verify;
 pub mod vk;

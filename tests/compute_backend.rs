@@ -6,11 +6,11 @@
 mod common;
 
 use common::{assert_exact_list, assert_validation_silent, ctx};
-use multihit::bench::ReferenceSample;
 use multihit::bvh::{Instancing, Splits};
 use multihit::reference::Reference;
 use multihit::scene::{stress_case, stress_names};
-use multihit::stability::{run_case, stress_queries};
+use multihit::verify::stress::{run_case, stress_queries};
+use multihit::verify::ReferenceSample;
 use multihit::{
     with_traversals, Backend, BuildOptions, HitLayout, MaxHits, Method, Query, Rays, Scene,
     SortMode, Tracer, Traversal,

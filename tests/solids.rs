@@ -3,13 +3,13 @@
 
 mod common;
 
-use common::{assert_validation_silent, ctx};
+use common::{assert_validation_silent, ctx, segments};
 use glam::{DAffine3, DVec3};
 use multihit::scene::{box_geometry, torus_geometry, Geometry, Instance, Mesh};
 use multihit::solid::inside::{classify, InsideRule};
 use multihit::solid::xray::{beam, xray, View};
-use multihit::solid::{Pairer, Pairing, RaySegments};
-use multihit::{MaxHits, Output, Query, Ray, Rays, Scene, Tracer};
+use multihit::solid::{Pairer, Pairing};
+use multihit::{Ray, Scene, Tracer};
 
 fn scene_of(parts: Vec<Geometry>) -> Scene {
     let meshes: Vec<Mesh> = parts
@@ -28,26 +28,6 @@ fn scene_of(parts: Vec<Geometry>) -> Scene {
         })
         .collect();
     Scene::new("parts", meshes, instances).unwrap()
-}
-
-/// Traces `rays` (all hits, sorted, exact-size) and pairs each.
-fn segments(scene: &Scene, rays: &[Ray], pairing: Pairing) -> Vec<RaySegments> {
-    let ctx = ctx();
-    let tracer = Tracer::new(&ctx, scene).unwrap();
-    let q = Query {
-        max_hits: MaxHits::All,
-        output: Output::Exact,
-        ..Query::default()
-    };
-    let rays = Rays::from_list(rays.to_vec()).unwrap();
-    let hits = tracer.trace(&rays, &q).unwrap();
-    assert_validation_silent(&ctx);
-    let pairer = Pairer::new(scene, pairing);
-    rays.rays
-        .iter()
-        .enumerate()
-        .map(|(i, r)| pairer.pair(r, hits.ray(i)))
-        .collect()
 }
 
 fn along_x(y: f32, z: f32) -> Ray {
@@ -257,103 +237,4 @@ fn points_inside_and_outside_a_torus_classify_correctly() {
         "an even vote can tie"
     );
     assert_validation_silent(&ctx);
-}
-
-use common::run_ok as multihit;
-
-#[test]
-fn shotline_xray_and_inside_commands_agree_with_the_library() {
-    let dir = common::temp_dir("solids");
-    // A shotline through m35 where its X-ray is darkest: compare with the
-    // library's pairing of the same ray.
-    let scene = Scene::load("builtin:m35").unwrap();
-    let beam = beam(&scene, View::Camera, (24, 24)).unwrap();
-    let all = segments(&scene, &beam.rays, Pairing::Normals);
-    let k = (0..all.len())
-        .max_by_key(|&k| all[k].segments.len())
-        .unwrap();
-    let (ray, lib) = (beam.rays[k], &all[k]);
-    let o = format!("{},{},{}", ray.origin[0], ray.origin[1], ray.origin[2]);
-    let d = format!("{},{},{}", ray.dir[0], ray.dir[1], ray.dir[2]);
-    let json = multihit(&[
-        "shotline",
-        "--scene",
-        "builtin:m35",
-        "--origin",
-        &o,
-        "--dir",
-        &d,
-        "--json",
-        "-",
-    ]);
-    let doc: serde_json::Value = serde_json::from_str(&json).unwrap();
-    let segs = doc["shotlines"][0]["segments"].as_array().unwrap();
-    assert_eq!(segs.len(), lib.segments.len());
-    assert!(!segs.is_empty(), "the line crosses the truck");
-    for (a, b) in segs.iter().zip(&lib.segments) {
-        assert_eq!(a["part"].as_u64().unwrap(), b.part as u64);
-        assert!((a["thickness"].as_f64().unwrap() - b.length).abs() <= 1e-6 * b.length.max(1.0));
-        let node = a["node"].as_str().unwrap();
-        assert_eq!(node, scene.instances[b.part as usize].name);
-    }
-    // X-ray: a 16-bit image and a false-colour one, the CSV for a pixel.
-    let png = dir.join("sheets.png");
-    let csv = dir.join("px.csv");
-    let text = multihit(&[
-        "xray",
-        "--scene",
-        "builtin:sheets",
-        "--view",
-        "-z",
-        "--res",
-        "33x33",
-        "--pairing",
-        "parity",
-        "-o",
-        png.to_str().unwrap(),
-        "--pixel",
-        "16,16",
-        "--csv",
-        csv.to_str().unwrap(),
-    ]);
-    assert!(text.contains("material 0.8000"), "{text}");
-    let img = image::open(&png).unwrap();
-    assert_eq!(img.color(), image::ColorType::L16);
-    assert_eq!((img.width(), img.height()), (33, 33));
-    image::open(dir.join("sheets-colour.png")).unwrap();
-    let rows = std::fs::read_to_string(&csv).unwrap();
-    assert_eq!(rows.lines().count(), 1 + 8, "{rows}");
-    // Inside, on 16 nested spheres in one part (radii 0.3 .. 1): the centre
-    // is behind 16 surfaces (even: parity says outside, winding inside),
-    // r = 0.32 behind 15 (inside either way), r = 2 outside.
-    let points = dir.join("points.csv");
-    std::fs::write(
-        &points,
-        "x,y,z\n# centre, between shells, outside\n0,0,0\n0.32,0,0.01\n2,0,0\n",
-    )
-    .unwrap();
-    for (rule, expect) in [
-        ("parity", [false, true, false]),
-        ("winding", [true, true, false]),
-    ] {
-        let json = multihit(&[
-            "inside",
-            "--scene",
-            "builtin:shells",
-            "--points",
-            points.to_str().unwrap(),
-            "--rule",
-            rule,
-            "--json",
-            "-",
-        ]);
-        let doc: serde_json::Value = serde_json::from_str(&json).unwrap();
-        let got: Vec<bool> = doc["points"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|p| !p["inside"].as_array().unwrap().is_empty())
-            .collect();
-        assert_eq!(got, expect, "{rule}: {json}");
-    }
 }

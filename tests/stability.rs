@@ -3,9 +3,9 @@
 mod common;
 
 use common::{assert_validation_silent, ctx};
-use multihit::bench::ReferenceSample;
 use multihit::scene::{stress_case, stress_names};
-use multihit::stability::{run_case, stress_queries};
+use multihit::verify::stress::{run_case, stress_queries};
+use multihit::verify::ReferenceSample;
 use multihit::{
     Context, ContextOptions, HitLayout, HitList, MaxHits, Method, Query, Rays, Scene, SortMode,
     Tracer,

@@ -16,6 +16,64 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> Error {
     }
 }
 
+/// Every buffer's bytes: the GLB's binary chunk, a base64 `data:` URI, or
+/// a file relative to `base` (gltf's own loader would also decode images,
+/// which multihit never needs).
+fn load_buffers(
+    doc: &gltf::Document,
+    base: Option<&Path>,
+    blob: Option<&[u8]>,
+) -> std::result::Result<Vec<Vec<u8>>, String> {
+    use base64::Engine as _;
+    doc.buffers()
+        .map(|b| match b.source() {
+            gltf::buffer::Source::Bin => blob.map(<[u8]>::to_vec).ok_or_else(|| {
+                format!(
+                    "buffer {} is the GLB binary chunk, which is missing",
+                    b.index()
+                )
+            }),
+            gltf::buffer::Source::Uri(u) if u.starts_with("data:") => {
+                let (_, data) = u.split_once(";base64,").ok_or_else(|| {
+                    format!("buffer {}: a data URI that is not base64", b.index())
+                })?;
+                base64::engine::general_purpose::STANDARD
+                    .decode(data)
+                    .map_err(|e| format!("buffer {}: bad base64: {e}", b.index()))
+            }
+            gltf::buffer::Source::Uri(u) => {
+                let file = base.unwrap_or(Path::new(".")).join(percent_decoded(u));
+                std::fs::read(&file).map_err(|e| format!("{}: {e}", file.display()))
+            }
+        })
+        .collect()
+}
+
+/// A URI's %XX escapes decoded (file names with spaces and the like).
+fn percent_decoded(u: &str) -> String {
+    let b = u.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        let hex = |c: u8| (c as char).to_digit(16);
+        match (
+            b[i],
+            b.get(i + 1).copied().and_then(hex),
+            b.get(i + 2).copied().and_then(hex),
+        ) {
+            (b'%', Some(h), Some(l)) => {
+                out.push((h * 16 + l) as u8);
+                i += 3;
+            }
+            (c, _, _) => {
+                out.push(c);
+                i += 1;
+            }
+        }
+    }
+    String::from_utf8_lossy(&out).into_owned()
+}
+
 pub fn load(path: &Path) -> Result<Scene> {
     let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
     load_slice(path, &bytes, path.parent())
@@ -78,7 +136,7 @@ fn load_checked(path: &Path, bytes: &[u8], base: Option<&Path>) -> Result<Scene>
             )));
         }
     }
-    let buffers = gltf::import_buffers(doc, base, gltf.blob.clone()).map_err(|e| {
+    let buffers = load_buffers(doc, base, gltf.blob.as_deref()).map_err(|e| {
         let external: Vec<String> = doc
             .buffers()
             .filter_map(|b| match b.source() {
@@ -97,11 +155,11 @@ fn load_checked(path: &Path, bytes: &[u8], base: Option<&Path>) -> Result<Scene>
         ))
     })?;
     for (i, (b, data)) in doc.buffers().zip(&buffers).enumerate() {
-        if data.0.len() < b.length() {
+        if data.len() < b.length() {
             return Err(Error::Scene(format!(
                 "{}: buffer {i} holds {} bytes, {} declared (truncated file?)",
                 path.display(),
-                data.0.len(),
+                data.len(),
                 b.length()
             )));
         }
@@ -202,7 +260,7 @@ fn has_triangles(mesh: &gltf::Mesh) -> bool {
 fn load_mesh(
     path: &Path,
     mesh: &gltf::Mesh,
-    buffers: &[gltf::buffer::Data],
+    buffers: &[Vec<u8>],
     warnings: &mut Vec<String>,
 ) -> Result<Mesh> {
     let mut geometries = Vec::new();
@@ -259,7 +317,7 @@ fn load_mesh(
                 })?;
             }
         }
-        let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
+        let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d[..]));
         let Some(positions) = reader.read_positions() else {
             continue;
         };
@@ -315,10 +373,7 @@ fn load_mesh(
 
 /// Whether an accessor's elements lie inside its buffer view and the view
 /// inside its buffer.
-fn check_accessor(
-    acc: &gltf::Accessor,
-    buffers: &[gltf::buffer::Data],
-) -> std::result::Result<(), String> {
+fn check_accessor(acc: &gltf::Accessor, buffers: &[Vec<u8>]) -> std::result::Result<(), String> {
     if acc.sparse().is_some() {
         return Err("sparse accessors are not supported".into());
     }
@@ -331,14 +386,14 @@ fn check_accessor(
     let view_end = view
         .offset()
         .checked_add(view.length())
-        .filter(|&e| e <= data.0.len())
+        .filter(|&e| e <= data.len())
         .ok_or_else(|| {
             format!(
                 "buffer view {} ({} + {} bytes) runs past its buffer ({} bytes)",
                 view.index(),
                 view.offset(),
                 view.length(),
-                data.0.len()
+                data.len()
             )
         })?;
     let _ = view_end;

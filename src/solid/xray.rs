@@ -233,47 +233,4 @@ impl Xray {
             }
         }
     }
-
-    /// A 16-bit grayscale PNG: 0 = nothing in the way, 65535 = the largest
-    /// path length (or full absorption); the scale is returned.
-    pub fn write_png16(&self, path: &Path) -> Result<f64> {
-        let (_, v, max) = self.values();
-        let scale = if max > 0.0 { max } else { 1.0 };
-        let data: Vec<u16> = v
-            .iter()
-            .map(|x| ((x / scale).clamp(0.0, 1.0) * 65535.0).round() as u16)
-            .collect();
-        let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(
-            self.image.0,
-            self.image.1,
-            data,
-        )
-        .expect("one value per pixel");
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| Error::Io {
-                path: dir.display().to_string(),
-                message: e.to_string(),
-            })?;
-        }
-        img.save(path).map_err(|e| Error::Io {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
-        Ok(scale)
-    }
-
-    /// A false-colour PNG with a scale bar.
-    pub fn write_false_colour(&self, path: &Path, title: &str) -> Result<()> {
-        let (what, values, max) = self.values();
-        crate::report::heatmap::draw_values(
-            path,
-            &format!("{title}: {what}"),
-            self.image,
-            &[crate::report::heatmap::Panel {
-                title: String::new(),
-                values,
-            }],
-            Some((0.0, if max > 0.0 { max } else { 1.0 })),
-        )
-    }
 }

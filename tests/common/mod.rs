@@ -80,26 +80,27 @@ pub fn backends(ctx: &Context, wgsl: bool) -> Vec<multihit::Backend> {
     b
 }
 
-/// Runs the `multihit` binary with `args`; fails the test unless it exits
-/// 0. Returns its standard output.
-pub fn run_ok<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> String {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_multihit"))
-        .args(args)
-        .output()
-        .expect("running multihit");
-    let shown: Vec<_> = args.iter().map(|a| a.as_ref().to_string_lossy()).collect();
-    assert!(
-        out.status.success(),
-        "multihit {}: {}",
-        shown.join(" "),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).expect("UTF-8 output")
-}
-
-/// A temporary folder for this test binary's files.
-pub fn temp_dir(what: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("multihit-{what}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).expect("creating a temporary folder");
-    d
+/// Traces `rays` (all hits, sorted, exact-size) and pairs each.
+pub fn segments(
+    scene: &Scene,
+    rays: &[multihit::Ray],
+    pairing: multihit::solid::Pairing,
+) -> Vec<multihit::solid::RaySegments> {
+    use multihit::{MaxHits, Output};
+    let ctx = ctx();
+    let tracer = Tracer::new(&ctx, scene).unwrap();
+    let q = Query {
+        max_hits: MaxHits::All,
+        output: Output::Exact,
+        ..Query::default()
+    };
+    let rays = Rays::from_list(rays.to_vec()).unwrap();
+    let hits = tracer.trace(&rays, &q).unwrap();
+    assert_validation_silent(&ctx);
+    let pairer = multihit::solid::Pairer::new(scene, pairing);
+    rays.rays
+        .iter()
+        .enumerate()
+        .map(|(i, r)| pairer.pair(r, hits.ray(i)))
+        .collect()
 }

@@ -1,9 +1,9 @@
 //! `multihit render`: one heatmap of one trace, without a benchmark.
 
 use super::{load_scene, report_validation, DeviceArgs, QueryArgs, SceneArgs};
+use crate::report::heatmap::{self, Metric};
 use anyhow::{bail, Context as _, Result};
 use clap::{Args, ValueEnum};
-use multihit::report::heatmap::{self, Metric};
 use multihit::{Backend, SortMode};
 use std::path::PathBuf;
 use std::process::ExitCode;

@@ -8,16 +8,17 @@ use super::{
     load_scene, progress, report_validation, write_file, BackendArg, DeviceArgs, LayoutArg,
     MethodArg, QueryArgs, SceneArgs, SortArg, TraversalArg,
 };
+use crate::bench::{
+    accuracy_queries, default_queries, measure, measure_builds, summaries, to_csv, BenchDoc,
+    BenchRow, Profile, Protocol,
+};
+use crate::report::heatmap::{self, Metric};
+use crate::report::{charts, tables};
 use anyhow::{bail, Context as _, Result};
 use clap::{Args, ValueEnum};
-use multihit::bench::{
-    accuracy_queries, default_queries, measure, measure_builds, summaries, to_csv, BenchDoc,
-    BenchRow, Profile, Protocol, ReferenceSample,
-};
-use multihit::report::heatmap::{self, Metric};
-use multihit::report::{charts, tables};
 use multihit::scene::{builtin_names, stress_case, stress_names};
-use multihit::stability::{run_case, stress_queries};
+use multihit::verify::stress::{run_case, stress_queries};
+use multihit::verify::ReferenceSample;
 use multihit::{Backend, HitList, MaxHits, Method, Query, SortMode};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -302,7 +303,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         &out.join("results.json"),
         &serde_json::to_string_pretty(&doc)?,
     )?;
-    write_file(&out.join("report.md"), &multihit::report::markdown(&doc))?;
+    write_file(&out.join("report.md"), &crate::report::markdown(&doc))?;
     println!(
         "\nwrote {0}/results.json, results.csv, report.md, {1} charts and {2} heatmaps ({0}/charts, {0}/heatmaps) in {3:.0} s",
         out.display(),

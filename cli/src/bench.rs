@@ -2,17 +2,14 @@
 //! median of repetitions) and the per-ray counts the shaders kept, for one
 //! scene, ray set and configuration.
 
-use crate::error::Result;
-use crate::hits::{HitList, RayStats};
-use crate::query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
-use crate::rays::Rays;
-use crate::reference::parity::scene_shells;
-use crate::reference::{compare, CompareOptions, ParityOracle};
-use crate::scene::topology::MeshShells;
-use crate::scene::{BlasMode, BuildOptions, BuildOrder, Scene};
-use crate::tracer::{PassTimes, Tracer};
-use crate::verify::ReferenceRun;
-use crate::vk::Context;
+use multihit::error::Result;
+use multihit::hits::{HitList, RayStats};
+use multihit::query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
+use multihit::rays::Rays;
+use multihit::scene::{BlasMode, BuildOptions, BuildOrder, Scene};
+use multihit::tracer::{PassTimes, Tracer};
+use multihit::verify::{n_closest_queries, Accuracy, ReferenceSample};
+use multihit::vk::Context;
 use std::sync::Arc;
 
 /// How long and how often to measure.
@@ -102,116 +99,6 @@ impl Spread {
             median,
             min: v[0],
             max: v[v.len() - 1],
-        }
-    }
-}
-
-/// How a result compares with the CPU reference on the checked rays.
-#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
-pub struct Accuracy {
-    /// Rays compared (all, or an even sample; see [`ReferenceSample`]).
-    pub checked_rays: usize,
-    /// Rays whose hit list equals the reference's exactly.
-    pub exact_percent: f64,
-    /// Required crossings missing, hits the reference does not have, hits
-    /// out of order, over the checked rays.
-    pub missed: u64,
-    pub extra: u64,
-    pub out_of_order: u64,
-    /// Largest |t - t_ref| of a matched hit.
-    pub max_dt: f64,
-    /// Parity on closed shells (all-hit queries): rays checked, rays where
-    /// entries and exits do not alternate though the reference is certain,
-    /// and those next to a crossing f32 may decide either way
-    /// (`reference::parity`).
-    #[serde(default)]
-    pub parity_checked: usize,
-    #[serde(default)]
-    pub parity_failures: usize,
-    #[serde(default)]
-    pub parity_uncertain: usize,
-}
-
-/// The CPU reference for a scene's rays, on all of them or an even sample.
-pub struct ReferenceSample {
-    /// The checked rays' indices; `None`: every ray.
-    pub indices: Option<Vec<usize>>,
-    /// The checked rays.
-    pub rays: Rays,
-    pub run: ReferenceRun,
-    /// The scene's shells, for the parity oracle.
-    pub shells: Vec<MeshShells>,
-}
-
-impl ReferenceSample {
-    /// Traces the reference for at most `max_rays` rays, evenly spaced.
-    pub fn new(scene: &Scene, rays: &Rays, max_rays: usize) -> Self {
-        let n = rays.len();
-        let shells = scene_shells(scene);
-        if n <= max_rays.max(1) {
-            return Self {
-                indices: None,
-                rays: rays.clone(),
-                run: ReferenceRun::new(scene, rays),
-                shells,
-            };
-        }
-        let k = max_rays.max(1);
-        let indices: Vec<usize> = (0..k).map(|i| i * n / k).collect();
-        let sample = Rays {
-            rays: indices.iter().map(|&i| rays.rays[i]).collect(),
-            image: None,
-        };
-        Self {
-            run: ReferenceRun::new(scene, &sample),
-            rays: sample,
-            indices: Some(indices),
-            shells,
-        }
-    }
-
-    pub fn checked_rays(&self) -> usize {
-        self.run.crossings.len()
-    }
-
-    /// Largest number of reference crossings of a checked ray.
-    pub fn max_crossings(&self) -> usize {
-        self.run.crossings.iter().map(Vec::len).max().unwrap_or(0)
-    }
-
-    /// Compares with every crossing: for all-hit queries a ray that
-    /// overflowed its buffer counts the dropped hits as missed (the
-    /// library's overflow rule keeps the closest, but the question here is
-    /// what the caller got against what is there).
-    pub fn check(&self, scene: &Scene, hits: &HitList, query: &Query) -> Accuracy {
-        let opts = CompareOptions {
-            merge: query.merge,
-            sorted: query.method.always_sorted() || query.sort != SortMode::None,
-        };
-        let mut checked = match &self.indices {
-            None => hits.clone(),
-            Some(ix) => hits.select(ix),
-        };
-        if checked.max_hits == Some(MaxHits::All) {
-            checked.capacity = u32::MAX;
-            for s in &mut checked.stats {
-                s.flags &= !crate::hits::RAY_OVERFLOWED;
-            }
-        }
-        let c = compare(&checked, &self.run.crossings, opts);
-        let oracle =
-            ParityOracle::with_shells(scene, &self.shells, self.run.eps_pos, self.run.merge_eps);
-        let p = oracle.check(&self.rays, &checked, Some(&self.run.crossings));
-        Accuracy {
-            checked_rays: c.rays,
-            exact_percent: c.exact_percent(),
-            missed: c.missed,
-            extra: c.extra,
-            out_of_order: c.order_errors,
-            max_dt: c.max_dt,
-            parity_checked: p.rays_checked,
-            parity_failures: p.failures,
-            parity_uncertain: p.uncertain,
         }
     }
 }
@@ -319,8 +206,8 @@ pub fn measure(
 /// output; the scanned total (each ray's candidates, at most N) for exact.
 fn slot_bytes(query: &Query, hits: &HitList) -> u64 {
     let slots = match query.output {
-        crate::query::Output::Fixed => hits.len() as u64 * query.slots_per_ray() as u64,
-        crate::query::Output::Exact => hits
+        multihit::query::Output::Fixed => hits.len() as u64 * query.slots_per_ray() as u64,
+        multihit::query::Output::Exact => hits
             .stats
             .iter()
             .map(|s| match query.max_hits {
@@ -388,7 +275,7 @@ fn summarise(
         tied_rays: hits
             .stats
             .iter()
-            .filter(|s| s.flags & crate::hits::RAY_TIED != 0)
+            .filter(|s| s.flags & multihit::hits::RAY_TIED != 0)
             .count(),
         retrace_eps_rel: None,
         accuracy: None,
@@ -441,34 +328,11 @@ pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
             push(Query {
                 backend,
                 max_hits,
-                output: crate::query::Output::Exact,
+                output: multihit::query::Output::Exact,
                 ..Query::default()
             });
         }
     }
-    out
-}
-
-/// The N-closest methods compared at each of `ns` (keep-N, culling, exact
-/// next-hit), then epsilon re-trace at N = 16, on one backend.
-pub(crate) fn n_closest_queries(backend: Backend, ns: &[u32]) -> Vec<Query> {
-    let mut out = Vec::new();
-    for method in [Method::Gather, Method::Cull, Method::NextHit] {
-        for &n in ns {
-            out.push(Query {
-                backend,
-                method,
-                max_hits: MaxHits::N(n),
-                ..Query::default()
-            });
-        }
-    }
-    out.push(Query {
-        backend,
-        method: Method::EpsRetrace,
-        max_hits: MaxHits::N(16),
-        ..Query::default()
-    });
     out
 }
 
@@ -654,7 +518,7 @@ pub fn measure_builds(
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct BenchDoc {
     pub multihit_version: String,
-    pub device: crate::vk::DeviceInfo,
+    pub device: multihit::vk::DeviceInfo,
     pub profile: Option<Profile>,
     pub protocol: Protocol,
     /// Camera resolution (one ray per pixel), or the ray file traced.
@@ -665,7 +529,7 @@ pub struct BenchDoc {
     pub reference_rays: Option<usize>,
     /// Which backend's sort the SIMD heatmaps show (the first whose sort
     /// stage has subgroup ballots).
-    pub heatmap_backend: Option<crate::query::Backend>,
+    pub heatmap_backend: Option<multihit::query::Backend>,
     /// Wall-clock seconds of the whole run.
     pub seconds: f64,
     pub rows: Vec<BenchRow>,
@@ -674,7 +538,7 @@ pub struct BenchDoc {
     pub heatmaps: Vec<String>,
     /// The stability report on the stress scenes (`--stress`).
     #[serde(default)]
-    pub stability: Vec<crate::stability::StabilityRow>,
+    pub stability: Vec<multihit::verify::stress::StabilityRow>,
     /// Acceleration-structure build options compared per scene.
     #[serde(default)]
     pub builds: Vec<BuildRow>,
@@ -682,7 +546,7 @@ pub struct BenchDoc {
 
 impl BenchDoc {
     pub fn read(path: &std::path::Path) -> Result<Self> {
-        let io = |message: String| crate::Error::Io {
+        let io = |message: String| multihit::Error::Io {
             path: path.display().to_string(),
             message,
         };

@@ -4,8 +4,8 @@
 
 use super::{draw_err, register_font, save_png};
 use crate::bench::BenchRow;
-use crate::error::Result;
-use crate::query::{MaxHits, Method, Query};
+use anyhow::Result;
+use multihit::query::{MaxHits, Method, Query};
 use plotters::prelude::*;
 use std::path::Path;
 

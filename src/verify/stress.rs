@@ -1,9 +1,9 @@
-//! The stability report: every method on every stress scene
+//! The stress runs behind the stability report: every method on every stress scene
 //! (`builtin:stress-*`), against the reference, with parity checks on
 //! closed shells (`reference::parity`). Exact methods must be exact; ε re-trace and capped
 //! buffers show where they break.
 
-use crate::bench::{Accuracy, ReferenceSample};
+use super::{n_closest_queries, Accuracy, ReferenceSample};
 use crate::error::Result;
 use crate::query::{Backend, MaxHits, Query, SortMode};
 use crate::scene::StressCase;
@@ -58,7 +58,7 @@ pub fn stress_queries(backends: &[Backend], deepest: usize) -> Vec<Query> {
                 ..Query::default()
             });
         }
-        for q in crate::bench::n_closest_queries(backend, &[1, 16]) {
+        for q in n_closest_queries(backend, &[1, 16]) {
             push(q);
         }
         if deepest >= 2 {

@@ -4,8 +4,9 @@
 mod common;
 
 use common::{assert_validation_silent, ctx};
-use multihit::bench::{measure, BenchDoc, Profile, Protocol, ReferenceSample};
+use multihit::verify::ReferenceSample;
 use multihit::{Backend, Hit, MaxHits, Query, Ray, Rays, Scene, SortMode, Tracer};
+use multihit_cli::bench::{measure, BenchDoc, Profile, Protocol};
 use std::process::Command;
 
 const ONE_FRAME: Protocol = Protocol {

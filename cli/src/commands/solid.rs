@@ -157,13 +157,13 @@ pub fn run_xray(a: XrayArgs) -> Result<ExitCode> {
         attenuation.as_ref(),
     )?;
     let secs = started.elapsed().as_secs_f64();
-    let scale = x.write_png16(&a.out)?;
+    let scale = crate::report::xray::write_png16(&x, &a.out)?;
     let stem = a
         .out
         .file_stem()
         .map_or("xray".into(), |s| s.to_string_lossy().to_string());
     let colour = a.out.with_file_name(format!("{stem}-colour.png"));
-    x.write_false_colour(&colour, &scene.name)?;
+    crate::report::xray::write_false_colour(&x, &colour, &scene.name)?;
     let (what, _, _) = x.values();
     let pixel = a
         .pixel

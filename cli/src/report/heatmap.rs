@@ -2,8 +2,8 @@
 //! more panels side by side on one colour scale, with a colour bar.
 
 use super::{draw_err, register_font, save_png};
-use crate::error::{Error, Result};
-use crate::hits::HitList;
+use anyhow::Result;
+use multihit::hits::HitList;
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
 use std::path::Path;
@@ -204,9 +204,8 @@ pub fn draw_traces(
     image: Option<(u32, u32)>,
     traces: &[(&str, &HitList)],
 ) -> Result<()> {
-    let image = image.ok_or_else(|| Error::Draw {
-        path: path.display().to_string(),
-        message: "heatmaps need camera rays (an image), not a ray file".into(),
+    let image = image.ok_or_else(|| {
+        super::draw_err(path, "heatmaps need camera rays (an image), not a ray file")
     })?;
     let panels: Vec<Panel> = traces
         .iter()

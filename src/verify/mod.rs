@@ -1,5 +1,12 @@
 //! Verification: trace a ray set with every requested configuration and
-//! compare each result with the CPU reference, hit by hit.
+//! compare each result with the CPU reference, hit by hit, and check
+//! parity on closed shells; `stress` runs every method on the stress
+//! scenes, `sample` checks one result on a reference sample.
+
+mod sample;
+pub mod stress;
+
+pub use sample::{Accuracy, ReferenceSample};
 
 use crate::error::Result;
 use crate::query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
@@ -175,4 +182,27 @@ pub fn verify_one(
     let parity = (query.max_hits == MaxHits::All)
         .then(|| oracle.check(rays, &hits, Some(&reference.crossings)));
     Ok((comparison, parity))
+}
+
+/// The N-closest methods compared at each of `ns` (keep-N, culling, exact
+/// next-hit), then epsilon re-trace at N = 16, on one backend.
+pub fn n_closest_queries(backend: Backend, ns: &[u32]) -> Vec<Query> {
+    let mut out = Vec::new();
+    for method in [Method::Gather, Method::Cull, Method::NextHit] {
+        for &n in ns {
+            out.push(Query {
+                backend,
+                method,
+                max_hits: MaxHits::N(n),
+                ..Query::default()
+            });
+        }
+    }
+    out.push(Query {
+        backend,
+        method: Method::EpsRetrace,
+        max_hits: MaxHits::N(16),
+        ..Query::default()
+    });
+    out
 }

@@ -3,7 +3,7 @@
 //! (Figure 4, Table 1, Figures 6-8), accuracy, and two runs side by side.
 
 use crate::bench::BenchRow;
-use crate::query::{Method, SortMode};
+use multihit::query::{Method, SortMode};
 
 /// A table of strings; the first column is left-aligned, the rest right.
 #[derive(Debug, Clone, Default)]
@@ -258,10 +258,10 @@ pub fn memory(rows: &[BenchRow]) -> Table {
     let mib = |b: u64| format!("{:.3}", b as f64 / (1u64 << 20) as f64);
     for e in rows
         .iter()
-        .filter(|r| r.query.output == crate::query::Output::Exact)
+        .filter(|r| r.query.output == multihit::query::Output::Exact)
     {
-        let fixed_q = crate::query::Query {
-            output: crate::query::Output::Fixed,
+        let fixed_q = multihit::query::Query {
+            output: multihit::query::Output::Fixed,
             ..e.query.clone()
         };
         let Some(f) = rows
@@ -381,7 +381,7 @@ pub fn compare(a: &[BenchRow], b: &[BenchRow], a_name: &str, b_name: &str) -> Ta
 /// Whether a row is one of the sort comparisons' rows (for heatmaps).
 /// Parity failures / rays checked (+ uncertain), or "-" where none was
 /// checked (N-limited queries).
-fn parity_cell(a: &crate::bench::Accuracy) -> String {
+fn parity_cell(a: &multihit::verify::Accuracy) -> String {
     if a.parity_checked == 0 {
         return "-".into();
     }
@@ -392,13 +392,8 @@ fn parity_cell(a: &crate::bench::Accuracy) -> String {
     s
 }
 
-pub fn is_sort_pair(r: &BenchRow) -> bool {
-    r.query.method == Method::Gather
-        && matches!(r.query.sort, SortMode::Progressive | SortMode::PostPass)
-}
-
 /// The stability report: one row per stress scene and method.
-pub fn stability(rows: &[crate::stability::StabilityRow]) -> Table {
+pub fn stability(rows: &[multihit::verify::stress::StabilityRow]) -> Table {
     let mut t = Table::new(
         "Stability on the stress scenes (exact methods must be exact; eps re-trace and capped buffers are reported)",
         &[
@@ -491,9 +486,9 @@ pub fn builds(rows: &[crate::bench::BuildRow]) -> Table {
 /// compute kernel for the same mode, and for culling, ray-query keep-N over
 /// compute culling (the pruning the driver's traversal cannot do).
 pub fn backends(rows: &[BenchRow]) -> Table {
-    use crate::query::{Backend, MaxHits, Output, Traversal};
+    use multihit::query::{Backend, MaxHits, Output, Traversal};
     let plain = |r: &&BenchRow| {
-        r.query.layout == crate::query::HitLayout::Aos
+        r.query.layout == multihit::query::HitLayout::Aos
             && (r.query.sort == SortMode::Progressive || r.query.method == Method::FirstHit)
             && r.query.output == Output::Fixed
             && r.query.merge

@@ -4,13 +4,13 @@ use super::{
     load_scene, progress, report_validation, write_file, BackendArg, DeviceArgs, LayoutArg,
     MethodArg, QueryArgs, SceneArgs, SortArg, TraversalArg,
 };
+use crate::report::tables;
 use anyhow::{Context as _, Result};
 use clap::Args;
-use multihit::bench::ReferenceSample;
 use multihit::reference::{Parity, ParityOracle};
-use multihit::report::tables;
 use multihit::scene::{builtin_names, grid_stress_rays, stress_case, stress_names};
-use multihit::stability::{run_case, stress_queries};
+use multihit::verify::stress::{run_case, stress_queries};
+use multihit::verify::ReferenceSample;
 use multihit::verify::{verify_one, Configurations, ReferenceRun, VerifyRow};
 use multihit::{MaxHits, Rays};
 use std::path::PathBuf;

@@ -5,8 +5,9 @@
 pub mod charts;
 pub mod heatmap;
 pub mod tables;
+pub mod xray;
 
-use crate::error::{Error, Result};
+use anyhow::Result;
 use std::path::Path;
 
 /// The font plotters draws with, registered once per process.
@@ -23,11 +24,8 @@ pub(crate) fn register_font() {
     });
 }
 
-pub(crate) fn draw_err(path: &Path, e: impl std::fmt::Display) -> Error {
-    Error::Draw {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    }
+pub(crate) fn draw_err(path: &Path, e: impl std::fmt::Display) -> anyhow::Error {
+    anyhow::anyhow!("cannot draw {}: {e}", path.display())
 }
 
 /// Writes an RGB buffer as PNG with the `image` crate, creating the folder.

@@ -390,7 +390,7 @@ fn infinite_vertex_and_out_of_range_index() {
 fn truncated_glb_and_missing_buffer() {
     let glb = std::fs::read(concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/scenes/brlcad/ktank.glb"
+        "/../scenes/brlcad/ktank.glb"
     ))
     .unwrap();
     let p = temp("cut.glb", &glb[..glb.len() / 2]);
