@@ -6,7 +6,7 @@
 #[allow(dead_code)]
 mod variants;
 
-#[path = "src/passes/record.rs"]
+#[path = "src/layout/record.rs"]
 #[allow(dead_code)]
 mod record;
 
@@ -29,7 +29,7 @@ fn expand(path: &Path, root: &Path, seen: &mut HashSet<PathBuf>, out: &mut Strin
             let name = rest.trim().trim_matches('"');
             let inc = root.join("include").join(name);
             if name == GENERATED_RECORD {
-                // Generated from src/passes/record.rs, not a file.
+                // Generated from src/layout/record.rs, not a file.
                 if seen.insert(inc) {
                     writeln!(out, "#line 1").unwrap();
                     out.push_str(&record::glsl());
@@ -99,7 +99,7 @@ fn main() {
     embree_shim();
     let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap()).join("shaders");
     println!("cargo:rerun-if-changed=src/passes/variants.rs");
-    println!("cargo:rerun-if-changed=src/passes/record.rs");
+    println!("cargo:rerun-if-changed=src/layout");
     println!("cargo:rerun-if-changed=shaders");
     let compiler = Compiler::acquire().expect("glslang initialisation failed");
     let options = CompilerOptions {

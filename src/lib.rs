@@ -33,7 +33,9 @@
 
 pub mod bvh;
 pub mod error;
+mod geometry;
 pub mod hits;
+pub mod layout;
 pub mod passes;
 pub mod peer;
 pub mod query;
@@ -64,7 +66,7 @@ pub use vk::{Context, ContextOptions, DeviceInfo, EnabledFeatures, RawDevice};
 /// `load_stats(ray).count`, `load_hit(slot_of(ray, k))`: a stored hit has its
 /// `t`, its `key` (the triangle's rank in instance, geometry, primitive
 /// order: compare keys to compare ids) and `bary`; [`GpuHits::read`] decodes
-/// keys into ids on the host. Generated from `src/passes/record.rs` and
+/// keys into ids on the host. Generated from `src/layout/record.rs` and
 /// `shaders/include/multihit.glsl`.
 pub const GLSL_HEADER: &str = include_str!(concat!(env!("OUT_DIR"), "/multihit.glsl"));
 

@@ -278,7 +278,7 @@ impl Query {
 
     /// Bytes per hit record.
     pub fn record_size(&self) -> u64 {
-        crate::passes::record::record_bytes(self.barycentrics) as u64
+        crate::layout::record::record_bytes(self.barycentrics) as u64
     }
 
     pub fn validate(&self) -> Result<()> {

@@ -7,9 +7,18 @@
 //! `#` and a header line starting with a letter are skipped.
 
 use crate::error::{Error, Result};
-use crate::scene::Camera;
 use glam::DVec3;
 use std::path::Path;
+
+/// A pinhole camera: where a scene's default view is, and what
+/// [`Rays::camera`] shoots through.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct Camera {
+    pub eye: [f64; 3],
+    pub lookat: [f64; 3],
+    pub up: [f64; 3],
+    pub fov_y_deg: f64,
+}
 
 /// One ray as the GPU reads it (mirrors `Ray` in shaders/include/multihit.glsl).
 #[repr(C)]

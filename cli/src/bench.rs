@@ -501,7 +501,7 @@ pub fn measure_builds(
                 blas_count: b.blas_count,
                 tlas_instances: b.tlas_instance_count,
                 order_ms: b.order_ms,
-                build_ms: b.build_ms,
+                build_ms: b.accel.build_ms,
                 backend,
                 first_hit_ms: f.total_ms.median,
                 first_hit_mrays_per_s: f.mrays_per_s,

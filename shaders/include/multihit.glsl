@@ -39,7 +39,7 @@ struct Ray {
 // decodes them from the key), so compare stored hits by key.
 struct Hit {
     float t;
-    uint key;   // the triangle's rank in (inst, geom, prim) order: src/passes/record.rs
+    uint key;   // the triangle's rank in (inst, geom, prim) order: src/layout/record.rs
     uint prim;  // triangle index within its geometry (the caller's index)
     uint geom;  // geometry index within the instance's mesh (the caller's)
     uint inst;  // the scene's instance index (the caller's)
@@ -239,7 +239,7 @@ Ray load_ray_or_none(uint ray, bool live) {
 void store_stats(uint ray, RayStats s) { StatsRef(pc.stats + STATS_SIZE * uint64_t(ray)).v = s; }
 RayStats load_stats(uint ray) { return StatsRef(pc.stats + STATS_SIZE * uint64_t(ray)).v; }
 
-// The stored record (generated from src/passes/record.rs): HitRecord,
+// The stored record (generated from src/layout/record.rs): HitRecord,
 // HIT_SIZE, load_record / store_record / load_t for AoS and SoA.
 #include "record.glsl"
 
@@ -293,7 +293,7 @@ uint64_t geometry_entry(uint inst, uint geom) {
 uint geometry_triangles(uint inst, uint geom) {
     return id_word(uint64_t(id_word(3ul)) + 2ul * geometry_entry(inst, geom) + 1ul);
 }
-// The record key of the caller's (inst, geom, prim): src/passes/record.rs.
+// The record key of the caller's (inst, geom, prim): src/layout/record.rs.
 uint key_of(uint inst, uint geom, uint prim) {
     return id_word(uint64_t(id_word(2ul)) + uint64_t(inst))
         + id_word(uint64_t(id_word(3ul)) + 2ul * geometry_entry(inst, geom)) + prim;

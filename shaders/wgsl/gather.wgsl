@@ -16,7 +16,7 @@
 // Pipeline-overridable constants (naga `override`, SPIR-V-free at run time:
 // multihit fixes them at build time):
 //   SOA     hit slots as structure of arrays (t[], key[]) instead of
-//           8-byte records (src/passes/record.rs)
+//           8-byte records (src/layout/record.rs)
 //   SORTED  insertion sort as hits arrive (progressive); false: unsorted
 //           (append, replace the farthest when full), for a post-pass sort
 //   MODE    0 keep-N, 1 cull, 2 tie probe
@@ -78,7 +78,7 @@ struct RayStats {
 
 struct Hit {
     t: f32,
-    key: u32,   // rank in (inst, geom, prim) order: src/passes/record.rs
+    key: u32,   // rank in (inst, geom, prim) order: src/layout/record.rs
     prim: u32,
     geom: u32,
     inst: u32,
@@ -122,7 +122,7 @@ const RAY_TIED: u32 = 1u;
 fn inf() -> f32 { return bitcast<f32>(0x7f800000u); }
 
 // Stored hits carry t and key only (load_record / store_record are
-// generated from src/passes/record.rs and appended by build.rs).
+// generated from src/layout/record.rs and appended by build.rs).
 fn load_hit(s: u32) -> Hit {
     let r = load_record(s);
     return Hit(r.t, r.key, 0xffffffffu, 0xffffffffu, 0xffffffffu);

@@ -108,5 +108,5 @@ pub const FLAG_SPREAD: u32 = 8;
 /// the gather drops exact repeats.
 pub const FLAG_REPEATS: u32 = 16;
 
-// The stored hit records, generated from src/passes/record.rs.
+// The stored hit records, generated from src/layout/record.rs.
 include!(concat!(env!("OUT_DIR"), "/record.rs"));

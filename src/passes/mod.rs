@@ -5,7 +5,7 @@ mod first_hit;
 mod gather;
 pub mod layout;
 mod next_hit;
-pub mod record;
+
 mod scan;
 mod sort;
 pub mod variants;

@@ -12,9 +12,12 @@ pub mod topology;
 pub use builtin::{box_geometry, builtin_names, builtin_scene, grid_stress_rays, torus_geometry};
 pub use order::BuildOrder;
 pub use plan::{
-    BlasLimits, BlasMode, BuildOptions, BuildPlan, KeyTable, PlannedEntry, PlannedGeometry,
+    BlasLimits, BlasMode, BuildOptions, BuildPlan, Instancing, KeyTable, PlannedEntry,
+    PlannedGeometry, Splits,
 };
 pub use stress::{stress_case, stress_names, StressCase, LAYER_GAPS};
+
+pub use crate::rays::Camera;
 
 use crate::error::{Error, Result};
 use glam::{DAffine3, DVec3};
@@ -82,15 +85,6 @@ pub struct Instance {
     pub name: String,
     pub mesh: usize,
     pub transform: DAffine3,
-}
-
-/// A pinhole camera.
-#[derive(Debug, Clone, Copy, serde::Serialize)]
-pub struct Camera {
-    pub eye: [f64; 3],
-    pub lookat: [f64; 3],
-    pub up: [f64; 3],
-    pub fov_y_deg: f64,
 }
 
 /// A scene: meshes, instances and a default camera.

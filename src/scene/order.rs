@@ -154,8 +154,8 @@ fn sah_order(boxes: &[(DVec3, DVec3)]) -> Vec<u32> {
             continue;
         }
         let (clo, chi) = bounds(order[s..e].iter().map(|&i| c[i as usize]));
-        let mid = crate::bvh::best_split(&order[s..e], boxes, &c, clo, chi, f64::INFINITY)
-            .map(|(axis, pos)| s + crate::bvh::partition(&mut order[s..e], &c, axis, pos))
+        let mid = crate::geometry::best_split(&order[s..e], boxes, &c, clo, chi, f64::INFINITY)
+            .map(|(axis, pos)| s + crate::geometry::partition(&mut order[s..e], &c, axis, pos))
             .filter(|&m| m > s && m < e)
             // All centroids equal: any split is as good.
             .unwrap_or(s + (e - s) / 2);

@@ -43,9 +43,51 @@ pub struct BuildOptions {
     /// and 64 bytes or so per triangle on the device).
     pub own_bvh: bool,
     /// How that BVH handles instances.
-    pub instancing: crate::bvh::Instancing,
+    pub instancing: Instancing,
     /// How that BVH splits its nodes.
-    pub splits: crate::bvh::Splits,
+    pub splits: Splits,
+}
+
+/// How the own BVH handles instances.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum Instancing {
+    /// Two levels where flattening would more than double the triangles
+    /// (a mesh used several times), else flattened: one level traces faster
+    /// (no ray transforms, no overlapping instance boxes), two levels keep
+    /// memory to the scene's unique triangles.
+    #[default]
+    Auto,
+    /// Every instance's triangles in world space, one level.
+    Flatten,
+    /// A BVH per mesh under a BVH of the instances.
+    TwoLevel,
+}
+
+impl Instancing {
+    /// Whether `scene` gets two levels.
+    pub fn two_level(self, scene: &Scene) -> bool {
+        match self {
+            Instancing::Flatten => false,
+            Instancing::TwoLevel => true,
+            Instancing::Auto => scene.instance_triangle_count() > 2 * scene.unique_triangle_count(),
+        }
+    }
+}
+
+/// How the builder splits a node's triangles.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum Splits {
+    /// Object splits, and spatial splits (Stich, Friedrich, Dietrich 2009)
+    /// where the two sides' boxes overlap: a triangle may then sit in
+    /// several leaves, clipped to each one's box. Long thin triangles (CAD
+    /// slivers) then stop widening every box above them: m35 and havoc
+    /// take 30-40% fewer traversal steps, for up to 50% more triangle
+    /// references. A ray may meet such a triangle twice, with the same t
+    /// and ids: the gather drops the repeat (FLAG_REPEATS).
+    #[default]
+    Spatial,
+    /// Object splits only (binned SAH): each triangle in one leaf.
+    Object,
 }
 
 /// One geometry of a planned BLAS: mesh geometry `geom` of `mesh`, with the
@@ -67,7 +109,7 @@ pub struct PlannedEntry {
     pub instance: Option<usize>,
 }
 
-/// Keys of the stored hit records (src/passes/record.rs): the rank of a
+/// Keys of the stored hit records (src/layout/record.rs): the rank of a
 /// triangle in (instance, geometry, primitive) order, and back.
 #[derive(Debug, Clone, Default)]
 pub struct KeyTable {

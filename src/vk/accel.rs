@@ -78,9 +78,9 @@ pub struct BlasGeometry {
     pub transform_address: u64,
 }
 
-/// What building the acceleration structures cost.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct BuildStats {
+/// What building acceleration structures cost, as the builds measure it.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct AccelStats {
     /// BLAS bytes as built, and after compaction.
     pub blas_bytes: u64,
     pub blas_bytes_compacted: u64,
@@ -88,36 +88,6 @@ pub struct BuildStats {
     /// The largest scratch buffer a build needed.
     pub scratch_bytes: u64,
     pub build_ms: f64,
-    /// Scene vertex and index buffers on the device (each mesh once,
-    /// however many instances use it).
-    pub vertex_bytes: u64,
-    pub index_bytes: u64,
-    /// Triangles in build order, kept for rebuilding merged BLASes (0 when
-    /// freed after the build).
-    pub build_index_bytes: u64,
-    /// The table mapping the driver's ids to the caller's.
-    pub id_table_bytes: u64,
-    /// The triangle/geometry/instance order handed to the builder
-    /// (`BuildOrder`), and host ms spent computing it.
-    pub order: String,
-    pub order_ms: f64,
-    /// `BlasMode` used and why, BLAS and TLAS instance counts.
-    pub blas_mode: String,
-    pub blas_reason: String,
-    pub blas_count: usize,
-    pub tlas_instance_count: usize,
-    /// The compute backend's own BVH: host build ms and device bytes (0
-    /// when not built).
-    pub own_bvh_ms: f64,
-    pub own_bvh_bytes: u64,
-    /// 1: instances flattened, 2: a BVH per mesh under one of instances.
-    pub own_bvh_levels: u32,
-    /// Distinct triangles in it, and its triangle references (more where
-    /// spatial splits put a triangle in several leaves).
-    pub own_bvh_triangles: u64,
-    pub own_bvh_references: u64,
-    /// How it split its nodes.
-    pub own_bvh_splits: crate::bvh::Splits,
 }
 
 fn scratch_buffer(ctx: &Arc<Context>, size: u64) -> Result<(Buffer, u64)> {
@@ -163,7 +133,7 @@ pub fn build_blases(
     ctx: &Arc<Context>,
     meshes: &[Vec<BlasGeometry>],
     compact: bool,
-    stats: &mut BuildStats,
+    stats: &mut AccelStats,
 ) -> Result<Vec<AccelStruct>> {
     let start = Instant::now();
     let geometries: Vec<Vec<vk::AccelerationStructureGeometryKHR>> = meshes
@@ -289,7 +259,7 @@ pub fn build_blases(
 fn compact_blases(
     ctx: &Arc<Context>,
     blases: Vec<AccelStruct>,
-    stats: &mut BuildStats,
+    stats: &mut AccelStats,
 ) -> Result<Vec<AccelStruct>> {
     let n = blases.len() as u32;
     let qi = vk::QueryPoolCreateInfo::default()
@@ -366,7 +336,7 @@ pub struct TlasInstance {
 pub fn build_tlas(
     ctx: &Arc<Context>,
     instances: &[TlasInstance],
-    stats: &mut BuildStats,
+    stats: &mut AccelStats,
 ) -> Result<AccelStruct> {
     let start = Instant::now();
     let raw: Vec<vk::AccelerationStructureInstanceKHR> = instances

@@ -6,7 +6,7 @@ mod buffer;
 mod context;
 mod pipeline;
 
-pub use accel::{build_blases, build_tlas, AccelStruct, BlasGeometry, BuildStats, TlasInstance};
+pub use accel::{build_blases, build_tlas, AccelStats, AccelStruct, BlasGeometry, TlasInstance};
 pub use buffer::Buffer;
 pub use context::{Context, ContextOptions, DeviceInfo, EnabledFeatures, RawDevice};
 pub use gpu_allocator::MemoryLocation;

@@ -156,12 +156,12 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
         println!("id table               {}", kib(b.id_table_bytes));
         println!(
             "BLAS                   {} built, {} compacted ({:.0}%)",
-            kib(b.blas_bytes),
-            kib(b.blas_bytes_compacted),
-            100.0 * b.blas_bytes_compacted as f64 / b.blas_bytes.max(1) as f64
+            kib(b.accel.blas_bytes),
+            kib(b.accel.blas_bytes_compacted),
+            100.0 * b.accel.blas_bytes_compacted as f64 / b.accel.blas_bytes.max(1) as f64
         );
-        println!("TLAS                   {}", kib(b.tlas_bytes));
-        println!("largest build scratch  {}", kib(b.scratch_bytes));
+        println!("TLAS                   {}", kib(b.accel.tlas_bytes));
+        println!("largest build scratch  {}", kib(b.accel.scratch_bytes));
         if b.own_bvh_bytes > 0 {
             println!(
                 "own BVH (compute)      {}, {}, built in {:.1} ms on the host (binned SAH{}, {} threads)",
@@ -201,7 +201,7 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
         }
         println!(
             "build time             {:.1} ms BLAS + TLAS (host clock, with waits), {:.1} ms ordering",
-            b.build_ms, b.order_ms
+            b.accel.build_ms, b.order_ms
         );
     }
     Ok(ExitCode::SUCCESS)

@@ -1,0 +1,167 @@
+//! The compute backend's own BVH (issue: a hand-written multi-hit kernel
+//! beside the driver's): binned-SAH BVH2s built on the host in f64 and
+//! stored in f32 with boxes rounded outwards, so a box never misses a
+//! triangle it holds. Two forms ([`Instancing`]): one level over every
+//! instance's triangles in world space (instances flattened), or two
+//! levels: a BVH per mesh in object space under a BVH of the instances,
+//! whose leaves move the ray into the mesh's space. Traversed by
+//! `shaders/include/bvh.glsl`.
+
+//!
+//! Files by job: this one the device records and the [`Bvh`] API; `build`
+//! the binned-SAH builder shared by both forms; `spatial` spatial splits;
+//! `two_level` the instance level; `walk` the host walk that measures a
+//! tree. The SAH helpers the build order shares live in `crate::geometry`.
+
+mod build;
+mod spatial;
+#[cfg(test)]
+mod tests;
+mod two_level;
+mod walk;
+
+pub use crate::scene::{Instancing, Splits};
+pub use walk::BvhWalk;
+
+use crate::scene::Scene;
+use build::triangle_bvh;
+use glam::DVec3;
+use std::collections::HashMap;
+
+/// One node, 32 bytes (`BvhNode` in bvh.glsl): inner nodes have `count` 0
+/// and children `first`, `first + 1`; leaves hold triangles `first ..
+/// first + count`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct BvhNode {
+    pub lo: [f32; 3],
+    pub first: u32,
+    pub hi: [f32; 3],
+    pub count: u32,
+}
+const _: () = assert!(std::mem::size_of::<BvhNode>() == 32);
+
+/// One triangle in world space with the caller's ids, 48 bytes (`BvhTri`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct BvhTri {
+    pub v0: [f32; 3],
+    pub inst: u32,
+    pub v1: [f32; 3],
+    pub geom: u32,
+    pub v2: [f32; 3],
+    pub prim: u32,
+}
+const _: () = assert!(std::mem::size_of::<BvhTri>() == 48);
+
+/// One instance of a two-level BVH, 64 bytes (`BvhInstance` in bvh.glsl):
+/// world to object space (rows of a 3x4 affine) and the root node of its
+/// mesh's BVH.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct BvhInstance {
+    pub to_object: [[f32; 4]; 3],
+    pub root: u32,
+    pub inst: u32,
+    pub pad: [u32; 2],
+}
+const _: () = assert!(std::mem::size_of::<BvhInstance>() == 64);
+
+/// A top-level leaf's `count`: one instance, `first` its [`BvhInstance`].
+pub const INSTANCE_LEAF: u32 = 0x8000_0000;
+/// `BvhTri::inst` of a two-level BVH's triangles: the instance the
+/// traversal is in.
+pub const CURRENT_INSTANCE: u32 = u32::MAX;
+
+pub struct Bvh {
+    pub nodes: Vec<BvhNode>,
+    pub tris: Vec<BvhTri>,
+    /// Two levels: the instances (empty when flattened).
+    pub instances: Vec<BvhInstance>,
+    /// Host ms of the build.
+    pub build_ms: f64,
+    /// Distinct triangles (`tris` holds more where spatial splits
+    /// referenced one from several leaves).
+    pub triangles: usize,
+}
+
+impl Bvh {
+    /// Builds over every instance's triangles (degenerate ones too: the
+    /// triangle test never hits them), on all cores (rayon's pool).
+    pub fn new(scene: &Scene, splits: Splits) -> Self {
+        use rayon::prelude::*;
+        let start = std::time::Instant::now();
+        // (instance, geometry, primitive) of every triangle, in scene order.
+        let mut ids: Vec<[u32; 3]> = Vec::new();
+        for (i, inst) in scene.instances.iter().enumerate() {
+            for (g, geom) in scene.meshes[inst.mesh].geometries.iter().enumerate() {
+                ids.extend((0..geom.triangles.len() as u32).map(|p| [i as u32, g as u32, p]));
+            }
+        }
+        // World-space vertices as the kernel tests them (f32), in f64.
+        let world: Vec<[DVec3; 3]> = ids
+            .par_iter()
+            .map(|&[i, g, p]| {
+                let inst = &scene.instances[i as usize];
+                let geom = &scene.meshes[inst.mesh].geometries[g as usize];
+                geom.triangles[p as usize].map(|k| {
+                    let v = inst
+                        .transform
+                        .transform_point3(DVec3::from(geom.positions[k as usize].map(f64::from)));
+                    v.as_vec3().as_dvec3()
+                })
+            })
+            .collect();
+        let (nodes, tris) = triangle_bvh(&world, &ids, splits);
+        Self {
+            nodes,
+            tris,
+            instances: Vec::new(),
+            build_ms: start.elapsed().as_secs_f64() * 1e3,
+            triangles: world.len(),
+        }
+    }
+
+    /// The most loop steps one traversal can take: each node is visited at
+    /// most once per entry of its tree, so the instance BVH's nodes plus,
+    /// for each instance, its mesh BVH's (the flattened node count). The
+    /// kernels end a traversal past it as a bug (`BvhStatus` in bvh.glsl).
+    pub fn max_visits(&self) -> u64 {
+        // Nodes of the tree under `root`, stopping at instance leaves.
+        let subtree = |root: u32| {
+            let (mut n, mut stack) = (0u64, vec![root]);
+            while let Some(i) = stack.pop() {
+                n += 1;
+                let node = &self.nodes[i as usize];
+                if node.count == 0 {
+                    stack.extend([node.first, node.first + 1]);
+                }
+            }
+            n
+        };
+        if self.instances.is_empty() {
+            return self.nodes.len() as u64;
+        }
+        let mut mesh_nodes = HashMap::new();
+        let meshes: u64 = self
+            .instances
+            .iter()
+            .map(|b| *mesh_nodes.entry(b.root).or_insert_with(|| subtree(b.root)))
+            .sum();
+        subtree(0) + meshes
+    }
+
+    /// The BVH `instancing` asks for.
+    pub fn build(scene: &Scene, instancing: Instancing, splits: Splits) -> Self {
+        if instancing.two_level(scene) {
+            Self::two_level(scene, splits)
+        } else {
+            Self::new(scene, splits)
+        }
+    }
+
+    /// Whether a ray may meet one triangle in two leaves (spatial splits).
+    pub fn repeats(&self) -> bool {
+        self.tris.len() > self.triangles
+    }
+}

@@ -1,0 +1,260 @@
+//! The library's entry point for tracing: a scene uploaded to the device
+//! (vertex/index buffers, BLASes, TLAS, the geometry table the shaders use to
+//! test adjacency) and the passes that gather its hits.
+//!
+//! Files by job: `build` (upload, acceleration structures, the own BVH,
+//! moving instances), `schedule` (tiles within the memory budget, frames,
+//! exact-size output), `record` (the passes into a command buffer),
+//! `gpu_rays` and `gpu_hits` (device buffers an application can hold),
+//! `readback` (hits back to the host, keys decoded into ids). The types
+//! are defined here so each file sees their fields.
+
+mod build;
+mod gpu_hits;
+mod gpu_rays;
+mod readback;
+mod record;
+mod schedule;
+mod stats;
+
+pub use stats::BuildStats;
+
+use crate::error::{Error, Result};
+use crate::hits::{Hit, HitList, RayStats};
+use crate::passes::layout::{
+    BvhStatus, GeometryEntry, HitRecord, HitRecordBary, InstanceEntry, PushConstants,
+    FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE, FLAG_REPEATS, FLAG_SPREAD, PUSH_CONSTANT_SIZE,
+};
+use crate::passes::{
+    EpsRetracePass, FirstHitPass, GatherMode, GatherPass, Launch, NextHitPass, ScanBuffers,
+    ScanPass, SortPass, WgslParams,
+};
+use crate::query::{Backend, HitLayout, MaxHits, Method, Output, Query, SortMode, Traversal};
+use crate::rays::{PacketSpread, Rays};
+use crate::scene::{BlasLimits, BuildOptions, BuildPlan, KeyTable, PlannedGeometry, Scene};
+use crate::vk::{
+    build_blases, build_tlas, shader_barrier, AccelStats, AccelStruct, BlasGeometry, Buffer,
+    Context, DescriptorSet, MemoryLocation, Timestamps, TlasInstance,
+};
+use ash::vk;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+/// Launch rows are this wide; ray i is at (i % W, i / W).
+const LAUNCH_WIDTH: u32 = 4096;
+
+/// Hit-slot bytes per launch unless [`Tracer::set_memory_budget`] says otherwise.
+pub const DEFAULT_MEMORY_BUDGET: u64 = 1 << 30;
+
+/// GPU time of one trace, from timestamp queries.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct PassTimes {
+    /// Traversal with gathering (and progressive sorting).
+    pub trace_ms: f64,
+    /// Culling's tie probe (0 when none).
+    pub probe_ms: f64,
+    /// The post-pass sort (0 when none).
+    pub sort_ms: f64,
+    /// Host wall-clock of copying the hits and statistics back and
+    /// unpacking them; measured once, on the last frame (0 on the others),
+    /// and not part of [`PassTimes::total_ms`].
+    pub readback_ms: f64,
+    /// Exact-size output's count pass and scan (0 otherwise).
+    pub count_ms: f64,
+}
+
+impl PassTimes {
+    pub fn total_ms(&self) -> f64 {
+        self.trace_ms + self.probe_ms + self.sort_ms + self.count_ms
+    }
+}
+
+/// Cache key of a traversal pipeline: method, gather mode, backend, layout,
+/// progressive sort, barycentrics.
+type TraversalKey = (
+    Method,
+    GatherMode,
+    Backend,
+    HitLayout,
+    bool,
+    bool,
+    Traversal,
+);
+
+/// The compute backend's BVH on the device.
+struct OwnBvh {
+    nodes: Buffer,
+    tris: Buffer,
+    /// Two levels only.
+    instances: Option<Buffer>,
+    /// `BvhStatus::max_steps` of its traversals.
+    max_steps: u32,
+    /// Whether a ray may meet a triangle twice (`FLAG_REPEATS`).
+    repeats: bool,
+    /// What it was built from, to build it again when instances move.
+    scene: Scene,
+    instancing: crate::bvh::Instancing,
+    splits: crate::bvh::Splits,
+}
+
+/// A scene on the device, ready to trace.
+pub struct Tracer {
+    ctx: Arc<Context>,
+    /// Read by the BLASes' (re)builds through their addresses, and by the
+    /// merge rule (shared edges and vertices) through the geometry table.
+    vertices: Buffer,
+    /// Triangles in the caller's order: the merge rule (and the WGSL
+    /// kernel) look triangles up by the caller's primitive id.
+    indices: Buffer,
+    geometry_table: Buffer,
+    /// Per geometry-table entry, its first index word and first vertex
+    /// word (WGSL kernel).
+    geometry_words: Buffer,
+    /// Per scene instance: its transform and first geometry-table entry
+    /// (`InstanceEntry`); made again when instances move.
+    instance_table: Buffer,
+    instance_first_geometry: Vec<u32>,
+    /// Driver indices -> the caller's (`caller_ids` in multihit.glsl).
+    id_table: Buffer,
+    /// Record keys -> the caller's ids, on the host.
+    keys: Arc<KeyTable>,
+    /// The compute backend's own BVH: nodes and triangles
+    /// (`BuildOptions::own_bvh`).
+    own_bvh: Option<OwnBvh>,
+    blases: Vec<AccelStruct>,
+    tlas: AccelStruct,
+    /// The TLAS entries, in build order (custom index = position).
+    tlas_instances: Vec<TlasEntry>,
+    /// Merged BLASes, rebuilt when their parts move.
+    merged: Vec<MergedBlas>,
+    /// Triangles in build order, kept only while merged BLASes may need
+    /// rebuilding.
+    _build_indices: Option<Buffer>,
+    transforms: Vec<glam::DAffine3>,
+    /// Bumped by every TLAS rebuild: `GpuHits` made before it are stale.
+    generation: u64,
+    /// See [`Tracer::set_memory_budget`].
+    memory_budget: u64,
+    /// Compute kernels share out tiles (`DeviceInfo::shares_tiles`).
+    share_tiles: bool,
+    build: BuildStats,
+    scale: f64,
+    traversals: Mutex<HashMap<TraversalKey, Arc<Launch>>>,
+    sorts: Mutex<HashMap<(HitLayout, bool), Arc<SortPass>>>,
+    scan: Mutex<Option<Arc<ScanPass>>>,
+}
+
+/// One TLAS entry: which BLAS, placed by which scene instance (`None`: a
+/// merged BLAS at the identity).
+struct TlasEntry {
+    instance: Option<usize>,
+    blas: usize,
+    raw: TlasInstance,
+}
+
+/// A BLAS of merged parts: its build inputs, and the scene instance whose
+/// transform each geometry carries.
+struct MergedBlas {
+    blas: usize,
+    geometries: Vec<BlasGeometry>,
+    instances: Vec<usize>,
+}
+
+/// Rays on the device: `count` 32-byte records (`Ray` in
+/// shaders/include/multihit.glsl and [`crate::Ray`]: origin, tmin, dir,
+/// tmax, f32 each) at a buffer device address.
+pub struct GpuRays {
+    address: u64,
+    count: u32,
+    launch_width: u32,
+    /// How far apart packets' rays are, where the library saw the rays.
+    spread: Option<PacketSpread>,
+    /// The buffer when the library uploaded the rays (the WGSL backend binds it).
+    buffer: Option<Buffer>,
+}
+
+/// Where one query's hits live on the device: a slot buffer of
+/// `ray_count x capacity` records and one `RayStats` (40 bytes, `count`
+/// first) per ray. Layout, as in shaders/include/multihit.glsl:
+/// AoS: `Hit { float t; uint prim, geom, inst; [vec2 bary] }` records
+/// (16 or 24 bytes), ray r's k-th hit at slot `r * capacity + k`; SoA: arrays
+/// `t[slots], prim[slots], geom[slots], inst[slots], [bary[slots]]`. The
+/// first `RayStats::count` slots of a ray are its hits, in ray order unless
+/// traced unsorted. An application's shaders can include multihit.glsl and
+/// use its `load_hit`/`load_stats` with these addresses.
+pub struct GpuHits {
+    hits: Buffer,
+    stats: Buffer,
+    query: Query,
+    ray_count: u32,
+    capacity: u32,
+    slots: u64,
+    hit_bytes: u64,
+    push: PushConstants,
+    /// WGSL binds its buffers: the params buffer and the set.
+    wgsl: Option<(Buffer, DescriptorSet)>,
+    /// The tracer's TLAS generation when made.
+    generation: u64,
+    /// Decodes the records' keys.
+    keys: Arc<KeyTable>,
+    /// Exact-size output: the offsets (and the scan's buffers) the slots
+    /// follow.
+    csr: Option<ScanBuffers>,
+    /// CPU devices, ray-query and compute backends: the tile counters.
+    tiles: Option<Buffer>,
+    /// The compute backend: its traversal guard (`BvhStatus`).
+    bvh_status: Option<Buffer>,
+}
+
+impl Tracer {
+    pub fn context(&self) -> &Arc<Context> {
+        &self.ctx
+    }
+
+    /// Turns work sharing off for the hits made after this call, so tests
+    /// on a CPU device also run the one-tile-per-workgroup path GPUs take.
+    #[doc(hidden)]
+    pub fn share_no_tiles_for_tests(&mut self) {
+        self.share_tiles = false;
+    }
+
+    /// Lowers the compute backend's traversal step guard (`BvhStatus`) for
+    /// the hits made after this call, so tests can check that a traversal
+    /// running past it ends in an error.
+    #[doc(hidden)]
+    pub fn cap_traversal_steps_for_tests(&mut self, steps: u32) {
+        if let Some(b) = &mut self.own_bvh {
+            b.max_steps = steps;
+        }
+    }
+
+    /// What building the acceleration structures cost.
+    pub fn build_stats(&self) -> &BuildStats {
+        &self.build
+    }
+
+    /// The merge tolerance used when a query gives none.
+    pub fn default_merge_eps(&self) -> f32 {
+        (self.scale * (-17f64).exp2()) as f32
+    }
+
+    /// Epsilon re-trace's step when a query gives none.
+    pub fn default_retrace_eps(&self) -> f32 {
+        (self.scale * (-13f64).exp2()) as f32
+    }
+}
+
+/// The largest single buffer the device takes (maxBufferSize where known,
+/// and the allocation limit).
+fn max_buffer_bytes(info: &crate::vk::DeviceInfo) -> u64 {
+    info.max_buffer_size
+        .unwrap_or(info.max_memory_allocation_size)
+        .min(info.max_memory_allocation_size.max(1 << 31))
+}
+
+fn launch_width(n: usize, image_width: Option<u32>) -> u32 {
+    match image_width {
+        Some(w) if w > 0 && w <= LAUNCH_WIDTH => w,
+        _ => (n as u32).clamp(1, LAUNCH_WIDTH),
+    }
+}

@@ -1,0 +1,112 @@
+//! Hits back to the host: the slots (AoS or SoA) into CSR, each record's
+//! key decoded into the caller's ids.
+
+use super::*;
+
+impl GpuHits {
+    /// Copies the hits and statistics back and unpacks them into CSR; call
+    /// once the recorded work has finished.
+    pub fn read(&self) -> Result<HitList> {
+        if let Some(s) = &self.bvh_status {
+            let status: BvhStatus = bytemuck::pod_read_unaligned(&s.read(0, 8)?);
+            if status.aborted > 0 {
+                return Err(Error::Traversal(format!(
+                    "{} traversals took more than {} steps, the most a correct traversal of \
+                     this BVH can take (a kernel or BVH bug); their rays' hits are incomplete",
+                    status.aborted, status.max_steps
+                )));
+            }
+        }
+        let stats_bytes = self.ray_count as u64 * std::mem::size_of::<RayStats>() as u64;
+        let stats: Vec<RayStats> = bytemuck::pod_collect_to_vec(&self.stats.read(0, stats_bytes)?);
+        let raw = self.hits.read(0, self.hit_bytes)?;
+        let offsets: Option<Vec<u32>> = match &self.csr {
+            Some(b) => Some(bytemuck::pod_collect_to_vec(
+                &b.offsets.read(0, 4 * (self.ray_count as u64 + 1))?,
+            )),
+            None => None,
+        };
+        Ok(unpack_hits(
+            &raw,
+            &stats,
+            &self.query,
+            self.capacity,
+            self.slots,
+            offsets.as_deref(),
+            &self.keys,
+        ))
+    }
+}
+
+/// Reads the hit slots (AoS or SoA) into CSR, decoding each record's key
+/// into the caller's ids; `csr`: each ray's first slot and slot count in an
+/// exact-size buffer, else `cap` slots per ray.
+fn unpack_hits(
+    raw: &[u8],
+    stats: &[RayStats],
+    q: &Query,
+    cap: u32,
+    slots: u64,
+    csr: Option<&[u32]>,
+    keys: &KeyTable,
+) -> HitList {
+    let word = |i: u64| {
+        let i = i as usize * 4;
+        u32::from_le_bytes([raw[i], raw[i + 1], raw[i + 2], raw[i + 3]])
+    };
+    let size = q.record_size() as usize;
+    let mut offsets = Vec::with_capacity(stats.len() + 1);
+    offsets.push(0u64);
+    let mut hits = Vec::with_capacity(stats.iter().map(|s| s.count as usize).sum());
+    for (ray, s) in stats.iter().enumerate() {
+        let (first, room) = match csr {
+            Some(o) => (o[ray] as u64, o[ray + 1] - o[ray]),
+            None => (ray as u64 * cap as u64, cap),
+        };
+        let count = s.count.min(room) as u64;
+        for k in 0..count {
+            let slot = first + k;
+            let at = slot as usize * size;
+            let (t, key, bary) = match (q.layout, q.barycentrics) {
+                (HitLayout::Aos, false) => {
+                    let r: HitRecord = bytemuck::pod_read_unaligned(&raw[at..at + size]);
+                    (r.t, r.key, [0.0; 2])
+                }
+                (HitLayout::Aos, true) => {
+                    let r: HitRecordBary = bytemuck::pod_read_unaligned(&raw[at..at + size]);
+                    (r.t, r.key, r.bary)
+                }
+                // One array per field, in src/layout/record.rs order.
+                (HitLayout::Soa, bary) => (
+                    f32::from_bits(word(slot)),
+                    word(slots + slot),
+                    if bary {
+                        [
+                            f32::from_bits(word(2 * slots + 2 * slot)),
+                            f32::from_bits(word(2 * slots + 2 * slot + 1)),
+                        ]
+                    } else {
+                        [0.0; 2]
+                    },
+                ),
+            };
+            let (inst, geom, prim) = keys.decode(key);
+            hits.push(Hit {
+                t,
+                prim,
+                geom,
+                inst,
+                bary,
+            });
+        }
+        offsets.push(hits.len() as u64);
+    }
+    HitList {
+        offsets,
+        hits,
+        stats: stats.to_vec(),
+        // Exact-size rays overflow only by the RAY_OVERFLOWED flag.
+        capacity: if csr.is_some() { u32::MAX } else { cap },
+        max_hits: Some(q.max_hits),
+    }
+}

@@ -1,0 +1,171 @@
+//! Recording a query's passes (traversal, culling's tie probe, the
+//! post-pass sort) into a command buffer, and the pipelines they use,
+//! made on first use and cached.
+
+use super::*;
+
+impl Tracer {
+    /// Records the query's passes (traversal, culling's tie probe, the
+    /// post-pass sort) into the caller's command buffer, which the caller
+    /// submits. `out` must have been made for `rays` and `query`
+    /// ([`GpuHits::new`]).
+    ///
+    /// Synchronisation: the passes are separated by barriers recorded here.
+    /// Before this call the caller makes its writes of the rays visible to
+    /// ray tracing and compute shader reads; after it, a barrier from
+    /// `RAY_TRACING_SHADER | COMPUTE_SHADER` / `SHADER_WRITE` to whatever
+    /// reads the hits is recorded here already (shader reads, writes and
+    /// transfer reads). The rays, `out` and this tracer must stay alive and
+    /// unmodified until the command buffer has finished executing.
+    pub fn record(
+        &self,
+        cmd: vk::CommandBuffer,
+        rays: &GpuRays,
+        out: &GpuHits,
+        query: &Query,
+    ) -> Result<()> {
+        self.record_passes(cmd, rays, out, query, None)
+    }
+
+    /// [`Tracer::record`] into a command buffer of the library's own,
+    /// submitted and waited for: for callers that keep hits on the device
+    /// but do not manage command buffers.
+    pub fn record_and_wait(&self, rays: &GpuRays, out: &GpuHits, query: &Query) -> Result<()> {
+        self.ctx.submit_and_wait("tracing", |cmd| {
+            self.record_passes(cmd, rays, out, query, None)
+        })
+    }
+
+    pub(super) fn record_passes(
+        &self,
+        cmd: vk::CommandBuffer,
+        rays: &GpuRays,
+        out: &GpuHits,
+        query: &Query,
+        ts: Option<&Timestamps>,
+    ) -> Result<()> {
+        if out.query != *query || out.ray_count != rays.count {
+            return Err(Error::Query(
+                "these GpuHits were made for another query or ray count".into(),
+            ));
+        }
+        if out.generation != self.generation {
+            return Err(Error::Query(
+                "these GpuHits were made before update_transforms: make new ones".into(),
+            ));
+        }
+        let mode = match query.method {
+            Method::Cull => GatherMode::Cull,
+            _ => GatherMode::Keep,
+        };
+        let walk = match query.backend {
+            Backend::Compute => self.resolve_traversal(query.traversal, rays)?,
+            _ => Traversal::Auto,
+        };
+        let traversal = self.traversal(query, mode, walk)?;
+        // After culling, the tie probe revisits the rays it flagged; the
+        // compute backend's culling keeps the probe's interval in its own
+        // traversal (gather.comp) and flags none.
+        let probe = (mode == GatherMode::Cull && query.backend != Backend::Compute)
+            .then(|| self.traversal(query, GatherMode::Probe, walk))
+            .transpose()?;
+        let gathers = matches!(query.method, Method::Gather | Method::Cull);
+        let sort = (gathers && query.sort == SortMode::PostPass)
+            .then(|| self.sort_pass(query.layout, query.barycentrics))
+            .transpose()?;
+        // Zero the tile counters and the traversal guard's count (one
+        // barrier for both) before the passes use them.
+        let (mut push, mut probe_push) = (out.push, out.push);
+        if let Some(c) = &out.tiles {
+            c.record_zero(cmd);
+            push.tiles = c.address();
+            probe_push.tiles = c.address() + 4;
+        }
+        if let Some(s) = &out.bvh_status {
+            s.record_zero_prefix(cmd, 4);
+        }
+        if out.tiles.is_some() || out.bvh_status.is_some() {
+            shader_barrier(&self.ctx, cmd);
+        }
+        let (width, height) = (rays.launch_width, rays.count.div_ceil(rays.launch_width));
+        let set = out.wgsl.as_ref().map(|w| &w.1);
+        let stamp = |i| {
+            if let Some(t) = ts {
+                t.record(cmd, i)
+            }
+        };
+        if let Some(t) = ts {
+            t.record_reset(cmd);
+        }
+        stamp(0);
+        traversal.record(cmd, &push, set, width, height);
+        shader_barrier(&self.ctx, cmd);
+        stamp(1);
+        if let Some(p) = &probe {
+            p.record(cmd, &probe_push, set, width, height);
+            shader_barrier(&self.ctx, cmd);
+        }
+        stamp(2);
+        if let Some(p) = &sort {
+            p.record(cmd, &push);
+            shader_barrier(&self.ctx, cmd);
+        }
+        stamp(3);
+        Ok(())
+    }
+
+    /// The traversal pass for a query, built once and cached.
+    pub(super) fn traversal(
+        &self,
+        q: &Query,
+        mode: GatherMode,
+        walk: Traversal,
+    ) -> Result<Arc<Launch>> {
+        let key = (
+            q.method,
+            mode,
+            q.backend,
+            q.layout,
+            q.sort == SortMode::Progressive,
+            q.barycentrics,
+            walk,
+        );
+        let mut m = self.traversals.lock().expect("pipeline cache poisoned");
+        if let Some(p) = m.get(&key) {
+            return Ok(p.clone());
+        }
+        let bary = q.barycentrics;
+        let (ctx, tlas, l) = (&self.ctx, &self.tlas, q.layout);
+        let p = Arc::new(match q.method {
+            Method::FirstHit if q.backend == Backend::Pipeline => {
+                FirstHitPass::build(ctx, tlas, l, bary)?
+            }
+            // One closest-hit traversal: the re-trace kernel's first pass
+            // (N = 1 ends it there).
+            Method::FirstHit => EpsRetracePass::build(ctx, tlas, q, walk)?,
+            Method::Gather | Method::Cull => GatherPass::build(ctx, tlas, q, mode, walk)?,
+            Method::NextHit => NextHitPass::build(ctx, tlas, q, walk)?,
+            Method::EpsRetrace => EpsRetracePass::build(ctx, tlas, q, walk)?,
+        });
+        m.insert(key, p.clone());
+        Ok(p)
+    }
+
+    /// The compute backend's kernel for these rays on this device (see
+    /// [`Traversal::resolve`]): rays the library did not see count as
+    /// incoherent.
+    pub fn resolve_traversal(&self, t: Traversal, rays: &GpuRays) -> Result<Traversal> {
+        let coherent = rays.spread.is_some_and(|s| s.suits_packets(self.scale));
+        t.resolve(self.ctx.info(), coherent)
+    }
+
+    pub(super) fn sort_pass(&self, layout: HitLayout, bary: bool) -> Result<Arc<SortPass>> {
+        let mut m = self.sorts.lock().expect("pipeline cache poisoned");
+        if let Some(p) = m.get(&(layout, bary)) {
+            return Ok(p.clone());
+        }
+        let p = Arc::new(SortPass::new(&self.ctx, layout, bary)?);
+        m.insert((layout, bary), p.clone());
+        Ok(p)
+    }
+}

@@ -1,0 +1,304 @@
+//! How a trace is run: rays in tiles that fit the memory budget, timed
+//! frames, and exact-size output (count, scan, then gather into the
+//! scanned slots).
+
+use super::*;
+
+impl Tracer {
+    /// Traces `rays` and reads every ray's hits back.
+    pub fn trace(&self, rays: &Rays, query: &Query) -> Result<HitList> {
+        Ok(self.trace_frames(rays, query, 0, 1)?.0)
+    }
+
+    /// Traces `warmup + frames` times, timing each of the last `frames` with
+    /// GPU timestamps, and reads the last result back.
+    pub fn trace_frames(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        warmup: u32,
+        frames: u32,
+    ) -> Result<(HitList, Vec<PassTimes>)> {
+        query.validate()?;
+        rays.validate()?;
+        if query.backend.uses_ray_query() && !self.ctx.info().ray_query {
+            return Err(Error::MissingFeature(format!(
+                "ray queries (VK_KHR_ray_query) on {}: the ray query backend is unavailable \
+                 here; use the pipeline backend",
+                self.ctx.info().name
+            )));
+        }
+        self.run(rays, query, warmup, frames)
+    }
+
+    /// The rays in tiles that fit the memory budget (one tile when they
+    /// fit), traced one after the other and appended: the same hits as one
+    /// launch, since every ray is traced on its own.
+    pub(super) fn run(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        warmup: u32,
+        frames: u32,
+    ) -> Result<(HitList, Vec<PassTimes>)> {
+        if self.tile_rays(rays, query)? >= rays.len() {
+            return self.run_tile(rays, query, warmup, frames);
+        }
+        let mut all = HitList {
+            offsets: vec![0],
+            capacity: query.slots_per_ray(),
+            max_hits: Some(query.max_hits),
+            ..Default::default()
+        };
+        let mut times: Vec<PassTimes> = Vec::new();
+        self.run_tiles(rays, query, warmup, frames, |_, hits, t| {
+            all.append(hits);
+            if times.is_empty() {
+                times = t;
+            } else {
+                for (a, b) in times.iter_mut().zip(&t) {
+                    a.trace_ms += b.trace_ms;
+                    a.probe_ms += b.probe_ms;
+                    a.sort_ms += b.sort_ms;
+                    a.readback_ms += b.readback_ms;
+                    a.count_ms += b.count_ms;
+                }
+            }
+            Ok(())
+        })?;
+        Ok((all, times))
+    }
+
+    /// Traces `rays` tile by tile (as many rays as fit the memory budget;
+    /// one tile when all do) and hands each tile's hits to `each` with the
+    /// index of its first ray, so a caller can stream results larger than
+    /// host memory.
+    pub fn trace_tiles(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        mut each: impl FnMut(usize, HitList) -> Result<()>,
+    ) -> Result<()> {
+        query.validate()?;
+        rays.validate()?;
+        self.run_tiles(rays, query, 0, 1, |start, hits, _| each(start, hits))
+    }
+
+    pub(super) fn run_tiles(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        warmup: u32,
+        frames: u32,
+        mut each: impl FnMut(usize, HitList, Vec<PassTimes>) -> Result<()>,
+    ) -> Result<()> {
+        let tile = self.tile_rays(rays, query)?.max(1);
+        for start in (0..rays.len()).step_by(tile) {
+            let end = (start + tile).min(rays.len());
+            let part = Rays {
+                rays: rays.rays[start..end].to_vec(),
+                // Whole image rows keep the 2D launch shape.
+                image: rays
+                    .image
+                    .map(|(w, _)| (w, ((end - start) as u32).div_ceil(w))),
+            };
+            let (hits, t) = self.run_tile(&part, query, warmup, frames)?;
+            each(start, hits, t)?;
+        }
+        Ok(())
+    }
+
+    /// Rays per launch: all of them if their hit slots fit the memory
+    /// budget and the device's buffer limits, else as many as fit (whole
+    /// image rows for camera rays).
+    pub(super) fn tile_rays(&self, rays: &Rays, query: &Query) -> Result<usize> {
+        let info = self.ctx.info();
+        let per_ray = query.slots_per_ray() as u64 * query.record_size();
+        let mut limit = max_buffer_bytes(info);
+        if query.backend == Backend::Wgsl {
+            limit = limit.min(info.max_storage_buffer_range as u64);
+        }
+        let budget = self.memory_budget.min(limit);
+        if per_ray > budget {
+            return Err(Error::Limit(format!(
+                "one ray's {} hit slots take {per_ray} bytes, over the memory budget of {budget} \
+                 bytes per launch; lower --max-hits or --capacity, or raise --memory-budget",
+                query.slots_per_ray()
+            )));
+        }
+        let fit = (budget / per_ray) as usize;
+        let fit = fit
+            .min(info.max_ray_dispatch_invocation_count as usize)
+            .max(1);
+        if fit >= rays.len() {
+            return Ok(rays.len());
+        }
+        Ok(match rays.image {
+            Some((w, _)) if (w as usize) <= fit && w <= LAUNCH_WIDTH => {
+                fit / w as usize * w as usize
+            }
+            _ => fit,
+        })
+    }
+
+    /// Hit-slot bytes one launch may use; larger traces are split into ray
+    /// tiles (default 1 GiB, never more than the device's buffer limits).
+    pub fn set_memory_budget(&mut self, bytes: u64) {
+        self.memory_budget = bytes.max(1);
+    }
+
+    /// One launch: the GPU work and the readback.
+    pub(super) fn run_tile(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        warmup: u32,
+        frames: u32,
+    ) -> Result<(HitList, Vec<PassTimes>)> {
+        if rays.is_empty() {
+            return Ok((
+                HitList {
+                    offsets: vec![0],
+                    capacity: query.slots_per_ray(),
+                    max_hits: Some(query.max_hits),
+                    ..Default::default()
+                },
+                vec![],
+            ));
+        }
+        let gpu_rays = GpuRays::upload(&self.ctx, rays)?;
+        if query.output == Output::Exact {
+            return self.run_exact(&gpu_rays, query, warmup, frames);
+        }
+        let out = GpuHits::new(self, &gpu_rays, query)?;
+        let timestamps = Timestamps::new(&self.ctx, 4)?;
+        let mut times = Vec::new();
+        for frame in 0..warmup + frames.max(1) {
+            let timed = frame >= warmup;
+            times.extend(self.timed_frame(&gpu_rays, &out, query, &timestamps, timed, 0.0)?);
+        }
+        let started = std::time::Instant::now();
+        let list = out.read()?;
+        if let Some(last) = times.last_mut() {
+            last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
+        }
+        Ok((list, times))
+    }
+
+    /// Exact-size output: a count pass (the gather with one slot per ray,
+    /// counting candidates), the GPU scan of min(count, N) into offsets,
+    /// one allocation of their total, then the gather straight into each
+    /// ray's slice (and the post-pass sort in place). Counting and scanning
+    /// are timed as `count_ms`.
+    pub(super) fn run_exact(
+        &self,
+        rays: &GpuRays,
+        query: &Query,
+        warmup: u32,
+        frames: u32,
+    ) -> Result<(HitList, Vec<PassTimes>)> {
+        let count_q = Query {
+            method: Method::Gather,
+            sort: SortMode::None,
+            max_hits: MaxHits::All,
+            capacity: 1,
+            output: Output::Fixed,
+            ..query.clone()
+        };
+        let counts = GpuHits::new(self, rays, &count_q)?;
+        let scan = self.scan_pass()?;
+        let bufs = ScanPass::buffers(&self.ctx, rays.count)?;
+        let clamp = match query.max_hits {
+            MaxHits::N(n) => n,
+            MaxHits::All => u32::MAX,
+        };
+        let count_ts = Timestamps::new(&self.ctx, 2)?;
+        let count_frame = |bufs: &ScanBuffers| -> Result<f64> {
+            self.ctx.submit_and_wait("counting hits", |cmd| {
+                count_ts.record_reset(cmd);
+                count_ts.record(cmd, 0);
+                self.record_passes(cmd, rays, &counts, &count_q, None)?;
+                scan.record(
+                    cmd,
+                    &self.ctx,
+                    counts.stats_address(),
+                    rays.count,
+                    clamp,
+                    bufs,
+                );
+                count_ts.record(cmd, 1);
+                Ok(())
+            })?;
+            Ok(if self.ctx.info().timestamps {
+                let t = count_ts.read_ns()?;
+                (t[1] - t[0]) * 1e-6
+            } else {
+                0.0
+            })
+        };
+        let first_count = count_frame(&bufs)?;
+        let total = u32::from_le_bytes(
+            bufs.offsets.read(4 * rays.count as u64, 4)?[..4]
+                .try_into()
+                .expect("4 bytes"),
+        ) as u64;
+        let out = GpuHits::exact(self, rays, query, bufs, total)?;
+        let timestamps = Timestamps::new(&self.ctx, 4)?;
+        let mut times = Vec::new();
+        for frame in 0..warmup + frames.max(1) {
+            // Later frames count again (into the same offsets: the same
+            // rays give the same counts), so each frame pays for both passes.
+            let count_ms = if frame == 0 {
+                first_count
+            } else {
+                count_frame(out.csr.as_ref().expect("exact output has offsets"))?
+            };
+            let timed = frame >= warmup;
+            times.extend(self.timed_frame(rays, &out, query, &timestamps, timed, count_ms)?);
+        }
+        let started = std::time::Instant::now();
+        let list = out.read()?;
+        if let Some(last) = times.last_mut() {
+            last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
+        }
+        Ok((list, times))
+    }
+
+    /// Traces one frame of `out`'s passes and, when `timed` (not a warm-up)
+    /// and the device has timestamps, reads their GPU times; `count_ms` is
+    /// the frame's exact-output count pass, timed apart.
+    pub(super) fn timed_frame(
+        &self,
+        rays: &GpuRays,
+        out: &GpuHits,
+        query: &Query,
+        timestamps: &Timestamps,
+        timed: bool,
+        count_ms: f64,
+    ) -> Result<Option<PassTimes>> {
+        self.ctx.submit_and_wait("tracing", |cmd| {
+            self.record_passes(cmd, rays, out, query, Some(timestamps))
+        })?;
+        if !(timed && self.ctx.info().timestamps) {
+            return Ok(None);
+        }
+        let t = timestamps.read_ns()?;
+        Ok(Some(PassTimes {
+            trace_ms: (t[1] - t[0]) * 1e-6,
+            probe_ms: (t[2] - t[1]) * 1e-6,
+            sort_ms: (t[3] - t[2]) * 1e-6,
+            readback_ms: 0.0,
+            count_ms,
+        }))
+    }
+
+    pub(super) fn scan_pass(&self) -> Result<Arc<ScanPass>> {
+        let mut m = self.scan.lock().expect("pipeline cache poisoned");
+        if let Some(p) = m.as_ref() {
+            return Ok(p.clone());
+        }
+        let p = Arc::new(ScanPass::new(&self.ctx)?);
+        *m = Some(p.clone());
+        Ok(p)
+    }
+}
