@@ -10,6 +10,10 @@ mod variants;
 #[allow(dead_code)]
 mod record;
 
+#[path = "src/layout/shared.rs"]
+#[allow(dead_code)]
+mod shared;
+
 use glslang::{
     Compiler, CompilerOptions, ShaderInput, ShaderSource, ShaderStage, SourceLanguage,
     SpirvVersion, Target, VulkanVersion,
@@ -28,11 +32,11 @@ fn expand(path: &Path, root: &Path, seen: &mut HashSet<PathBuf>, out: &mut Strin
         if let Some(rest) = trimmed.strip_prefix("#include") {
             let name = rest.trim().trim_matches('"');
             let inc = root.join("include").join(name);
-            if name == GENERATED_RECORD {
-                // Generated from src/layout/record.rs, not a file.
+            if let Some(generate) = generated(name) {
+                // Generated from src/layout/, not a file.
                 if seen.insert(inc) {
                     writeln!(out, "#line 1").unwrap();
-                    out.push_str(&record::glsl());
+                    out.push_str(&generate());
                     writeln!(out, "#line {}", n + 2).unwrap();
                 }
             } else if seen.insert(inc.clone()) {
@@ -47,8 +51,15 @@ fn expand(path: &Path, root: &Path, seen: &mut HashSet<PathBuf>, out: &mut Strin
     }
 }
 
-/// The include that `record::glsl()` provides.
-const GENERATED_RECORD: &str = "record.glsl";
+/// The includes generated from `src/layout/`: the hit record and the
+/// shared structs and constants.
+fn generated(include: &str) -> Option<fn() -> String> {
+    match include {
+        "record.glsl" => Some(record::glsl),
+        "layout.glsl" => Some(shared::glsl),
+        _ => None,
+    }
+}
 
 fn stage_of(file: &str) -> ShaderStage {
     match file.rsplit('.').next().unwrap() {
@@ -115,6 +126,7 @@ fn main() {
     // The record's Rust mirrors, and the header applications include
     // (multihit.glsl with the generated record expanded).
     std::fs::write(out_dir.join("record.rs"), record::rust()).unwrap();
+    std::fs::write(out_dir.join("layout.rs"), shared::rust()).unwrap();
     let mut header = String::new();
     expand(
         &root.join("include").join("multihit.glsl"),
@@ -126,7 +138,7 @@ fn main() {
     let mut table = String::from("&[\n");
     for variant in variants::shader_variants() {
         let mut src = String::new();
-        let path = root.join(variant.file);
+        let path = root.join(variant.source.file());
         // The variant's defines go right after `#version`.
         let mut body = String::new();
         expand(&path, &root, &mut HashSet::new(), &mut body);
@@ -135,11 +147,11 @@ fn main() {
         assert!(
             version.starts_with("#version"),
             "{}: first line must be #version",
-            variant.file
+            variant.source.file()
         );
         src.push_str(version);
         src.push('\n');
-        for d in &variant.defines {
+        for d in &variant.defines() {
             writeln!(src, "#define {d} 1").unwrap();
         }
         writeln!(src, "#line 2").unwrap();
@@ -150,7 +162,7 @@ fn main() {
         let source = ShaderSource::from(src);
         let input = ShaderInput::new(
             &source,
-            stage_of(variant.file),
+            stage_of(variant.source.file()),
             &options,
             None::<&[(&str, Option<&str>)]>,
             None,
@@ -170,7 +182,7 @@ fn main() {
     }
     for variant in variants::wgsl_variants() {
         let name = variant.name();
-        let words = compile_wgsl(&root.join(variant.file), &variant.defines, &name);
+        let words = compile_wgsl(&root.join(variant.source.file()), &variant.defines(), &name);
         emit(&mut table, &out_dir, &name, &words);
     }
     table.push_str("]\n");
@@ -197,7 +209,9 @@ fn compile_wgsl(path: &Path, defines: &[&str], name: &str) -> Vec<u32> {
     println!("cargo:rerun-if-changed={}", path.display());
     let mut text =
         std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    // The record's load/store, generated (declarations may come in any order).
+    // The shared structs and constants, and the record's load/store,
+    // generated (declarations may come in any order).
+    text.push_str(&shared::wgsl());
     text.push_str(&record::wgsl());
     let module = naga::front::wgsl::parse_str(&text)
         .unwrap_or_else(|e| panic!("{name}:\n{}", e.emit_to_string(&text)));

@@ -35,6 +35,9 @@ pub enum Error {
     Limit(String),
     #[error("traversal failed: {0}")]
     Traversal(String),
+    /// A multihit bug, not bad input.
+    #[error("internal error (a multihit bug; please report it): {0}")]
+    Internal(String),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -29,51 +29,10 @@ impl Hit {
     }
 }
 
-/// Per-ray counters from the shaders (mirrors `RayStats` in multihit.glsl).
-#[repr(C)]
-#[derive(
-    Debug, Clone, Copy, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable, serde::Serialize,
-)]
-pub struct RayStats {
-    /// Hits stored (and returned) for this ray.
-    pub count: u32,
-    /// Distinct crossings seen, stored or not (after merging). Past a full
-    /// buffer nothing is left to merge with, so a crossing met twice there
-    /// (an edge's two triangles; with spatial splits, one triangle in two
-    /// leaves) counts twice: overflow is still detected exactly.
-    pub found: u32,
-    /// Record moves made by the sort.
-    pub swaps: u32,
-    /// Any-hit invocations (before merging).
-    pub candidates: u32,
-    /// `RAY_TIED`: culling ended with the N-th hit within the merge
-    /// tolerance of the committed t, so the tie probe traced it again.
-    pub flags: u32,
-    /// Traversals this ray took (2 for probed rays).
-    pub passes: u32,
-    /// Culling: the final committed t; otherwise +inf (first-hit: the hit's t).
-    pub committed: f32,
-    /// The sort's SIMD utilisation counters (`SortSimd` in multihit.glsl).
-    pub simd: SortSimd,
-}
-const _: () = assert!(std::mem::size_of::<RayStats>() == 40);
-
-/// Per-ray sort steps and the two sums that give the sort's SIMD
-/// utilisation over any set of rays: `sum(full) / sum(groups)` (see
-/// `SortSimd` in multihit.glsl). `groups` is 0 where the stage had no
-/// subgroup ballots.
-#[repr(C)]
-#[derive(
-    Debug, Clone, Copy, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable, serde::Serialize,
-)]
-pub struct SortSimd {
-    /// Iterations of the sort's loops this ray ran.
-    pub steps: u32,
-    /// Sum over those steps of 1 / (active lanes of the subgroup).
-    pub groups: f32,
-    /// Sum over those steps of 1 / (subgroup size).
-    pub full: f32,
-}
+/// Per-ray counters from the shaders and the sort's SIMD counters, and
+/// the bits of `RayStats::flags`: generated from src/layout/shared.rs with
+/// the shaders' declarations.
+pub use crate::layout::{RayStats, SortSimd, RAY_OVERFLOWED, RAY_TIED};
 
 impl SortSimd {
     /// Active lanes / subgroup size over this ray's sort steps, when measured.
@@ -81,11 +40,6 @@ impl SortSimd {
         (self.groups > 0.0).then(|| self.full as f64 / self.groups as f64)
     }
 }
-
-/// See [`RayStats::flags`]; `RAY_TIED` in multihit.glsl.
-pub const RAY_TIED: u32 = 1;
-/// The ray had more crossings than its slots (all-hit; `RAY_OVERFLOWED`).
-pub const RAY_OVERFLOWED: u32 = 2;
 
 /// The hits of every ray, in CSR form.
 #[derive(Debug, Clone, Default)]

@@ -20,16 +20,9 @@ pub struct Camera {
     pub fov_y_deg: f64,
 }
 
-/// One ray as the GPU reads it (mirrors `Ray` in shaders/include/multihit.glsl).
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable, serde::Serialize)]
-pub struct Ray {
-    pub origin: [f32; 3],
-    pub tmin: f32,
-    pub dir: [f32; 3],
-    pub tmax: f32,
-}
-const _: () = assert!(std::mem::size_of::<Ray>() == 32);
+/// One ray as the GPU reads it: origin, tmin, dir, tmax (generated from
+/// src/layout/shared.rs with `Ray` in the shaders).
+pub use crate::layout::Ray;
 
 impl Ray {
     pub fn new(origin: [f32; 3], dir: [f32; 3]) -> Self {

@@ -8,37 +8,10 @@
 // `limit` prunes every node whose entry distance is past it: culling prunes
 // by the N-th hit (plus the tie slack), which the driver's traversal cannot.
 
-struct BvhNode {
-    vec3 lo;
-    uint first;  // inner: left child (right = first + 1); leaf: first triangle
-    vec3 hi;
-    uint count;  // 0: inner
-};
-struct BvhTri {
-    vec3 v0;
-    uint inst;
-    vec3 v1;
-    uint geom;
-    vec3 v2;
-    uint prim;
-};
-// A two-level BVH's instance (src/bvh.rs BvhInstance): rows of its world
-// to object affine, and the root node of its mesh's BVH.
-struct BvhInstance {
-    vec4 r0;
-    vec4 r1;
-    vec4 r2;
-    uint root;
-    uint inst;
-    uint pad0;
-    uint pad1;
-};
+// BvhNode, BvhTri, BvhInstance, BvhStatus, BVH_INSTANCE_LEAF and
+// BVH_CURRENT_INSTANCE come from layout.glsl (src/layout/shared.rs).
 layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer BvhNodeRef { BvhNode v; };
 layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer BvhInstanceRef { BvhInstance v; };
-// A top-level leaf's count: one instance, `first` its BvhInstance.
-#define BVH_INSTANCE_LEAF 0x80000000u
-// BvhTri.inst of a two-level BVH: the instance being traversed.
-#define BVH_CURRENT_INSTANCE 0xffffffffu
 // Stack entry that leaves an instance: back to the world-space ray.
 #define BVH_WORLD 0xffffffffu
 // Deep enough for an instance BVH above a mesh BVH (each at most 62 levels).
@@ -49,13 +22,10 @@ layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer Bvh
 // visits each node at most once per entry of its instance, so more steps
 // than max_steps (src/bvh.rs Bvh::max_visits) end it and count it in
 // `aborted`, which the host turns into an error.
-layout(buffer_reference, scalar, buffer_reference_align = 4) buffer BvhStatusRef {
-    uint aborted;
-    uint max_steps;
-};
-uint bvh_max_steps() { return BvhStatusRef(pc.bvh_status).max_steps; }
+layout(buffer_reference, scalar, buffer_reference_align = 4) buffer BvhStatusRef { BvhStatus v; };
+uint bvh_max_steps() { return BvhStatusRef(pc.bvh_status).v.max_steps; }
 void bvh_abort(bool live) {
-    if (live) atomicAdd(BvhStatusRef(pc.bvh_status).aborted, 1u);
+    if (live) atomicAdd(BvhStatusRef(pc.bvh_status).v.aborted, 1u);
 }
 
 // Entry distance of the ray into the box, or +inf when it misses within
@@ -173,12 +143,12 @@ uint bvh_lane_word(uint64_t a, uint mask) {
 #define BVH_W(w, k) subgroupBroadcast(w, k)
 #define BVH_F(w, k) uintBitsToFloat(subgroupBroadcast(w, k))
 BvhNode bvh_node_at(uint i) {
-    uint w = bvh_lane_word(pc.bvh_nodes + 32ul * uint64_t(i), 7u);
+    uint w = bvh_lane_word(pc.bvh_nodes + BVH_NODE_SIZE * uint64_t(i), 7u);
     return BvhNode(vec3(BVH_F(w, 0u), BVH_F(w, 1u), BVH_F(w, 2u)), BVH_W(w, 3u),
                    vec3(BVH_F(w, 4u), BVH_F(w, 5u), BVH_F(w, 6u)), BVH_W(w, 7u));
 }
 BvhTriLoad bvh_tri_at(uint i) {
-    uint64_t a = pc.bvh_tris + 48ul * uint64_t(i);
+    uint64_t a = pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i);
     uint w = bvh_lane_word(a, 7u);         // v0, inst, v1, geom
     uint x = bvh_lane_word(a + 32ul, 3u);  // v2, prim (not past the record)
     return BvhTriLoad(vec3(BVH_F(w, 0u), BVH_F(w, 1u), BVH_F(w, 2u)),
@@ -188,10 +158,10 @@ BvhTriLoad bvh_tri_at(uint i) {
 }
 #else
 #define BVH_ANY_LANE(b) (b)
-BvhNode bvh_node_at(uint i) { return BvhNodeRef(pc.bvh_nodes + 32ul * uint64_t(i)).v; }
+BvhNode bvh_node_at(uint i) { return BvhNodeRef(pc.bvh_nodes + BVH_NODE_SIZE * uint64_t(i)).v; }
 // The vertices alone: the ids are loaded for hits only (bvh_tri_ids).
 BvhTriLoad bvh_tri_at(uint i) {
-    uint64_t a = pc.bvh_tris + 48ul * uint64_t(i);
+    uint64_t a = pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i);
     return BvhTriLoad(BvhTriRef(a).v.v0, BvhTriRef(a).v.v1, BvhTriRef(a).v.v2, uvec3(0u));
 }
 #endif
@@ -200,7 +170,7 @@ uvec3 bvh_tri_ids(uint i, BvhTriLoad t) {
 #ifdef BVH_PACKET
     return t.ids;
 #else
-    uint64_t a = pc.bvh_tris + 48ul * uint64_t(i);
+    uint64_t a = pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i);
     return uvec3(BvhTriRef(a).v.inst, BvhTriRef(a).v.geom, BvhTriRef(a).v.prim);
 #endif
 }
@@ -210,7 +180,7 @@ BvhRef bvh_ref_at(uint i) {
 #ifdef BVH_PACKET
     return bvh_ref(bvh_node_at(i));
 #else
-    uint64_t a = pc.bvh_nodes + 32ul * uint64_t(i);
+    uint64_t a = pc.bvh_nodes + BVH_NODE_SIZE * uint64_t(i);
     return BvhRef(BvhNodeRef(a).v.first, BvhNodeRef(a).v.count);
 #endif
 }
@@ -243,16 +213,17 @@ void bvh_leaf(uint ray, Ray r, RaySetup rs, BvhRef n, uint inst, inout BVH_STATE
 // direction is not renormalised), so limits carry over.
 Ray bvh_to_object(BvhInstance b, Ray w) {
     Ray o = w;
-    o.origin = vec3(dot(b.r0.xyz, w.origin) + b.r0.w, dot(b.r1.xyz, w.origin) + b.r1.w,
-                    dot(b.r2.xyz, w.origin) + b.r2.w);
-    o.dir = vec3(dot(b.r0.xyz, w.dir), dot(b.r1.xyz, w.dir), dot(b.r2.xyz, w.dir));
+    vec4 r0 = b.to_object[0], r1 = b.to_object[1], r2 = b.to_object[2];
+    o.origin = vec3(dot(r0.xyz, w.origin) + r0.w, dot(r1.xyz, w.origin) + r1.w,
+                    dot(r2.xyz, w.origin) + r2.w);
+    o.dir = vec3(dot(r0.xyz, w.dir), dot(r1.xyz, w.dir), dot(r2.xyz, w.dir));
     return o;
 }
 
 // Into instance `i` of a two-level BVH: the ray in its mesh's space (the
 // caller pushes BVH_WORLD to come back); returns the mesh's root node.
 BvhRef bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uint inst) {
-    BvhInstance b = BvhInstanceRef(pc.bvh_instances + 64ul * uint64_t(i)).v;
+    BvhInstance b = BvhInstanceRef(pc.bvh_instances + BVH_INSTANCE_SIZE * uint64_t(i)).v;
     r = bvh_to_object(b, world);
     rs = ray_setup(r.dir);
     inst = b.inst;

@@ -8,8 +8,8 @@
 // entry of a full buffer, i.e. the N-th hit, which culling accepts.
 
 vec3 to_world(InstanceEntry ie, vec3 p) {
-    return vec3(dot(ie.row0.xyz, p) + ie.row0.w, dot(ie.row1.xyz, p) + ie.row1.w,
-                dot(ie.row2.xyz, p) + ie.row2.w);
+    return vec3(dot(ie.rows[0].xyz, p) + ie.rows[0].w, dot(ie.rows[1].xyz, p) + ie.rows[1].w,
+                dot(ie.rows[2].xyz, p) + ie.rows[2].w);
 }
 vec3 world_vertex(InstanceEntry ie, GeometryEntry ge, uint v) {
     return to_world(ie, Vec3Ref(ge.vertices + 12ul * uint64_t(v)).v);

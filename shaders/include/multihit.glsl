@@ -25,13 +25,11 @@
 
 #define BINDING_TLAS 0
 
-// Ray as read from the ray buffer: 32 bytes.
-struct Ray {
-    vec3 origin;
-    float tmin;
-    vec3 dir;
-    float tmax;
-};
+// The shared structs (Ray, SortSimd, RayStats, the push constants `pc`,
+// the geometry and instance tables, the own BVH's records), the FLAG_*
+// and RAY_* bits and each struct's X_SIZE, generated from
+// src/layout/shared.rs with the Rust mirrors.
+#include "layout.glsl"
 
 // One hit as the shaders handle it. Order is (t, inst, geom, prim), i.e.
 // (t, key); see hit_less. A hit loaded from the slots (load_hit) carries t,
@@ -55,11 +53,6 @@ struct Hit {
 // set of rays utilisation = sum(full) / sum(groups): the mean share of
 // active lanes per subgroup iteration of the sort. Without ballots in the
 // stage (SIMD_OFF) only steps are counted and groups stays 0.
-struct SortSimd {
-    uint steps;
-    float groups;  // sum of 1/a
-    float full;    // sum of 1/S
-};
 #ifdef SIMD_ON
 #define SORT_STEP(s) { s.steps++; s.groups += 1.0 / float(subgroupBallotBitCount(subgroupBallot(true))); s.full += 1.0 / float(gl_SubgroupSize); }
 #else
@@ -67,26 +60,12 @@ struct SortSimd {
 #endif
 #define NO_SIMD SortSimd(0u, 0.0, 0.0)
 
-// Per-ray statistics, written once per ray: 40 bytes.
-struct RayStats {
-    uint count;  // hits stored for this ray (<= capacity)
-    uint found;  // distinct crossings seen (after merging), stored or not
-    uint swaps;  // record moves made by the sort (progressive: shifts; post: swaps)
-    uint candidates;  // any-hit invocations (before merging)
-    uint flags;  // RAY_TIED
-    uint passes; // traversals this ray took
-    float committed;  // culling: the final committed t (tmax), else +inf
-    SortSimd simd;  // see SORT_STEP
-};
-#define STATS_SIZE 40ul
-
 // Culling ended with the ray's N-th hit within merge_eps of the committed t.
 // The driver drops candidates at t >= the committed t (and its f32 box tests
 // may cull one a few ulps below it), and one of those may tie the N-th hit
 // (equal t, smaller id) or merge with it, so the probe pass traces such rays
 // again over [committed - eps, committed + 2 eps] only, ignoring everything,
-// and inserts what it finds that is not stored yet.
-#define RAY_TIED 1u
+// and inserts what it finds that is not stored yet: RAY_TIED.
 
 // Per-ray state carried in the ray payload while traversal runs.
 struct GatherState {
@@ -98,38 +77,6 @@ struct GatherState {
     SortSimd simd;
 };
 
-// Push constants shared by every pass; 128 bytes (the least
-// maxPushConstantsSize a device may have).
-layout(push_constant, scalar) uniform PushConstants {
-    uint64_t rays;      // Ray[ray_count]
-    uint64_t hits;      // hit slots: ray_count * capacity records (AoS) or field arrays (SoA)
-    uint64_t stats;     // RayStats[ray_count]
-    uint64_t geoms;     // GeometryEntry per geometry of each mesh (indices, vertices)
-    uint64_t instances; // InstanceEntry per scene instance (transform, first `geoms` entry)
-    uint64_t slots;     // ray_count * capacity, the SoA field array length
-    uint ray_count;
-    uint launch_width;  // rays are launched as a 2D grid; ray = y * launch_width + x
-    uint capacity;      // hit slots per ray: N, or the all-hit capacity
-    float merge_eps;    // |dt| under which adjacent triangles of one geometry are one crossing
-    uint flags;
-    float retrace_eps;  // epsilon re-trace: step past each hit, in t units
-    uint64_t offsets;   // FLAG_CSR: uint[ray_count + 1], ray r's slots are offsets[r] .. offsets[r + 1]
-    uint64_t ids;       // the id table: driver indices -> the caller's (see caller_ids)
-    uint64_t bvh_nodes; // compute backend: its own BVH (src/bvh.rs, bvh.glsl), else 0
-    uint64_t bvh_tris;
-    uint64_t bvh_instances; // two levels: BvhInstance per scene instance, else 0
-    uint64_t tiles;     // compute kernels on a CPU device: the tile counter (tiles.glsl), else 0
-    uint64_t bvh_status; // compute backend: BvhStatus (bvh.glsl), else 0
-} pc;
-
-#define FLAG_MERGE 1u
-#define FLAG_ALL_HITS 2u  // max hits = all: detect overflow past capacity
-#define FLAG_CSR 4u       // exact-size output: per-ray slots from a prefix sum of counts
-#define FLAG_SPREAD 8u    // CPU device: rows of work in spread order (spread_row)
-#define FLAG_REPEATS 16u  // own BVH with spatial splits: a triangle may be met twice
-
-// A ray with more crossings than its slots (all-hit), in RayStats.flags.
-#define RAY_OVERFLOWED 2u
 
 // Ray tracing stages hand the hit slots from raygen to any-hit and back
 // within one ray: their shaders define HIT_MEMORY as shadercallcoherent
@@ -147,27 +94,6 @@ layout(buffer_reference, scalar, buffer_reference_align = 8) buffer AddrRef { ui
 layout(buffer_reference, scalar, buffer_reference_align = 4) buffer TriRef { uvec3 v; };
 layout(buffer_reference, scalar, buffer_reference_align = 4) buffer Vec3Ref { vec3 v; };
 
-// One entry of the geometry table (pc.geoms), per mesh geometry: where its
-// triangles (vertex indices, the caller's order) and its vertices (mesh
-// space, welded) are. 16 bytes; GeometryEntry in src/passes/layout.rs.
-struct GeometryEntry {
-    uint64_t indices;
-    uint64_t vertices;
-};
-// One entry of the instance table (pc.instances), per scene instance: the
-// rows of its object-to-world transform (3x4 affine) and its mesh's first
-// geometry-table entry. 64 bytes; InstanceEntry in src/passes/layout.rs.
-struct InstanceEntry {
-    vec4 row0;
-    vec4 row1;
-    vec4 row2;
-    uint first_geometry;
-    uint pad0;
-    uint pad1;
-    uint pad2;
-};
-#define GEOMETRY_ENTRY_SIZE 16ul
-#define INSTANCE_ENTRY_SIZE 64ul
 layout(buffer_reference, scalar, buffer_reference_align = 8) readonly buffer GeometryEntryRef { GeometryEntry v; };
 layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer InstanceEntryRef { InstanceEntry v; };
 InstanceEntry instance_entry(uint inst) {
@@ -228,7 +154,7 @@ uint spread_launch_row(uint y, uint rows) {
 #define LAUNCH_RAY() \
     (spread_launch_row(gl_LaunchIDEXT.y, gl_LaunchSizeEXT.y) * pc.launch_width + gl_LaunchIDEXT.x)
 
-Ray load_ray(uint ray) { return RayRef(pc.rays + 32ul * uint64_t(ray)).v; }
+Ray load_ray(uint ray) { return RayRef(pc.rays + RAY_SIZE * uint64_t(ray)).v; }
 // Packet kernels keep lanes without a ray in the loop: they get an empty
 // ray (tmin = tmax = 0) instead of a load past the ray buffer.
 Ray load_ray_or_none(uint ray, bool live) {
@@ -236,8 +162,8 @@ Ray load_ray_or_none(uint ray, bool live) {
     return Ray(vec3(0.0), 0.0, vec3(0.0, 0.0, 1.0), 0.0);
 }
 
-void store_stats(uint ray, RayStats s) { StatsRef(pc.stats + STATS_SIZE * uint64_t(ray)).v = s; }
-RayStats load_stats(uint ray) { return StatsRef(pc.stats + STATS_SIZE * uint64_t(ray)).v; }
+void store_stats(uint ray, RayStats s) { StatsRef(pc.stats + RAY_STATS_SIZE * uint64_t(ray)).v = s; }
+RayStats load_stats(uint ray) { return StatsRef(pc.stats + RAY_STATS_SIZE * uint64_t(ray)).v; }
 
 // The stored record (generated from src/layout/record.rs): HitRecord,
 // HIT_SIZE, load_record / store_record / load_t for AoS and SoA.

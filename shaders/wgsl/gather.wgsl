@@ -24,7 +24,7 @@
 // Bindings (group 0), all storage buffers of 32-bit words unless noted:
 //   0  acceleration_structure      the TLAS; instance custom index = the
 //                                  scene's instance index
-//   1  Params (read)               see below
+//   1  Params (read)               WgslParams in src/layout/shared.rs
 //   2  array<Ray> (read)           32 bytes each: origin, tmin, dir, tmax
 //   3  array<u32> (read_write)     hit slots, ray_count * capacity hits
 //   4  array<RayStats> (read_write) 40 bytes per ray
@@ -45,36 +45,11 @@ override SOA: bool = false;
 override SORTED: bool = true;
 override MODE: u32 = 0u;
 
-struct Params {
-    ray_count: u32,
-    launch_width: u32,
-    capacity: u32,      // hit slots per ray (N, or the all-hit capacity)
-    merge_eps: f32,
-    flags: u32,         // 1: merge duplicates; 8: FLAG_SPREAD
-    slots: u32,         // ray_count * capacity (SoA array length)
-    pad0: u32,
-    pad1: u32,
-}
-
-struct Ray {
-    origin: vec3<f32>,
-    tmin: f32,
-    dir: vec3<f32>,
-    tmax: f32,
-}
-
-struct RayStats {
-    count: u32,       // hits stored
-    found: u32,       // distinct crossings seen
-    swaps: u32,       // record moves by the sort
-    candidates: u32,  // candidates offered
-    flags: u32,       // 1: culling flagged the ray for the tie probe
-    passes: u32,
-    committed: f32,   // culling: final committed t; else +inf
-    sort_steps: u32,  // iterations of the sort's loops
-    sort_groups: f32, // SIMD utilisation sums: 0 here, this kernel uses no
-    sort_full: f32,   // subgroup ops (wgpu's SUBGROUP feature is optional)
-}
+// Params, Ray, SortSimd, RayStats, InstanceEntry and the FLAG_* and RAY_*
+// constants are generated from src/layout/shared.rs (the Rust mirrors and
+// the GLSL header come from the same description) and appended by build.rs.
+// RayStats.simd stays 0 here but for steps: this kernel uses no subgroup
+// ops (wgpu's SUBGROUP feature is optional).
 
 struct Hit {
     t: f32,
@@ -82,17 +57,6 @@ struct Hit {
     prim: u32,
     geom: u32,
     inst: u32,
-}
-
-// InstanceEntry in multihit.glsl: 64 bytes.
-struct InstanceEntry {
-    row0: vec4<f32>,
-    row1: vec4<f32>,
-    row2: vec4<f32>,
-    first_geometry: u32,
-    pad0: u32,
-    pad1: u32,
-    pad2: u32,
 }
 
 struct State {
@@ -116,9 +80,6 @@ struct State {
 @group(0) @binding(8) var<storage, read> ids: array<u32>;
 @group(0) @binding(9) var<storage, read> vertices: array<f32>;
 
-const FLAG_MERGE: u32 = 1u;
-const FLAG_SPREAD: u32 = 8u;  // rows of workgroups in spread order (CPU devices)
-const RAY_TIED: u32 = 1u;
 fn inf() -> f32 { return bitcast<f32>(0x7f800000u); }
 
 // Stored hits carry t and key only (load_record / store_record are
@@ -168,7 +129,7 @@ fn triangle(base: u32, p: u32) -> vec3<u32> {
 fn world_vertex(ie: InstanceEntry, base: u32, v: u32) -> vec3<f32> {
     let w = base + 3u * v;
     let p = vec4<f32>(vertices[w], vertices[w + 1u], vertices[w + 2u], 1.0);
-    return vec3<f32>(dot(ie.row0, p), dot(ie.row1, p), dot(ie.row2, p));
+    return vec3<f32>(dot(ie.rows[0], p), dot(ie.rows[1], p), dot(ie.rows[2], p));
 }
 
 fn max_abs(p: vec3<f32>) -> f32 { return max(max(abs(p.x), abs(p.y)), abs(p.z)); }
@@ -362,7 +323,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation
     if MODE == 2u {
         let s = stats[ray];
         if (s.flags & RAY_TIED) == 0u { return; }
-        g = State(s.count, s.found, s.swaps, s.candidates, s.committed, s.sort_steps);
+        g = State(s.count, s.found, s.swaps, s.candidates, s.committed, s.simd.steps);
         lo = max(r.tmin, s.committed - tie_slack(s.committed));
         hi = min(r.tmax, s.committed + 2.0 * tie_slack(s.committed));
     }
@@ -386,12 +347,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(local_invocation
     }
     if MODE == 2u {
         let s = stats[ray];
-        stats[ray] = RayStats(g.count, g.found, g.swaps, g.candidates, s.flags, s.passes + 1u, s.committed, g.steps, 0.0, 0.0);
+        stats[ray] = RayStats(g.count, g.found, g.swaps, g.candidates, s.flags, s.passes + 1u, s.committed, SortSimd(g.steps, 0.0, 0.0));
         return;
     }
     var flags = 0u;
     if MODE == 1u && g.count == params.capacity && g.committed < inf() {
         if g.committed - farthest_t(base, g.count) <= tie_slack(g.committed) { flags = RAY_TIED; }
     }
-    stats[ray] = RayStats(g.count, g.found, g.swaps, g.candidates, flags, 1u, g.committed, g.steps, 0.0, 0.0);
+    stats[ray] = RayStats(g.count, g.found, g.swaps, g.candidates, flags, 1u, g.committed, SortSimd(g.steps, 0.0, 0.0));
 }

@@ -28,50 +28,13 @@ use build::triangle_bvh;
 use glam::DVec3;
 use std::collections::HashMap;
 
-/// One node, 32 bytes (`BvhNode` in bvh.glsl): inner nodes have `count` 0
-/// and children `first`, `first + 1`; leaves hold triangles `first ..
-/// first + count`.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct BvhNode {
-    pub lo: [f32; 3],
-    pub first: u32,
-    pub hi: [f32; 3],
-    pub count: u32,
-}
-const _: () = assert!(std::mem::size_of::<BvhNode>() == 32);
-
-/// One triangle in world space with the caller's ids, 48 bytes (`BvhTri`).
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct BvhTri {
-    pub v0: [f32; 3],
-    pub inst: u32,
-    pub v1: [f32; 3],
-    pub geom: u32,
-    pub v2: [f32; 3],
-    pub prim: u32,
-}
-const _: () = assert!(std::mem::size_of::<BvhTri>() == 48);
-
-/// One instance of a two-level BVH, 64 bytes (`BvhInstance` in bvh.glsl):
-/// world to object space (rows of a 3x4 affine) and the root node of its
-/// mesh's BVH.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct BvhInstance {
-    pub to_object: [[f32; 4]; 3],
-    pub root: u32,
-    pub inst: u32,
-    pub pad: [u32; 2],
-}
-const _: () = assert!(std::mem::size_of::<BvhInstance>() == 64);
-
-/// A top-level leaf's `count`: one instance, `first` its [`BvhInstance`].
-pub const INSTANCE_LEAF: u32 = 0x8000_0000;
-/// `BvhTri::inst` of a two-level BVH's triangles: the instance the
-/// traversal is in.
-pub const CURRENT_INSTANCE: u32 = u32::MAX;
+/// The device records of the own BVH (generated from src/layout/shared.rs
+/// with bvh.glsl's): nodes, triangles, two-level instances, and the
+/// markers a top-level leaf and a mesh tree's triangles carry.
+pub use crate::layout::{
+    BvhInstance, BvhNode, BvhTri, BVH_CURRENT_INSTANCE as CURRENT_INSTANCE,
+    BVH_INSTANCE_LEAF as INSTANCE_LEAF,
+};
 
 pub struct Bvh {
     pub nodes: Vec<BvhNode>,

@@ -1,30 +1,18 @@
 //! The first-hit baseline (paper Figure 4): opaque traversal, closest-hit.
 
-use super::{bary_define, layout_define, spirv, Launch};
-use crate::error::Result;
+use super::variants::{Source, Variant};
+use super::Stages;
 use crate::query::HitLayout;
-use crate::vk::{AccelStruct, Context, RtShaders};
-use std::sync::Arc;
 
 pub struct FirstHitPass;
 
 impl FirstHitPass {
-    pub fn build(
-        ctx: &Arc<Context>,
-        tlas: &AccelStruct,
-        layout: HitLayout,
-        bary: bool,
-    ) -> Result<Launch> {
-        let defs = [layout_define(layout), bary_define(bary)];
-        Launch::pipeline(
-            ctx,
-            tlas,
-            &RtShaders {
-                raygen: spirv("gather/firsthit.rgen", &defs)?,
-                miss: spirv("gather/gather.rmiss", &[])?,
-                any_hit: None,
-                closest_hit: Some(spirv("gather/firsthit.rchit", &defs)?),
-            },
-        )
+    pub(crate) fn stages(layout: HitLayout, bary: bool) -> Stages {
+        let v = |s| Variant::of(s).layout(layout.into()).bary(bary);
+        Stages::Pipeline {
+            raygen: v(Source::FirstHitRgen),
+            any_hit: None,
+            closest_hit: Some(v(Source::FirstHitRchit)),
+        }
     }
 }

@@ -17,75 +17,128 @@ pub use scan::{ScanBuffers, ScanPass};
 pub use sort::SortPass;
 
 use crate::error::{Error, Result};
-use crate::query::{HitLayout, SortMode};
+use crate::query::{Backend, HitLayout, Method, Query, SortMode, Traversal};
 use crate::vk::{
-    AccelStruct, ComputePipeline, Context, DescriptorSet, RayTracingPipeline, RtShaders,
+    AccelStruct, ComputePipeline, Context, DescriptorSet, DeviceInfo, RayTracingPipeline, RtShaders,
 };
 use ash::vk;
 use layout::PushConstants;
 use std::sync::Arc;
+use variants::{Layout, Order, Source, Variant, Walk};
 
 static SHADERS: &[(&str, &[u8])] = include!(concat!(env!("OUT_DIR"), "/shaders.rs"));
 
-/// The SPIR-V of one variant.
-pub(crate) fn spirv(file: &str, defines: &[&str]) -> Result<&'static [u8]> {
-    let name = variants::variant_name(file, defines);
+/// What a gather pass does with candidates (`MODE_*` in multihit.glsl).
+pub use variants::Mode as GatherMode;
+
+/// The SPIR-V of one variant. Every variant a valid query needs is
+/// compiled (`tests::every_valid_query_has_its_shaders`): a miss is a bug.
+pub(crate) fn spirv(v: &Variant) -> Result<&'static [u8]> {
+    let name = v.name();
     SHADERS
         .iter()
         .find(|(n, _)| *n == name)
         .map(|(_, b)| *b)
-        .ok_or_else(|| Error::Query(format!("no compiled shader variant {name}")))
+        .ok_or_else(|| Error::Internal(format!("no compiled shader variant {name}")))
 }
 
-/// The define of the compute backend's resolved traversal (`Auto` is
-/// resolved by the tracer before a kernel is chosen).
-pub(crate) fn bvh_define(walk: crate::query::Traversal) -> &'static str {
-    match walk {
-        crate::query::Traversal::Packet => variants::BVH_DEFINES[1],
-        _ => variants::BVH_DEFINES[0],
+impl From<HitLayout> for Layout {
+    fn from(l: HitLayout) -> Self {
+        match l {
+            HitLayout::Aos => Layout::Aos,
+            HitLayout::Soa => Layout::Soa,
+        }
     }
 }
 
-pub(crate) fn layout_define(l: HitLayout) -> &'static str {
-    match l {
-        HitLayout::Aos => variants::LAYOUT_DEFINES[0],
-        HitLayout::Soa => variants::LAYOUT_DEFINES[1],
+impl From<SortMode> for Order {
+    fn from(s: SortMode) -> Self {
+        match s {
+            SortMode::Progressive => Order::Progressive,
+            SortMode::PostPass | SortMode::None => Order::Unsorted,
+        }
     }
 }
 
-pub(crate) fn bary_define(on: bool) -> &'static str {
-    variants::BARY_DEFINES[on as usize]
+/// The own BVH's kernel for a resolved traversal (`Auto` is resolved by the
+/// tracer before a kernel is chosen).
+pub(crate) fn walk_of(t: Traversal) -> Walk {
+    match t {
+        Traversal::Packet => Walk::Packet,
+        _ => Walk::Lane,
+    }
 }
 
-pub(crate) fn simd_define(ballot: bool) -> &'static str {
-    variants::SIMD_DEFINES[ballot as usize]
+/// Where the device has subgroup ballots: they pick a stage's variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Ballots {
+    pub any_hit: bool,
+    pub compute: bool,
 }
 
-/// What a gather pass does with candidates (`MODE_*` in multihit.glsl).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum GatherMode {
-    Keep = 0,
-    Cull = 1,
-    Probe = 2,
+impl Ballots {
+    pub fn of(info: &DeviceInfo) -> Self {
+        Self {
+            any_hit: info.ballot_any_hit,
+            compute: info.ballot_compute,
+        }
+    }
 }
 
-/// Defines of the shared gather body (`insert.glsl`), in `variants.rs` order.
-pub(crate) fn gather_defines(
-    l: HitLayout,
-    s: SortMode,
-    bary: bool,
+/// The shaders of one traversal pass: a ray tracing pipeline's stages
+/// (its miss shader is always `gather.rmiss`), or one compute kernel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Stages {
+    Pipeline {
+        raygen: Variant,
+        any_hit: Option<Variant>,
+        closest_hit: Option<Variant>,
+    },
+    /// A ray-query, own-BVH or WGSL kernel (told apart by the variant).
+    Kernel(Variant),
+}
+
+impl Stages {
+    /// Every shader of the pass (what `Launch::build` compiles).
+    #[cfg(test)]
+    pub fn variants(&self) -> Vec<Variant> {
+        match *self {
+            Self::Pipeline {
+                raygen,
+                any_hit,
+                closest_hit,
+            } => [
+                Some(raygen),
+                Some(Variant::of(Source::GatherMiss)),
+                any_hit,
+                closest_hit,
+            ]
+            .into_iter()
+            .flatten()
+            .collect(),
+            Self::Kernel(v) => vec![v],
+        }
+    }
+}
+
+/// The traversal pass `q`'s method runs in `mode`, with `walk` the compute
+/// backend's resolved traversal.
+pub(crate) fn traversal_stages(
+    q: &Query,
     mode: GatherMode,
-) -> [&'static str; 4] {
-    let sort = match s {
-        SortMode::Progressive => variants::SORT_DEFINES[0],
-        SortMode::PostPass | SortMode::None => variants::SORT_DEFINES[1],
-    };
-    [
-        layout_define(l),
-        sort,
-        bary_define(bary),
-        variants::MODE_DEFINES[mode as usize],
-    ]
+    walk: Traversal,
+    ballots: Ballots,
+) -> Result<Stages> {
+    Ok(match q.method {
+        Method::FirstHit if q.backend == Backend::Pipeline => {
+            FirstHitPass::stages(q.layout, q.barycentrics)
+        }
+        // One closest-hit traversal: the re-trace kernel's first pass
+        // (N = 1 ends it there).
+        Method::FirstHit | Method::EpsRetrace => EpsRetracePass::stages(q, walk, ballots)?,
+        Method::Gather | Method::Cull => GatherPass::stages(q, mode, walk, ballots),
+        Method::NextHit => NextHitPass::stages(q, walk, ballots)?,
+    })
 }
 
 /// Storage buffers of the WGSL kernel after the TLAS (bindings 1..=9 in
@@ -93,19 +146,8 @@ pub(crate) fn gather_defines(
 /// first words, the instance table, the id table, vertices.
 pub const WGSL_BUFFERS: u32 = 9;
 
-/// The WGSL kernel's `Params` (binding 1).
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct WgslParams {
-    pub ray_count: u32,
-    pub launch_width: u32,
-    pub capacity: u32,
-    pub merge_eps: f32,
-    pub flags: u32,
-    pub slots: u32,
-    pub pad: [u32; 2],
-}
-const _: () = assert!(std::mem::size_of::<WgslParams>() == 32);
+/// The WGSL kernel's `Params` (binding 1), generated from src/layout/shared.rs.
+pub use crate::layout::WgslParams;
 
 /// Ray-query workgroups are 8x8 tiles of the launch grid
 /// (`local_size_x/y` in shaders/query/*.comp).
@@ -128,18 +170,39 @@ pub enum Launch {
 }
 
 impl Launch {
-    pub(crate) fn pipeline(
-        ctx: &Arc<Context>,
-        tlas: &AccelStruct,
-        shaders: &RtShaders<'_>,
-    ) -> Result<Self> {
+    /// The pipeline of `stages`: a ray tracing pipeline, or the kernel's
+    /// compute pipeline as its variant needs (the TLAS bound for ray
+    /// queries, a descriptor set for WGSL, neither for the own BVH).
+    pub(crate) fn build(ctx: &Arc<Context>, tlas: &AccelStruct, stages: &Stages) -> Result<Self> {
+        match *stages {
+            Stages::Pipeline {
+                raygen,
+                any_hit,
+                closest_hit,
+            } => Self::pipeline(
+                ctx,
+                tlas,
+                &RtShaders {
+                    raygen: spirv(&raygen)?,
+                    miss: spirv(&Variant::of(Source::GatherMiss))?,
+                    any_hit: any_hit.as_ref().map(spirv).transpose()?,
+                    closest_hit: closest_hit.as_ref().map(spirv).transpose()?,
+                },
+            ),
+            Stages::Kernel(v) if v.source == Source::GatherWgsl => Self::wgsl(ctx, spirv(&v)?),
+            Stages::Kernel(v) if v.own_bvh.is_some() => Self::compute(ctx, spirv(&v)?),
+            Stages::Kernel(v) => Self::ray_query(ctx, tlas, spirv(&v)?),
+        }
+    }
+
+    fn pipeline(ctx: &Arc<Context>, tlas: &AccelStruct, shaders: &RtShaders<'_>) -> Result<Self> {
         let size = std::mem::size_of::<PushConstants>() as u32;
         Ok(Self::Pipeline(Box::new(RayTracingPipeline::new(
             ctx, shaders, size, tlas,
         )?)))
     }
 
-    pub(crate) fn ray_query(ctx: &Arc<Context>, tlas: &AccelStruct, code: &[u8]) -> Result<Self> {
+    fn ray_query(ctx: &Arc<Context>, tlas: &AccelStruct, code: &[u8]) -> Result<Self> {
         let size = std::mem::size_of::<PushConstants>() as u32;
         Ok(Self::RayQuery(ComputePipeline::new(
             ctx,
@@ -149,12 +212,12 @@ impl Launch {
         )?))
     }
 
-    pub(crate) fn compute(ctx: &Arc<Context>, code: &[u8]) -> Result<Self> {
+    fn compute(ctx: &Arc<Context>, code: &[u8]) -> Result<Self> {
         let size = std::mem::size_of::<PushConstants>() as u32;
         Ok(Self::Compute(ComputePipeline::new(ctx, code, size, None)?))
     }
 
-    pub(crate) fn wgsl(ctx: &Arc<Context>, code: &[u8]) -> Result<Self> {
+    fn wgsl(ctx: &Arc<Context>, code: &[u8]) -> Result<Self> {
         Ok(Self::Wgsl(ComputePipeline::with_bindings(
             ctx,
             code,
@@ -188,5 +251,89 @@ impl Launch {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::query::{MaxHits, Output};
+
+    /// Every query `Query::validate` accepts, on every backend, with and
+    /// without subgroup ballots: each shader its passes ask for is
+    /// compiled (a miss would be a library bug at run time).
+    #[test]
+    fn every_valid_query_has_its_shaders() {
+        let mut checked = 0;
+        for backend in [
+            Backend::Pipeline,
+            Backend::RayQuery,
+            Backend::Wgsl,
+            Backend::Compute,
+        ] {
+            for method in [
+                Method::FirstHit,
+                Method::Gather,
+                Method::Cull,
+                Method::NextHit,
+                Method::EpsRetrace,
+            ] {
+                for layout in [HitLayout::Aos, HitLayout::Soa] {
+                    for sort in [SortMode::Progressive, SortMode::PostPass, SortMode::None] {
+                        for max_hits in [MaxHits::N(1), MaxHits::N(4), MaxHits::All] {
+                            for barycentrics in [false, true] {
+                                for output in [Output::Fixed, Output::Exact] {
+                                    let q = Query {
+                                        backend,
+                                        method,
+                                        layout,
+                                        sort,
+                                        max_hits,
+                                        barycentrics,
+                                        output,
+                                        ..Query::default()
+                                    };
+                                    if q.validate().is_ok() {
+                                        checked += check(&q);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert!(checked > 500, "{checked} shader lookups");
+    }
+
+    /// The variants `q` needs in every mode its method runs, for each
+    /// traversal and ballot setting; returns how many were looked up.
+    fn check(q: &Query) -> usize {
+        let modes: &[GatherMode] = match q.method {
+            Method::Cull => &[GatherMode::Cull, GatherMode::Probe, GatherMode::Keep],
+            _ => &[GatherMode::Keep],
+        };
+        let mut n = 0;
+        for &mode in modes {
+            for walk in [Traversal::Lane, Traversal::Packet] {
+                for (any_hit, compute) in [(false, false), (true, true), (false, true)] {
+                    let b = Ballots { any_hit, compute };
+                    let stages = traversal_stages(q, mode, walk, b)
+                        .unwrap_or_else(|e| panic!("{}: {e}", q.label()));
+                    let mut vs = stages.variants();
+                    if q.sort == SortMode::PostPass {
+                        vs.push(SortPass::variant(q.layout, q.barycentrics, compute));
+                    }
+                    if q.output == Output::Exact {
+                        vs.push(Variant::of(Source::Scan));
+                    }
+                    for v in vs {
+                        assert!(spirv(&v).is_ok(), "{}: no {}", q.label(), v.name());
+                        n += 1;
+                    }
+                }
+            }
+        }
+        n
     }
 }

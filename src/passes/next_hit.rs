@@ -1,70 +1,47 @@
 //! Exact next-hit (multi-pass) and epsilon re-trace: the methods that find
 //! hits one traversal at a time (`nexthit.glsl`, `gather/eps.rgen`).
 
-use super::{bary_define, layout_define, simd_define, spirv, Launch};
+use super::variants::{Source, Variant};
+use super::{walk_of, Ballots, Stages};
 use crate::error::{Error, Result};
 use crate::query::{Backend, Query, Traversal};
-use crate::vk::{AccelStruct, Context, RtShaders};
-use std::sync::Arc;
 
 /// The shaders of a one-hit-per-traversal method in both forms.
 struct OneHitShaders {
     what: &'static str,
-    raygen: &'static str,
-    any_hit: Option<&'static str>,
-    closest_hit: Option<&'static str>,
-    compute: &'static str,
+    raygen: Source,
+    any_hit: Option<Source>,
+    closest_hit: Option<Source>,
+    compute: Source,
 }
 
-fn build(
-    ctx: &Arc<Context>,
-    tlas: &AccelStruct,
-    q: &Query,
-    walk: Traversal,
-    s: OneHitShaders,
-) -> Result<Launch> {
-    let defs = [layout_define(q.layout), bary_define(q.barycentrics)];
-    let compute_defs = [defs[0], defs[1], simd_define(ctx.info().ballot_compute)];
-    match q.backend {
-        Backend::Pipeline => Launch::pipeline(
-            ctx,
-            tlas,
-            &RtShaders {
-                raygen: spirv(s.raygen, &defs)?,
-                miss: spirv("gather/gather.rmiss", &[])?,
-                any_hit: s.any_hit.map(|f| spirv(f, &defs)).transpose()?,
-                closest_hit: s.closest_hit.map(|f| spirv(f, &defs)).transpose()?,
-            },
-        ),
-        Backend::RayQuery => Launch::ray_query(ctx, tlas, spirv(s.compute, &compute_defs)?),
-        Backend::Wgsl => Err(Error::Query(format!("{} has no WGSL kernel", s.what))),
-        Backend::Compute => {
-            let mut d = compute_defs.to_vec();
-            d.push(super::variants::OWN_BVH);
-            d.push(super::bvh_define(walk));
-            Launch::compute(ctx, spirv(s.compute, &d)?)
-        }
-    }
+fn stages(q: &Query, walk: Traversal, b: Ballots, s: OneHitShaders) -> Result<Stages> {
+    let v = |s| Variant::of(s).layout(q.layout.into()).bary(q.barycentrics);
+    Ok(match q.backend {
+        Backend::Pipeline => Stages::Pipeline {
+            raygen: v(s.raygen),
+            any_hit: s.any_hit.map(v),
+            closest_hit: s.closest_hit.map(v),
+        },
+        Backend::RayQuery => Stages::Kernel(v(s.compute).simd(b.compute)),
+        Backend::Wgsl => return Err(Error::Query(format!("{} has no WGSL kernel", s.what))),
+        Backend::Compute => Stages::Kernel(v(s.compute).simd(b.compute).own_bvh(walk_of(walk))),
+    })
 }
 
 pub struct NextHitPass;
 
 impl NextHitPass {
     /// `walk`: the compute backend's resolved traversal.
-    pub fn build(
-        ctx: &Arc<Context>,
-        tlas: &AccelStruct,
-        q: &Query,
-        walk: Traversal,
-    ) -> Result<Launch> {
+    pub(crate) fn stages(q: &Query, walk: Traversal, b: Ballots) -> Result<Stages> {
         let shaders = OneHitShaders {
             what: "next-hit",
-            raygen: "gather/nexthit.rgen",
-            any_hit: Some("gather/nexthit.rahit"),
+            raygen: Source::NextHitRgen,
+            any_hit: Some(Source::NextHitRahit),
             closest_hit: None,
-            compute: "query/nexthit.comp",
+            compute: Source::NextHitComp,
         };
-        build(ctx, tlas, q, walk, shaders)
+        stages(q, walk, b, shaders)
     }
 }
 
@@ -72,19 +49,14 @@ pub struct EpsRetracePass;
 
 impl EpsRetracePass {
     /// `walk`: the compute backend's resolved traversal.
-    pub fn build(
-        ctx: &Arc<Context>,
-        tlas: &AccelStruct,
-        q: &Query,
-        walk: Traversal,
-    ) -> Result<Launch> {
+    pub(crate) fn stages(q: &Query, walk: Traversal, b: Ballots) -> Result<Stages> {
         let shaders = OneHitShaders {
             what: "epsilon re-trace",
-            raygen: "gather/eps.rgen",
+            raygen: Source::EpsRgen,
             any_hit: None,
-            closest_hit: Some("gather/firsthit.rchit"),
-            compute: "query/eps.comp",
+            closest_hit: Some(Source::FirstHitRchit),
+            compute: Source::EpsComp,
         };
-        build(ctx, tlas, q, walk, shaders)
+        stages(q, walk, b, shaders)
     }
 }

@@ -3,6 +3,7 @@
 //! a multi-level parallel block scan on the GPU.
 
 use super::spirv;
+use super::variants::{Source, Variant};
 use crate::error::Result;
 use crate::vk::{shader_barrier, Buffer, ComputePipeline, Context, MemoryLocation};
 use ash::vk;
@@ -39,7 +40,7 @@ impl ScanPass {
     pub fn new(ctx: &Arc<Context>) -> Result<Self> {
         let pipeline = ComputePipeline::new(
             ctx,
-            spirv("scan/scan.comp", &[])?,
+            spirv(&Variant::of(Source::Scan))?,
             std::mem::size_of::<ScanPush>() as u32,
             None,
         )?;

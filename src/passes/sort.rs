@@ -1,7 +1,8 @@
 //! Post-traversal selection sort (paper section 2.2), one invocation per ray.
 
 use super::layout::PushConstants;
-use super::{bary_define, layout_define, simd_define, spirv};
+use super::spirv;
+use super::variants::{Source, Variant};
 use crate::error::Result;
 use crate::query::HitLayout;
 use crate::vk::{ComputePipeline, Context};
@@ -16,15 +17,17 @@ pub struct SortPass {
 }
 
 impl SortPass {
+    /// The sort's shader for `layout` and barycentrics, with or without
+    /// subgroup ballots in compute.
+    pub(crate) fn variant(layout: HitLayout, bary: bool, ballot: bool) -> Variant {
+        Variant::of(Source::SelectionSort)
+            .layout(layout.into())
+            .bary(bary)
+            .simd(ballot)
+    }
+
     pub fn new(ctx: &Arc<Context>, layout: HitLayout, bary: bool) -> Result<Self> {
-        let code = spirv(
-            "sort/selection_sort.comp",
-            &[
-                layout_define(layout),
-                bary_define(bary),
-                simd_define(ctx.info().ballot_compute),
-            ],
-        )?;
+        let code = spirv(&Self::variant(layout, bary, ctx.info().ballot_compute))?;
         let pipeline =
             ComputePipeline::new(ctx, code, std::mem::size_of::<PushConstants>() as u32, None)?;
         Ok(Self { pipeline })

@@ -1,117 +1,238 @@
-//! The one table of shader variants, shared by `build.rs` (which compiles every
-//! entry) and the passes (which look entries up by name). Structural variants
-//! are `#define`s on one GLSL body, never copied files.
+//! The shader variants, typed: a [`Variant`] is a source under `shaders/`
+//! and the options that select it, the same value for `build.rs` (which
+//! compiles every one [`shader_variants`] and [`wgsl_variants`] list) and
+//! for the passes (which ask for the one a query needs). Structural
+//! variants are `#define`s on one GLSL body, never copied files; a
+//! variant's defines and its name follow from its options.
 //!
 //! This file is also compiled by `build.rs` through `#[path]`, so it must only
 //! use `std`.
 
+/// A shader source under `shaders/`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Source {
+    GatherRgen,
+    GatherRahit,
+    GatherMiss,
+    FirstHitRgen,
+    FirstHitRchit,
+    NextHitRgen,
+    NextHitRahit,
+    EpsRgen,
+    /// The ray-query and own-BVH kernels.
+    GatherComp,
+    NextHitComp,
+    EpsComp,
+    SelectionSort,
+    Scan,
+    /// The WGSL ray-query gather kernel (naga).
+    GatherWgsl,
+}
+
+impl Source {
+    pub const fn file(self) -> &'static str {
+        match self {
+            Self::GatherRgen => "gather/gather.rgen",
+            Self::GatherRahit => "gather/gather.rahit",
+            Self::GatherMiss => "gather/gather.rmiss",
+            Self::FirstHitRgen => "gather/firsthit.rgen",
+            Self::FirstHitRchit => "gather/firsthit.rchit",
+            Self::NextHitRgen => "gather/nexthit.rgen",
+            Self::NextHitRahit => "gather/nexthit.rahit",
+            Self::EpsRgen => "gather/eps.rgen",
+            Self::GatherComp => "query/gather.comp",
+            Self::NextHitComp => "query/nexthit.comp",
+            Self::EpsComp => "query/eps.comp",
+            Self::SelectionSort => "sort/selection_sort.comp",
+            Self::Scan => "scan/scan.comp",
+            Self::GatherWgsl => "wgsl/gather.wgsl",
+        }
+    }
+}
+
 /// Hit layouts: array of structures or structure of arrays (paper §2.2).
-pub const LAYOUT_DEFINES: [&str; 2] = ["LAYOUT_AOS", "LAYOUT_SOA"];
-/// Sort modes of the gather: progressive insertion sort in any-hit, or
-/// unsorted gathering (sorted afterwards by the post pass, or not at all).
-pub const SORT_DEFINES: [&str; 2] = ["SORT_PROGRESSIVE", "SORT_UNSORTED"];
-/// Optional record fields.
-pub const BARY_DEFINES: [&str; 2] = ["BARY_OFF", "BARY_ON"];
-/// Keep-N (ignore every candidate), N-closest with node culling (accept the
-/// N-th of a full buffer), and the tie probe that follows culling.
-pub const MODE_DEFINES: [&str; 3] = ["MODE_KEEP", "MODE_CULL", "MODE_PROBE"];
-
-/// Whether a stage may use subgroup ballots, on where the device has them
-/// there: sorts measure their SIMD utilisation (`SORT_STEP` in
-/// multihit.glsl), compute kernels share out tiles on CPU devices
-/// (tiles.glsl).
-pub const SIMD_DEFINES: [&str; 2] = ["SIMD_OFF", "SIMD_ON"];
-
-/// The compute backend: the ray-query gather body over the library's own
-/// BVH (shaders/include/bvh.glsl) instead of a ray query.
-pub const OWN_BVH: &str = "OWN_BVH";
-/// The compute backend's traversal: each lane walks its own ray, or the
-/// lanes of a subgroup walk the tree together (packet).
-pub const BVH_DEFINES: [&str; 2] = ["BVH_LANE", "BVH_PACKET"];
-
-/// One shader to compile: a source under `shaders/`, its stage (by file
-/// extension) and the defines that select the variant.
-#[derive(Debug, Clone)]
-pub struct ShaderVariant {
-    pub file: &'static str,
-    pub defines: Vec<&'static str>,
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Layout {
+    Aos,
+    Soa,
 }
 
-impl ShaderVariant {
+/// The gather's order: progressive insertion sort as candidates arrive, or
+/// unsorted (sorted afterwards by the post pass, or not at all).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Order {
+    Progressive,
+    Unsorted,
+}
+
+/// What a gather does with candidates (`MODE_*` in multihit.glsl): keep-N
+/// (ignore every candidate), N-closest with node culling (accept the N-th
+/// of a full buffer), and the tie probe that follows culling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Mode {
+    Keep,
+    Cull,
+    Probe,
+}
+
+/// The compute backend's traversal of its own BVH: each lane walks its own
+/// ray, or a subgroup's lanes walk the tree together.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Walk {
+    Lane,
+    Packet,
+}
+
+/// One compiled shader: its source and options. `None`: the source has no
+/// such option (or, for `own_bvh`, traverses the driver's BVH).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Variant {
+    pub source: Source,
+    pub layout: Option<Layout>,
+    pub order: Option<Order>,
+    /// Barycentrics recorded.
+    pub bary: Option<bool>,
+    pub mode: Option<Mode>,
+    /// Subgroup ballots in this stage (sort SIMD utilisation, tile sharing).
+    pub simd: Option<bool>,
+    /// The compute backend: the own BVH, traversed so.
+    pub own_bvh: Option<Walk>,
+}
+
+impl Variant {
+    pub const fn of(source: Source) -> Self {
+        Self {
+            source,
+            layout: None,
+            order: None,
+            bary: None,
+            mode: None,
+            simd: None,
+            own_bvh: None,
+        }
+    }
+
+    pub const fn layout(mut self, l: Layout) -> Self {
+        self.layout = Some(l);
+        self
+    }
+
+    pub const fn order(mut self, o: Order) -> Self {
+        self.order = Some(o);
+        self
+    }
+
+    pub const fn bary(mut self, on: bool) -> Self {
+        self.bary = Some(on);
+        self
+    }
+
+    pub const fn mode(mut self, m: Mode) -> Self {
+        self.mode = Some(m);
+        self
+    }
+
+    pub const fn simd(mut self, on: bool) -> Self {
+        self.simd = Some(on);
+        self
+    }
+
+    pub const fn own_bvh(mut self, w: Walk) -> Self {
+        self.own_bvh = Some(w);
+        self
+    }
+
+    /// The `#define`s the source is compiled with, in a fixed order.
+    pub fn defines(&self) -> Vec<&'static str> {
+        let mut d = Vec::new();
+        if let Some(l) = self.layout {
+            d.push(match l {
+                Layout::Aos => "LAYOUT_AOS",
+                Layout::Soa => "LAYOUT_SOA",
+            });
+        }
+        if let Some(o) = self.order {
+            d.push(match o {
+                Order::Progressive => "SORT_PROGRESSIVE",
+                Order::Unsorted => "SORT_UNSORTED",
+            });
+        }
+        if let Some(b) = self.bary {
+            d.push(if b { "BARY_ON" } else { "BARY_OFF" });
+        }
+        if let Some(m) = self.mode {
+            d.push(match m {
+                Mode::Keep => "MODE_KEEP",
+                Mode::Cull => "MODE_CULL",
+                Mode::Probe => "MODE_PROBE",
+            });
+        }
+        if let Some(s) = self.simd {
+            d.push(if s { "SIMD_ON" } else { "SIMD_OFF" });
+        }
+        if let Some(w) = self.own_bvh {
+            d.push("OWN_BVH");
+            d.push(match w {
+                Walk::Lane => "BVH_LANE",
+                Walk::Packet => "BVH_PACKET",
+            });
+        }
+        d
+    }
+
+    /// The name it is compiled and found under: the file, then `+DEFINE`s.
     pub fn name(&self) -> String {
-        variant_name(self.file, &self.defines)
+        let mut s = self.source.file().to_string();
+        for d in self.defines() {
+            s.push('+');
+            s.push_str(d);
+        }
+        s
     }
 }
 
-/// The lookup key of a compiled variant.
-pub fn variant_name(file: &str, defines: &[&str]) -> String {
-    let mut s = file.to_string();
-    for d in defines {
-        s.push('+');
-        s.push_str(d);
-    }
-    s
-}
+const LAYOUTS: [Layout; 2] = [Layout::Aos, Layout::Soa];
+const ORDERS: [Order; 2] = [Order::Progressive, Order::Unsorted];
+const MODES: [Mode; 3] = [Mode::Keep, Mode::Cull, Mode::Probe];
+const WALKS: [Walk; 2] = [Walk::Lane, Walk::Packet];
+const BOOLS: [bool; 2] = [false, true];
 
-/// Every variant the library can use.
-pub fn shader_variants() -> Vec<ShaderVariant> {
-    let mut v = Vec::new();
-    let push = |v: &mut Vec<ShaderVariant>, file, defines: &[&'static str]| {
-        v.push(ShaderVariant {
-            file,
-            defines: defines.to_vec(),
-        })
-    };
-    push(&mut v, "gather/gather.rmiss", &[]);
-    push(&mut v, "scan/scan.comp", &[]);
-    for layout in LAYOUT_DEFINES {
-        for bary in BARY_DEFINES {
-            push(&mut v, "gather/firsthit.rgen", &[layout, bary]);
-            push(&mut v, "gather/nexthit.rgen", &[layout, bary]);
-            push(&mut v, "gather/nexthit.rahit", &[layout, bary]);
-            push(&mut v, "gather/eps.rgen", &[layout, bary]);
-            for simd in SIMD_DEFINES {
-                push(&mut v, "query/nexthit.comp", &[layout, bary, simd]);
-                push(&mut v, "query/eps.comp", &[layout, bary, simd]);
-                for bvh in BVH_DEFINES {
-                    push(
-                        &mut v,
-                        "query/nexthit.comp",
-                        &[layout, bary, simd, OWN_BVH, bvh],
-                    );
-                    push(
-                        &mut v,
-                        "query/eps.comp",
-                        &[layout, bary, simd, OWN_BVH, bvh],
-                    );
+/// Every GLSL variant the library can use (build.rs compiles each).
+pub fn shader_variants() -> Vec<Variant> {
+    use Source::*;
+    let mut v = vec![Variant::of(GatherMiss), Variant::of(Scan)];
+    for layout in LAYOUTS {
+        for bary in BOOLS {
+            let base = |s| Variant::of(s).layout(layout).bary(bary);
+            for s in [
+                FirstHitRgen,
+                FirstHitRchit,
+                NextHitRgen,
+                NextHitRahit,
+                EpsRgen,
+            ] {
+                v.push(base(s));
+            }
+            for simd in BOOLS {
+                v.push(base(SelectionSort).simd(simd));
+                for s in [NextHitComp, EpsComp] {
+                    v.push(base(s).simd(simd));
+                    for walk in WALKS {
+                        v.push(base(s).simd(simd).own_bvh(walk));
+                    }
                 }
             }
-            push(&mut v, "gather/firsthit.rchit", &[layout, bary]);
-            for simd in SIMD_DEFINES {
-                push(&mut v, "sort/selection_sort.comp", &[layout, bary, simd]);
-            }
-            for sort in SORT_DEFINES {
-                for mode in MODE_DEFINES {
-                    // One gather body, two entry points: pipeline and ray query.
-                    push(&mut v, "gather/gather.rgen", &[layout, sort, bary, mode]);
-                    for simd in SIMD_DEFINES {
-                        push(
-                            &mut v,
-                            "gather/gather.rahit",
-                            &[layout, sort, bary, mode, simd],
-                        );
-                        push(
-                            &mut v,
-                            "query/gather.comp",
-                            &[layout, sort, bary, mode, simd],
-                        );
-                        // The compute backend: its own BVH, same body.
-                        for bvh in BVH_DEFINES {
-                            push(
-                                &mut v,
-                                "query/gather.comp",
-                                &[layout, sort, bary, mode, simd, OWN_BVH, bvh],
-                            );
+            for order in ORDERS {
+                for mode in MODES {
+                    // One gather body, three entry points: pipeline, ray
+                    // query, own BVH.
+                    let g = |s| base(s).order(order).mode(mode);
+                    v.push(g(GatherRgen));
+                    for simd in BOOLS {
+                        v.push(g(GatherRahit).simd(simd));
+                        v.push(g(GatherComp).simd(simd));
+                        for walk in WALKS {
+                            v.push(g(GatherComp).simd(simd).own_bvh(walk));
                         }
                     }
                 }
@@ -121,18 +242,20 @@ pub fn shader_variants() -> Vec<ShaderVariant> {
     v
 }
 
-/// The WGSL ray-query gather kernel's variants (`shaders/wgsl/gather.wgsl`),
-/// named with the same defines as the GLSL body; build.rs turns them into
+/// The WGSL gather kernel's variants: build.rs turns their options into
 /// naga `override` values. No barycentrics in the WGSL kernel.
-pub fn wgsl_variants() -> Vec<ShaderVariant> {
+pub fn wgsl_variants() -> Vec<Variant> {
     let mut v = Vec::new();
-    for layout in LAYOUT_DEFINES {
-        for sort in SORT_DEFINES {
-            for mode in MODE_DEFINES {
-                v.push(ShaderVariant {
-                    file: "wgsl/gather.wgsl",
-                    defines: vec![layout, sort, BARY_DEFINES[0], mode],
-                });
+    for layout in LAYOUTS {
+        for order in ORDERS {
+            for mode in MODES {
+                v.push(
+                    Variant::of(Source::GatherWgsl)
+                        .layout(layout)
+                        .order(order)
+                        .bary(false)
+                        .mode(mode),
+                );
             }
         }
     }

@@ -26,8 +26,7 @@ use crate::passes::layout::{
     FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE, FLAG_REPEATS, FLAG_SPREAD, PUSH_CONSTANT_SIZE,
 };
 use crate::passes::{
-    EpsRetracePass, FirstHitPass, GatherMode, GatherPass, Launch, NextHitPass, ScanBuffers,
-    ScanPass, SortPass, WgslParams,
+    traversal_stages, Ballots, GatherMode, Launch, ScanBuffers, ScanPass, SortPass, WgslParams,
 };
 use crate::query::{Backend, HitLayout, MaxHits, Method, Output, Query, SortMode, Traversal};
 use crate::rays::{PacketSpread, Rays};

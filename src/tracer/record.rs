@@ -134,19 +134,8 @@ impl Tracer {
         if let Some(p) = m.get(&key) {
             return Ok(p.clone());
         }
-        let bary = q.barycentrics;
-        let (ctx, tlas, l) = (&self.ctx, &self.tlas, q.layout);
-        let p = Arc::new(match q.method {
-            Method::FirstHit if q.backend == Backend::Pipeline => {
-                FirstHitPass::build(ctx, tlas, l, bary)?
-            }
-            // One closest-hit traversal: the re-trace kernel's first pass
-            // (N = 1 ends it there).
-            Method::FirstHit => EpsRetracePass::build(ctx, tlas, q, walk)?,
-            Method::Gather | Method::Cull => GatherPass::build(ctx, tlas, q, mode, walk)?,
-            Method::NextHit => NextHitPass::build(ctx, tlas, q, walk)?,
-            Method::EpsRetrace => EpsRetracePass::build(ctx, tlas, q, walk)?,
-        });
+        let stages = traversal_stages(q, mode, walk, Ballots::of(self.ctx.info()))?;
+        let p = Arc::new(Launch::build(&self.ctx, &self.tlas, &stages)?);
         m.insert(key, p.clone());
         Ok(p)
     }

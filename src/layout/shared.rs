@@ -1,0 +1,600 @@
+//! Every struct and constant the host and the shaders share (except the
+//! hit record, `record.rs`, whose fields depend on the query), described
+//! once. `build.rs` turns the description into the GLSL declarations
+//! (`layout.glsl`, included by shaders/include/multihit.glsl), the WGSL
+//! kernel's (prepended to shaders/wgsl/gather.wgsl) and the Rust
+//! `#[repr(C)]` mirrors (`layout.rs`, included by `crate::layout`), with
+//! every field's offset asserted on both sides: `assert!(offset_of!(..))`
+//! in Rust, and for WGSL the build fails where WGSL's alignment rules would
+//! put a field elsewhere than the GLSL scalar layout does.
+//!
+//! Compiled by `build.rs` through `#[path]`, so it must only use `std`.
+
+/// A field's type.
+#[derive(Clone, Copy)]
+pub enum Ty {
+    U32,
+    F32,
+    U64,
+    Vec2,
+    Vec3,
+    Vec4,
+    UVec3,
+    /// Another struct of this description.
+    Struct(&'static str),
+    /// `n` of a type.
+    Array(&'static Ty, u32),
+}
+
+/// One field.
+pub struct Field {
+    pub name: &'static str,
+    pub ty: Ty,
+    pub doc: &'static str,
+}
+
+/// Where a struct is declared.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub enum Use {
+    /// GLSL and Rust.
+    Glsl,
+    /// GLSL, WGSL and Rust.
+    GlslWgsl,
+    /// WGSL and Rust (the WGSL kernel's own parameters).
+    Wgsl,
+}
+
+/// One struct.
+pub struct Struct {
+    pub name: &'static str,
+    pub doc: &'static str,
+    /// Rust derives beyond `Debug, Clone, Copy, Default, Pod, Zeroable`.
+    pub derives: &'static str,
+    pub used: Use,
+    pub fields: &'static [Field],
+}
+
+const fn f(name: &'static str, ty: Ty, doc: &'static str) -> Field {
+    Field { name, ty, doc }
+}
+
+use Ty::*;
+
+/// The structs, each after the ones it holds.
+pub const STRUCTS: &[Struct] = &[
+    Struct {
+        name: "Ray",
+        doc: "One ray as the shaders read it: 32 bytes.",
+        derives: "PartialEq, serde::Serialize",
+        used: Use::GlslWgsl,
+        fields: &[
+            f("origin", Vec3, ""),
+            f("tmin", F32, "hits need t >= tmin"),
+            f("dir", Vec3, "need not be unit length: t is in units of |dir|"),
+            f("tmax", F32, "and t <= tmax"),
+        ],
+    },
+    Struct {
+        name: "SortSimd",
+        doc: "The sort's SIMD utilisation counters of one ray (SORT_STEP in \
+              multihit.glsl): utilisation over any set of rays is sum(full) / sum(groups).",
+        derives: "PartialEq, serde::Serialize",
+        used: Use::GlslWgsl,
+        fields: &[
+            f("steps", U32, "iterations of the sort's loops this ray ran"),
+            f("groups", F32, "sum over those steps of 1 / (active lanes of the subgroup)"),
+            f("full", F32, "sum over those steps of 1 / (subgroup size)"),
+        ],
+    },
+    Struct {
+        name: "RayStats",
+        doc: "Per-ray counters the shaders write once per ray: 40 bytes.",
+        derives: "PartialEq, serde::Serialize",
+        used: Use::GlslWgsl,
+        fields: &[
+            f("count", U32, "hits stored (and returned) for this ray"),
+            f(
+                "found",
+                U32,
+                "distinct crossings seen, stored or not (after merging); past a full \
+                 buffer nothing is left to merge with, so a crossing met twice there counts \
+                 twice: overflow is still detected exactly",
+            ),
+            f("swaps", U32, "record moves made by the sort"),
+            f("candidates", U32, "candidates offered (any-hit invocations), before merging"),
+            f("flags", U32, "RAY_TIED, RAY_OVERFLOWED"),
+            f("passes", U32, "traversals this ray took (2 for probed rays)"),
+            f(
+                "committed",
+                F32,
+                "culling: the final committed t; otherwise +inf (first-hit: the hit's t)",
+            ),
+            f("simd", Struct("SortSimd"), "the sort's SIMD utilisation counters"),
+        ],
+    },
+    Struct {
+        name: "PushConstants",
+        doc: "Push constants of every pass: 128 bytes, the least \
+              maxPushConstantsSize a device may have. In GLSL the push-constant block `pc`.",
+        derives: "",
+        used: Use::Glsl,
+        fields: &[
+            f("rays", U64, "Ray[ray_count]"),
+            f(
+                "hits",
+                U64,
+                "hit slots: ray_count x capacity records (AoS) or field arrays (SoA)",
+            ),
+            f("stats", U64, "RayStats[ray_count]"),
+            f("geoms", U64, "GeometryEntry per geometry of each mesh"),
+            f("instances", U64, "InstanceEntry per scene instance"),
+            f("slots", U64, "ray_count x capacity, the SoA field array length"),
+            f("ray_count", U32, ""),
+            f("launch_width", U32, "rays launch as a 2D grid: ray = y * launch_width + x"),
+            f("capacity", U32, "hit slots per ray: N, or the all-hit capacity"),
+            f(
+                "merge_eps",
+                F32,
+                "|dt| within which adjacent reports of one surface may be one crossing",
+            ),
+            f("flags", U32, "FLAG_*"),
+            f("retrace_eps", F32, "epsilon re-trace: the step past each hit, in t units"),
+            f(
+                "offsets",
+                U64,
+                "FLAG_CSR: uint offsets[ray_count + 1], ray r's slots are offsets[r] .. offsets[r + 1]",
+            ),
+            f("ids", U64, "the id table: driver indices -> the caller's (caller_ids)"),
+            f("bvh_nodes", U64, "compute backend: its own BVH's nodes (src/bvh), else 0"),
+            f("bvh_tris", U64, "and triangles"),
+            f("bvh_instances", U64, "two levels: BvhInstance per scene instance, else 0"),
+            f(
+                "tiles",
+                U64,
+                "compute kernels on a CPU device: the tile counter (tiles.glsl), else 0",
+            ),
+            f("bvh_status", U64, "compute backend: its traversal guard (BvhStatus), else 0"),
+        ],
+    },
+    Struct {
+        name: "GeometryEntry",
+        doc: "One entry of the geometry table (pc.geoms), per mesh geometry: the device \
+              addresses of its triangles' vertex indices (the caller's order) and of its \
+              vertices (mesh space).",
+        derives: "",
+        used: Use::Glsl,
+        fields: &[f("indices", U64, ""), f("vertices", U64, "")],
+    },
+    Struct {
+        name: "InstanceEntry",
+        doc: "One entry of the instance table (pc.instances), per scene instance: the rows \
+              of its object-to-world transform, which the merge rule needs to place a \
+              stored hit's triangle, and its mesh's first geometry-table entry.",
+        derives: "",
+        used: Use::GlslWgsl,
+        fields: &[
+            f("rows", Array(&Vec4, 3), "object to world, rows of a 3x4 affine"),
+            f("first_geometry", U32, ""),
+            f("pad", Array(&U32, 3), ""),
+        ],
+    },
+    Struct {
+        name: "BvhNode",
+        doc: "One node of the own BVH, 32 bytes: inner nodes have count 0 and children \
+              first, first + 1; leaves hold triangles first .. first + count (a top-level \
+              leaf of two levels: count BVH_INSTANCE_LEAF, first its BvhInstance).",
+        derives: "",
+        used: Use::Glsl,
+        fields: &[
+            f("lo", Vec3, ""),
+            f("first", U32, ""),
+            f("hi", Vec3, ""),
+            f("count", U32, ""),
+        ],
+    },
+    Struct {
+        name: "BvhTri",
+        doc: "One triangle of the own BVH with the caller's ids, 48 bytes (inst: \
+              BVH_CURRENT_INSTANCE in a two-level BVH's mesh trees).",
+        derives: "",
+        used: Use::Glsl,
+        fields: &[
+            f("v0", Vec3, ""),
+            f("inst", U32, ""),
+            f("v1", Vec3, ""),
+            f("geom", U32, ""),
+            f("v2", Vec3, ""),
+            f("prim", U32, ""),
+        ],
+    },
+    Struct {
+        name: "BvhInstance",
+        doc: "One instance of a two-level BVH, 64 bytes: world to object space and the \
+              root node of its mesh's BVH.",
+        derives: "",
+        used: Use::Glsl,
+        fields: &[
+            f("to_object", Array(&Vec4, 3), "rows of a 3x4 affine"),
+            f("root", U32, ""),
+            f("inst", U32, "the scene instance"),
+            f("pad", Array(&U32, 2), ""),
+        ],
+    },
+    Struct {
+        name: "BvhStatus",
+        doc: "The compute backend's traversal guard: a traversal past max_steps steps \
+              ends and counts itself in aborted, which the host turns into an error.",
+        derives: "",
+        used: Use::Glsl,
+        fields: &[
+            f(
+                "aborted",
+                U32,
+                "traversals that took more than max_steps steps (next-hit and epsilon \
+                 re-trace trace a ray several times)",
+            ),
+            f("max_steps", U32, "steps (nodes visited) a traversal may take: Bvh::max_visits"),
+        ],
+    },
+    Struct {
+        name: "WgslParams",
+        doc: "The WGSL kernel's parameters (binding 1; `Params` in gather.wgsl).",
+        derives: "",
+        used: Use::Wgsl,
+        fields: &[
+            f("ray_count", U32, ""),
+            f("launch_width", U32, ""),
+            f("capacity", U32, "hit slots per ray (N, or the all-hit capacity)"),
+            f("merge_eps", F32, ""),
+            f("flags", U32, "FLAG_MERGE, FLAG_SPREAD"),
+            f("slots", U32, "ray_count x capacity (SoA array length)"),
+            f("pad", Array(&U32, 2), ""),
+        ],
+    },
+];
+
+/// Sizes the code relies on beyond the structs' own (push constants must
+/// fit the least maxPushConstantsSize).
+pub const SIZES: &[(&str, u32)] = &[
+    ("Ray", 32),
+    ("RayStats", 40),
+    ("PushConstants", 128),
+    ("GeometryEntry", 16),
+    ("InstanceEntry", 64),
+    ("BvhNode", 32),
+    ("BvhTri", 48),
+    ("BvhInstance", 64),
+    ("BvhStatus", 8),
+    ("WgslParams", 32),
+];
+
+/// One shared constant.
+pub struct Const {
+    pub name: &'static str,
+    pub value: u32,
+    pub doc: &'static str,
+    /// Declared in WGSL too.
+    pub wgsl: bool,
+}
+
+const fn c(name: &'static str, value: u32, wgsl: bool, doc: &'static str) -> Const {
+    Const {
+        name,
+        value,
+        doc,
+        wgsl,
+    }
+}
+
+/// `PushConstants::flags` bits, `RayStats::flags` bits, and the own BVH's
+/// markers.
+pub const CONSTS: &[Const] = &[
+    c(
+        "FLAG_MERGE",
+        1,
+        true,
+        "merge reports of one crossing (same_crossing)",
+    ),
+    c(
+        "FLAG_ALL_HITS",
+        2,
+        false,
+        "max hits = all: detect overflow past capacity",
+    ),
+    c(
+        "FLAG_CSR",
+        4,
+        false,
+        "exact-size output: per-ray slots from a prefix sum of counts",
+    ),
+    c(
+        "FLAG_SPREAD",
+        8,
+        true,
+        "CPU device: rows of work in spread order (spread_row)",
+    ),
+    c(
+        "FLAG_REPEATS",
+        16,
+        false,
+        "own BVH with spatial splits: a triangle may be met twice",
+    ),
+    c(
+        "RAY_TIED",
+        1,
+        true,
+        "culling ended with the N-th hit within the tie slack of the committed t: the tie \
+         probe traces the ray again",
+    ),
+    c(
+        "RAY_OVERFLOWED",
+        2,
+        false,
+        "the ray had more crossings than its slots (all-hit)",
+    ),
+    c(
+        "BVH_INSTANCE_LEAF",
+        0x8000_0000,
+        false,
+        "a top-level leaf's count: one instance, first its BvhInstance",
+    ),
+    c(
+        "BVH_CURRENT_INSTANCE",
+        0xffff_ffff,
+        false,
+        "BvhTri::inst of a two-level BVH: the instance being traversed",
+    ),
+];
+
+/// GLSL name, WGSL name, Rust name, size, scalar alignment, WGSL alignment.
+fn scalar(ty: &Ty) -> Option<(&'static str, &'static str, &'static str, u32, u32, u32)> {
+    Some(match ty {
+        U32 => ("uint", "u32", "u32", 4, 4, 4),
+        F32 => ("float", "f32", "f32", 4, 4, 4),
+        U64 => ("uint64_t", "", "u64", 8, 8, 8),
+        Vec2 => ("vec2", "vec2<f32>", "[f32; 2]", 8, 4, 8),
+        Vec3 => ("vec3", "vec3<f32>", "[f32; 3]", 12, 4, 16),
+        Vec4 => ("vec4", "vec4<f32>", "[f32; 4]", 16, 4, 16),
+        UVec3 => ("uvec3", "vec3<u32>", "[u32; 3]", 12, 4, 16),
+        _ => return None,
+    })
+}
+
+fn find(name: &str) -> &'static Struct {
+    STRUCTS
+        .iter()
+        .find(|s| s.name == name)
+        .unwrap_or_else(|| panic!("layout: no struct {name}"))
+}
+
+fn align_up(x: u32, a: u32) -> u32 {
+    x.div_ceil(a) * a
+}
+
+/// (size, alignment) under GLSL's scalar layout (and Rust's repr(C) with
+/// arrays for vectors).
+pub fn scalar_layout(ty: &Ty) -> (u32, u32) {
+    match ty {
+        Struct(n) => {
+            let s = find(n);
+            let (mut off, mut al) = (0, 4);
+            for fl in s.fields {
+                let (sz, a) = scalar_layout(&fl.ty);
+                off = align_up(off, a) + sz;
+                al = al.max(a);
+            }
+            (align_up(off, al), al)
+        }
+        Array(t, n) => {
+            let (sz, a) = scalar_layout(t);
+            (sz * n, a)
+        }
+        t => {
+            let (_, _, _, sz, a, _) = scalar(t).unwrap();
+            (sz, a)
+        }
+    }
+}
+
+/// (size, alignment) under WGSL's storage-buffer rules.
+pub fn wgsl_layout(ty: &Ty) -> (u32, u32) {
+    match ty {
+        Struct(n) => {
+            let s = find(n);
+            let (mut off, mut al) = (0, 4);
+            for fl in s.fields {
+                let (sz, a) = wgsl_layout(&fl.ty);
+                off = align_up(off, a) + sz;
+                al = al.max(a);
+            }
+            (align_up(off, al), al)
+        }
+        Array(t, n) => {
+            let (sz, a) = wgsl_layout(t);
+            (align_up(sz, a) * n, a)
+        }
+        t => {
+            let (_, _, _, sz, _, a) = scalar(t).unwrap();
+            (sz, a)
+        }
+    }
+}
+
+/// Each field's offset under `layout`.
+pub fn offsets(s: &Struct, layout: fn(&Ty) -> (u32, u32)) -> Vec<u32> {
+    let mut off = 0;
+    s.fields
+        .iter()
+        .map(|fl| {
+            let (sz, a) = layout(&fl.ty);
+            off = align_up(off, a);
+            let at = off;
+            off += sz;
+            at
+        })
+        .collect()
+}
+
+fn glsl_ty(ty: &Ty) -> (String, String) {
+    match ty {
+        Struct(n) => (n.to_string(), String::new()),
+        Array(t, n) => (glsl_ty(t).0, format!("[{n}]")),
+        t => (scalar(t).unwrap().0.to_string(), String::new()),
+    }
+}
+
+fn wgsl_ty(ty: &Ty) -> String {
+    match ty {
+        Struct(n) => n.to_string(),
+        Array(t, n) => format!("array<{}, {n}>", wgsl_ty(t)),
+        U64 => panic!("layout: WGSL has no 64-bit integers"),
+        t => scalar(t).unwrap().1.to_string(),
+    }
+}
+
+fn rust_ty(ty: &Ty) -> String {
+    match ty {
+        Struct(n) => n.to_string(),
+        Array(t, n) => format!("[{}; {n}]", rust_ty(t)),
+        t => scalar(t).unwrap().2.to_string(),
+    }
+}
+
+fn comment(prefix: &str, doc: &str) -> String {
+    if doc.is_empty() {
+        String::new()
+    } else {
+        format!("{prefix}{doc}")
+    }
+}
+
+const HEADER: &str = "Generated by build.rs from src/layout/shared.rs: do not edit.";
+
+/// `layout.glsl`: the structs used in GLSL, the push-constant block `pc`,
+/// the constants and sizes.
+pub fn glsl() -> String {
+    let mut out = format!("// {HEADER}\n");
+    for c in CONSTS {
+        out += &format!("#define {} {}u  // {}\n", c.name, c.value, c.doc);
+    }
+    for s in STRUCTS.iter().filter(|s| s.used != Use::Wgsl) {
+        let body: String = s
+            .fields
+            .iter()
+            .map(|fl| {
+                let (t, arr) = glsl_ty(&fl.ty);
+                format!("    {t} {}{arr};{}\n", fl.name, comment("  // ", fl.doc))
+            })
+            .collect();
+        out += &format!("// {}\n", s.doc);
+        if s.name == "PushConstants" {
+            out +=
+                &format!("layout(push_constant, scalar) uniform PushConstants {{\n{body}}} pc;\n");
+        } else {
+            out += &format!("struct {} {{\n{body}}};\n", s.name);
+        }
+        let (size, _) = scalar_layout(&Struct(s.name));
+        out += &format!("#define {}_SIZE {size}ul\n", upper(s.name));
+    }
+    out
+}
+
+/// The WGSL kernel's structs and constants.
+pub fn wgsl() -> String {
+    let mut out = format!("// {HEADER}\n");
+    for c in CONSTS.iter().filter(|c| c.wgsl) {
+        out += &format!("const {}: u32 = {}u;  // {}\n", c.name, c.value, c.doc);
+    }
+    for s in STRUCTS.iter().filter(|s| s.used != Use::Glsl) {
+        // WGSL must put every field where the scalar layout does.
+        let a = offsets(s, scalar_layout);
+        let b = offsets(s, wgsl_layout);
+        assert_eq!(
+            a, b,
+            "layout: {} is laid out differently in WGSL (offsets {b:?}, scalar {a:?})",
+            s.name
+        );
+        assert_eq!(
+            scalar_layout(&Struct(s.name)).0,
+            wgsl_layout(&Struct(s.name)).0,
+            "layout: {} has another size in WGSL",
+            s.name
+        );
+        let name = if s.name == "WgslParams" {
+            "Params"
+        } else {
+            s.name
+        };
+        out += &format!("// {}\nstruct {name} {{\n", s.doc);
+        for fl in s.fields {
+            out += &format!(
+                "    {}: {},{}\n",
+                fl.name,
+                wgsl_ty(&fl.ty),
+                comment("  // ", fl.doc)
+            );
+        }
+        out += "}\n";
+    }
+    out
+}
+
+/// `layout.rs`: the Rust mirrors, each field's offset and each size asserted.
+pub fn rust() -> String {
+    let mut out = format!("// {HEADER}\n");
+    for c in CONSTS {
+        out += &format!(
+            "/// {}\npub const {}: u32 = {:#x};\n",
+            c.doc, c.name, c.value
+        );
+    }
+    for s in STRUCTS {
+        let derives = if s.derives.is_empty() {
+            String::new()
+        } else {
+            format!(", {}", s.derives)
+        };
+        out += &format!(
+            "/// {}\n#[repr(C)]\n#[derive(Debug, Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable{derives})]\npub struct {} {{\n",
+            s.doc, s.name
+        );
+        for fl in s.fields {
+            out += &comment("    /// ", fl.doc);
+            if !fl.doc.is_empty() {
+                out += "\n";
+            }
+            out += &format!("    pub {}: {},\n", fl.name, rust_ty(&fl.ty));
+        }
+        out += "}\n";
+        for (fl, off) in s.fields.iter().zip(offsets(s, scalar_layout)) {
+            out += &format!(
+                "const _: () = assert!(std::mem::offset_of!({}, {}) == {off});\n",
+                s.name, fl.name
+            );
+        }
+        let (size, _) = scalar_layout(&Struct(s.name));
+        out += &format!(
+            "const _: () = assert!(std::mem::size_of::<{}>() == {size});\n",
+            s.name
+        );
+    }
+    for (name, size) in SIZES {
+        assert_eq!(
+            scalar_layout(&Struct(name)).0,
+            *size,
+            "layout: {name} is not {size} bytes"
+        );
+    }
+    out
+}
+
+fn upper(name: &str) -> String {
+    let mut out = String::new();
+    for (i, ch) in name.chars().enumerate() {
+        if ch.is_uppercase() && i > 0 {
+            out.push('_');
+        }
+        out.push(ch.to_ascii_uppercase());
+    }
+    out
+}
