@@ -14,6 +14,9 @@ mod record;
 #[allow(dead_code)]
 mod shared;
 
+#[path = "src/layout/generate.rs"]
+mod generate;
+
 use glslang::{
     Compiler, CompilerOptions, ShaderInput, ShaderSource, ShaderStage, SourceLanguage,
     SpirvVersion, Target, VulkanVersion,
@@ -56,7 +59,7 @@ fn expand(path: &Path, root: &Path, seen: &mut HashSet<PathBuf>, out: &mut Strin
 fn generated(include: &str) -> Option<fn() -> String> {
     match include {
         "record.glsl" => Some(record::glsl),
-        "layout.glsl" => Some(shared::glsl),
+        "layout.glsl" => Some(generate::glsl),
         _ => None,
     }
 }
@@ -126,7 +129,7 @@ fn main() {
     // The record's Rust mirrors, and the header applications include
     // (multihit.glsl with the generated record expanded).
     std::fs::write(out_dir.join("record.rs"), record::rust()).unwrap();
-    std::fs::write(out_dir.join("layout.rs"), shared::rust()).unwrap();
+    std::fs::write(out_dir.join("layout.rs"), generate::rust()).unwrap();
     let mut header = String::new();
     expand(
         &root.join("include").join("multihit.glsl"),
@@ -211,7 +214,7 @@ fn compile_wgsl(path: &Path, defines: &[&str], name: &str) -> Vec<u32> {
         std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     // The shared structs and constants, and the record's load/store,
     // generated (declarations may come in any order).
-    text.push_str(&shared::wgsl());
+    text.push_str(&generate::wgsl());
     text.push_str(&record::wgsl());
     let module = naga::front::wgsl::parse_str(&text)
         .unwrap_or_else(|e| panic!("{name}:\n{}", e.emit_to_string(&text)));

@@ -182,7 +182,7 @@ fn main() {
         // One command buffer: multihit's trace, then the app's shading.
         app.submit(|cmd| {
             // record() ends with a barrier making the hits visible to shader reads.
-            tracer.record(cmd, &rays, &hits, &query).unwrap();
+            tracer.record(cmd, &rays, &hits).unwrap();
             d.cmd_bind_pipeline(cmd, vk::PipelineBindPoint::COMPUTE, pipeline);
             d.cmd_bind_descriptor_sets(cmd, vk::PipelineBindPoint::COMPUTE, layout, 0, &[set], &[]);
             d.cmd_push_constants(

@@ -36,7 +36,7 @@ pub mod error;
 mod geometry;
 pub mod hits;
 pub mod layout;
-pub mod passes;
+mod passes;
 pub mod peer;
 pub mod query;
 pub mod rays;
@@ -45,7 +45,7 @@ pub mod scene;
 pub mod solid;
 pub mod tracer;
 pub mod verify;
-pub mod vk;
+mod vk;
 
 pub use error::{Error, Result};
 pub use hits::{Hit, HitList, RayStats, SortSimd};
@@ -55,7 +55,8 @@ pub use query::{
 };
 pub use rays::{PacketSpread, Ray, Rays};
 pub use scene::{BlasMode, BuildOptions, BuildOrder, Scene};
-pub use tracer::{GpuHits, GpuRays, PassTimes, Tracer};
+pub use tracer::{BuildStats, GpuHits, GpuRays, PassTimes, Tracer};
+pub use vk::AccelStats;
 pub use vk::{Context, ContextOptions, DeviceInfo, EnabledFeatures, RawDevice};
 
 /// The GLSL header of the hit records, rays, per-ray statistics and push

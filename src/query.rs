@@ -333,7 +333,7 @@ impl Query {
         {
             return Err(Error::Query(
                 "exact-size output is built for gathering on the pipeline and ray-query \
-                 backends; use --output fixed for the others"
+                 backends; use Output::Fixed for the others"
                     .into(),
             ));
         }

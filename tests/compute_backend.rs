@@ -178,7 +178,7 @@ fn shared_tiles_give_the_hits_of_one_tile_per_workgroup() {
     let reference = Reference::new(&scene).trace(&rays);
     let shared = tracer(&scene);
     let mut own = tracer(&scene);
-    own.share_no_tiles_for_tests();
+    own.set_tile_sharing(false);
     let mut queries = Vec::new();
     for traversal in traversals() {
         for method in [Method::Gather, Method::Cull, Method::NextHit] {
@@ -320,7 +320,7 @@ fn a_traversal_past_the_step_guard_is_an_error() {
     let scene = Scene::load("builtin:shells").unwrap();
     let rays = Rays::camera(&scene.camera, 16, 16).unwrap();
     let mut t = tracer(&scene);
-    t.cap_traversal_steps_for_tests(3);
+    t.set_traversal_step_limit(Some(3));
     for traversal in traversals() {
         for method in [Method::Gather, Method::NextHit] {
             let q = Query {

@@ -54,7 +54,7 @@ fn an_application_device_records_and_submits_its_own_trace() {
         ] {
             let out = GpuHits::new(&tracer, &gpu_rays, &q).unwrap();
             // The application's command buffer, queue and fence.
-            app.submit(|cmd| tracer.record(cmd, &gpu_rays, &out, &q).unwrap());
+            app.submit(|cmd| tracer.record(cmd, &gpu_rays, &out).unwrap());
             let hits = out.read().unwrap();
             assert_exact(&q.label(), &hits, &reference);
             assert!(hits.hits.len() > 100);
@@ -130,16 +130,16 @@ fn moving_instances_rebuilds_the_tlas_and_traces_the_moved_scene() {
         let hits = tracer.trace(&rays, &c).unwrap();
         assert_exact("moved sheets, compute backend", &hits, &reference);
     }
-    let err = ctx_record_err(&tracer, &gpu_rays, &stale, &q);
+    let err = ctx_record_err(&tracer, &gpu_rays, &stale);
     assert!(err.contains("update_transforms"), "{err}");
     assert!(tracer.update_transforms(&moved[1..]).is_err());
     assert!(ctx.take_validation_messages().is_empty());
 }
 
-fn ctx_record_err(tracer: &Tracer, rays: &GpuRays, out: &GpuHits, q: &Query) -> String {
+fn ctx_record_err(tracer: &Tracer, rays: &GpuRays, out: &GpuHits) -> String {
     // Recording is refused before anything is written into the buffer.
     tracer
-        .record(vk::CommandBuffer::null(), rays, out, q)
+        .record(vk::CommandBuffer::null(), rays, out)
         .unwrap_err()
         .to_string()
 }
@@ -164,7 +164,7 @@ fn rays_from_a_device_address_trace_like_uploaded_ones() {
         let out = GpuHits::new(&tracer, r, &q).unwrap();
         assert_eq!(out.query(), &q);
         assert_eq!(out.hit_bytes(), 320 * 3 * 8);
-        tracer.record_and_wait(r, &out, &q).unwrap();
+        tracer.record_and_wait(r, &out).unwrap();
         out.read().unwrap()
     };
     let a = run(&owner);

@@ -6,7 +6,6 @@ pub use crate::layout::{
     BvhStatus, GeometryEntry, InstanceEntry, PushConstants, FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE,
     FLAG_REPEATS, FLAG_SPREAD,
 };
-pub use crate::layout::{Ray, RayStats};
 
 /// Bytes of [`PushConstants`]: the least maxPushConstantsSize a device
 /// may have.

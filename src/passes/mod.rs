@@ -306,6 +306,20 @@ mod tests {
         assert!(checked > 500, "{checked} shader lookups");
     }
 
+    /// What build.rs compiled is exactly the variant lists, once each.
+    #[test]
+    fn the_compiled_table_is_the_variant_lists() {
+        let mut listed: Vec<String> = variants::shader_variants()
+            .iter()
+            .chain(&variants::wgsl_variants())
+            .map(Variant::name)
+            .collect();
+        listed.sort();
+        let mut compiled: Vec<String> = SHADERS.iter().map(|(n, _)| n.to_string()).collect();
+        compiled.sort();
+        assert_eq!(listed, compiled);
+    }
+
     /// The variants `q` needs in every mode its method runs, for each
     /// traversal and ballot setting; returns how many were looked up.
     fn check(q: &Query) -> usize {

@@ -191,12 +191,20 @@ impl Variant {
     }
 }
 
+// The lists below are what build.rs compiles; the library reads them in
+// its tests only (`passes::tests`).
+#[cfg_attr(not(test), allow(dead_code))]
 const LAYOUTS: [Layout; 2] = [Layout::Aos, Layout::Soa];
+#[cfg_attr(not(test), allow(dead_code))]
 const ORDERS: [Order; 2] = [Order::Progressive, Order::Unsorted];
+#[cfg_attr(not(test), allow(dead_code))]
 const MODES: [Mode; 3] = [Mode::Keep, Mode::Cull, Mode::Probe];
+#[cfg_attr(not(test), allow(dead_code))]
 const WALKS: [Walk; 2] = [Walk::Lane, Walk::Packet];
+#[cfg_attr(not(test), allow(dead_code))]
 const BOOLS: [bool; 2] = [false, true];
 
+#[cfg_attr(not(test), allow(dead_code))]
 /// Every GLSL variant the library can use (build.rs compiles each).
 pub fn shader_variants() -> Vec<Variant> {
     use Source::*;
@@ -242,6 +250,7 @@ pub fn shader_variants() -> Vec<Variant> {
     v
 }
 
+#[cfg_attr(not(test), allow(dead_code))]
 /// The WGSL gather kernel's variants: build.rs turns their options into
 /// naga `override` values. No barycentrics in the WGSL kernel.
 pub fn wgsl_variants() -> Vec<Variant> {

@@ -4,17 +4,18 @@
 
 mod builtin;
 mod gltf_load;
+mod keys;
+mod options;
 mod order;
 mod plan;
 mod stress;
 pub mod topology;
 
 pub use builtin::{box_geometry, builtin_names, builtin_scene, grid_stress_rays, torus_geometry};
+pub use keys::KeyTable;
+pub use options::{BlasMode, BuildOptions, Instancing, Splits};
 pub use order::BuildOrder;
-pub use plan::{
-    BlasLimits, BlasMode, BuildOptions, BuildPlan, Instancing, KeyTable, PlannedEntry,
-    PlannedGeometry, Splits,
-};
+pub use plan::{BlasLimits, BuildPlan, PlannedEntry, PlannedGeometry};
 pub use stress::{stress_case, stress_names, StressCase, LAYER_GAPS};
 
 pub use crate::rays::Camera;

@@ -4,91 +4,11 @@
 //! (`caller_ids` in shaders/include/multihit.glsl). CPU only and
 //! deterministic; `Tracer::new` uploads and builds what it says.
 
-use super::order::BuildOrder;
+use super::keys::KeyTable;
+use super::options::{BlasMode, BuildOptions};
 use super::Scene;
 use glam::{DAffine3, DVec3};
 use std::time::Instant;
-
-/// One BLAS per mesh, or the meshes used by a single instance merged into
-/// BLASes with one geometry per part (the part's transform applied by the
-/// builder), so the TLAS holds few, non-overlapping entries.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum BlasMode {
-    PerMesh,
-    Merged,
-    /// [`BuildPlan::AUTO_RULE`].
-    #[default]
-    Auto,
-}
-
-impl BlasMode {
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::PerMesh => "per-mesh",
-            Self::Merged => "merged",
-            Self::Auto => "auto",
-        }
-    }
-}
-
-/// What the tracer does with the scene's order and parts before the driver
-/// builds its BVHs. Hits are the same whatever is chosen (ids are always the
-/// caller's); only build and trace times differ.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
-pub struct BuildOptions {
-    pub order: BuildOrder,
-    pub blas: BlasMode,
-    /// Also build the library's own BVH for the compute backend (host time
-    /// and 64 bytes or so per triangle on the device).
-    pub own_bvh: bool,
-    /// How that BVH handles instances.
-    pub instancing: Instancing,
-    /// How that BVH splits its nodes.
-    pub splits: Splits,
-}
-
-/// How the own BVH handles instances.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize)]
-pub enum Instancing {
-    /// Two levels where flattening would more than double the triangles
-    /// (a mesh used several times), else flattened: one level traces faster
-    /// (no ray transforms, no overlapping instance boxes), two levels keep
-    /// memory to the scene's unique triangles.
-    #[default]
-    Auto,
-    /// Every instance's triangles in world space, one level.
-    Flatten,
-    /// A BVH per mesh under a BVH of the instances.
-    TwoLevel,
-}
-
-impl Instancing {
-    /// Whether `scene` gets two levels.
-    pub fn two_level(self, scene: &Scene) -> bool {
-        match self {
-            Instancing::Flatten => false,
-            Instancing::TwoLevel => true,
-            Instancing::Auto => scene.instance_triangle_count() > 2 * scene.unique_triangle_count(),
-        }
-    }
-}
-
-/// How the builder splits a node's triangles.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize)]
-pub enum Splits {
-    /// Object splits, and spatial splits (Stich, Friedrich, Dietrich 2009)
-    /// where the two sides' boxes overlap: a triangle may then sit in
-    /// several leaves, clipped to each one's box. Long thin triangles (CAD
-    /// slivers) then stop widening every box above them: m35 and havoc
-    /// take 30-40% fewer traversal steps, for up to 50% more triangle
-    /// references. A ray may meet such a triangle twice, with the same t
-    /// and ids: the gather drops the repeat (FLAG_REPEATS).
-    #[default]
-    Spatial,
-    /// Object splits only (binned SAH): each triangle in one leaf.
-    Object,
-}
 
 /// One geometry of a planned BLAS: mesh geometry `geom` of `mesh`, with the
 /// transform of scene instance `instance` applied by the builder (merged
@@ -107,71 +27,6 @@ pub struct PlannedGeometry {
 pub struct PlannedEntry {
     pub blas: usize,
     pub instance: Option<usize>,
-}
-
-/// Keys of the stored hit records (src/layout/record.rs): the rank of a
-/// triangle in (instance, geometry, primitive) order, and back.
-#[derive(Debug, Clone, Default)]
-pub struct KeyTable {
-    /// Per scene instance: its first key (a prefix sum of triangles).
-    instance_first: Vec<u32>,
-    instance_mesh: Vec<u32>,
-    /// Per mesh, per geometry: its first triangle within the mesh.
-    geometry_first: Vec<Vec<u32>>,
-}
-
-impl KeyTable {
-    /// `None` when the scene has 2^32 instanced triangles or more.
-    pub fn new(scene: &Scene) -> Option<Self> {
-        let geometry_first: Vec<Vec<u32>> = scene
-            .meshes
-            .iter()
-            .map(|m| {
-                let mut at = 0u64;
-                m.geometries
-                    .iter()
-                    .map(|g| {
-                        let first = at as u32;
-                        at += g.triangles.len() as u64;
-                        first
-                    })
-                    .collect()
-            })
-            .collect();
-        let mut instance_first = Vec::with_capacity(scene.instances.len());
-        let mut at = 0u64;
-        for i in &scene.instances {
-            instance_first.push(u32::try_from(at).ok()?);
-            at += scene.meshes[i.mesh]
-                .geometries
-                .iter()
-                .map(|g| g.triangles.len() as u64)
-                .sum::<u64>();
-        }
-        // Every key and one past the last fit 32 bits.
-        u32::try_from(at).ok()?;
-        Some(Self {
-            instance_first,
-            instance_mesh: scene.instances.iter().map(|i| i.mesh as u32).collect(),
-            geometry_first,
-        })
-    }
-
-    pub fn key(&self, inst: u32, geom: u32, prim: u32) -> u32 {
-        let m = self.instance_mesh[inst as usize] as usize;
-        self.instance_first[inst as usize] + self.geometry_first[m][geom as usize] + prim
-    }
-
-    /// (instance, geometry, primitive) of `key`.
-    pub fn decode(&self, key: u32) -> (u32, u32, u32) {
-        // The last instance starting at or before the key (instances
-        // without triangles share their successor's first key).
-        let i = self.instance_first.partition_point(|&f| f <= key).max(1) - 1;
-        let rest = key - self.instance_first[i];
-        let firsts = &self.geometry_first[self.instance_mesh[i] as usize];
-        let g = firsts.partition_point(|&f| f <= rest).max(1) - 1;
-        (i as u32, g as u32, rest - firsts[g])
-    }
 }
 
 #[derive(Debug, Clone)]
@@ -527,6 +382,7 @@ fn id_table(
 
 #[cfg(test)]
 mod tests {
+    use super::super::order::BuildOrder;
     use super::*;
     use crate::scene::{builtin_scene, Geometry, Instance, Mesh};
 

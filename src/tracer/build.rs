@@ -28,6 +28,7 @@ impl OwnBvh {
                 .then(|| Buffer::upload(ctx, "BVH instances", &bvh.instances, storage))
                 .transpose()?,
             max_steps: bvh.max_visits().min(u32::MAX as u64) as u32,
+            max_visits: bvh.max_visits().min(u32::MAX as u64) as u32,
             repeats: bvh.repeats(),
             scene: scene.clone(),
             instancing,

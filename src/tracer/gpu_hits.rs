@@ -42,7 +42,7 @@ impl GpuHits {
         if hit_bytes > max_buffer {
             return Err(Error::Limit(format!(
                 "{n} rays x {cap} hit slots x {} bytes = {hit_bytes} bytes, over the device's \
-                 buffer limit ({max_buffer} bytes); lower the resolution, --max-hits or --capacity",
+                 buffer limit ({max_buffer} bytes); trace fewer rays, or lower the query's max hits or capacity",
                 query.record_size()
             )));
         }
@@ -122,7 +122,7 @@ impl GpuHits {
         if query.backend == Backend::Compute && tracer.own_bvh.is_none() {
             return Err(Error::Query(
                 "the compute backend traverses the library's own BVH: build the tracer with \
-                 BuildOptions { own_bvh: true, .. } (the CLI does for --backend compute)"
+                 BuildOptions { own_bvh: true, .. }"
                     .into(),
             ));
         }

@@ -86,8 +86,10 @@ struct OwnBvh {
     tris: Buffer,
     /// Two levels only.
     instances: Option<Buffer>,
-    /// `BvhStatus::max_steps` of its traversals.
+    /// `BvhStatus::max_steps` of its traversals, and the most a correct
+    /// traversal can take (the default).
     max_steps: u32,
+    max_visits: u32,
     /// Whether a ray may meet a triangle twice (`FLAG_REPEATS`).
     repeats: bool,
     /// What it was built from, to build it again when instances move.
@@ -210,20 +212,26 @@ impl Tracer {
         &self.ctx
     }
 
-    /// Turns work sharing off for the hits made after this call, so tests
-    /// on a CPU device also run the one-tile-per-workgroup path GPUs take.
-    #[doc(hidden)]
-    pub fn share_no_tiles_for_tests(&mut self) {
-        self.share_tiles = false;
+    /// Whether compute kernels share out their 8x8 ray tiles from a
+    /// counter (`shaders/include/tiles.glsl`): on by default where the
+    /// device is a CPU (lavapipe hands each thread a fixed contiguous share
+    /// of a dispatch, so one busy region would leave threads idle), off
+    /// elsewhere, where each workgroup traces its own tile. Applies to the
+    /// hits made after the call; results are the same either way.
+    pub fn set_tile_sharing(&mut self, on: bool) {
+        self.share_tiles = on;
     }
 
-    /// Lowers the compute backend's traversal step guard (`BvhStatus`) for
-    /// the hits made after this call, so tests can check that a traversal
-    /// running past it ends in an error.
-    #[doc(hidden)]
-    pub fn cap_traversal_steps_for_tests(&mut self, steps: u32) {
+    /// The compute backend's traversal guard: a traversal taking more
+    /// steps ends, and [`GpuHits::read`] of its hits fails with
+    /// [`Error::Traversal`] instead of a hang or a lost device. `None`
+    /// (the default): the most a correct traversal of this BVH can take
+    /// ([`crate::bvh::Bvh::max_visits`]); a lower limit only serves to see
+    /// the guard work. Applies to the hits made after the call, until the
+    /// BVH is built again.
+    pub fn set_traversal_step_limit(&mut self, steps: Option<u32>) {
         if let Some(b) = &mut self.own_bvh {
-            b.max_steps = steps;
+            b.max_steps = steps.unwrap_or(b.max_visits);
         }
     }
 

@@ -5,9 +5,9 @@
 use super::*;
 
 impl Tracer {
-    /// Records the query's passes (traversal, culling's tie probe, the
-    /// post-pass sort) into the caller's command buffer, which the caller
-    /// submits. `out` must have been made for `rays` and `query`
+    /// Records the passes of `out`'s query (traversal, culling's tie
+    /// probe, the post-pass sort) into the caller's command buffer, which
+    /// the caller submits. `out` must have been made for `rays`
     /// ([`GpuHits::new`]).
     ///
     /// Synchronisation: the passes are separated by barriers recorded here.
@@ -17,22 +17,16 @@ impl Tracer {
     /// reads the hits is recorded here already (shader reads, writes and
     /// transfer reads). The rays, `out` and this tracer must stay alive and
     /// unmodified until the command buffer has finished executing.
-    pub fn record(
-        &self,
-        cmd: vk::CommandBuffer,
-        rays: &GpuRays,
-        out: &GpuHits,
-        query: &Query,
-    ) -> Result<()> {
-        self.record_passes(cmd, rays, out, query, None)
+    pub fn record(&self, cmd: vk::CommandBuffer, rays: &GpuRays, out: &GpuHits) -> Result<()> {
+        self.record_passes(cmd, rays, out, &out.query, None)
     }
 
     /// [`Tracer::record`] into a command buffer of the library's own,
     /// submitted and waited for: for callers that keep hits on the device
     /// but do not manage command buffers.
-    pub fn record_and_wait(&self, rays: &GpuRays, out: &GpuHits, query: &Query) -> Result<()> {
+    pub fn record_and_wait(&self, rays: &GpuRays, out: &GpuHits) -> Result<()> {
         self.ctx.submit_and_wait("tracing", |cmd| {
-            self.record_passes(cmd, rays, out, query, None)
+            self.record_passes(cmd, rays, out, &out.query, None)
         })
     }
 
@@ -45,9 +39,10 @@ impl Tracer {
         ts: Option<&Timestamps>,
     ) -> Result<()> {
         if out.query != *query || out.ray_count != rays.count {
-            return Err(Error::Query(
-                "these GpuHits were made for another query or ray count".into(),
-            ));
+            return Err(Error::Query(format!(
+                "these GpuHits were made for {} rays, not these {}",
+                out.ray_count, rays.count
+            )));
         }
         if out.generation != self.generation {
             return Err(Error::Query(

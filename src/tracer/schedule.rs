@@ -122,7 +122,8 @@ impl Tracer {
         if per_ray > budget {
             return Err(Error::Limit(format!(
                 "one ray's {} hit slots take {per_ray} bytes, over the memory budget of {budget} \
-                 bytes per launch; lower --max-hits or --capacity, or raise --memory-budget",
+                 bytes per launch; lower the query's max hits or capacity, or raise it \
+                 (Tracer::set_memory_budget)",
                 query.slots_per_ray()
             )));
         }

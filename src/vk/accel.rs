@@ -16,7 +16,6 @@ pub struct AccelStruct {
     pub(crate) raw: vk::AccelerationStructureKHR,
     _buffer: Buffer,
     address: u64,
-    size: u64,
 }
 
 impl AccelStruct {
@@ -43,16 +42,11 @@ impl AccelStruct {
             raw,
             _buffer: buffer,
             address,
-            size,
         })
     }
 
     pub fn address(&self) -> u64 {
         self.address
-    }
-
-    pub fn size(&self) -> u64 {
-        self.size
     }
 }
 

@@ -4,6 +4,7 @@
 mod accel;
 mod buffer;
 mod context;
+mod device;
 mod pipeline;
 
 pub use accel::{build_blases, build_tlas, AccelStats, AccelStruct, BlasGeometry, TlasInstance};

@@ -68,7 +68,7 @@ pub struct BenchArgs {
     #[arg(long)]
     no_builds: bool,
     /// Output folder [default: bench-results/<UTC timestamp>].
-    #[arg(long, value_name = "DIR")]
+    #[arg(short = 'o', long = "out", value_name = "DIR")]
     out: Option<PathBuf>,
     /// Compare two earlier runs instead of measuring: A/results.json B/results.json.
     #[arg(long, num_args = 2, value_names = ["A", "B"])]

@@ -2,7 +2,9 @@
 //! for (paper section 1: ballistic shotlines, X-ray views), on top of the
 //! library's public API (`multihit::solid`).
 
-use super::{load_scene, parse_res, report_validation, write_file, BuildArgs, DeviceArgs};
+use super::{
+    load_scene, parse_res, report_validation, write_file, BuildArgs, DeviceArgs, ResultsArgs,
+};
 use anyhow::{bail, Context as _, Result};
 use clap::{Args, ValueEnum};
 use glam::DVec3;
@@ -218,17 +220,6 @@ pub fn run_xray(a: XrayArgs) -> Result<ExitCode> {
 }
 
 /// Writes `doc` to `path`, or to standard output for `-`.
-fn emit_json(path: &std::path::Path, doc: &serde_json::Value) -> Result<()> {
-    let text = serde_json::to_string_pretty(doc)?;
-    if path.as_os_str() == "-" {
-        println!("{text}");
-    } else {
-        write_file(path, &text)?;
-        println!("wrote {}", path.display());
-    }
-    Ok(())
-}
-
 fn names(scene: &Scene, part: u32) -> (String, String) {
     let inst = scene.instances.get(part as usize);
     let node = inst.map_or(String::new(), |i| i.name.clone());
@@ -303,9 +294,10 @@ pub struct ShotlineArgs {
     /// Many shotlines from a ray file instead (binary RAY1 or CSV ox,oy,oz,dx,dy,dz[,tmin,tmax]).
     #[arg(long, value_name = "FILE", conflicts_with_all = ["origin", "dir"])]
     rays: Option<PathBuf>,
-    /// Also write every shotline's segments as JSON (`-` for standard output, then no table).
-    #[arg(long, value_name = "FILE")]
-    json: Option<PathBuf>,
+    /// Every shotline's segments for scripts: JSON (one document) or CSV
+    /// (one line a segment).
+    #[command(flatten)]
+    results: ResultsArgs,
 }
 
 pub fn run_shotline(a: ShotlineArgs) -> Result<ExitCode> {
@@ -331,7 +323,10 @@ pub fn run_shotline(a: ShotlineArgs) -> Result<ExitCode> {
     let hits = tracer.trace(&rays, &query)?;
     let pairing = a.common.pairing.pairing();
     let mut docs = Vec::new();
-    let to_stdout = a.json.as_ref().is_some_and(|p| p.as_os_str() == "-");
+    let mut csv = String::from(
+        "ray,part,node,mesh,t_in,t_out,thickness,obliquity_in_deg,obliquity_out_deg,from_origin\n",
+    );
+    let to_stdout = a.results.to_stdout();
     let pairer = Pairer::new(&scene, pairing);
     for (i, r) in rays.rays.iter().enumerate() {
         let s = pairer.pair(r, hits.ray(i));
@@ -347,6 +342,27 @@ pub fn run_shotline(a: ShotlineArgs) -> Result<ExitCode> {
                 "{}",
                 segment_table(&scene, &s, Some(DVec3::from(r.dir.map(f64::from)).length()))
             );
+        }
+        for g in &s.segments {
+            let (node, mesh) = names(&scene, g.part);
+            writeln!(
+                csv,
+                "{i},{},{},{},{},{},{},{},{},{}",
+                g.part,
+                quote(&node),
+                quote(&mesh),
+                g.t_in,
+                g.t_out,
+                g.length,
+                if g.obliquity_in_deg.is_nan() {
+                    String::new()
+                } else {
+                    g.obliquity_in_deg.to_string()
+                },
+                g.obliquity_out_deg,
+                g.from_origin as u8
+            )
+            .expect("writing to a string");
         }
         let segs: Vec<serde_json::Value> = s
             .segments
@@ -369,12 +385,10 @@ pub fn run_shotline(a: ShotlineArgs) -> Result<ExitCode> {
             "started_inside": s.started_inside, "grazing": s.grazing, "overlaps": s.overlaps,
         }));
     }
-    if let Some(p) = &a.json {
-        emit_json(
-            p,
-            &serde_json::json!({ "scene": scene.name, "pairing": pairing, "shotlines": docs }),
-        )?;
-    }
+    a.results.write(
+        || serde_json::json!({ "scene": scene.name, "pairing": pairing, "shotlines": docs }),
+        || csv,
+    )?;
     Ok(done(&ctx))
 }
 
@@ -398,9 +412,10 @@ pub struct InsideArgs {
     /// exits than entries by the triangles' normals (winding; nested shells are a union).
     #[arg(long, value_enum, default_value = "parity")]
     rule: RuleArg,
-    /// Also write every point's answer as JSON (`-` for standard output, then no table).
-    #[arg(long, value_name = "FILE")]
-    json: Option<PathBuf>,
+    /// Every point's answer for scripts: JSON (with the votes) or CSV (one
+    /// line a point: the parts it is inside, `;`-separated).
+    #[command(flatten)]
+    results: ResultsArgs,
 }
 
 pub fn run_inside(a: InsideArgs) -> Result<ExitCode> {
@@ -411,7 +426,7 @@ pub fn run_inside(a: InsideArgs) -> Result<ExitCode> {
         RuleArg::Winding => InsideRule::Winding,
     };
     let classes = classify(&tracer, &scene, &points, a.directions, rule)?;
-    let to_stdout = a.json.as_ref().is_some_and(|p| p.as_os_str() == "-");
+    let to_stdout = a.results.to_stdout();
     if !to_stdout {
         println!(
             "{:>6} {:<40} {:<32} votes (odd crossings / {})",
@@ -450,23 +465,39 @@ pub fn run_inside(a: InsideArgs) -> Result<ExitCode> {
             classes.len() - inside
         );
     }
-    if let Some(p) = &a.json {
-        let names: std::collections::BTreeMap<String, String> = classes
-            .iter()
-            .flat_map(|c| c.votes.iter().map(|v| v.0))
-            .collect::<std::collections::BTreeSet<u32>>()
-            .into_iter()
-            .map(|p| (p.to_string(), scene.part_name(p)))
-            .collect();
-        emit_json(
-            p,
-            &serde_json::json!({
+    let names: std::collections::BTreeMap<String, String> = classes
+        .iter()
+        .flat_map(|c| c.votes.iter().map(|v| v.0))
+        .collect::<std::collections::BTreeSet<u32>>()
+        .into_iter()
+        .map(|p| (p.to_string(), scene.part_name(p)))
+        .collect();
+    a.results.write(
+        || {
+            serde_json::json!({
                 "scene": scene.name,
                 "directions": a.directions,
                 "points": classes,
                 "part_names": names,
-            }),
-        )?;
-    }
+            })
+        },
+        || {
+            let mut csv = String::from("point,x,y,z,inside,disagree\n");
+            for (i, c) in classes.iter().enumerate() {
+                let inside: Vec<String> = c.inside.iter().map(|&p| scene.part_name(p)).collect();
+                writeln!(
+                    csv,
+                    "{i},{},{},{},{},{}",
+                    c.point[0],
+                    c.point[1],
+                    c.point[2],
+                    quote(&inside.join(";")),
+                    c.disagree as u8
+                )
+                .expect("writing to a string");
+            }
+            csv
+        },
+    )?;
     Ok(done(&ctx))
 }

@@ -1,8 +1,8 @@
 //! `multihit verify`: every configuration against the CPU reference.
 
 use super::{
-    load_scene, progress, report_validation, write_file, BackendArg, DeviceArgs, LayoutArg,
-    MethodArg, QueryArgs, SceneArgs, SortArg, TraversalArg,
+    load_scene, progress, report_validation, BackendArg, DeviceArgs, LayoutArg, MethodArg,
+    QueryArgs, ResultsArgs, SceneArgs, SortArg, TraversalArg,
 };
 use crate::report::tables;
 use anyhow::{Context as _, Result};
@@ -13,7 +13,6 @@ use multihit::verify::stress::{run_case, stress_queries};
 use multihit::verify::ReferenceSample;
 use multihit::verify::{verify_one, Configurations, ReferenceRun, VerifyRow};
 use multihit::{MaxHits, Rays};
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Args)]
@@ -28,9 +27,10 @@ pub struct VerifyArgs {
     /// (run by default when no --scene is given).
     #[arg(long)]
     no_stress: bool,
-    /// Also write every row as JSON to FILE.
-    #[arg(long, value_name = "FILE")]
-    json: Option<PathBuf>,
+    /// Every row for scripts: JSON (rows, parity, peer) or CSV (one line a
+    /// configuration).
+    #[command(flatten)]
+    results: ResultsArgs,
     /// The stability report instead: every method on every stress scene
     /// (builtin:stress-*, or those given with --scene), with its own rays.
     #[arg(long)]
@@ -197,17 +197,19 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     let owed: Vec<&VerifyRow> = rows.iter().filter(|r| r.must_be_exact()).collect();
     let exact = owed.iter().filter(|r| r.exact()).count();
     let inexact: Vec<&VerifyRow> = rows.iter().filter(|r| !r.must_be_exact()).collect();
-    if let Some(p) = &a.json {
-        let doc = serde_json::json!({
-            "device": ctx.info(),
-            "rows": rows,
-            "parity": parity,
-            "peer": peers,
-            "exact": exact,
-            "total": owed.len(),
-        });
-        write_file(p, &serde_json::to_string_pretty(&doc)?)?;
-    }
+    a.results.write(
+        || {
+            serde_json::json!({
+                "device": ctx.info(),
+                "rows": rows,
+                "parity": parity,
+                "peer": peers,
+                "exact": exact,
+                "total": owed.len(),
+            })
+        },
+        || rows_csv(&rows),
+    )?;
     for r in owed.iter().filter(|r| !r.exact()) {
         for e in r.comparison.examples.iter().take(2) {
             eprintln!("{} {} {}: {e}", r.scene, r.rays, r.config);
@@ -252,6 +254,36 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
     } else {
         ExitCode::from(1)
     })
+}
+
+/// One line a configuration, for scripts.
+fn rows_csv(rows: &[VerifyRow]) -> String {
+    let mut csv = String::from(
+        "scene,rays,config,ray_count,exact_percent,missed,extra,order_errors,max_dt,overflowed_rays,hits,parity_checked,parity_failures,parity_uncertain,must_be_exact\n",
+    );
+    for r in rows {
+        let c = &r.comparison;
+        let p = r.parity.as_ref();
+        csv += &format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            r.scene,
+            r.rays,
+            r.config,
+            c.rays,
+            c.exact_percent(),
+            c.missed,
+            c.extra,
+            c.order_errors,
+            c.max_dt,
+            c.overflowed_rays,
+            c.gpu_hits,
+            p.map_or(String::new(), |p| p.rays_checked.to_string()),
+            p.map_or(String::new(), |p| p.failures.to_string()),
+            p.map_or(String::new(), |p| p.uncertain.to_string()),
+            r.must_be_exact()
+        );
+    }
+    csv
 }
 
 fn print_table(rows: &[VerifyRow]) {
@@ -502,10 +534,32 @@ fn stress(a: &VerifyArgs, ctx: &std::sync::Arc<multihit::Context>) -> Result<Exi
         println!("{name}: {text}");
     }
     let invalid = report_validation(ctx);
-    if let Some(p) = &a.json {
-        let doc = serde_json::json!({ "device": ctx.info(), "stability": rows });
-        write_file(p, &serde_json::to_string_pretty(&doc)?)?;
-    }
+    a.results.write(
+        || serde_json::json!({ "device": ctx.info(), "stability": rows }),
+        || {
+            let mut csv = String::from(
+                "scene,config,rays,exact_percent,missed,extra,out_of_order,overflowed_rays,parity_checked,parity_errors,must_be_exact\n",
+            );
+            for r in &rows {
+                let a = &r.accuracy;
+                csv += &format!(
+                    "{},{},{},{},{},{},{},{},{},{},{}\n",
+                    r.scene,
+                    r.config,
+                    r.rays,
+                    a.exact_percent,
+                    a.missed,
+                    a.extra,
+                    a.out_of_order,
+                    r.overflowed_rays,
+                    r.parity_checked,
+                    r.parity_errors,
+                    r.must_be_exact
+                );
+            }
+            csv
+        },
+    )?;
     let owed: Vec<_> = rows.iter().filter(|r| r.must_be_exact).collect();
     let ok = owed.iter().filter(|r| r.ok()).count();
     println!(

@@ -1,0 +1,86 @@
+//! How the tracer builds a scene's acceleration structures: the options
+//! of `Tracer::with_options`. Hits are the same whatever is chosen.
+
+use super::order::BuildOrder;
+use super::Scene;
+
+/// One BLAS per mesh, or the meshes used by a single instance merged into
+/// BLASes with one geometry per part (the part's transform applied by the
+/// builder), so the TLAS holds few, non-overlapping entries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BlasMode {
+    PerMesh,
+    Merged,
+    /// [`BuildPlan::AUTO_RULE`].
+    #[default]
+    Auto,
+}
+
+impl BlasMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::PerMesh => "per-mesh",
+            Self::Merged => "merged",
+            Self::Auto => "auto",
+        }
+    }
+}
+
+/// What the tracer does with the scene's order and parts before the driver
+/// builds its BVHs. Hits are the same whatever is chosen (ids are always the
+/// caller's); only build and trace times differ.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct BuildOptions {
+    pub order: BuildOrder,
+    pub blas: BlasMode,
+    /// Also build the library's own BVH for the compute backend (host time
+    /// and 64 bytes or so per triangle on the device).
+    pub own_bvh: bool,
+    /// How that BVH handles instances.
+    pub instancing: Instancing,
+    /// How that BVH splits its nodes.
+    pub splits: Splits,
+}
+
+/// How the own BVH handles instances.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum Instancing {
+    /// Two levels where flattening would more than double the triangles
+    /// (a mesh used several times), else flattened: one level traces faster
+    /// (no ray transforms, no overlapping instance boxes), two levels keep
+    /// memory to the scene's unique triangles.
+    #[default]
+    Auto,
+    /// Every instance's triangles in world space, one level.
+    Flatten,
+    /// A BVH per mesh under a BVH of the instances.
+    TwoLevel,
+}
+
+impl Instancing {
+    /// Whether `scene` gets two levels.
+    pub fn two_level(self, scene: &Scene) -> bool {
+        match self {
+            Instancing::Flatten => false,
+            Instancing::TwoLevel => true,
+            Instancing::Auto => scene.instance_triangle_count() > 2 * scene.unique_triangle_count(),
+        }
+    }
+}
+
+/// How the builder splits a node's triangles.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum Splits {
+    /// Object splits, and spatial splits (Stich, Friedrich, Dietrich 2009)
+    /// where the two sides' boxes overlap: a triangle may then sit in
+    /// several leaves, clipped to each one's box. Long thin triangles (CAD
+    /// slivers) then stop widening every box above them: m35 and havoc
+    /// take 30-40% fewer traversal steps, for up to 50% more triangle
+    /// references. A ray may meet such a triangle twice, with the same t
+    /// and ids: the gather drops the repeat (FLAG_REPEATS).
+    #[default]
+    Spatial,
+    /// Object splits only (binned SAH): each triangle in one leaf.
+    Object,
+}
