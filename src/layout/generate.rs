@@ -219,7 +219,9 @@ pub fn rust() -> String {
             s.doc, s.name
         );
         for fl in s.fields {
-            out += &comment("    /// ", fl.doc);
+            // rustdoc reads [x] as a link.
+            let doc = fl.doc.replace('[', "\\[").replace(']', "\\]");
+            out += &comment("    /// ", &doc);
             if !fl.doc.is_empty() {
                 out += "\n";
             }

@@ -12,7 +12,7 @@ use super::Scene;
 pub enum BlasMode {
     PerMesh,
     Merged,
-    /// [`BuildPlan::AUTO_RULE`].
+    /// [`crate::scene::BuildPlan::AUTO_RULE`].
     #[default]
     Auto,
 }

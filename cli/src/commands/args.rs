@@ -46,7 +46,7 @@ pub struct SceneArgs {
     /// [default: 128x128; bench: the profile's].
     #[arg(long, value_parser = parse_res)]
     pub res: Option<(u32, u32)>,
-    /// Trace rays from FILE instead of the camera (binary RAY1 or CSV ox,oy,oz,dx,dy,dz[,tmin,tmax]).
+    /// Trace rays from FILE instead of the camera (binary RAY1 or CSV `ox,oy,oz,dx,dy,dz[,tmin,tmax]`).
     #[arg(long, value_name = "FILE")]
     pub rays: Option<PathBuf>,
 }

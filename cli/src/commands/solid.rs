@@ -291,7 +291,7 @@ pub struct ShotlineArgs {
     /// Direction, x,y,z (need not be unit).
     #[arg(long, value_parser = parse_vec3, allow_hyphen_values = true, required_unless_present = "rays")]
     dir: Option<DVec3>,
-    /// Many shotlines from a ray file instead (binary RAY1 or CSV ox,oy,oz,dx,dy,dz[,tmin,tmax]).
+    /// Many shotlines from a ray file instead (binary RAY1 or CSV `ox,oy,oz,dx,dy,dz[,tmin,tmax]`).
     #[arg(long, value_name = "FILE", conflicts_with_all = ["origin", "dir"])]
     rays: Option<PathBuf>,
     /// Every shotline's segments for scripts: JSON (one document) or CSV
