@@ -116,3 +116,39 @@ fn exact_output_takes_the_memory_the_hits_need() {
     .is_err());
     assert_validation_silent(&ctx);
 }
+
+/// `trace_complete`: rays past the capacity are traced again with room for
+/// all their hits; the result is what a large enough buffer returns.
+#[test]
+fn trace_complete_retraces_only_the_rays_that_overflowed() {
+    let ctx = ctx();
+    // 16 layers: a capacity of 4 overflows every ray through them.
+    let scene = Scene::load("builtin:sheets").unwrap();
+    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    let rays = Rays::camera(&scene.camera, 16, 16).unwrap();
+    let small = Query {
+        capacity: 4,
+        ..Query::default()
+    };
+    let roomy = Query {
+        capacity: 64,
+        ..Query::default()
+    };
+    let (complete, redone) = tracer.trace_complete(&rays, &small).unwrap();
+    let plain = tracer.trace(&rays, &small).unwrap();
+    let big = tracer.trace(&rays, &roomy).unwrap();
+    assert!(plain.overflowed_rays() > 0 && big.overflowed_rays() == 0);
+    assert_eq!(redone, plain.overflowed_rays());
+    assert_eq!(complete.overflowed_rays(), 0);
+    assert!(
+        same(&complete, &big),
+        "the spliced hits differ from one big buffer"
+    );
+    let reference = Reference::new(&scene).trace(&rays);
+    assert_exact(
+        "trace_complete",
+        &compare(&complete, &reference, options(&small)),
+    );
+    assert!(tracer.trace_complete(&rays, &Query::closest(2)).is_err());
+    assert_validation_silent(&ctx);
+}

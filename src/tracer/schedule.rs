@@ -10,6 +10,47 @@ impl Tracer {
         Ok(self.trace_frames(rays, query, 0, 1)?.0)
     }
 
+    /// Every hit of every ray, however many a ray has (`query.max_hits` must
+    /// be `All`): one trace at the query's capacity, then the rays that
+    /// overflowed it traced again with room for all of theirs (their
+    /// `RayStats::found`, which never undercounts), spliced back in ray
+    /// order. One traversal serves every ray that fits; the others take
+    /// two. Returns the hits and how many rays needed the second trace.
+    pub fn trace_complete(&self, rays: &Rays, query: &Query) -> Result<(HitList, usize)> {
+        if query.max_hits != MaxHits::All {
+            return Err(Error::Query(
+                "trace_complete is for all hits (MaxHits::All); N-limited queries never overflow"
+                    .into(),
+            ));
+        }
+        let mut hits = self.trace(rays, query)?;
+        let over: Vec<usize> = (0..hits.len()).filter(|&i| hits.overflowed(i)).collect();
+        if over.is_empty() {
+            return Ok((hits, 0));
+        }
+        let most = over.iter().map(|&i| hits.stats[i].found).max().unwrap_or(0);
+        let again = Query {
+            capacity: most.max(query.capacity).next_power_of_two(),
+            ..query.clone()
+        };
+        let subset = Rays {
+            rays: over.iter().map(|&i| rays.rays[i]).collect(),
+            image: None,
+        };
+        let redo = self.trace(&subset, &again)?;
+        // Splice: each overflowed ray's hits and statistics from the redo.
+        let mut per_ray: Vec<Vec<crate::hits::Hit>> =
+            (0..hits.len()).map(|i| hits.ray(i).to_vec()).collect();
+        for (k, &i) in over.iter().enumerate() {
+            per_ray[i] = redo.ray(k).to_vec();
+            hits.stats[i] = redo.stats[k];
+        }
+        let stats = std::mem::take(&mut hits.stats);
+        let mut out = HitList::from_rays(per_ray, again.capacity, Some(MaxHits::All));
+        out.stats = stats;
+        Ok((out, over.len()))
+    }
+
     /// Traces `warmup + frames` times, timing each of the last `frames` with
     /// GPU timestamps, and reads the last result back.
     pub fn trace_frames(
