@@ -148,6 +148,26 @@ fn a_touch_is_a_segment_of_length_zero() {
         assert_eq!(touch.len(), 1, "{h:?}: {p:?}");
         assert!(touch[0].length.abs() < 1e-5 && p.overlaps == 0, "{p:?}");
     }
+    // An exit whose f32 t falls a hair before the entry's at a touch: the
+    // segment still has length 0, never a negative one.
+    let mut skewed = hits.clone();
+    let exit = skewed
+        .iter()
+        .position(|h| {
+            let n = scene.geometric_normal(h.inst, h.geom, h.prim).unwrap();
+            n.dot(glam::DVec3::from(ray.dir.map(f64::from))) > 0.0
+        })
+        .unwrap();
+    skewed[exit].t -= 1e-6;
+    skewed.sort_by(|a, b| a.t.total_cmp(&b.t));
+    let p = pairer.pair(&ray, &skewed);
+    assert_eq!(p.warnings(), 0, "{p:?}");
+    assert!(
+        p.segments
+            .iter()
+            .all(|g| g.length >= 0.0 && g.t_out >= g.t_in),
+        "{p:?}"
+    );
 }
 
 #[test]

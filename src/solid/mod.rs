@@ -267,11 +267,15 @@ impl<'a> Pairer<'a> {
                         s.depth -= 1;
                         if s.depth == 0 {
                             let e = s.open.take().expect("an open segment at depth 1");
+                            // A tie taken entry first (tie_order) may have
+                            // its exit's f32 t a hair before the entry's:
+                            // a touch, of length 0.
+                            let t_out = (h.t as f64).max(e.t as f64);
                             out.segments.push(Segment {
                                 part: h.inst,
                                 t_in: e.t as f64,
-                                t_out: h.t as f64,
-                                length: (h.t as f64 - e.t as f64) * len,
+                                t_out,
+                                length: (t_out - e.t as f64) * len,
                                 obliquity_in_deg: obliquity(d, normal(&e)),
                                 obliquity_out_deg: obliquity(d, n),
                                 from_origin: false,
