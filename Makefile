@@ -6,7 +6,7 @@
 SHELL := /bin/bash
 CARGO ?= cargo
 
-.PHONY: setup test bench verify lint
+.PHONY: setup test bench verify lint python-test bench-python
 
 setup:
 	bash scripts/setup.sh
@@ -19,6 +19,27 @@ test: setup
 	$(CARGO) test --release $(FEATURES)
 	$(CARGO) run --release --quiet $(FEATURES) --example xray -- out/xray.png
 	$(CARGO) run --release --quiet $(FEATURES) -- verify --res 64x64 --peer embree
+	$(MAKE) python-test
+
+# The Python package: built into a virtual environment by pip (maturin as
+# the PEP 517 backend) with the test peers (Open3D, trimesh, Dask), then
+# pytest. The peers are required here (MULTIHIT_REQUIRE_PEERS=1).
+PYTHON ?= python3
+VENV := target/pyenv
+
+$(VENV)/bin/python:
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install -q --upgrade pip
+
+python-test: $(VENV)/bin/python
+	$(VENV)/bin/pip install -q "./python[test]"
+	cd python && MULTIHIT_REQUIRE_PEERS=1 ../$(VENV)/bin/python -m pytest -q -p no:logging tests
+
+# Warm multihit.Tracer.list_intersections against Open3D's list_intersections
+# plus the per-ray sort a user needs, on the BRL-CAD scenes.
+bench-python: setup $(VENV)/bin/python
+	$(VENV)/bin/pip install -q "./python[test]"
+	$(VENV)/bin/python benches/python_vs_open3d.py
 
 bench: setup
 	$(CARGO) run --release --quiet -- bench

@@ -37,9 +37,22 @@ ensure_embree() {
   fi
 }
 
+# Open3D's wheel (a peer of the Python tests) links libusb-1.0.
+ensure_python_peers_libs() {
+  if ldconfig -p 2>/dev/null | grep -q libusb-1.0.so.0; then return 0; fi
+  if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 || {
+      apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0
+    }
+  else
+    echo "setup: libusb-1.0 not found (Open3D, a Python test peer, needs it)" >&2
+  fi
+}
+
 if have_rt_device && have_validation_layer; then
   echo "setup: Vulkan ray tracing device present"
   ensure_embree
+  ensure_python_peers_libs
   exit 0
 fi
 
@@ -72,6 +85,7 @@ apt-get install -y -qq "${extra[@]}" mesa-vulkan-drivers
 apt-get install -y -qq libvulkan1 vulkan-tools vulkan-validationlayers
 
 ensure_embree
+ensure_python_peers_libs
 if have_rt_device; then
   echo "setup: Vulkan ray tracing device ready"
 else

@@ -272,8 +272,15 @@ fn method_of(name: &str) -> PyResult<Method> {
     })
 }
 
-/// (R, 6) float32 rays with one interval.
-fn rays_of(a: &PyReadonlyArray2<'_, f32>, tmin: f32, tmax: f32) -> PyResult<Rays> {
+/// (R, 6) float32 rays with one interval; `image`: (width, height) where
+/// they came as a (height, width, 6) grid, so 8x8 blocks of neighbouring
+/// rays are traced together (the compute backend's packets need it).
+fn rays_of(
+    a: &PyReadonlyArray2<'_, f32>,
+    tmin: f32,
+    tmax: f32,
+    image: Option<(u32, u32)>,
+) -> PyResult<Rays> {
     let v = rows(a, 6, "rays")?;
     let list: Vec<Ray> = v
         .chunks_exact(6)
@@ -284,7 +291,13 @@ fn rays_of(a: &PyReadonlyArray2<'_, f32>, tmin: f32, tmax: f32) -> PyResult<Rays
             tmax,
         })
         .collect();
-    Rays::from_list(list).map_err(py_err)
+    let mut rays = Rays::from_list(list).map_err(py_err)?;
+    if let Some((w, h)) = image {
+        if w as u64 * h as u64 == rays.len() as u64 {
+            rays.image = Some((w, h));
+        }
+    }
+    Ok(rays)
 }
 
 /// A scene on a device, ready to trace.
@@ -337,7 +350,7 @@ impl Tracer {
 
     /// Traces (R, 6) float32 rays; returns a dict of numpy arrays (see
     /// `multihit.Hits`). `max_hits` None: every hit of every ray.
-    #[pyo3(signature = (rays, max_hits, method, tmin, tmax, barycentrics, normals, capacity))]
+    #[pyo3(signature = (rays, max_hits, method, tmin, tmax, barycentrics, normals, capacity, image = None))]
     #[allow(clippy::too_many_arguments)]
     fn trace<'py>(
         &self,
@@ -350,8 +363,9 @@ impl Tracer {
         barycentrics: bool,
         normals: bool,
         capacity: u32,
+        image: Option<(u32, u32)>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let rays = rays_of(&rays, tmin, tmax)?;
+        let rays = rays_of(&rays, tmin, tmax, image)?;
         let mut query = Query {
             backend: self.backend,
             method: method_of(method)?,
@@ -390,7 +404,7 @@ impl Tracer {
         sorted: bool,
         merged: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let rays = rays_of(&rays, 0.0, f32::INFINITY)?;
+        let rays = rays_of(&rays, 0.0, f32::INFINITY, None)?;
         let (s, t, i, g, p) = (
             ray_splits.as_slice()?,
             t_hit.as_slice()?,
@@ -445,7 +459,7 @@ impl Tracer {
         py: Python<'py>,
         rays: PyReadonlyArray2<'py, f32>,
     ) -> PyResult<Vec<Bound<'py, PyDict>>> {
-        let rays = rays_of(&rays, 0.0, f32::INFINITY)?;
+        let rays = rays_of(&rays, 0.0, f32::INFINITY, None)?;
         let query = Query {
             backend: self.backend,
             ..Query::default()

@@ -1,6 +1,8 @@
 """Shared fixtures: one tracer per (scene, backend) for the whole run."""
 
 import functools
+import importlib
+import os
 
 import pytest
 
@@ -29,3 +31,11 @@ def backends():
 @pytest.fixture(scope="session")
 def all_backends():
     return backends()
+
+
+def peer(name: str):
+    """Another engine's module: required where MULTIHIT_REQUIRE_PEERS=1
+    (make test, CI), else the test is skipped when it is not installed."""
+    if os.environ.get("MULTIHIT_REQUIRE_PEERS") == "1":
+        return importlib.import_module(name)
+    return pytest.importorskip(name)

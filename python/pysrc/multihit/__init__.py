@@ -43,7 +43,9 @@ def _real(a: Any, what: str, dtype) -> np.ndarray:
         np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
     ):
         raise ValueError(f"{what} must be a real-valued numeric array, not dtype {arr.dtype}")
-    return np.ascontiguousarray(arr, dtype=dtype)
+    # C-contiguous and aligned (arrays that came through pickling, as Dask
+    # sends chunks, may be neither).
+    return np.require(arr, dtype=dtype, requirements=["C", "A"])
 
 
 def _rays(rays: Any) -> Tuple[np.ndarray, Tuple[int, ...]]:
@@ -250,12 +252,15 @@ class Tracer:
         tmax: float = math.inf,
         barycentrics: bool = False,
         normals: bool = False,
-        capacity: int = 128,
+        capacity: int = 16,
     ) -> Hits:
         """The hits of ``(..., 6)`` rays (origin, direction), sorted per ray.
 
         ``max_hits``: the N closest, or None for every hit (rays with more
-        than ``capacity`` are traced again with room for all of theirs).
+        than ``capacity`` are traced again with room for all of theirs, so a
+        small capacity keeps memory and readback small). Rays shaped
+        ``(height, width, 6)`` are traced as an image: 8x8 blocks of
+        neighbours together, which the compute backend's packets exploit.
         ``method``: ``"gather"`` (record every candidate, keep the N closest),
         ``"cull"`` (the same with node culling), ``"next-hit"`` (one closest
         hit after another), ``"eps-retrace"`` (inexact, for comparison),
@@ -273,6 +278,7 @@ class Tracer:
             bool(barycentrics),
             bool(normals),
             int(capacity),
+            (int(lead[1]), int(lead[0])) if len(lead) == 2 else None,
         )
         return Hits(d, lead)
 
@@ -304,7 +310,7 @@ class Tracer:
         ``INVALID_ID`` on a miss), ``primitive_ids``, ``primitive_uvs``,
         ``primitive_normals``."""
         r, lead = _rays(rays)
-        h = self.trace(r, max_hits=1, barycentrics=True, normals=True)
+        h = self.trace(r.reshape(lead + (6,)), max_hits=1, barycentrics=True, normals=True)
         n = len(r)
         hit = h.counts.reshape(-1) > 0
         first = h.ray_splits[:-1][hit]

@@ -1,0 +1,106 @@
+"""multihit's list_intersections against Open3D's, from Python, on the same
+triangles and rays: the BRL-CAD scenes, 512x512 camera rays (``make
+bench-python``; ``--res`` and ``--scene`` to change them).
+
+Per scene, wall-clock ms per call, median of ``--repeat`` warm calls:
+multihit ``Tracer.list_intersections`` (hits sorted per ray) and Open3D
+``RaycastingScene.list_intersections`` followed by the per-ray sort a user
+needs (numpy ``lexsort`` by ray, then t); and each one's first call with the
+build (multihit: ``Tracer(scene)``, device upload and BVH; Open3D:
+``add_triangles``, whose BVH is built on the first query).
+"""
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+import numpy as np
+
+import multihit
+
+try:
+    import open3d as o3d
+except ImportError:  # pragma: no cover - the benchmark needs its peer
+    sys.exit("bench: Open3D is not installed (pip install open3d)")
+
+
+def open3d_scene(scene):
+    rc = o3d.t.geometry.RaycastingScene()
+    for _, _, v, t in scene.world_meshes():
+        rc.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(t))
+    return rc
+
+
+def open3d_sorted(rc, rays_t):
+    li = rc.list_intersections(rays_t)
+    ray_ids = li["ray_ids"].numpy()
+    t = li["t_hit"].numpy()
+    order = np.lexsort((t, ray_ids))
+    return {k: v.numpy()[order] for k, v in li.items() if k != "ray_splits"} | {
+        "ray_splits": li["ray_splits"].numpy()
+    }
+
+
+def timed(f, repeat):
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        r = f()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(out), r
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", action="append", help="builtin:NAME or a .glb (repeatable)")
+    ap.add_argument("--res", type=int, default=512, help="camera rays per side (default 512)")
+    ap.add_argument("--repeat", type=int, default=5, help="warm calls timed (median)")
+    ap.add_argument("--backend", default="auto")
+    ap.add_argument("--json", help="also write the rows here")
+    a = ap.parse_args()
+    specs = a.scene or [f"builtin:{n}" for n in ["m35", "ktank", "truck", "tank_car", "havoc"]]
+    rows = []
+    print(f"{a.res}x{a.res} camera rays, wall-clock ms per call (median of {a.repeat} warm calls)")
+    print(f"{'scene':<10} {'hits':>8} {'multihit':>9} {'open3d+sort':>12} {'ratio':>6} "
+          f"{'mh first':>9} {'o3d first':>10}")
+    for spec in specs:
+        scene = multihit.Scene.load(spec)
+        rays = scene.camera_rays(a.res, a.res)  # (height, width, 6), as Open3D's pinhole rays
+        t0 = time.perf_counter()
+        tracer = multihit.Tracer(scene, backend=a.backend)
+        first = tracer.list_intersections(rays)
+        mh_first = (time.perf_counter() - t0) * 1e3
+        mh_warm, li = timed(lambda: tracer.list_intersections(rays), a.repeat)
+        rays_t = o3d.core.Tensor(rays)
+        t0 = time.perf_counter()
+        rc = open3d_scene(scene)
+        open3d_sorted(rc, rays_t)
+        o3d_first = (time.perf_counter() - t0) * 1e3
+        o3d_warm, oli = timed(lambda: open3d_sorted(rc, rays_t), a.repeat)
+        row = {
+            "scene": spec,
+            "rays": len(rays),
+            "hits": int(len(li["t_hit"])),
+            "open3d_hits": int(len(oli["t_hit"])),
+            "multihit_ms": mh_warm,
+            "open3d_sort_ms": o3d_warm,
+            "open3d_over_multihit": o3d_warm / mh_warm,
+            "multihit_first_ms": mh_first,
+            "open3d_first_ms": o3d_first,
+            "device": tracer.device,
+            "backend": tracer.backend,
+        }
+        rows.append(row)
+        assert len(first["t_hit"]) == row["hits"]
+        print(f"{spec.split(':')[-1]:<10} {row['hits']:>8} {mh_warm:>9.1f} {o3d_warm:>12.1f} "
+              f"{o3d_warm / mh_warm:>5.2f}x {mh_first:>9.1f} {o3d_first:>10.1f}")
+    print(f"device: {rows[0]['device']}, backend {rows[0]['backend']}; ratio > 1: multihit is faster")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(rows, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
