@@ -216,8 +216,9 @@ impl SpatialBuild<'_> {
                 BINS => f64::INFINITY,
                 _ => (lo[axis] + ext * i as f64 / BINS as f64) as f32 as f64,
             });
+            let k = BINS as f64 / ext;
             let bin_of = |x: f64| {
-                let mut b = (((x - lo[axis]) / ext * BINS as f64) as usize).min(BINS - 1);
+                let mut b = (((x - lo[axis]) * k) as usize).min(BINS - 1);
                 while x < planes[b] {
                     b -= 1;
                 }
@@ -230,6 +231,10 @@ impl SpatialBuild<'_> {
             let mut exit = [0usize; BINS];
             let mut blo = [DVec3::splat(f64::INFINITY); BINS];
             let mut bhi = [DVec3::splat(f64::NEG_INFINITY); BINS];
+            // One straddling reference's part in each bin, reset after use
+            // over the bins it spans only.
+            let mut plo = [DVec3::splat(f64::INFINITY); BINS];
+            let mut phi = [DVec3::splat(f64::NEG_INFINITY); BINS];
             for r in refs {
                 let (b0, b1) = (bin_of(r.lo[axis]), bin_of(r.hi[axis]));
                 enter[b0] += 1;
@@ -246,8 +251,6 @@ impl SpatialBuild<'_> {
                 // partition clips exactly (spatial_partition).
                 let v = &self.verts[r.tri as usize];
                 let vb = [0, 1, 2].map(|i| bin_of(v[i][axis]));
-                let mut plo = [DVec3::splat(f64::INFINITY); BINS];
-                let mut phi = [DVec3::splat(f64::NEG_INFINITY); BINS];
                 let mut add = |b: usize, x: DVec3| {
                     if (b0..=b1).contains(&b) {
                         plo[b] = plo[b].min(x);
@@ -259,17 +262,17 @@ impl SpatialBuild<'_> {
                     let (j, p, q) = ((i + 1) % 3, v[i], v[(i + 1) % 3]);
                     let (lo_b, hi_b) = (vb[i].min(vb[j]), vb[i].max(vb[j]));
                     let first = (lo_b + 1).max(b0);
-                    for (k, &plane) in planes
-                        .iter()
-                        .enumerate()
-                        .take(hi_b.min(b1 + 1) + 1)
-                        .skip(first)
-                    {
-                        let t = (plane - p[axis]) / (q[axis] - p[axis]);
+                    let last = hi_b.min(b1 + 1);
+                    if first > last {
+                        continue;
+                    }
+                    let inv = 1.0 / (q[axis] - p[axis]);
+                    for (kk, &plane) in planes.iter().enumerate().take(last + 1).skip(first) {
+                        let t = (plane - p[axis]) * inv;
                         let mut x = p + (q - p) * t;
                         x[axis] = plane;
-                        add(k - 1, x);
-                        add(k, x);
+                        add(kk - 1, x);
+                        add(kk, x);
                     }
                 }
                 for b in b0..=b1 {
@@ -277,6 +280,8 @@ impl SpatialBuild<'_> {
                         blo[b] = blo[b].min(plo[b].max(r.lo));
                         bhi[b] = bhi[b].max(phi[b].min(r.hi));
                     }
+                    plo[b] = DVec3::splat(f64::INFINITY);
+                    phi[b] = DVec3::splat(f64::NEG_INFINITY);
                 }
             }
             if let Some((cost, i, _, _)) = sweep(&enter, &exit, &blo, &bhi) {
