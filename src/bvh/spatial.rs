@@ -1,11 +1,13 @@
 //! Spatial splits (Stich, Friedrich, Dietrich 2009): where an object
 //! split's two sides overlap, a plane may cut triangles, each side getting
-//! the part of the triangle inside it.
+//! the part of the triangle inside it. References and binning are SIMD f32
+//! (boxes rounded outwards, so they still hold their parts); the clipping
+//! that makes a reference's box is f64.
 
 use super::build::{down, flatten, up, Subtree, LEAF, PARALLEL_MIN, SAH_DEPTH};
 use super::BvhNode;
-use crate::geometry::{area, object_bins, sweep, BINS};
-use glam::DVec3;
+use crate::geometry::{object_bins, sweep, BinBox, ObjectSplit, BINS};
+use glam::{DVec3, Vec3A};
 
 /// How many references spatial splits may add, as a fraction of the
 /// triangles, shared out down the tree in proportion to the references;
@@ -13,48 +15,57 @@ use glam::DVec3;
 /// so the total stays below 2 x (1 + SPATIAL_BUDGET) x the triangles.
 pub(super) const SPATIAL_BUDGET: f64 = 0.5;
 /// Spatial splits are tried where the object split's children overlap by
-/// more than this fraction of the root's area (Stich et al.'s alpha).
-const SPATIAL_ALPHA: f64 = 1e-5;
+/// more than this fraction of the root's area (Stich et al.'s alpha). 1e-5
+/// (their choice) gave 0.2-2 % fewer steps and tests on the built-in
+/// models than 1e-4, for 30 % more build time and 5-15 % more references.
+const SPATIAL_ALPHA: f64 = 1e-4;
 
 /// A triangle reference of a spatial-split build: a triangle, or the part
 /// of it inside `lo..hi` (spatial splits clip references; a triangle may
 /// be referenced by several leaves).
 #[derive(Clone, Copy)]
 struct Ref {
+    lo: Vec3A,
+    hi: Vec3A,
     tri: u32,
-    lo: DVec3,
-    hi: DVec3,
 }
 
 impl Ref {
-    fn centroid(&self) -> DVec3 {
+    fn centroid(&self) -> Vec3A {
         (self.lo + self.hi) * 0.5
     }
 }
 
+/// The smallest f32 box holding the f64 box `lo..hi`.
+fn outward(lo: DVec3, hi: DVec3) -> (Vec3A, Vec3A) {
+    (
+        Vec3A::new(down(lo.x), down(lo.y), down(lo.z)),
+        Vec3A::new(up(hi.x), up(hi.y), up(hi.z)),
+    )
+}
+
 /// The box of the part of triangle `v` between `a` and `b` on `axis`,
 /// within `lo..hi`, or None where it has no such part. In f64, widened by
-/// far more than its rounding, so the f32 boxes still hold the triangle.
+/// far more than its rounding and rounded outwards to f32, so the box
+/// still holds the triangle's part.
 fn clip_box(
     v: &[DVec3; 3],
     axis: usize,
-    a: f64,
-    b: f64,
-    lo: DVec3,
-    hi: DVec3,
-) -> Option<(DVec3, DVec3)> {
-    let (mut blo, mut bhi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-    let mut add = |p: DVec3| {
-        blo = blo.min(p);
-        bhi = bhi.max(p);
-    };
+    a: f32,
+    b: f32,
+    lo: Vec3A,
+    hi: Vec3A,
+) -> Option<(Vec3A, Vec3A)> {
+    let (a64, b64) = (a as f64, b as f64);
+    let mut part = DVec3::EMPTY;
+    let mut add = |p: DVec3| part = DVec3::union(part, p, p);
     for i in 0..3 {
         let (p, q) = (v[i], v[(i + 1) % 3]);
-        if p[axis] >= a && p[axis] <= b {
+        if p[axis] >= a64 && p[axis] <= b64 {
             add(p);
         }
         // Where edge p-q crosses the slab's planes.
-        for plane in [a, b] {
+        for plane in [a64, b64] {
             if (p[axis] < plane) != (q[axis] < plane) && p[axis] != q[axis] {
                 let s = (plane - p[axis]) / (q[axis] - p[axis]);
                 let mut x = p + (q - p) * s;
@@ -63,54 +74,138 @@ fn clip_box(
             }
         }
     }
-    if blo.x > bhi.x {
+    if DVec3::is_empty(part) {
         return None;
     }
-    let slack = (blo.abs().max(bhi.abs())) * 1e-12;
-    let (blo, bhi) = ((blo - slack).max(lo), (bhi + slack).min(hi));
-    let mut blo = blo;
-    let mut bhi = bhi;
+    let slack = (part.0.abs().max(part.1.abs())) * 1e-12;
+    let (blo, bhi) = outward(part.0 - slack, part.1 + slack);
+    let (mut blo, mut bhi) = (blo.max(lo), bhi.min(hi));
     blo[axis] = blo[axis].max(a);
     bhi[axis] = bhi[axis].min(b);
     (blo.cmple(bhi).all()).then_some((blo, bhi))
 }
 
+/// Puts the references `left` takes first (not stable, but deterministic);
+/// returns how many.
+fn partition_in_place(v: &mut [Ref], left: impl Fn(&Ref) -> bool) -> usize {
+    let (mut i, mut j) = (0, v.len());
+    while i < j {
+        if left(&v[i]) {
+            i += 1;
+        } else {
+            j -= 1;
+            v.swap(i, j);
+        }
+    }
+    i
+}
+
 struct SpatialBuild<'a> {
+    /// The triangles in f64, for exact clipping.
     verts: &'a [[DVec3; 3]],
+    /// The same f32 values, for the cost estimates of spatial binning.
+    verts32: Vec<[Vec3A; 3]>,
     root_area: f64,
 }
 
 /// A split of a spatial-split build.
 enum Split {
-    Object { axis: usize, pos: f64 },
-    Spatial { axis: usize, plane: f64 },
+    Object(ObjectSplit),
+    /// The first `m` of the references in `axis`'s centroid order (nodes
+    /// of up to SMALL references).
+    Sorted {
+        axis: usize,
+        m: usize,
+    },
+    Spatial {
+        axis: usize,
+        plane: f32,
+    },
+}
+
+/// Below this many references a node's object split is the exact SAH over
+/// every centroid order, which costs less there than 16 bins per axis do.
+const SMALL: usize = 16;
+
+/// The references' order along `axis` by centroid, ties by triangle (an
+/// insertion sort: at most SMALL of them).
+fn centroid_order(refs: &[Ref], axis: usize) -> ([u8; SMALL], usize) {
+    let key = |i: u8| {
+        let r = &refs[i as usize];
+        (r.lo[axis] + r.hi[axis], r.tri)
+    };
+    let mut keys = [(0f32, 0u32); SMALL];
+    let mut o = [0u8; SMALL];
+    for i in 0..refs.len() {
+        let k = key(i as u8);
+        let mut j = i;
+        while j > 0
+            && k.0
+                .total_cmp(&keys[j - 1].0)
+                .then(k.1.cmp(&keys[j - 1].1))
+                .is_lt()
+        {
+            keys[j] = keys[j - 1];
+            o[j] = o[j - 1];
+            j -= 1;
+        }
+        keys[j] = k;
+        o[j] = i as u8;
+    }
+    (o, refs.len())
+}
+
+/// Exact SAH object split of at most SMALL references: (cost, axis, m,
+/// overlap area of the two sides).
+fn sorted_split(refs: &[Ref]) -> Option<(f64, usize, usize, f64)> {
+    let n = refs.len();
+    let mut best: Option<(f64, usize, usize, f64)> = None;
+    for axis in 0..3 {
+        let (o, _) = centroid_order(refs, axis);
+        let mut right = [(0f64, Vec3A::EMPTY); SMALL];
+        let mut acc = Vec3A::EMPTY;
+        for i in (1..n).rev() {
+            let r = &refs[o[i] as usize];
+            acc = Vec3A::union(acc, r.lo, r.hi);
+            right[i] = (Vec3A::half_area(acc.0, acc.1) * (n - i) as f64, acc);
+        }
+        let mut acc = Vec3A::EMPTY;
+        for m in 1..n {
+            let r = &refs[o[m - 1] as usize];
+            acc = Vec3A::union(acc, r.lo, r.hi);
+            let cost = Vec3A::half_area(acc.0, acc.1) * m as f64 + right[m].0;
+            if best.map_or(true, |b| cost < b.0) {
+                let ov = Vec3A::intersect(acc, right[m].1);
+                best = Some((cost, axis, m, Vec3A::half_area(ov.0, ov.1)));
+            }
+        }
+    }
+    best
+}
+
+fn leaf(bounds: ([f32; 3], [f32; 3]), refs: &[Ref]) -> Subtree {
+    Subtree::Leaf {
+        bounds,
+        prims: refs.iter().map(|r| r.tri).collect(),
+    }
 }
 
 impl SpatialBuild<'_> {
-    fn build(&self, refs: Vec<Ref>, depth: u32, budget: usize) -> Subtree {
-        let (mut lo, mut hi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-        let (mut clo, mut chi) = (lo, hi);
+    fn build(&self, mut refs: Vec<Ref>, depth: u32, budget: usize) -> Subtree {
+        let (mut b, mut cb) = (Vec3A::EMPTY, Vec3A::EMPTY);
         for r in &refs {
-            lo = lo.min(r.lo);
-            hi = hi.max(r.hi);
-            clo = clo.min(r.centroid());
-            chi = chi.max(r.centroid());
+            b = Vec3A::union(b, r.lo, r.hi);
+            let c = r.centroid();
+            cb = Vec3A::union(cb, c, c);
         }
-        let bounds = (
-            [down(lo.x), down(lo.y), down(lo.z)],
-            [up(hi.x), up(hi.y), up(hi.z)],
-        );
+        let ((lo, hi), (clo, chi)) = (b, cb);
+        let bounds = (lo.to_array(), hi.to_array());
         let n = refs.len();
-        let leaf = || Subtree::Leaf {
-            bounds,
-            prims: refs.iter().map(|r| r.tri).collect(),
-        };
         if n <= LEAF {
-            return leaf();
+            return leaf(bounds, &refs);
         }
         let (left, right) = if depth >= SAH_DEPTH {
             let axis = (chi - clo).max_position();
-            let mut refs = refs;
             refs.sort_by(|a, b| {
                 a.centroid()[axis]
                     .total_cmp(&b.centroid()[axis])
@@ -119,10 +214,20 @@ impl SpatialBuild<'_> {
             let right = refs.split_off(n / 2);
             (refs, right)
         } else {
-            let leaf_cost = area(lo, hi) * n as f64;
-            let object = self.object_split(&refs, clo, chi);
-            let mut best = object.map(|(cost, axis, pos, _)| (cost, Split::Object { axis, pos }));
-            let overlap = object.map_or(0.0, |o| o.3);
+            let leaf_cost = Vec3A::half_area(lo, hi) * n as f64;
+            let (mut best, overlap) = if n <= SMALL {
+                let s = sorted_split(&refs);
+                (
+                    s.map(|(cost, axis, m, _)| (cost, Split::Sorted { axis, m })),
+                    s.map_or(0.0, |s| s.3),
+                )
+            } else {
+                let o = object_bins(refs.iter().map(|r| (r.lo, r.hi, r.centroid())), clo, chi);
+                (
+                    o.map(|o| (o.cost, Split::Object(o))),
+                    o.map_or(0.0, |o| o.overlap),
+                )
+            };
             if budget > 0 && overlap > SPATIAL_ALPHA * self.root_area {
                 if let Some((cost, axis, plane)) = self.spatial_split(&refs, lo, hi) {
                     if best.as_ref().map_or(true, |b| cost < b.0) {
@@ -130,20 +235,33 @@ impl SpatialBuild<'_> {
                     }
                 }
             }
-            let by_object = |axis: usize, pos: f64| -> (Vec<Ref>, Vec<Ref>) {
-                refs.iter().partition(|r| r.centroid()[axis] < pos)
-            };
             let sides = match best.filter(|b| b.0 < leaf_cost) {
-                Some((_, Split::Object { axis, pos })) => by_object(axis, pos),
-                Some((_, Split::Spatial { axis, plane })) => {
-                    self.spatial_partition(&refs, axis, plane)
+                Some((_, Split::Object(o))) => {
+                    let k = Vec3A::bin_scale(clo, chi);
+                    let m = partition_in_place(&mut refs, |r| {
+                        Vec3A::bins(r.centroid(), clo, k)[o.axis] <= o.bin
+                    });
+                    (m > 0 && m < n).then(|| {
+                        let right = refs.split_off(m);
+                        (std::mem::take(&mut refs), right)
+                    })
                 }
-                None => (Vec::new(), Vec::new()),
+                Some((_, Split::Sorted { axis, m })) => {
+                    let (o, _) = centroid_order(&refs, axis);
+                    let mut sorted: Vec<Ref> = o[..n].iter().map(|&i| refs[i as usize]).collect();
+                    let right = sorted.split_off(m);
+                    Some((sorted, right))
+                }
+                Some((_, Split::Spatial { axis, plane })) => {
+                    let (l, r) = self.spatial_partition(&refs, axis, plane);
+                    (!l.is_empty() && !r.is_empty()).then_some((l, r))
+                }
+                None => None,
             };
-            if sides.0.is_empty() || sides.1.is_empty() {
-                return self.halve_or_leaf(refs, bounds, depth, budget);
+            match sides {
+                Some(sides) => sides,
+                None => return self.halve_or_leaf(refs, bounds, depth, budget),
             }
-            sides
         };
         // A node with budget left may spend more than it has (up to all of
         // its references; its subtrees then get none): capping each split at
@@ -179,10 +297,7 @@ impl SpatialBuild<'_> {
     ) -> Subtree {
         let n = refs.len();
         if n <= 2 * LEAF {
-            return Subtree::Leaf {
-                bounds,
-                prims: refs.iter().map(|r| r.tri).collect(),
-            };
+            return leaf(bounds, &refs);
         }
         let right = refs.split_off(n / 2);
         let (a, b) = (
@@ -195,30 +310,27 @@ impl SpatialBuild<'_> {
         }
     }
 
-    /// Binned SAH over the references' centroids: (cost, axis, position,
-    /// overlap area of the two sides' boxes).
-    fn object_split(&self, refs: &[Ref], clo: DVec3, chi: DVec3) -> Option<(f64, usize, f64, f64)> {
-        object_bins(refs.iter().map(|r| (r.lo, r.hi, r.centroid())), clo, chi)
-    }
-
     /// Binned spatial split (Stich et al. 2009): (cost, axis, plane).
-    fn spatial_split(&self, refs: &[Ref], lo: DVec3, hi: DVec3) -> Option<(f64, usize, f64)> {
-        let mut best: Option<(f64, usize, f64)> = None;
-        for axis in 0..3 {
-            let ext = hi[axis] - lo[axis];
-            if ext <= 0.0 {
-                continue;
+    fn spatial_split(&self, refs: &[Ref], lo: Vec3A, hi: Vec3A) -> Option<(f64, usize, f32)> {
+        // The node's longest axis only: on the five built-in models, trying
+        // all three cost twice the time for 1-3 % fewer steps and tests.
+        {
+            let axis = (hi - lo).max_position();
+            let (l, ext) = (lo[axis], hi[axis] - lo[axis]);
+            if !(ext > 0.0 && ext.is_finite()) {
+                return None;
             }
             // Planes at f32 values, so partitions and boxes agree on them;
             // the outer two unbounded.
-            let planes: [f64; BINS + 1] = std::array::from_fn(|i| match i {
-                0 => f64::NEG_INFINITY,
-                BINS => f64::INFINITY,
-                _ => (lo[axis] + ext * i as f64 / BINS as f64) as f32 as f64,
+            let planes: [f32; BINS + 1] = std::array::from_fn(|i| match i {
+                0 => f32::NEG_INFINITY,
+                BINS => f32::INFINITY,
+                _ => (l as f64 + ext as f64 * i as f64 / BINS as f64) as f32,
             });
-            let k = BINS as f64 / ext;
-            let bin_of = |x: f64| {
-                let mut b = (((x - lo[axis]) * k) as usize).min(BINS - 1);
+            let k = BINS as f32 / ext;
+            let on_axis = glam::BVec3A::from_array(std::array::from_fn(|i| i == axis));
+            let bin_of = |x: f32| {
+                let mut b = (((x - l) * k) as usize).min(BINS - 1);
                 while x < planes[b] {
                     b -= 1;
                 }
@@ -229,19 +341,16 @@ impl SpatialBuild<'_> {
             };
             let mut enter = [0usize; BINS];
             let mut exit = [0usize; BINS];
-            let mut blo = [DVec3::splat(f64::INFINITY); BINS];
-            let mut bhi = [DVec3::splat(f64::NEG_INFINITY); BINS];
+            let mut bins = [Vec3A::EMPTY; BINS];
             // One straddling reference's part in each bin, reset after use
             // over the bins it spans only.
-            let mut plo = [DVec3::splat(f64::INFINITY); BINS];
-            let mut phi = [DVec3::splat(f64::NEG_INFINITY); BINS];
+            let mut part = [Vec3A::EMPTY; BINS];
             for r in refs {
                 let (b0, b1) = (bin_of(r.lo[axis]), bin_of(r.hi[axis]));
                 enter[b0] += 1;
                 exit[b1] += 1;
                 if b0 == b1 {
-                    blo[b0] = blo[b0].min(r.lo);
-                    bhi[b0] = bhi[b0].max(r.hi);
+                    bins[b0] = Vec3A::union(bins[b0], r.lo, r.hi);
                     continue;
                 }
                 // The box of the triangle's part in each bin: its vertices
@@ -249,66 +358,64 @@ impl SpatialBuild<'_> {
                 // (each crossing found once for both bins), within the
                 // reference's box. Only costs depend on these boxes: the
                 // partition clips exactly (spatial_partition).
-                let v = &self.verts[r.tri as usize];
+                let v = &self.verts32[r.tri as usize];
                 let vb = [0, 1, 2].map(|i| bin_of(v[i][axis]));
-                let mut add = |b: usize, x: DVec3| {
+                let mut add = |b: usize, x: Vec3A| {
                     if (b0..=b1).contains(&b) {
-                        plo[b] = plo[b].min(x);
-                        phi[b] = phi[b].max(x);
+                        part[b] = Vec3A::union(part[b], x, x);
                     }
                 };
                 for i in 0..3 {
                     add(vb[i], v[i]);
-                    let (j, p, q) = ((i + 1) % 3, v[i], v[(i + 1) % 3]);
+                    let j = (i + 1) % 3;
                     let (lo_b, hi_b) = (vb[i].min(vb[j]), vb[i].max(vb[j]));
                     let first = (lo_b + 1).max(b0);
                     let last = hi_b.min(b1 + 1);
                     if first > last {
                         continue;
                     }
-                    let inv = 1.0 / (q[axis] - p[axis]);
+                    let (p, d) = (v[i], v[j] - v[i]);
+                    let inv = 1.0 / d[axis];
                     for (kk, &plane) in planes.iter().enumerate().take(last + 1).skip(first) {
-                        let t = (plane - p[axis]) * inv;
-                        let mut x = p + (q - p) * t;
-                        x[axis] = plane;
+                        // A select, not `x[axis] = plane`: a lane store
+                        // then a vector load stalls store forwarding.
+                        let x = Vec3A::select(
+                            on_axis,
+                            Vec3A::splat(plane),
+                            p + d * ((plane - p[axis]) * inv),
+                        );
                         add(kk - 1, x);
                         add(kk, x);
                     }
                 }
                 for b in b0..=b1 {
-                    if plo[b].x <= phi[b].x {
-                        blo[b] = blo[b].min(plo[b].max(r.lo));
-                        bhi[b] = bhi[b].max(phi[b].min(r.hi));
+                    if !Vec3A::is_empty(part[b]) {
+                        bins[b] = Vec3A::union(bins[b], part[b].0.max(r.lo), part[b].1.min(r.hi));
                     }
-                    plo[b] = DVec3::splat(f64::INFINITY);
-                    phi[b] = DVec3::splat(f64::NEG_INFINITY);
+                    part[b] = Vec3A::EMPTY;
                 }
             }
-            if let Some((cost, i, _, _)) = sweep(&enter, &exit, &blo, &bhi) {
-                if best.map_or(true, |b| cost < b.0) {
-                    best = Some((cost, axis, planes[i + 1]));
-                }
-            }
+            sweep(&enter, &exit, &bins).map(|(cost, i, _, _)| (cost, axis, planes[i + 1]))
         }
-        best
     }
 
     /// The references left and right of `plane`; one straddling it goes to
     /// both sides, clipped, unless one side alone costs less (reference
     /// unsplitting).
-    fn spatial_partition(&self, refs: &[Ref], axis: usize, plane: f64) -> (Vec<Ref>, Vec<Ref>) {
-        let (mut l, mut r) = (Vec::new(), Vec::new());
-        let (mut llo, mut lhi) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
-        let (mut rlo, mut rhi) = (llo, lhi);
+    fn spatial_partition(&self, refs: &[Ref], axis: usize, plane: f32) -> (Vec<Ref>, Vec<Ref>) {
+        let area = Vec3A::half_area;
+        let (mut l, mut r) = (
+            Vec::with_capacity(refs.len()),
+            Vec::with_capacity(refs.len()),
+        );
+        let (mut lb, mut rb) = (Vec3A::EMPTY, Vec3A::EMPTY);
         let mut straddle = Vec::new();
         for x in refs {
             if x.hi[axis] <= plane {
-                llo = llo.min(x.lo);
-                lhi = lhi.max(x.hi);
+                lb = Vec3A::union(lb, x.lo, x.hi);
                 l.push(*x);
             } else if x.lo[axis] >= plane {
-                rlo = rlo.min(x.lo);
-                rhi = rhi.max(x.hi);
+                rb = Vec3A::union(rb, x.lo, x.hi);
                 r.push(*x);
             } else {
                 straddle.push(*x);
@@ -317,22 +424,14 @@ impl SpatialBuild<'_> {
         let v = self.verts;
         let mut parts = Vec::with_capacity(straddle.len());
         for x in &straddle {
-            let a = clip_box(
-                &v[x.tri as usize],
-                axis,
-                f64::NEG_INFINITY,
-                plane,
-                x.lo,
-                x.hi,
-            );
-            let b = clip_box(&v[x.tri as usize], axis, plane, f64::INFINITY, x.lo, x.hi);
+            let t = &v[x.tri as usize];
+            let a = clip_box(t, axis, f32::NEG_INFINITY, plane, x.lo, x.hi);
+            let b = clip_box(t, axis, plane, f32::INFINITY, x.lo, x.hi);
             if let Some((a0, a1)) = a {
-                llo = llo.min(a0);
-                lhi = lhi.max(a1);
+                lb = Vec3A::union(lb, a0, a1);
             }
             if let Some((b0, b1)) = b {
-                rlo = rlo.min(b0);
-                rhi = rhi.max(b1);
+                rb = Vec3A::union(rb, b0, b1);
             }
             parts.push((a, b));
         }
@@ -340,19 +439,17 @@ impl SpatialBuild<'_> {
         for (x, (a, b)) in straddle.iter().zip(parts) {
             match (a, b) {
                 (Some((a0, a1)), Some((b0, b1))) => {
-                    let split = area(llo, lhi) * nl as f64 + area(rlo, rhi) * nr as f64;
-                    let to_l = area(llo.min(x.lo), lhi.max(x.hi)) * nl as f64
-                        + area(rlo, rhi) * (nr - 1) as f64;
-                    let to_r = area(llo, lhi) * (nl - 1) as f64
-                        + area(rlo.min(x.lo), rhi.max(x.hi)) * nr as f64;
+                    let split = area(lb.0, lb.1) * nl as f64 + area(rb.0, rb.1) * nr as f64;
+                    let wl = Vec3A::union(lb, x.lo, x.hi);
+                    let wr = Vec3A::union(rb, x.lo, x.hi);
+                    let to_l = area(wl.0, wl.1) * nl as f64 + area(rb.0, rb.1) * (nr - 1) as f64;
+                    let to_r = area(lb.0, lb.1) * (nl - 1) as f64 + area(wr.0, wr.1) * nr as f64;
                     if to_l < split && to_l <= to_r {
-                        llo = llo.min(x.lo);
-                        lhi = lhi.max(x.hi);
+                        lb = wl;
                         nr -= 1;
                         l.push(*x);
                     } else if to_r < split {
-                        rlo = rlo.min(x.lo);
-                        rhi = rhi.max(x.hi);
+                        rb = wr;
                         nl -= 1;
                         r.push(*x);
                     } else {
@@ -390,22 +487,26 @@ pub(super) fn spatial_tree(
     verts: &[[DVec3; 3]],
     boxes: &[(DVec3, DVec3)],
 ) -> (Vec<BvhNode>, Vec<u32>) {
+    use rayon::prelude::*;
     let refs: Vec<Ref> = boxes
-        .iter()
+        .par_iter()
         .enumerate()
-        .map(|(i, &(lo, hi))| Ref {
-            tri: i as u32,
-            lo,
-            hi,
+        .map(|(i, &(lo, hi))| {
+            let (lo, hi) = outward(lo, hi);
+            Ref {
+                lo,
+                hi,
+                tri: i as u32,
+            }
         })
         .collect();
-    let (lo, hi) = refs.iter().fold(
-        (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
-        |(l, h), r| (l.min(r.lo), h.max(r.hi)),
-    );
+    let (lo, hi) = refs
+        .iter()
+        .fold(Vec3A::EMPTY, |b, r| Vec3A::union(b, r.lo, r.hi));
     let b = SpatialBuild {
         verts,
-        root_area: area(lo, hi),
+        verts32: verts.par_iter().map(|v| v.map(|p| p.as_vec3a())).collect(),
+        root_area: Vec3A::half_area(lo, hi),
     };
     let budget = (verts.len() as f64 * SPATIAL_BUDGET) as usize;
     flatten(&b.build(refs, 0, budget))
