@@ -152,3 +152,68 @@ fn trace_complete_retraces_only_the_rays_that_overflowed() {
     assert!(tracer.trace_complete(&rays, &Query::closest(2)).is_err());
     assert_validation_silent(&ctx);
 }
+
+/// `--max-hits all` without a cap (the CLI's default): per-ray slots from a
+/// sample of the rays, tiles each completed by tracing their overflowed
+/// rays again. Bit for bit what one buffer large enough for every ray
+/// returns, on every built-in scene, with several tiles.
+#[test]
+fn sampled_capacity_tiles_equal_one_large_buffer_on_every_builtin() {
+    let ctx = ctx();
+    for name in multihit::scene::builtin_names() {
+        let scene = Scene::load(&format!("builtin:{name}")).unwrap();
+        let options = multihit::BuildOptions {
+            own_bvh: true,
+            ..Default::default()
+        };
+        let mut tracer = Tracer::with_options(&ctx, &scene, options).unwrap();
+        let res = if *name == "soup" { 12 } else { 20 };
+        let rays = Rays::camera(&scene.camera, res, res).unwrap();
+        for backend in [Backend::Compute, Backend::Pipeline] {
+            let base = Query {
+                backend,
+                ..Query::default()
+            };
+            let cap = tracer.sample_capacity(&rays, &base, 0.995).unwrap();
+            assert!(cap >= 1, "{name}: capacity {cap}");
+            let q = Query {
+                capacity: cap,
+                ..base.clone()
+            };
+            // About 3 tiles.
+            let per_ray = q.slots_per_ray() as u64 * q.record_size();
+            tracer.set_memory_budget(per_ray * (rays.len() as u64 / 3 + 1));
+            let mut tiled = HitList {
+                offsets: vec![0],
+                ..HitList::default()
+            };
+            let mut tiles = 0;
+            tracer
+                .trace_tiles_complete(&rays, &q, |start, hits, _| {
+                    assert_eq!(start, tiled.len(), "{name}: tiles out of order");
+                    assert_eq!(hits.overflowed_rays(), 0, "{name}");
+                    tiled.append(hits);
+                    tiles += 1;
+                    Ok(())
+                })
+                .unwrap();
+            tracer.set_memory_budget(1 << 30);
+            let big = tracer
+                .trace(
+                    &rays,
+                    &Query {
+                        capacity: 4096,
+                        ..base.clone()
+                    },
+                )
+                .unwrap();
+            assert_eq!(big.overflowed_rays(), 0, "{name}");
+            assert!(tiles >= 2, "{name}: {tiles} tile(s)");
+            assert!(
+                same(&tiled, &big),
+                "{name} {backend:?}: sampled capacity {cap} differs from one large buffer"
+            );
+        }
+    }
+    assert_validation_silent(&ctx);
+}

@@ -18,23 +18,28 @@ impl GpuHits {
             }
         }
         let stats_bytes = self.ray_count as u64 * std::mem::size_of::<RayStats>() as u64;
-        let stats: Vec<RayStats> = bytemuck::pod_collect_to_vec(&self.stats.read(0, stats_bytes)?);
-        let raw = self.hits.read(0, self.hit_bytes)?;
+        let stats: Vec<RayStats> =
+            self.stats
+                .read_with(0, stats_bytes, bytemuck::pod_collect_to_vec)?;
         let offsets: Option<Vec<u32>> = match &self.csr {
-            Some(b) => Some(bytemuck::pod_collect_to_vec(
-                &b.offsets.read(0, 4 * (self.ray_count as u64 + 1))?,
-            )),
+            Some(b) => Some(b.offsets.read_with(
+                0,
+                4 * (self.ray_count as u64 + 1),
+                bytemuck::pod_collect_to_vec,
+            )?),
             None => None,
         };
-        Ok(unpack_hits(
-            &raw,
-            &stats,
-            &self.query,
-            self.capacity,
-            self.slots,
-            offsets.as_deref(),
-            &self.keys,
-        ))
+        self.hits.read_with(0, self.hit_bytes, |raw| {
+            unpack_hits(
+                raw,
+                &stats,
+                &self.query,
+                self.capacity,
+                self.slots,
+                offsets.as_deref(),
+                &self.keys,
+            )
+        })
     }
 }
 

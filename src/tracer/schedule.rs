@@ -23,7 +23,19 @@ impl Tracer {
                     .into(),
             ));
         }
-        let mut hits = self.trace(rays, query)?;
+        let hits = self.trace(rays, query)?;
+        self.complete(&rays.rays, hits, query)
+    }
+
+    /// `hits` (of `rays`, traced at `query`'s capacity) with the rays that
+    /// overflowed it traced again with room for all of theirs, spliced
+    /// back in ray order; and how many those were.
+    fn complete(
+        &self,
+        rays: &[crate::Ray],
+        mut hits: HitList,
+        query: &Query,
+    ) -> Result<(HitList, usize)> {
         let over: Vec<usize> = (0..hits.len()).filter(|&i| hits.overflowed(i)).collect();
         if over.is_empty() {
             return Ok((hits, 0));
@@ -34,21 +46,94 @@ impl Tracer {
             ..query.clone()
         };
         let subset = Rays {
-            rays: over.iter().map(|&i| rays.rays[i]).collect(),
+            rays: over.iter().map(|&i| rays[i]).collect(),
             image: None,
         };
         let redo = self.trace(&subset, &again)?;
-        // Splice: each overflowed ray's hits and statistics from the redo.
-        let mut per_ray: Vec<Vec<crate::hits::Hit>> =
-            (0..hits.len()).map(|i| hits.ray(i).to_vec()).collect();
-        for (k, &i) in over.iter().enumerate() {
-            per_ray[i] = redo.ray(k).to_vec();
-            hits.stats[i] = redo.stats[k];
+        // Splice into one new CSR list: each overflowed ray's hits and
+        // statistics from the redo (no per-ray vectors: a million rays
+        // would be a million allocations).
+        let extra: usize = redo.hits.len();
+        let mut out = HitList {
+            offsets: Vec::with_capacity(hits.offsets.len()),
+            hits: Vec::with_capacity(hits.hits.len() + extra),
+            stats: std::mem::take(&mut hits.stats),
+            capacity: again.capacity,
+            max_hits: Some(MaxHits::All),
+        };
+        out.offsets.push(0);
+        let mut next = over.iter().enumerate().peekable();
+        for i in 0..out.stats.len() {
+            match next.peek() {
+                Some(&(k, &j)) if j == i => {
+                    out.hits.extend_from_slice(redo.ray(k));
+                    out.stats[i] = redo.stats[k];
+                    next.next();
+                }
+                _ => {
+                    let (a, b) = (hits.offsets[i] as usize, hits.offsets[i + 1] as usize);
+                    out.hits.extend_from_slice(&hits.hits[a..b]);
+                }
+            }
+            out.offsets.push(out.hits.len() as u64);
         }
-        let stats = std::mem::take(&mut hits.stats);
-        let mut out = HitList::from_rays(per_ray, again.capacity, Some(MaxHits::All));
-        out.stats = stats;
         Ok((out, over.len()))
+    }
+
+    /// `trace_tiles` with `trace_complete`'s guarantee: every hit of every
+    /// ray, tile by tile in ray order, each tile's overflowed rays traced
+    /// again before `each` gets it (with the tile's first ray, its hits and
+    /// how many of its rays took the second trace).
+    pub fn trace_tiles_complete(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        mut each: impl FnMut(usize, HitList, usize) -> Result<()>,
+    ) -> Result<()> {
+        if query.max_hits != MaxHits::All {
+            return Err(Error::Query(
+                "trace_tiles_complete is for all hits (MaxHits::All)".into(),
+            ));
+        }
+        self.trace_tiles(rays, query, |start, hits| {
+            let n = hits.len();
+            let (hits, redone) = self.complete(&rays.rays[start..start + n], hits, query)?;
+            each(start, hits, redone)
+        })
+    }
+
+    /// The capacity at which one traversal serves all but about `1 - share`
+    /// of `rays`' all-hit query: the `share` quantile of the hits found by a
+    /// sample of at most 4096 evenly spaced rays (at least 1). What the
+    /// first trace of `trace_complete` should reserve per ray: memory
+    /// follows the scene's depth, not a fixed guess.
+    pub fn sample_capacity(&self, rays: &Rays, query: &Query, share: f64) -> Result<u32> {
+        if query.max_hits != MaxHits::All {
+            return Err(Error::Query(
+                "sample_capacity is for all hits (MaxHits::All)".into(),
+            ));
+        }
+        if rays.is_empty() {
+            return Ok(1);
+        }
+        let step = rays.len().div_ceil(4096);
+        let sample = Rays {
+            rays: rays.rays.iter().step_by(step).copied().collect(),
+            image: None,
+        };
+        // Counts only, at the query's capacity: below it `found` is exact
+        // (merged), past it an upper bound. A few MB for 4096 rays.
+        let probe = Query {
+            barycentrics: false,
+            ..query.clone()
+        };
+        let hits = self.trace(&sample, &probe)?;
+        let mut found: Vec<u32> = hits.stats.iter().map(|s| s.found).collect();
+        found.sort_unstable();
+        let k = ((found.len() as f64 * share.clamp(0.0, 1.0)).ceil() as usize)
+            .clamp(1, found.len())
+            - 1;
+        Ok(found[k].clamp(1, crate::query::MAX_SLOTS_PER_RAY))
     }
 
     /// Traces `warmup + frames` times, timing each of the last `frames` with

@@ -174,8 +174,15 @@ impl Buffer {
     /// Reads `len` bytes from `offset`, through a staging copy when the
     /// memory is not host-visible.
     pub fn read(&self, offset: u64, len: u64) -> Result<Vec<u8>> {
+        self.read_with(offset, len, |b| b.to_vec())
+    }
+
+    /// Hands `f` the `len` bytes from `offset` where they lie: the mapped
+    /// memory itself when host-visible, else a staging copy. Saves the
+    /// copy `read` makes (a hit buffer may be hundreds of MB).
+    pub fn read_with<R>(&self, offset: u64, len: u64, f: impl FnOnce(&[u8]) -> R) -> Result<R> {
         if let Some(m) = self.mapped() {
-            return Ok(m[offset as usize..(offset + len) as usize].to_vec());
+            return Ok(f(&m[offset as usize..(offset + len) as usize]));
         }
         let staging = Buffer::new(
             &self.ctx,
@@ -198,10 +205,9 @@ impl Buffer {
             };
             Ok(())
         })?;
-        Ok(staging
-            .mapped()
-            .ok_or(Error::Query("staging buffer is not host-visible".into()))?[..len as usize]
-            .to_vec())
+        Ok(f(&staging.mapped().ok_or(Error::Query(
+            "staging buffer is not host-visible".into(),
+        ))?[..len as usize]))
     }
 
     /// Fills the buffer with zero bytes on the device.

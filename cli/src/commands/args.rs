@@ -205,9 +205,11 @@ pub struct QueryArgs {
     /// How many closest hits per ray: a number, `all`, or a comma list (e.g. 1,4,16,all).
     #[arg(long = "max-hits", value_name = "N", value_delimiter = ',', value_parser = parse_max_hits)]
     pub max_hits: Vec<MaxHits>,
-    /// Hit slots per ray for `--max-hits all`; rays with more hits keep the closest and count as overflowed.
-    #[arg(long, default_value_t = Query::default().capacity)]
-    pub capacity: u32,
+    /// Hit slots per ray for `--max-hits all`: a cap; rays with more hits keep the closest and
+    /// count as overflowed [default: trace and bench 128; trace without it returns every hit:
+    /// the slots a sample of the rays needs, and the rays that overflow them traced again].
+    #[arg(long)]
+    pub capacity: Option<u32>,
     /// Report every triangle the driver reports at shared edges and vertices (no merging).
     #[arg(long)]
     pub no_merge: bool,
@@ -345,6 +347,11 @@ fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
 }
 
 impl QueryArgs {
+    /// The cap on hit slots per ray: `--capacity`, else the library's default.
+    pub fn capacity(&self) -> u32 {
+        self.capacity.unwrap_or(Query::default().capacity)
+    }
+
     /// A tracer for `scene` with this command's memory budget and build
     /// options; `default` is the command's backend when none is given (the
     /// compute backend's own BVH is built only when it may run).
@@ -520,7 +527,7 @@ impl QueryArgs {
             layout: l[0],
             sort: s[0],
             max_hits: n[0],
-            capacity: self.capacity,
+            capacity: self.capacity(),
             merge: !self.no_merge,
             barycentrics: self.barycentrics,
             retrace_eps: self.retrace_eps,

@@ -327,7 +327,7 @@ fn apply_flags(q: &mut Query, a: &QueryArgs) {
     }
     q.merge = !a.no_merge;
     if q.capacity == Query::default().capacity {
-        q.capacity = a.capacity;
+        q.capacity = a.capacity();
     }
     q.barycentrics = a.barycentrics;
     if q.retrace_eps.is_none() {

@@ -224,6 +224,15 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     let scene = load_scene(&specs[0])?;
     let tracer = a.query.tracer(&ctx, &scene, super::BackendArg::Pipeline)?;
     let (rays, desc) = a.scene.rays_for(&scene)?;
+    // All hits and no --capacity: every hit of every ray, with per-ray
+    // slots for what 99.5 % of a sample of the rays need, and the rays
+    // that overflow them traced again (Tracer::trace_tiles_complete).
+    let complete = query.max_hits == multihit::MaxHits::All
+        && a.query.capacity.is_none()
+        && query.output == multihit::Output::Fixed;
+    if complete {
+        query.capacity = tracer.sample_capacity(&rays, &query, 0.995)?;
+    }
     let mut bin_order = fields.clone();
     bin_order.sort_by_key(|f| f.bit());
     let writer = Writer {
@@ -254,14 +263,31 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
             hits as f64 / rays.len().max(1) as f64,
         )
     };
+    let redone_note = |redone: usize| {
+        if complete {
+            format!(
+                ", {} slots per ray (sampled), {redone} rays traced again",
+                query.capacity
+            )
+        } else {
+            String::new()
+        }
+    };
     if format == Format::Json {
-        let (hits, times) = tracer.trace_frames(&rays, &query, 0, 1)?;
-        let ms = times.first().map_or(0.0, |t| t.total_ms());
-        summary(
-            hits.hits.len(),
-            hits.overflowed_rays(),
-            format!("{ms:.2} ms GPU"),
-        );
+        let (hits, how) = if complete {
+            let started = std::time::Instant::now();
+            let (hits, redone) = tracer.trace_complete(&rays, &query)?;
+            let s = started.elapsed().as_secs_f64();
+            (
+                hits,
+                format!("{s:.2} s (with readback){}", redone_note(redone)),
+            )
+        } else {
+            let (hits, times) = tracer.trace_frames(&rays, &query, 0, 1)?;
+            let ms = times.first().map_or(0.0, |t| t.total_ms());
+            (hits, format!("{ms:.2} ms GPU"))
+        };
+        summary(hits.hits.len(), hits.overflowed_rays(), how);
         if let Some(p) = &a.out {
             let text = writer.json(&hits)?;
             if p.as_os_str() == "-" {
@@ -291,13 +317,18 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
             .map(|w| std::io::BufWriter::with_capacity(1 << 20, w));
         if let Some(w) = out.as_mut() {
             match format {
-                Format::Bin => write_bin_header(w, rays.len() as u64, &query, &writer)?,
+                Format::Bin => {
+                    // 0 slots: no cap (every hit of every ray).
+                    let slots = if complete { 0 } else { query.slots_per_ray() };
+                    write_bin_header(w, rays.len() as u64, slots, &writer)?
+                }
                 _ => w.write_all(writer.csv_header().as_bytes())?,
             }
         }
-        let (mut total, mut overflowed, mut tiles) = (0u64, 0usize, 0usize);
+        let (mut total, mut overflowed, mut tiles, mut redone) = (0u64, 0usize, 0usize, 0usize);
         let started = std::time::Instant::now();
-        tracer.trace_tiles(&rays, &query, |first, hits| {
+        let mut write_tile = |first: usize, hits: HitList, again: usize| {
+            redone += again;
             total += hits.hits.len() as u64;
             overflowed += hits.overflowed_rays();
             tiles += 1;
@@ -315,7 +346,12 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
                 })?;
             }
             Ok(())
-        })?;
+        };
+        if complete {
+            tracer.trace_tiles_complete(&rays, &query, &mut write_tile)?;
+        } else {
+            tracer.trace_tiles(&rays, &query, |first, hits| write_tile(first, hits, 0))?;
+        }
         if let Some(mut w) = out {
             if format == Format::Bin {
                 w.write_all(b"END\0")?;
@@ -327,9 +363,10 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
             total as usize,
             overflowed,
             format!(
-                "{tiles} launch{} in {:.2} s (with readback)",
+                "{tiles} launch{} in {:.2} s (with readback){}",
                 if tiles == 1 { "" } else { "es" },
-                started.elapsed().as_secs_f64()
+                started.elapsed().as_secs_f64(),
+                redone_note(redone)
             ),
         );
         if let Some(p) = a.out.as_ref().filter(|p| p.as_os_str() != "-") {
@@ -345,12 +382,12 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
 
 /// `MHIT` header, 32 bytes: magic, version 2, ray count (u64), record
 /// bytes, field mask (bit k: field k of t, inst, geom, prim, bary, normal,
-/// entering, present, in that order in each record), slots per ray,
-/// reserved. All little-endian.
+/// entering, present, in that order in each record), slots per ray (0:
+/// no cap, every hit), reserved. All little-endian.
 fn write_bin_header(
     w: &mut impl std::io::Write,
     rays: u64,
-    q: &multihit::Query,
+    slots: u32,
     writer: &Writer,
 ) -> std::io::Result<()> {
     w.write_all(b"MHIT")?;
@@ -358,7 +395,7 @@ fn write_bin_header(
     w.write_all(&rays.to_le_bytes())?;
     w.write_all(&writer.record_bytes().to_le_bytes())?;
     w.write_all(&writer.mask().to_le_bytes())?;
-    w.write_all(&q.slots_per_ray().to_le_bytes())?;
+    w.write_all(&slots.to_le_bytes())?;
     w.write_all(&0u32.to_le_bytes())
 }
 

@@ -63,7 +63,7 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
             .query
             .max_hits(&[MaxHits::N(1), MaxHits::N(4), MaxHits::N(16), MaxHits::All]),
         first_hit: true,
-        capacity: a.query.capacity,
+        capacity: a.query.capacity(),
         merge: !a.query.no_merge,
         retrace_eps: a.query.retrace_eps,
         output: a
