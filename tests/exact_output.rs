@@ -189,7 +189,7 @@ fn sampled_capacity_tiles_equal_one_large_buffer_on_every_builtin() {
             };
             let mut tiles = 0;
             tracer
-                .trace_tiles_complete(&rays, &q, |start, hits, _| {
+                .trace_tiles_complete(&rays, &q, |start, hits, _, _| {
                     assert_eq!(start, tiled.len(), "{name}: tiles out of order");
                     assert_eq!(hits.overflowed_rays(), 0, "{name}");
                     tiled.append(hits);

@@ -292,6 +292,7 @@ impl Tracer {
             traversals: Mutex::default(),
             sorts: Mutex::default(),
             scan: Mutex::default(),
+            pipeline_ms: Mutex::default(),
         })
     }
 

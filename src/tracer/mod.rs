@@ -66,6 +66,16 @@ impl PassTimes {
     pub fn total_ms(&self) -> f64 {
         self.trace_ms + self.probe_ms + self.sort_ms + self.count_ms
     }
+
+    /// Field by field sums: the times of several launches (tiles, a
+    /// second trace of overflowed rays).
+    pub fn add(&mut self, o: &PassTimes) {
+        self.trace_ms += o.trace_ms;
+        self.probe_ms += o.probe_ms;
+        self.sort_ms += o.sort_ms;
+        self.readback_ms += o.readback_ms;
+        self.count_ms += o.count_ms;
+    }
 }
 
 /// Cache key of a traversal pipeline: method, gather mode, backend, layout,
@@ -143,6 +153,8 @@ pub struct Tracer {
     traversals: Mutex<HashMap<TraversalKey, Arc<Launch>>>,
     sorts: Mutex<HashMap<(HitLayout, bool), Arc<SortPass>>>,
     scan: Mutex<Option<Arc<ScanPass>>>,
+    /// Host ms spent creating pipelines (see [`Tracer::pipeline_ms`]).
+    pipeline_ms: Mutex<f64>,
 }
 
 /// One TLAS entry: which BLAS, placed by which scene instance (`None`: a
@@ -236,6 +248,19 @@ impl Tracer {
     }
 
     /// What building the acceleration structures cost.
+    /// Host ms this tracer has spent creating pipelines so far: the
+    /// driver's shader compilation, paid on first use of each
+    /// configuration (less where a shader cache holds it).
+    pub fn pipeline_ms(&self) -> f64 {
+        *self.pipeline_ms.lock().expect("pipeline timer poisoned")
+    }
+
+    /// Adds the time since `started` to [`Tracer::pipeline_ms`].
+    fn timed_pipeline(&self, started: std::time::Instant) {
+        *self.pipeline_ms.lock().expect("pipeline timer poisoned") +=
+            started.elapsed().as_secs_f64() * 1e3;
+    }
+
     pub fn build_stats(&self) -> &BuildStats {
         &self.build
     }

@@ -130,7 +130,9 @@ impl Tracer {
             return Ok(p.clone());
         }
         let stages = traversal_stages(q, mode, walk, Ballots::of(self.ctx.info()))?;
+        let started = std::time::Instant::now();
         let p = Arc::new(Launch::build(&self.ctx, &self.tlas, &stages)?);
+        self.timed_pipeline(started);
         m.insert(key, p.clone());
         Ok(p)
     }
@@ -148,7 +150,9 @@ impl Tracer {
         if let Some(p) = m.get(&(layout, bary)) {
             return Ok(p.clone());
         }
+        let started = std::time::Instant::now();
         let p = Arc::new(SortPass::new(&self.ctx, layout, bary)?);
+        self.timed_pipeline(started);
         m.insert((layout, bary), p.clone());
         Ok(p)
     }

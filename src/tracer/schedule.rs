@@ -24,21 +24,23 @@ impl Tracer {
             ));
         }
         let hits = self.trace(rays, query)?;
-        self.complete(&rays.rays, hits, query)
+        let (hits, redone, _) = self.complete(&rays.rays, hits, query)?;
+        Ok((hits, redone))
     }
 
     /// `hits` (of `rays`, traced at `query`'s capacity) with the rays that
     /// overflowed it traced again with room for all of theirs, spliced
-    /// back in ray order; and how many those were.
+    /// back in ray order; how many those were, and the second trace's
+    /// times.
     fn complete(
         &self,
         rays: &[crate::Ray],
         mut hits: HitList,
         query: &Query,
-    ) -> Result<(HitList, usize)> {
+    ) -> Result<(HitList, usize, PassTimes)> {
         let over: Vec<usize> = (0..hits.len()).filter(|&i| hits.overflowed(i)).collect();
         if over.is_empty() {
-            return Ok((hits, 0));
+            return Ok((hits, 0, PassTimes::default()));
         }
         let most = over.iter().map(|&i| hits.stats[i].found).max().unwrap_or(0);
         let again = Query {
@@ -49,7 +51,11 @@ impl Tracer {
             rays: over.iter().map(|&i| rays[i]).collect(),
             image: None,
         };
-        let redo = self.trace(&subset, &again)?;
+        let (redo, times) = self.trace_frames(&subset, &again, 0, 1)?;
+        let mut redo_times = PassTimes::default();
+        for t in &times {
+            redo_times.add(t);
+        }
         // Splice into one new CSR list: each overflowed ray's hits and
         // statistics from the redo (no per-ray vectors: a million rays
         // would be a million allocations).
@@ -77,28 +83,31 @@ impl Tracer {
             }
             out.offsets.push(out.hits.len() as u64);
         }
-        Ok((out, over.len()))
+        Ok((out, over.len(), redo_times))
     }
 
     /// `trace_tiles` with `trace_complete`'s guarantee: every hit of every
     /// ray, tile by tile in ray order, each tile's overflowed rays traced
     /// again before `each` gets it (with the tile's first ray, its hits and
-    /// how many of its rays took the second trace).
+    /// how many of its rays took the second trace, and the GPU times of
+    /// both traces).
     pub fn trace_tiles_complete(
         &self,
         rays: &Rays,
         query: &Query,
-        mut each: impl FnMut(usize, HitList, usize) -> Result<()>,
+        mut each: impl FnMut(usize, HitList, usize, &PassTimes) -> Result<()>,
     ) -> Result<()> {
         if query.max_hits != MaxHits::All {
             return Err(Error::Query(
                 "trace_tiles_complete is for all hits (MaxHits::All)".into(),
             ));
         }
-        self.trace_tiles(rays, query, |start, hits| {
+        self.trace_tiles_timed(rays, query, |start, hits, times| {
             let n = hits.len();
-            let (hits, redone) = self.complete(&rays.rays[start..start + n], hits, query)?;
-            each(start, hits, redone)
+            let (hits, redone, again) = self.complete(&rays.rays[start..start + n], hits, query)?;
+            let mut t = *times;
+            t.add(&again);
+            each(start, hits, redone, &t)
         })
     }
 
@@ -208,6 +217,24 @@ impl Tracer {
         query.validate()?;
         rays.validate()?;
         self.run_tiles(rays, query, 0, 1, |start, hits, _| each(start, hits))
+    }
+
+    /// `trace_tiles`, each tile with its GPU times (and readback).
+    pub fn trace_tiles_timed(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        mut each: impl FnMut(usize, HitList, &PassTimes) -> Result<()>,
+    ) -> Result<()> {
+        query.validate()?;
+        rays.validate()?;
+        self.run_tiles(rays, query, 0, 1, |start, hits, t| {
+            let mut sum = PassTimes::default();
+            for x in &t {
+                sum.add(x);
+            }
+            each(start, hits, &sum)
+        })
     }
 
     pub(super) fn run_tiles(
@@ -424,7 +451,9 @@ impl Tracer {
         if let Some(p) = m.as_ref() {
             return Ok(p.clone());
         }
+        let started = std::time::Instant::now();
         let p = Arc::new(ScanPass::new(&self.ctx)?);
+        self.timed_pipeline(started);
         *m = Some(p.clone());
         Ok(p)
     }

@@ -34,6 +34,70 @@ pub struct TraceArgs {
     /// --barycentrics].
     #[arg(long, value_enum, value_delimiter = ',')]
     fields: Vec<FieldArg>,
+    /// Print where the wall-clock time went (device, scene load, build order, BVH/AS build,
+    /// pipeline creation, capacity sample, GPU trace, readback and decode, write); also under
+    /// "timings" in json output.
+    #[arg(long)]
+    timings: bool,
+}
+
+/// Wall-clock ms of each step of one `trace`, in order.
+#[derive(Default)]
+struct Timings(Vec<(&'static str, f64)>);
+
+impl Timings {
+    /// The trace's steps: the capacity sample, pipeline creation (inside
+    /// the sample and the trace, taken out of both), GPU time, readback
+    /// and decode, the host's share of the trace's wall time, and writing
+    /// (inside the streamed trace's wall time, taken out of it).
+    fn add_trace(
+        &mut self,
+        sample_ms: f64,
+        sample_pipeline_ms: f64,
+        pipeline_ms: f64,
+        gpu: &multihit::PassTimes,
+        trace_wall: f64,
+        write_ms: f64,
+    ) {
+        self.push("capacity sample", (sample_ms - sample_pipeline_ms).max(0.0));
+        // vkCreate*Pipelines only: lavapipe compiles at the first launch,
+        // so there the first trace (the sample, by default) carries it.
+        self.push("pipeline creation", pipeline_ms);
+        self.push("GPU trace", gpu.total_ms());
+        self.push("readback + decode", gpu.readback_ms);
+        let trace_pipeline = pipeline_ms - sample_pipeline_ms;
+        self.push(
+            "trace, other host",
+            (trace_wall - trace_pipeline - gpu.total_ms() - gpu.readback_ms - write_ms).max(0.0),
+        );
+        if write_ms > 0.0 {
+            self.push("write", write_ms);
+        }
+    }
+
+    fn push(&mut self, step: &'static str, ms: f64) {
+        self.0.push((step, ms));
+    }
+
+    fn since(&mut self, step: &'static str, t: std::time::Instant) {
+        self.push(step, t.elapsed().as_secs_f64() * 1e3);
+    }
+
+    fn json(&self) -> serde_json::Value {
+        serde_json::Value::Object(
+            self.0
+                .iter()
+                .map(|(k, v)| (k.to_string(), serde_json::json!((v * 1e3).round() / 1e3)))
+                .collect(),
+        )
+    }
+
+    fn print(&self) {
+        eprintln!("timings (ms):");
+        for (k, v) in &self.0 {
+            eprintln!("  {k:<24} {v:>10.1}");
+        }
+    }
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, PartialEq, Eq, Debug)]
@@ -216,23 +280,44 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     if specs.len() != 1 {
         bail!("trace takes one --scene");
     }
+    let started_run = std::time::Instant::now();
+    let mut timings = Timings::default();
     let mut query = a.query.single()?;
     let fields = fields(&a);
     // Barycentrics are recorded on the device only when written.
     query.barycentrics = fields.contains(&FieldArg::Bary);
+    let t = std::time::Instant::now();
     let ctx = a.device.context(false)?;
+    timings.since("device", t);
+    let t = std::time::Instant::now();
     let scene = load_scene(&specs[0])?;
+    timings.since("scene load", t);
+    let t = std::time::Instant::now();
     let tracer = a.query.tracer(&ctx, &scene, super::BackendArg::Pipeline)?;
+    let tracer_ms = t.elapsed().as_secs_f64() * 1e3;
+    let b = tracer.build_stats();
+    timings.push("build order", b.order_ms);
+    timings.push("AS build (driver)", b.accel.build_ms);
+    timings.push("own BVH build", b.own_bvh_ms);
+    timings.push(
+        "tracer, other",
+        (tracer_ms - b.order_ms - b.accel.build_ms - b.own_bvh_ms).max(0.0),
+    );
+    let t = std::time::Instant::now();
     let (rays, desc) = a.scene.rays_for(&scene)?;
+    timings.since("rays", t);
     // All hits and no --capacity: every hit of every ray, with per-ray
     // slots for what 99.5 % of a sample of the rays need, and the rays
     // that overflow them traced again (Tracer::trace_tiles_complete).
     let complete = query.max_hits == multihit::MaxHits::All
         && a.query.capacity.is_none()
         && query.output == multihit::Output::Fixed;
+    let t = std::time::Instant::now();
     if complete {
         query.capacity = tracer.sample_capacity(&rays, &query, 0.995)?;
     }
+    let sample_ms = t.elapsed().as_secs_f64() * 1e3;
+    let sample_pipeline_ms = tracer.pipeline_ms();
     let mut bin_order = fields.clone();
     bin_order.sort_by_key(|f| f.bit());
     let writer = Writer {
@@ -273,29 +358,65 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
             String::new()
         }
     };
+    let mut gpu = multihit::PassTimes::default();
+    let mut write_ms = 0.0;
+    let started_trace = std::time::Instant::now();
     if format == Format::Json {
         let (hits, how) = if complete {
-            let started = std::time::Instant::now();
-            let (hits, redone) = tracer.trace_complete(&rays, &query)?;
-            let s = started.elapsed().as_secs_f64();
+            let mut all = HitList {
+                offsets: vec![0],
+                ..HitList::default()
+            };
+            let mut redone = 0;
+            tracer.trace_tiles_complete(&rays, &query, |_, hits, again, t| {
+                gpu.add(t);
+                redone += again;
+                all.capacity = all.capacity.max(hits.capacity);
+                all.max_hits = hits.max_hits;
+                all.append(hits);
+                Ok(())
+            })?;
+            let s = started_trace.elapsed().as_secs_f64();
             (
-                hits,
+                all,
                 format!("{s:.2} s (with readback){}", redone_note(redone)),
             )
         } else {
             let (hits, times) = tracer.trace_frames(&rays, &query, 0, 1)?;
-            let ms = times.first().map_or(0.0, |t| t.total_ms());
-            (hits, format!("{ms:.2} ms GPU"))
+            for t in &times {
+                gpu.add(t);
+            }
+            (hits, format!("{:.2} ms GPU", gpu.total_ms()))
         };
+        let trace_wall = started_trace.elapsed().as_secs_f64() * 1e3;
         summary(hits.hits.len(), hits.overflowed_rays(), how);
         if let Some(p) = &a.out {
-            let text = writer.json(&hits)?;
+            let started_write = std::time::Instant::now();
+            timings.add_trace(
+                sample_ms,
+                sample_pipeline_ms,
+                tracer.pipeline_ms(),
+                &gpu,
+                trace_wall,
+                0.0,
+            );
+            let text = writer.json(&hits, a.timings.then_some(&timings))?;
             if p.as_os_str() == "-" {
                 print!("{text}");
             } else {
                 write_file(p, &text)?;
                 eprintln!("wrote {}", p.display());
             }
+            write_ms = started_write.elapsed().as_secs_f64() * 1e3;
+        } else {
+            timings.add_trace(
+                sample_ms,
+                sample_pipeline_ms,
+                tracer.pipeline_ms(),
+                &gpu,
+                trace_wall,
+                0.0,
+            );
         }
     } else {
         // Streamed: each tile is written as soon as it is read back.
@@ -327,38 +448,55 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
         }
         let (mut total, mut overflowed, mut tiles, mut redone) = (0u64, 0usize, 0usize, 0usize);
         let started = std::time::Instant::now();
-        let mut write_tile = |first: usize, hits: HitList, again: usize| {
-            redone += again;
-            total += hits.hits.len() as u64;
-            overflowed += hits.overflowed_rays();
-            tiles += 1;
-            if let Some(w) = out.as_mut() {
-                let r = match format {
-                    Format::Bin => write_bin_tile(w, first as u64, &hits, &writer),
-                    _ => w.write_all(writer.csv(&hits, first).as_bytes()),
-                };
-                r.map_err(|e| multihit::Error::Io {
-                    path: a
-                        .out
-                        .as_ref()
-                        .map_or("-".into(), |p| p.display().to_string()),
-                    message: e.to_string(),
-                })?;
-            }
-            Ok(())
-        };
+        let mut write_tile =
+            |first: usize, hits: HitList, again: usize, t: &multihit::PassTimes| {
+                let started_write = std::time::Instant::now();
+                gpu.add(t);
+                redone += again;
+                total += hits.hits.len() as u64;
+                overflowed += hits.overflowed_rays();
+                tiles += 1;
+                if let Some(w) = out.as_mut() {
+                    let r = match format {
+                        Format::Bin => write_bin_tile(w, first as u64, &hits, &writer),
+                        _ => w.write_all(writer.csv(&hits, first).as_bytes()),
+                    };
+                    r.map_err(|e| multihit::Error::Io {
+                        path: a
+                            .out
+                            .as_ref()
+                            .map_or("-".into(), |p| p.display().to_string()),
+                        message: e.to_string(),
+                    })?;
+                }
+                write_ms += started_write.elapsed().as_secs_f64() * 1e3;
+                Ok(())
+            };
         if complete {
             tracer.trace_tiles_complete(&rays, &query, &mut write_tile)?;
         } else {
-            tracer.trace_tiles(&rays, &query, |first, hits| write_tile(first, hits, 0))?;
+            tracer.trace_tiles_timed(&rays, &query, |first, hits, t| {
+                write_tile(first, hits, 0, t)
+            })?;
         }
         if let Some(mut w) = out {
+            let started_write = std::time::Instant::now();
             if format == Format::Bin {
                 w.write_all(b"END\0")?;
                 w.write_all(&total.to_le_bytes())?;
             }
             w.flush()?;
+            write_ms += started_write.elapsed().as_secs_f64() * 1e3;
         }
+        let trace_wall = started_trace.elapsed().as_secs_f64() * 1e3;
+        timings.add_trace(
+            sample_ms,
+            sample_pipeline_ms,
+            tracer.pipeline_ms(),
+            &gpu,
+            trace_wall,
+            write_ms,
+        );
         summary(
             total as usize,
             overflowed,
@@ -372,6 +510,13 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
         if let Some(p) = a.out.as_ref().filter(|p| p.as_os_str() != "-") {
             eprintln!("wrote {}", p.display());
         }
+    }
+    if a.timings {
+        if format == Format::Json {
+            timings.push("write", write_ms);
+        }
+        timings.since("total (wall)", started_run);
+        timings.print();
     }
     Ok(if report_validation(&ctx) {
         ExitCode::from(1)
@@ -425,8 +570,9 @@ fn write_bin_tile(
 }
 
 impl Writer<'_> {
-    /// Every ray's hits (the asked fields) and statistics.
-    fn json(&self, h: &HitList) -> Result<String> {
+    /// Every ray's hits (the asked fields) and statistics, and the
+    /// timings so far where asked.
+    fn json(&self, h: &HitList, timings: Option<&Timings>) -> Result<String> {
         let rays: Vec<_> = (0..h.len())
             .map(|i| {
                 let hits: Vec<serde_json::Value> = h
@@ -454,8 +600,11 @@ impl Writer<'_> {
                 serde_json::json!({ "hits": hits, "stats": h.stats[i], "overflowed": h.overflowed(i) })
             })
             .collect();
-        Ok(serde_json::to_string(
-            &serde_json::json!({ "capacity": h.capacity, "rays": rays }),
-        )?)
+        Ok(serde_json::to_string(&match timings {
+            Some(t) => {
+                serde_json::json!({ "capacity": h.capacity, "rays": rays, "timings": t.json() })
+            }
+            None => serde_json::json!({ "capacity": h.capacity, "rays": rays }),
+        })?)
     }
 }
