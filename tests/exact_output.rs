@@ -167,7 +167,8 @@ fn sampled_capacity_tiles_equal_one_large_buffer_on_every_builtin() {
             ..Default::default()
         };
         let mut tracer = Tracer::with_options(&ctx, &scene, options).unwrap();
-        let res = if *name == "soup" { 12 } else { 20 };
+        // Past 4096 rays, so the capacity is sampled (soup: small, for time).
+        let res = if *name == "soup" { 12 } else { 68 };
         let rays = Rays::camera(&scene.camera, res, res).unwrap();
         for backend in [Backend::Compute, Backend::Pipeline] {
             let base = Query {
@@ -208,6 +209,13 @@ fn sampled_capacity_tiles_equal_one_large_buffer_on_every_builtin() {
                 )
                 .unwrap();
             assert_eq!(big.overflowed_rays(), 0, "{name}");
+            let most = (0..big.len()).map(|i| big.ray(i).len()).max().unwrap_or(0);
+            if rays.len() > 4096 && most < 128 {
+                assert!(
+                    cap as usize <= most.max(1),
+                    "{name}: sampled {cap} slots, no ray has more than {most} hits"
+                );
+            }
             assert!(tiles >= 2, "{name}: {tiles} tile(s)");
             assert!(
                 same(&tiled, &big),

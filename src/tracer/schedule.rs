@@ -113,19 +113,21 @@ impl Tracer {
 
     /// The capacity at which one traversal serves all but about `1 - share`
     /// of `rays`' all-hit query: the `share` quantile of the hits found by a
-    /// sample of at most 4096 evenly spaced rays (at least 1). What the
-    /// first trace of `trace_complete` should reserve per ray: memory
-    /// follows the scene's depth, not a fixed guess.
+    /// sample of evenly spaced rays (a sixteenth of them, at most 4096; at
+    /// least 1 slot). What the first trace of `trace_complete` should
+    /// reserve per ray: memory follows the scene's depth, not a fixed
+    /// guess. Up to 4096 rays no sample is taken (it would cost a trace of
+    /// its own): the query's capacity is returned.
     pub fn sample_capacity(&self, rays: &Rays, query: &Query, share: f64) -> Result<u32> {
         if query.max_hits != MaxHits::All {
             return Err(Error::Query(
                 "sample_capacity is for all hits (MaxHits::All)".into(),
             ));
         }
-        if rays.is_empty() {
-            return Ok(1);
+        if rays.len() <= 4096 {
+            return Ok(query.capacity);
         }
-        let step = rays.len().div_ceil(4096);
+        let step = rays.len().div_ceil((rays.len() / 16).min(4096));
         let sample = Rays {
             rays: rays.rays.iter().step_by(step).copied().collect(),
             image: None,

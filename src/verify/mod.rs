@@ -9,6 +9,7 @@ pub mod stress;
 pub use sample::{Accuracy, ReferenceSample};
 
 use crate::error::Result;
+use crate::hits::HitList;
 use crate::query::{Backend, HitLayout, MaxHits, Method, Query, SortMode};
 use crate::rays::Rays;
 use crate::reference::{
@@ -171,6 +172,18 @@ pub fn verify_one(
     query: &Query,
 ) -> Result<(Comparison, Option<Parity>)> {
     let hits = tracer.trace(rays, query)?;
+    Ok(check_one(rays, &hits, reference, oracle, query))
+}
+
+/// `hits` (of `rays` traced at `query`) against the reference, and the
+/// parity oracle for all-hit queries.
+pub fn check_one(
+    rays: &Rays,
+    hits: &HitList,
+    reference: &ReferenceRun,
+    oracle: &ParityOracle,
+    query: &Query,
+) -> (Comparison, Option<Parity>) {
     let comparison = compare(
         &hits,
         &reference.crossings,
@@ -180,8 +193,20 @@ pub fn verify_one(
         },
     );
     let parity = (query.max_hits == MaxHits::All)
-        .then(|| oracle.check(rays, &hits, Some(&reference.crossings)));
-    Ok((comparison, parity))
+        .then(|| oracle.check(rays, hits, Some(&reference.crossings)));
+    (comparison, parity)
+}
+
+/// Every hit without a cap, as `multihit trace --max-hits all` does by
+/// default: per-ray slots from a sample of the rays, the overflowed rays
+/// traced again; the query with the capacity the sample chose.
+pub fn trace_uncapped(tracer: &Tracer, rays: &Rays, query: &Query) -> Result<(HitList, Query)> {
+    let q = Query {
+        capacity: tracer.sample_capacity(rays, query, 0.995)?,
+        ..query.clone()
+    };
+    let (hits, _) = tracer.trace_complete(rays, &q)?;
+    Ok((hits, q))
 }
 
 /// The N-closest methods compared at each of `ns` (keep-N, culling, exact

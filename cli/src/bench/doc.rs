@@ -31,6 +31,9 @@ pub struct BenchDoc {
     /// Acceleration-structure build options compared per scene.
     #[serde(default)]
     pub builds: Vec<BuildRow>,
+    /// Whole all-hit calls: fresh processes and warm tracers.
+    #[serde(default)]
+    pub end_to_end: Vec<super::EndToEndRow>,
 }
 
 impl BenchDoc {

@@ -2,17 +2,20 @@
 //! median of repetitions) and the per-ray counts the shaders kept, for one
 //! scene, ray set and configuration. By job: `measure` (one configuration's
 //! row), `queries` (what a run measures), `builds` (acceleration structure
-//! build variants), `doc` (results.json and results.csv), `summary` (the
-//! ratio tables, rows found by typed keys).
+//! build variants), `end_to_end` (wall clock and memory of whole calls),
+//! `doc` (results.json and results.csv), `summary` (the ratio tables, rows
+//! found by typed keys).
 
 mod builds;
 mod doc;
+mod end_to_end;
 mod measure;
 mod queries;
 mod summary;
 
 pub use builds::{build_variants, measure_builds, BuildRow};
 pub use doc::{to_csv, BenchDoc, TIMED};
+pub use end_to_end::{fresh_process, warm_tracer, EndToEndRow};
 pub use measure::{measure, sort_simd, BenchRow};
 pub use queries::{accuracy_queries, default_queries, RETRACE_EPS_SWEEP};
 pub use summary::{summaries, Key};

@@ -67,6 +67,10 @@ pub struct BenchArgs {
     /// with first-hit and all-hit traces on the pipeline and ray queries).
     #[arg(long)]
     no_builds: bool,
+    /// Leave out the end-to-end table (all-hit calls per backend: 3 fresh `multihit trace`
+    /// processes and 3 calls on the warm tracer, wall clock, GPU time, peak memory).
+    #[arg(long)]
+    no_end_to_end: bool,
     /// Output folder [default: bench-results/<UTC timestamp>].
     #[arg(short = 'o', long = "out", value_name = "DIR")]
     out: Option<PathBuf>,
@@ -130,6 +134,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     let pb = progress((specs.len() * per_scene) as u64, "bench");
     let mut rows: Vec<BenchRow> = Vec::new();
     let mut builds = Vec::new();
+    let mut end_to_end = Vec::new();
     let mut charts_written = Vec::new();
     let mut heatmaps_written = Vec::new();
     let started = std::time::Instant::now();
@@ -210,6 +215,24 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
                 |v| pb.set_message(format!("{} build {v}", scene.name)),
             )?);
         }
+        if !a.no_end_to_end {
+            for &b in backends
+                .iter()
+                .filter(|b| matches!(b, Backend::Pipeline | Backend::RayQuery | Backend::Compute))
+            {
+                pb.set_message(format!("{} end to end {b:?}", scene.name));
+                if a.scene.rays.is_none() {
+                    end_to_end.push(crate::bench::fresh_process(spec, &scene.name, res, b, 3)?);
+                }
+                end_to_end.push(crate::bench::warm_tracer(
+                    &tracer,
+                    &scene.name,
+                    &rays,
+                    b,
+                    3,
+                )?);
+            }
+        }
         let mine: Vec<&BenchRow> = rows[first..].iter().collect();
         let chart_dir = out.join("charts");
         let bars = chart_dir.join(format!("{}-mhits.png", scene.name));
@@ -268,6 +291,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         heatmaps: rel(&heatmaps_written),
         stability,
         builds,
+        end_to_end,
     };
     println!(
         "device: {} ({} {}), subgroup size {}; rays: {}; {} warm-up + {} timed frames; median GPU time (timestamps)",
@@ -290,6 +314,9 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     print!("{}", tables::memory(&doc.rows).to_text());
     if !doc.builds.is_empty() {
         print!("{}", tables::builds(&doc.builds).to_text());
+    }
+    if !doc.end_to_end.is_empty() {
+        print!("{}", tables::end_to_end(&doc.end_to_end).to_text());
     }
     if !a.no_check {
         print!("{}", tables::accuracy(&doc.rows).to_text());

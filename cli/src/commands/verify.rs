@@ -132,6 +132,30 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
             });
             pb.inc(1);
         }
+        // The uncapped all-hit path (trace's default), per backend.
+        for &backend in &configs.backends {
+            let q = multihit::Query {
+                backend,
+                max_hits: MaxHits::All,
+                merge: configs.merge,
+                ..multihit::Query::default()
+            };
+            pb.set_message(format!("{} {} uncapped", scene.name, q.label()));
+            let (hits, q) = multihit::verify::trace_uncapped(&tracer, &rays, &q)
+                .with_context(|| format!("{} {} uncapped", scene.name, q.label()))?;
+            let (comparison, parity) =
+                multihit::verify::check_one(&rays, &hits, &reference, &oracle, &q);
+            rows.push(VerifyRow {
+                scene: scene.name.clone(),
+                rays: desc.clone(),
+                config: format!("{}/uncapped", q.label()),
+                query: q,
+                eps_pos: reference.eps_pos,
+                merge_eps: reference.merge_eps,
+                comparison,
+                parity,
+            });
+        }
         // The same check without merging, per backend (the merge's effect),
         // and on the reference's own crossings.
         let mut no_merge = Vec::new();

@@ -583,3 +583,41 @@ pub fn backends(rows: &[BenchRow]) -> Table {
     }
     t
 }
+
+/// Whole all-hit calls: wall clock against GPU time, peak memory.
+pub fn end_to_end(rows: &[crate::bench::EndToEndRow]) -> Table {
+    let mut t = Table::new(
+        "End to end: all-hit calls (gather, no cap), median of the calls; fresh process = a whole \
+         `multihit trace` (device, scene, build, shaders, trace, writing to /dev/null); warm \
+         tracer = the call alone",
+        &[
+            "scene",
+            "backend",
+            "mode",
+            "wall ms",
+            "GPU ms",
+            "wall / GPU",
+            "peak RSS MB",
+            "hit slots MB",
+            "hits",
+        ],
+    );
+    for r in rows {
+        t.rows.push(vec![
+            r.scene.clone(),
+            format!("{:?}", r.backend),
+            r.mode.clone(),
+            format!("{:.1}", r.wall_ms),
+            format!("{:.1}", r.gpu_ms),
+            if r.gpu_ms > 0.0 {
+                format!("{:.1}x", r.wall_ms / r.gpu_ms)
+            } else {
+                "-".into()
+            },
+            r.peak_rss_mb.map_or("-".into(), |m| format!("{m:.0}")),
+            format!("{:.1}", r.hit_slot_bytes as f64 / 1e6),
+            r.hits.to_string(),
+        ]);
+    }
+    t
+}

@@ -1,0 +1,223 @@
+//! What a user waits for: one all-hit call's wall clock next to its GPU
+//! time, and its peak memory, in a fresh `multihit trace` process (device,
+//! scene, build, shaders, trace, write: everything) and on a warm
+//! `Tracer` (the trace alone, as an application calling it again pays).
+
+use multihit::query::{Backend, MaxHits, Query};
+use multihit::rays::Rays;
+use multihit::tracer::{PassTimes, Tracer};
+use multihit::HitList;
+
+/// One backend's all-hit call (gather, AoS, progressive sort, no cap: the
+/// sampled capacity with the overflowed rays traced again), median of
+/// `calls`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct EndToEndRow {
+    pub scene: String,
+    pub backend: Backend,
+    /// `fresh process` or `warm tracer`.
+    pub mode: String,
+    pub calls: u32,
+    /// Median wall ms of a call, and of its GPU time (timestamps).
+    pub wall_ms: f64,
+    pub gpu_ms: f64,
+    /// Peak resident host memory, MB (on lavapipe device memory is host
+    /// memory too): the process's, or the warm call's high-water mark.
+    pub peak_rss_mb: Option<f64>,
+    /// Device bytes of hit slots the call reserved, and the hits it
+    /// returned.
+    pub hit_slot_bytes: u64,
+    pub hits: u64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(0.0)
+}
+
+/// `calls` fresh `multihit trace` processes of `spec` at `res`, output to
+/// a discarded bin file; the GPU time from their `--timings`.
+pub fn fresh_process(
+    spec: &str,
+    name: &str,
+    res: (u32, u32),
+    backend: Backend,
+    calls: u32,
+) -> anyhow::Result<EndToEndRow> {
+    let exe = std::env::current_exe()?;
+    let (mut wall, mut gpu, mut rss) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut hits, mut slots) = (0u64, 0u64);
+    for _ in 0..calls.max(1) {
+        let started = std::time::Instant::now();
+        let mut child = std::process::Command::new(&exe)
+            .args(["trace", "--scene", spec, "--res"])
+            .arg(format!("{}x{}", res.0, res.1))
+            .args(["--backend", backend_flag(backend), "--max-hits", "all"])
+            .args(["--format", "bin", "-o", null_path(), "--timings"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()?;
+        let mut err = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().expect("piped"), &mut err)?;
+        let (ok, peak) = wait_with_peak(child)?;
+        wall.push(started.elapsed().as_secs_f64() * 1e3);
+        if !ok {
+            anyhow::bail!("multihit trace --scene {spec} failed: {}", err.trim());
+        }
+        rss.extend(peak);
+        let step = |name: &str| {
+            err.lines()
+                .find_map(|l| l.trim().strip_prefix(name))
+                .and_then(|v| v.trim().parse::<f64>().ok())
+        };
+        gpu.push(step("GPU trace").unwrap_or(0.0));
+        // "..., 1203238 hits (1.15/ray), ..., 20 slots per ray (sampled)"
+        let word_before = |what: &str| {
+            err.split(',').find_map(|part| {
+                let part = part.trim();
+                part.strip_suffix(what)
+                    .or_else(|| part.split_once(what).map(|(a, _)| a))
+                    .and_then(|a| a.trim().rsplit(' ').next())
+                    .and_then(|n| n.parse::<u64>().ok())
+            })
+        };
+        hits = word_before(" hits").unwrap_or(0);
+        slots = word_before(" slots per ray").unwrap_or(0);
+    }
+    let q = Query {
+        backend,
+        ..Query::default()
+    };
+    Ok(EndToEndRow {
+        scene: name.to_string(),
+        backend,
+        mode: "fresh process".into(),
+        calls: calls.max(1),
+        wall_ms: median(wall),
+        gpu_ms: median(gpu),
+        peak_rss_mb: (!rss.is_empty()).then(|| median(rss)),
+        hit_slot_bytes: slots * q.record_size() * res.0 as u64 * res.1 as u64,
+        hits,
+    })
+}
+
+/// `calls` all-hit calls on a tracer already built (after one untimed).
+pub fn warm_tracer(
+    tracer: &Tracer,
+    name: &str,
+    rays: &Rays,
+    backend: Backend,
+    calls: u32,
+) -> multihit::error::Result<EndToEndRow> {
+    let base = Query {
+        backend,
+        max_hits: MaxHits::All,
+        ..Query::default()
+    };
+    let call = || -> multihit::error::Result<(HitList, PassTimes, Query)> {
+        let q = Query {
+            capacity: tracer.sample_capacity(rays, &base, 0.995)?,
+            ..base.clone()
+        };
+        let mut all = HitList {
+            offsets: vec![0],
+            ..HitList::default()
+        };
+        let mut gpu = PassTimes::default();
+        tracer.trace_tiles_complete(rays, &q, |_, h, _, t| {
+            gpu.add(t);
+            all.append(h);
+            Ok(())
+        })?;
+        Ok((all, gpu, q))
+    };
+    call()?;
+    let (mut wall, mut gpu, mut rss) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut hits, mut slots) = (0, 0);
+    for _ in 0..calls.max(1) {
+        let resettable = reset_peak_rss();
+        let started = std::time::Instant::now();
+        let (h, t, q) = call()?;
+        wall.push(started.elapsed().as_secs_f64() * 1e3);
+        gpu.push(t.total_ms());
+        if resettable {
+            rss.extend(peak_rss_mb());
+        }
+        hits = h.hits.len() as u64;
+        slots = q.slots_per_ray() as u64 * q.record_size() * rays.len() as u64;
+    }
+    Ok(EndToEndRow {
+        scene: name.to_string(),
+        backend,
+        mode: "warm tracer".into(),
+        calls: calls.max(1),
+        wall_ms: median(wall),
+        gpu_ms: median(gpu),
+        peak_rss_mb: (!rss.is_empty()).then(|| median(rss)),
+        hit_slot_bytes: slots,
+        hits,
+    })
+}
+
+fn backend_flag(b: Backend) -> &'static str {
+    match b {
+        Backend::Pipeline => "pipeline",
+        Backend::RayQuery => "query",
+        Backend::Wgsl => "wgsl",
+        Backend::Compute => "compute",
+    }
+}
+
+fn null_path() -> &'static str {
+    if cfg!(windows) {
+        "NUL"
+    } else {
+        "/dev/null"
+    }
+}
+
+/// Waits for `child`; its success and, on Unix, its peak RSS in MB
+/// (`wait4`'s rusage: this child alone, not every child so far).
+#[cfg(unix)]
+fn wait_with_peak(child: std::process::Child) -> anyhow::Result<(bool, Option<f64>)> {
+    let pid = child.id() as libc::pid_t;
+    let mut status = 0;
+    // SAFETY: plain out-parameters; `pid` is our child, not yet reaped
+    // (std's Child is dropped without waiting).
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let r = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    drop(child);
+    if r != pid {
+        anyhow::bail!(
+            "waiting for multihit trace: {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    let ok = libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0;
+    Ok((ok, Some(usage.ru_maxrss as f64 / 1024.0)))
+}
+
+#[cfg(not(unix))]
+fn wait_with_peak(mut child: std::process::Child) -> anyhow::Result<(bool, Option<f64>)> {
+    Ok((child.wait()?.success(), None))
+}
+
+/// Resets this process's peak RSS (Linux: `/proc/self/clear_refs` "5");
+/// false where it cannot.
+fn reset_peak_rss() -> bool {
+    std::fs::write("/proc/self/clear_refs", "5").is_ok()
+}
+
+/// This process's peak RSS since the last reset, MB (Linux `VmHWM`).
+fn peak_rss_mb() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: f64 = s
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kb / 1024.0)
+}
