@@ -185,7 +185,7 @@ pub fn check_one(
     query: &Query,
 ) -> (Comparison, Option<Parity>) {
     let comparison = compare(
-        &hits,
+        hits,
         &reference.crossings,
         CompareOptions {
             merge: query.merge,
