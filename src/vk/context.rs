@@ -87,6 +87,8 @@ pub struct Context {
     pub(crate) rt: khr::ray_tracing_pipeline::Device,
     pub(crate) command_pool: Mutex<vk::CommandPool>,
     info: DeviceInfo,
+    /// Every pipeline is created through it (`vk::pipeline_cache`).
+    pub(crate) pipeline_cache: super::pipeline_cache::PipelineCache,
     /// False for an application's device ([`Context::from_raw`]): then the
     /// device and instance are never destroyed here.
     owned: bool,
@@ -425,6 +427,12 @@ impl Context {
             unsafe { p.device.create_command_pool(&pci, None) }.vk("creating the command pool")?;
         let accel = khr::acceleration_structure::Device::new(&p.instance, &p.device);
         let rt = khr::ray_tracing_pipeline::Device::new(&p.instance, &p.device);
+        let pipeline_cache = super::pipeline_cache::PipelineCache::open(
+            &p.instance,
+            &p.device,
+            p.physical,
+            &p.info.driver_name,
+        );
         Ok(Arc::new(Self {
             _entry: p.entry,
             instance: p.instance,
@@ -439,8 +447,17 @@ impl Context {
             rt,
             command_pool: Mutex::new(command_pool),
             info: p.info,
+            pipeline_cache,
             owned,
         }))
+    }
+
+    /// The pipeline cache to create pipelines with (marked used).
+    pub(crate) fn pipeline_cache(&self) -> vk::PipelineCache {
+        self.pipeline_cache
+            .used
+            .store(true, std::sync::atomic::Ordering::Relaxed);
+        self.pipeline_cache.raw
     }
 
     /// The device and its limits.
@@ -533,6 +550,8 @@ impl Drop for Context {
             }
             self.device
                 .destroy_command_pool(*self.command_pool.get_mut().unwrap(), None);
+            self.pipeline_cache.save(&self.device);
+            self.pipeline_cache.destroy(&self.device);
             ManuallyDrop::drop(&mut self.allocator);
             if !self.owned {
                 return;

@@ -6,6 +6,7 @@ mod buffer;
 mod context;
 mod device;
 mod pipeline;
+mod pipeline_cache;
 
 pub use accel::{build_blases, build_tlas, AccelStats, AccelStruct, BlasGeometry, TlasInstance};
 pub use buffer::Buffer;

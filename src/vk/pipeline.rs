@@ -267,7 +267,7 @@ impl RayTracingPipeline {
         let created = unsafe {
             ctx.rt.create_ray_tracing_pipelines(
                 vk::DeferredOperationKHR::null(),
-                vk::PipelineCache::null(),
+                ctx.pipeline_cache(),
                 &[pci],
                 None,
             )
@@ -438,7 +438,7 @@ impl ComputePipeline {
         let ci = vk::ComputePipelineCreateInfo::default()
             .stage(stage)
             .layout(self.layout);
-        let created = unsafe { d.create_compute_pipelines(vk::PipelineCache::null(), &[ci], None) };
+        let created = unsafe { d.create_compute_pipelines(self.ctx.pipeline_cache(), &[ci], None) };
         unsafe { d.destroy_shader_module(module, None) };
         self.raw = created.map_err(|(_, r)| Error::Vulkan {
             what: "creating a compute pipeline",

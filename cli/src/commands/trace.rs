@@ -351,7 +351,7 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     let redone_note = |redone: usize| {
         if complete {
             format!(
-                ", {} slots per ray (sampled), {redone} rays traced again",
+                ", {} slots per ray, {redone} rays traced again",
                 query.capacity
             )
         } else {
