@@ -32,7 +32,7 @@ impl GpuHits {
         self.hits.read_with(0, self.hit_bytes, |raw| {
             unpack_hits(
                 raw,
-                &stats,
+                stats,
                 &self.query,
                 self.capacity,
                 self.slots,
@@ -48,7 +48,7 @@ impl GpuHits {
 /// exact-size buffer, else `cap` slots per ray.
 fn unpack_hits(
     raw: &[u8],
-    stats: &[RayStats],
+    stats: Vec<RayStats>,
     q: &Query,
     cap: u32,
     slots: u64,
@@ -60,15 +60,13 @@ fn unpack_hits(
         u32::from_le_bytes([raw[i], raw[i + 1], raw[i + 2], raw[i + 3]])
     };
     let size = q.record_size() as usize;
-    let mut offsets = Vec::with_capacity(stats.len() + 1);
-    offsets.push(0u64);
-    let mut hits = Vec::with_capacity(stats.iter().map(|s| s.count as usize).sum());
-    for (ray, s) in stats.iter().enumerate() {
-        let (first, room) = match csr {
-            Some(o) => (o[ray] as u64, o[ray + 1] - o[ray]),
-            None => (ray as u64 * cap as u64, cap),
-        };
-        let count = s.count.min(room) as u64;
+    let room = |ray: usize| match csr {
+        Some(o) => (o[ray] as u64, o[ray + 1] - o[ray]),
+        None => (ray as u64 * cap as u64, cap),
+    };
+    let decode_ray = |ray: usize, out: &mut Vec<Hit>| {
+        let (first, room) = room(ray);
+        let count = stats[ray].count.min(room) as u64;
         for k in 0..count {
             let slot = first + k;
             let at = slot as usize * size;
@@ -96,7 +94,7 @@ fn unpack_hits(
                 ),
             };
             let (inst, geom, prim) = keys.decode(key);
-            hits.push(Hit {
+            out.push(Hit {
                 t,
                 prim,
                 geom,
@@ -104,12 +102,35 @@ fn unpack_hits(
                 bary,
             });
         }
-        offsets.push(hits.len() as u64);
+    };
+    let mut offsets = Vec::with_capacity(stats.len() + 1);
+    offsets.push(0u64);
+    for ray in 0..stats.len() {
+        let n = stats[ray].count.min(room(ray).1) as u64;
+        offsets.push(offsets[ray] + n);
+    }
+    // Rays in chunks decoded on all cores, then joined in ray order.
+    use rayon::prelude::*;
+    const CHUNK: usize = 1 << 15;
+    let parts: Vec<Vec<Hit>> = (0..stats.len().div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| {
+            let (a, b) = (c * CHUNK, ((c + 1) * CHUNK).min(stats.len()));
+            let mut out = Vec::with_capacity((offsets[b] - offsets[a]) as usize);
+            for ray in a..b {
+                decode_ray(ray, &mut out);
+            }
+            out
+        })
+        .collect();
+    let mut hits = Vec::with_capacity(offsets[stats.len()] as usize);
+    for p in parts {
+        hits.extend_from_slice(&p);
     }
     HitList {
         offsets,
         hits,
-        stats: stats.to_vec(),
+        stats,
         // Exact-size rays overflow only by the RAY_OVERFLOWED flag.
         capacity: if csr.is_some() { u32::MAX } else { cap },
         max_hits: Some(q.max_hits),

@@ -134,8 +134,18 @@ impl Tracer {
         };
         // Counts only, at the query's capacity: below it `found` is exact
         // (merged), past it an upper bound. A few MB for 4096 rays.
+        // The kernel the whole ray set gets (packets for camera rays on a
+        // CPU device), not the one a strided sample would: one pipeline.
+        let traversal = if query.backend == Backend::Compute {
+            let width = launch_width(rays.len(), rays.image.map(|i| i.0));
+            let coherent = rays.packet_spread(width).suits_packets(self.scale);
+            query.traversal.resolve(self.ctx.info(), coherent)?
+        } else {
+            query.traversal
+        };
         let probe = Query {
             barycentrics: false,
+            traversal,
             ..query.clone()
         };
         let hits = self.trace(&sample, &probe)?;
