@@ -463,9 +463,10 @@ fn absurd_budgets() {
     );
 }
 
-/// `trace` streams csv and bin tile by tile: a trace split into 30 tiles by
-/// a small budget writes the same csv as one launch, and its bin file
-/// parses back to the same hits.
+/// `trace` streams csv and bin tile by tile: a trace split into 15 tiles by
+/// a small budget at a fixed capacity writes the same csv as one uncapped
+/// launch (the default: sampled slots, overflowed rays traced again), and
+/// its bin file parses back to the same hits; uncapped tiles too.
 #[test]
 fn trace_streams_csv_and_bin_tile_by_tile() {
     let dir = std::env::temp_dir().join(format!("multihit-stream-{}", std::process::id()));
@@ -482,10 +483,18 @@ fn trace_streams_csv_and_bin_tile_by_tile() {
     };
     let (whole, _) = run(&[], "whole.csv");
     // 30 rows of 40 rays x 128 slots x 8-byte records: two rows per 100 KiB tile.
-    let (tiled, err) = run(&["--memory-budget", "100K"], "tiled.csv");
+    let fixed = ["--capacity", "128", "--memory-budget", "100K"];
+    let (tiled, err) = run(&fixed, "tiled.csv");
     assert!(err.contains("15 launches"), "{err}");
     assert_eq!(whole, tiled);
-    let (bin, _) = run(&["--memory-budget", "100K"], "tiled.bin");
+    // Uncapped tiles (at 6 KiB, a few rows each at the sampled capacity).
+    let (uncapped, err) = run(&["--memory-budget", "6K"], "uncapped.csv");
+    assert!(
+        err.contains("rays traced again") && !err.contains(" 1 launch "),
+        "{err}"
+    );
+    assert_eq!(whole, uncapped);
+    let (bin, _) = run(&fixed, "tiled.bin");
     // Parse: header, tiles, end marker; rebuild the csv rows.
     let u32_at = |b: &[u8], o: usize| u32::from_le_bytes(b[o..o + 4].try_into().unwrap());
     let u64_at = |b: &[u8], o: usize| u64::from_le_bytes(b[o..o + 8].try_into().unwrap());

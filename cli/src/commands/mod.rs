@@ -6,6 +6,7 @@ mod bench;
 mod info;
 mod render;
 mod solid;
+mod timings;
 mod trace;
 mod verify;
 

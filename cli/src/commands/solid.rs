@@ -2,6 +2,7 @@
 //! for (paper section 1: ballistic shotlines, X-ray views), on top of the
 //! library's public API (`multihit::solid`).
 
+use super::timings::Timings;
 use super::{
     load_scene, parse_res, report_validation, write_file, BuildArgs, DeviceArgs, ResultsArgs,
 };
@@ -46,15 +47,41 @@ pub struct SolidArgs {
     build: BuildArgs,
     #[command(flatten)]
     device: DeviceArgs,
+    /// Print where the wall-clock time went (device, scene load, build order, AS build, pipeline
+    /// creation, trace and pairing, write) on standard error; also under "timings" in json output.
+    #[arg(long)]
+    timings: bool,
 }
 
 impl SolidArgs {
-    fn open(&self) -> Result<(std::sync::Arc<multihit::Context>, Scene, Tracer)> {
+    /// The device, scene and tracer, each step timed into `t`.
+    fn open(&self, t: &mut Timings) -> Result<(std::sync::Arc<multihit::Context>, Scene, Tracer)> {
+        let start = std::time::Instant::now();
         let ctx = self.device.context(false)?;
+        t.since("device", start);
+        let start = std::time::Instant::now();
         let scene = load_scene(&self.scene)?;
+        t.since("scene load", start);
+        let start = std::time::Instant::now();
         let tracer = Tracer::with_options(&ctx, &scene, self.build.options())
             .with_context(|| format!("uploading {}", self.scene))?;
+        t.tracer(&tracer, start.elapsed().as_secs_f64() * 1e3);
         Ok((ctx, scene, tracer))
+    }
+
+    /// The traced work's steps after `open`: pipeline creation, then the
+    /// rest of `work_ms` (traces, readback, pairing).
+    fn traced(&self, t: &mut Timings, tracer: &Tracer, work_ms: f64) {
+        t.push("pipeline creation", tracer.pipeline_ms());
+        t.push("trace + pairing", (work_ms - tracer.pipeline_ms()).max(0.0));
+    }
+
+    /// Prints the timings with the total since `started`, when asked.
+    fn finish(&self, t: &mut Timings, started: std::time::Instant) {
+        if self.timings {
+            t.since("total (wall)", started);
+            t.print();
+        }
     }
 }
 
@@ -147,8 +174,10 @@ pub struct XrayArgs {
 }
 
 pub fn run_xray(a: XrayArgs) -> Result<ExitCode> {
+    let run_started = std::time::Instant::now();
+    let mut timings = Timings::default();
     let attenuation = a.mu.as_ref().map(|p| Attenuation::read(p)).transpose()?;
-    let (ctx, scene, tracer) = a.common.open()?;
+    let (ctx, scene, tracer) = a.common.open(&mut timings)?;
     let rays = beam(&scene, a.view.view(), a.res)?;
     let started = std::time::Instant::now();
     let x = xray(
@@ -159,6 +188,8 @@ pub fn run_xray(a: XrayArgs) -> Result<ExitCode> {
         attenuation.as_ref(),
     )?;
     let secs = started.elapsed().as_secs_f64();
+    a.common.traced(&mut timings, &tracer, secs * 1e3);
+    let started_write = std::time::Instant::now();
     let scale = crate::report::xray::write_png16(&x, &a.out)?;
     let stem = a
         .out
@@ -182,8 +213,9 @@ pub fn run_xray(a: XrayArgs) -> Result<ExitCode> {
         }
         write_file(path, &csv)?;
     }
+    timings.since("write", started_write);
     if a.json {
-        let doc = serde_json::json!({
+        let mut doc = serde_json::json!({
             "scene": scene.name,
             "image": x.image,
             "pairing": x.pairing,
@@ -195,6 +227,9 @@ pub fn run_xray(a: XrayArgs) -> Result<ExitCode> {
             "seconds": secs,
             "pixel": pixel,
         });
+        if a.common.timings {
+            doc["timings"] = timings.json();
+        }
         println!("{}", serde_json::to_string_pretty(&doc)?);
     } else {
         let w = &x.warnings;
@@ -216,6 +251,7 @@ pub fn run_xray(a: XrayArgs) -> Result<ExitCode> {
         }
         println!("wrote {} and {}", a.out.display(), colour.display());
     }
+    a.common.finish(&mut timings, run_started);
     Ok(done(&ctx))
 }
 
@@ -301,6 +337,7 @@ pub struct ShotlineArgs {
 }
 
 pub fn run_shotline(a: ShotlineArgs) -> Result<ExitCode> {
+    let run_started = std::time::Instant::now();
     let rays = match (&a.rays, a.origin, a.dir) {
         (Some(p), _, _) => Rays::read_file(p)?,
         (None, Some(o), Some(d)) => {
@@ -314,12 +351,14 @@ pub fn run_shotline(a: ShotlineArgs) -> Result<ExitCode> {
         }
         _ => bail!("give --origin and --dir, or --rays"),
     };
-    let (ctx, scene, tracer) = a.common.open()?;
+    let mut timings = Timings::default();
+    let (ctx, scene, tracer) = a.common.open(&mut timings)?;
     let query = Query {
         max_hits: MaxHits::All,
         output: Output::Exact,
         ..Query::default()
     };
+    let started = std::time::Instant::now();
     let hits = tracer.trace(&rays, &query)?;
     let pairing = a.common.pairing.pairing();
     let mut docs = Vec::new();
@@ -385,10 +424,24 @@ pub fn run_shotline(a: ShotlineArgs) -> Result<ExitCode> {
             "started_inside": s.started_inside, "grazing": s.grazing, "overlaps": s.overlaps,
         }));
     }
+    a.common
+        .traced(&mut timings, &tracer, started.elapsed().as_secs_f64() * 1e3);
+    let with_timings = |mut doc: serde_json::Value, t: &Timings| {
+        if a.common.timings {
+            doc["timings"] = t.json();
+        }
+        doc
+    };
     a.results.write(
-        || serde_json::json!({ "scene": scene.name, "pairing": pairing, "shotlines": docs }),
+        || {
+            with_timings(
+                serde_json::json!({ "scene": scene.name, "pairing": pairing, "shotlines": docs }),
+                &timings,
+            )
+        },
         || csv,
     )?;
+    a.common.finish(&mut timings, run_started);
     Ok(done(&ctx))
 }
 
@@ -419,13 +472,18 @@ pub struct InsideArgs {
 }
 
 pub fn run_inside(a: InsideArgs) -> Result<ExitCode> {
+    let run_started = std::time::Instant::now();
+    let mut timings = Timings::default();
     let points = read_points(&a.points)?;
-    let (ctx, scene, tracer) = a.common.open()?;
+    let (ctx, scene, tracer) = a.common.open(&mut timings)?;
     let rule = match a.rule {
         RuleArg::Parity => InsideRule::Parity,
         RuleArg::Winding => InsideRule::Winding,
     };
+    let started = std::time::Instant::now();
     let classes = classify(&tracer, &scene, &points, a.directions, rule)?;
+    a.common
+        .traced(&mut timings, &tracer, started.elapsed().as_secs_f64() * 1e3);
     let to_stdout = a.results.to_stdout();
     if !to_stdout {
         println!(
@@ -474,12 +532,16 @@ pub fn run_inside(a: InsideArgs) -> Result<ExitCode> {
         .collect();
     a.results.write(
         || {
-            serde_json::json!({
+            let mut doc = serde_json::json!({
                 "scene": scene.name,
                 "directions": a.directions,
                 "points": classes,
                 "part_names": names,
-            })
+            });
+            if a.common.timings {
+                doc["timings"] = timings.json();
+            }
+            doc
         },
         || {
             let mut csv = String::from("point,x,y,z,inside,disagree\n");
@@ -499,5 +561,6 @@ pub fn run_inside(a: InsideArgs) -> Result<ExitCode> {
             csv
         },
     )?;
+    a.common.finish(&mut timings, run_started);
     Ok(done(&ctx))
 }
