@@ -223,10 +223,10 @@ fn verify_reports_and_exits_zero_when_exact() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    // first-hit + 2 layouts x 3 sorts x 2 N
+    // first-hit + 2 layouts x 3 sorts x 2 N + all hits uncapped
     assert_eq!(
         stdout.lines().last(),
-        Some("verify: 13/13 configurations exact"),
+        Some("verify: 14/14 configurations exact"),
         "{stdout}"
     );
 }

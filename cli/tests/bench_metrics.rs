@@ -270,6 +270,28 @@ fn bench_writes_every_output_and_compare_reads_them() {
     let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
     assert!(report.contains("paper Table 1") && report.contains("charts/grid-accuracy.png"));
     assert!(report.contains("Stability on the stress scenes"));
+    // End to end: each backend as a fresh process and on the warm tracer,
+    // wall clock at least the GPU time, the same hits both ways.
+    assert!(report.contains("## End to end") && stdout.contains("End to end"));
+    for mode in ["fresh process", "warm tracer"] {
+        assert!(
+            doc.end_to_end.iter().any(|r| r.mode == mode),
+            "{mode} missing"
+        );
+    }
+    for r in &doc.end_to_end {
+        assert!(r.wall_ms >= r.gpu_ms && r.gpu_ms > 0.0, "{r:?}");
+        assert!(r.hits > 0 && r.hit_slot_bytes > 0, "{r:?}");
+        if cfg!(target_os = "linux") {
+            assert!(r.peak_rss_mb.is_some_and(|m| m > 1.0), "{r:?}");
+        }
+        let other = doc
+            .end_to_end
+            .iter()
+            .find(|o| o.backend == r.backend && o.mode != r.mode)
+            .expect("both modes");
+        assert_eq!(r.hits, other.hits, "{r:?} {other:?}");
+    }
     assert_eq!(doc.charts.len(), 2);
     assert_eq!(doc.heatmaps.len(), 3);
     for f in doc.charts.iter().chain(&doc.heatmaps) {

@@ -132,12 +132,18 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
             });
             pb.inc(1);
         }
-        // The uncapped all-hit path (trace's default), per backend.
-        for &backend in &configs.backends {
+        // The uncapped all-hit path (trace's default), per backend, where
+        // all-hit gathering is asked for: the first layout and sort asked.
+        let uncapped = configs.max_hits.contains(&MaxHits::All)
+            && configs.methods.contains(&multihit::Method::Gather)
+            && !stress_case;
+        for &backend in configs.backends.iter().filter(|_| uncapped) {
             let q = multihit::Query {
                 backend,
                 max_hits: MaxHits::All,
                 merge: configs.merge,
+                layout: configs.layouts[0],
+                sort: configs.sorts[0],
                 ..multihit::Query::default()
             };
             pb.set_message(format!("{} {} uncapped", scene.name, q.label()));
