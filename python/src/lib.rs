@@ -362,7 +362,7 @@ impl Tracer {
         tmax: f32,
         barycentrics: bool,
         normals: bool,
-        capacity: u32,
+        capacity: Option<u32>,
         image: Option<(u32, u32)>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let rays = rays_of(&rays, tmin, tmax, image)?;
@@ -371,7 +371,7 @@ impl Tracer {
             method: method_of(method)?,
             max_hits: max_hits.map_or(MaxHits::All, MaxHits::N),
             barycentrics,
-            capacity,
+            capacity: capacity.unwrap_or(Query::default().capacity),
             ..Query::default()
         };
         if query.method == Method::FirstHit {
@@ -380,6 +380,10 @@ impl Tracer {
         let tracer = &self.tracer;
         let hits = detached(py, || {
             if query.max_hits == MaxHits::All {
+                // No capacity given: the slots a sample of the rays needs.
+                if capacity.is_none() {
+                    query.capacity = tracer.sample_capacity(&rays, &query, 0.995)?;
+                }
                 Ok(tracer.trace_complete(&rays, &query)?.0)
             } else {
                 tracer.trace(&rays, &query)

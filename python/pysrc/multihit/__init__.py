@@ -252,13 +252,13 @@ class Tracer:
         tmax: float = math.inf,
         barycentrics: bool = False,
         normals: bool = False,
-        capacity: int = 16,
+        capacity: Optional[int] = None,
     ) -> Hits:
         """The hits of ``(..., 6)`` rays (origin, direction), sorted per ray.
 
-        ``max_hits``: the N closest, or None for every hit (rays with more
-        than ``capacity`` are traced again with room for all of theirs, so a
-        small capacity keeps memory and readback small). Rays shaped
+        ``max_hits``: the N closest, or None for every hit: each ray gets
+        ``capacity`` slots (None: what 99.5 % of a sample of the rays need)
+        and rays with more are traced again with room for all of theirs. Rays shaped
         ``(height, width, 6)`` are traced as an image: 8x8 blocks of
         neighbours together, which the compute backend's packets exploit.
         ``method``: ``"gather"`` (record every candidate, keep the N closest),
@@ -277,7 +277,7 @@ class Tracer:
             float(tmax),
             bool(barycentrics),
             bool(normals),
-            int(capacity),
+            None if capacity is None else int(capacity),
             (int(lead[1]), int(lead[0])) if len(lead) == 2 else None,
         )
         return Hits(d, lead)
