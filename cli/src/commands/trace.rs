@@ -325,16 +325,16 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
         };
         let trace_wall = started_trace.elapsed().as_secs_f64() * 1e3;
         summary(hits.hits.len(), hits.overflowed_rays(), how);
+        timings.add_trace(
+            sample_ms,
+            sample_pipeline_ms,
+            tracer.pipeline_ms(),
+            &gpu,
+            trace_wall,
+            0.0,
+        );
         if let Some(p) = &a.out {
             let started_write = std::time::Instant::now();
-            timings.add_trace(
-                sample_ms,
-                sample_pipeline_ms,
-                tracer.pipeline_ms(),
-                &gpu,
-                trace_wall,
-                0.0,
-            );
             let text = writer.json(&hits, a.timings.then_some(&timings))?;
             if p.as_os_str() == "-" {
                 print!("{text}");
@@ -343,15 +343,6 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
                 eprintln!("wrote {}", p.display());
             }
             write_ms = started_write.elapsed().as_secs_f64() * 1e3;
-        } else {
-            timings.add_trace(
-                sample_ms,
-                sample_pipeline_ms,
-                tracer.pipeline_ms(),
-                &gpu,
-                trace_wall,
-                0.0,
-            );
         }
     } else {
         // Streamed: each tile is written as soon as it is read back.
