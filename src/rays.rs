@@ -95,15 +95,18 @@ impl Rays {
         }
         let th = (cam.fov_y_deg.to_radians() * 0.5).tan();
         let (w, h) = (width as f64, height as f64);
-        let mut rays = Vec::with_capacity(n as usize);
-        for y in 0..height {
-            for x in 0..width {
-                let sx = (2.0 * (x as f64 + 0.5) / w - 1.0) * th * w / h;
-                let sy = (1.0 - 2.0 * (y as f64 + 0.5) / h) * th;
+        // Every pixel on its own: on all cores, in row order.
+        use rayon::prelude::*;
+        let rays = (0..n as usize)
+            .into_par_iter()
+            .map(|i| {
+                let (x, y) = ((i % width as usize) as f64, (i / width as usize) as f64);
+                let sx = (2.0 * (x + 0.5) / w - 1.0) * th * w / h;
+                let sy = (1.0 - 2.0 * (y + 0.5) / h) * th;
                 let d = (f + sx * r + sy * u).normalize();
-                rays.push(Ray::new(eye.as_vec3().to_array(), d.as_vec3().to_array()));
-            }
-        }
+                Ray::new(eye.as_vec3().to_array(), d.as_vec3().to_array())
+            })
+            .collect();
         Ok(Self {
             rays,
             image: Some((width, height)),

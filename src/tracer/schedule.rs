@@ -23,6 +23,10 @@ impl Tracer {
                     .into(),
             ));
         }
+        let query = &Query {
+            traversal: self.whole_set_traversal(rays, query)?,
+            ..query.clone()
+        };
         let hits = self.trace(rays, query)?;
         let (hits, redone, _) = self.complete(&rays.rays, hits, query)?;
         Ok((hits, redone))
@@ -86,6 +90,18 @@ impl Tracer {
         Ok((out, over.len(), redo_times))
     }
 
+    /// The compute kernel `rays` as a whole get (packets for camera rays
+    /// on a CPU device), for the traces of a subset of them (a sample, the
+    /// overflowed rays): the same kernel, so one pipeline, not two.
+    fn whole_set_traversal(&self, rays: &Rays, query: &Query) -> Result<Traversal> {
+        if query.backend != Backend::Compute || query.traversal != Traversal::Auto {
+            return Ok(query.traversal);
+        }
+        let width = launch_width(rays.len(), rays.image.map(|i| i.0));
+        let coherent = rays.packet_spread(width).suits_packets(self.scale);
+        query.traversal.resolve(self.ctx.info(), coherent)
+    }
+
     /// `trace_tiles` with `trace_complete`'s guarantee: every hit of every
     /// ray, tile by tile in ray order, each tile's overflowed rays traced
     /// again before `each` gets it (with the tile's first ray, its hits and
@@ -102,6 +118,10 @@ impl Tracer {
                 "trace_tiles_complete is for all hits (MaxHits::All)".into(),
             ));
         }
+        let query = &Query {
+            traversal: self.whole_set_traversal(rays, query)?,
+            ..query.clone()
+        };
         self.trace_tiles_timed(rays, query, |start, hits, times| {
             let n = hits.len();
             let (hits, redone, again) = self.complete(&rays.rays[start..start + n], hits, query)?;
@@ -134,18 +154,9 @@ impl Tracer {
         };
         // Counts only, at the query's capacity: below it `found` is exact
         // (merged), past it an upper bound. A few MB for 4096 rays.
-        // The kernel the whole ray set gets (packets for camera rays on a
-        // CPU device), not the one a strided sample would: one pipeline.
-        let traversal = if query.backend == Backend::Compute {
-            let width = launch_width(rays.len(), rays.image.map(|i| i.0));
-            let coherent = rays.packet_spread(width).suits_packets(self.scale);
-            query.traversal.resolve(self.ctx.info(), coherent)?
-        } else {
-            query.traversal
-        };
         let probe = Query {
             barycentrics: false,
-            traversal,
+            traversal: self.whole_set_traversal(rays, query)?,
             ..query.clone()
         };
         let hits = self.trace(&sample, &probe)?;
