@@ -646,3 +646,52 @@ fn bad_solid_and_field_input() {
         "invalid value",
     );
 }
+
+/// `trace --timings` names every step on standard error and in json
+/// output, and the steps add up to no more than the whole.
+#[test]
+fn trace_timings_name_every_step() {
+    let out = temp("timed.json", b"");
+    let o = out.to_str().unwrap();
+    let (code, err) = multihit(&[
+        "trace",
+        "--scene",
+        "builtin:shells",
+        "--res",
+        "72x72",
+        "--backend",
+        "compute",
+        "-o",
+        o,
+        "--timings",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let t = doc["timings"].as_object().expect("timings in the json");
+    for step in [
+        "device",
+        "scene load",
+        "own BVH build",
+        "first launch (compile)",
+        "capacity sample",
+        "pipeline creation",
+        "GPU trace",
+        "readback + decode",
+    ] {
+        assert!(
+            t.get(step).and_then(|v| v.as_f64()).is_some(),
+            "{step}: {t:?}"
+        );
+        assert!(err.contains(step), "{step} not printed: {err}");
+    }
+    let total: f64 = err
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("total (wall)"))
+        .and_then(|v| v.trim().parse().ok())
+        .expect("a total");
+    let parts: f64 = t.values().filter_map(|v| v.as_f64()).sum();
+    assert!(
+        parts <= total * 1.02 + 1.0,
+        "steps {parts} ms > total {total} ms"
+    );
+}

@@ -24,7 +24,7 @@ impl Tracer {
             ));
         }
         let query = &Query {
-            traversal: self.whole_set_traversal(rays, query)?,
+            traversal: self.traversal_for(rays, query)?,
             ..query.clone()
         };
         let hits = self.trace(rays, query)?;
@@ -90,10 +90,12 @@ impl Tracer {
         Ok((out, over.len(), redo_times))
     }
 
-    /// The compute kernel `rays` as a whole get (packets for camera rays
-    /// on a CPU device), for the traces of a subset of them (a sample, the
-    /// overflowed rays): the same kernel, so one pipeline, not two.
-    fn whole_set_traversal(&self, rays: &Rays, query: &Query) -> Result<Traversal> {
+    /// The compute kernel a trace of `rays` runs (packets for camera rays
+    /// on a CPU device; `query.traversal` where it is not `Auto` or the
+    /// backend is not compute). Traces of a subset of them (a sample, the
+    /// overflowed rays, a warm-up) given it use the same kernel, so one
+    /// pipeline, not two.
+    pub fn traversal_for(&self, rays: &Rays, query: &Query) -> Result<Traversal> {
         if query.backend != Backend::Compute || query.traversal != Traversal::Auto {
             return Ok(query.traversal);
         }
@@ -119,7 +121,7 @@ impl Tracer {
             ));
         }
         let query = &Query {
-            traversal: self.whole_set_traversal(rays, query)?,
+            traversal: self.traversal_for(rays, query)?,
             ..query.clone()
         };
         self.trace_tiles_timed(rays, query, |start, hits, times| {
@@ -156,7 +158,7 @@ impl Tracer {
         // (merged), past it an upper bound. A few MB for 4096 rays.
         let probe = Query {
             barycentrics: false,
-            traversal: self.whole_set_traversal(rays, query)?,
+            traversal: self.traversal_for(rays, query)?,
             ..query.clone()
         };
         let hits = self.trace(&sample, &probe)?;

@@ -6,29 +6,29 @@
 pub struct Timings(Vec<(&'static str, f64)>);
 
 impl Timings {
-    /// The trace's steps: the capacity sample, pipeline creation (inside
-    /// the sample and the trace, taken out of both), GPU time, readback
+    /// The trace's steps: the capacity sample (less its pipeline
+    /// creation), pipeline creation (all of it; `trace_pipeline_ms` of it
+    /// inside the trace's wall time, taken out of it), GPU time, readback
     /// and decode, the host's share of the trace's wall time, and writing
     /// (inside the streamed trace's wall time, taken out of it).
     pub fn add_trace(
         &mut self,
         sample_ms: f64,
-        sample_pipeline_ms: f64,
+        trace_pipeline_ms: f64,
         pipeline_ms: f64,
         gpu: &multihit::PassTimes,
         trace_wall: f64,
         write_ms: f64,
     ) {
-        self.push("capacity sample", (sample_ms - sample_pipeline_ms).max(0.0));
+        self.push("capacity sample", sample_ms);
         // vkCreate*Pipelines only: lavapipe compiles at the first launch,
         // so there the first trace (the sample, by default) carries it.
         self.push("pipeline creation", pipeline_ms);
         self.push("GPU trace", gpu.total_ms());
         self.push("readback + decode", gpu.readback_ms);
-        let trace_pipeline = pipeline_ms - sample_pipeline_ms;
         self.push(
             "trace, other host",
-            (trace_wall - trace_pipeline - gpu.total_ms() - gpu.readback_ms - write_ms).max(0.0),
+            (trace_wall - trace_pipeline_ms - gpu.total_ms() - gpu.readback_ms - write_ms).max(0.0),
         );
         if write_ms > 0.0 {
             self.push("write", write_ms);

@@ -247,12 +247,33 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     let complete = query.max_hits == multihit::MaxHits::All
         && a.query.capacity.is_none()
         && query.output == multihit::Output::Fixed;
+    if a.timings && !rays.is_empty() {
+        // A one-ray launch of the same kernel first: drivers that compile
+        // at the first launch (lavapipe) pay it here, where it is seen.
+        let t = std::time::Instant::now();
+        let one = multihit::Rays {
+            rays: rays.rays[..1].to_vec(),
+            image: None,
+        };
+        let q = multihit::Query {
+            traversal: tracer.traversal_for(&rays, &query)?,
+            capacity: query.capacity.min(128),
+            ..query.clone()
+        };
+        tracer.trace(&one, &q)?;
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        timings.push(
+            "first launch (compile)",
+            (ms - tracer.pipeline_ms()).max(0.0),
+        );
+    }
     let t = std::time::Instant::now();
+    let before_sample = tracer.pipeline_ms();
     if complete {
         query.capacity = tracer.sample_capacity(&rays, &query, 0.995)?;
     }
-    let sample_ms = t.elapsed().as_secs_f64() * 1e3;
-    let sample_pipeline_ms = tracer.pipeline_ms();
+    let after_sample = tracer.pipeline_ms();
+    let sample_ms = (t.elapsed().as_secs_f64() * 1e3 - (after_sample - before_sample)).max(0.0);
     let mut bin_order = fields.clone();
     bin_order.sort_by_key(|f| f.bit());
     let writer = Writer {
@@ -327,7 +348,7 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
         summary(hits.hits.len(), hits.overflowed_rays(), how);
         timings.add_trace(
             sample_ms,
-            sample_pipeline_ms,
+            tracer.pipeline_ms() - after_sample,
             tracer.pipeline_ms(),
             &gpu,
             trace_wall,
@@ -417,7 +438,7 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
         let trace_wall = started_trace.elapsed().as_secs_f64() * 1e3;
         timings.add_trace(
             sample_ms,
-            sample_pipeline_ms,
+            tracer.pipeline_ms() - after_sample,
             tracer.pipeline_ms(),
             &gpu,
             trace_wall,
