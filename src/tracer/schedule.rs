@@ -133,6 +133,36 @@ impl Tracer {
         })
     }
 
+    /// Every hit without a cap, as `multihit trace --max-hits all` does by
+    /// default: per-ray slots from `sample_capacity` (99.5 %), then
+    /// `trace_tiles_complete`. Returns the hits, the query with the
+    /// capacity the sample chose, how many rays were traced again, and the
+    /// GPU times of the traces after the sample.
+    pub fn trace_uncapped(
+        &self,
+        rays: &Rays,
+        query: &Query,
+    ) -> Result<(HitList, Query, usize, PassTimes)> {
+        let q = Query {
+            capacity: self.sample_capacity(rays, query, 0.995)?,
+            ..query.clone()
+        };
+        let mut all = HitList {
+            offsets: vec![0],
+            ..HitList::default()
+        };
+        let (mut redone, mut gpu) = (0, PassTimes::default());
+        self.trace_tiles_complete(rays, &q, |_, hits, again, t| {
+            gpu.add(t);
+            redone += again;
+            all.capacity = all.capacity.max(hits.capacity);
+            all.max_hits = hits.max_hits;
+            all.append(hits);
+            Ok(())
+        })?;
+        Ok((all, q, redone, gpu))
+    }
+
     /// The capacity at which one traversal serves all but about `1 - share`
     /// of `rays`' all-hit query: the `share` quantile of the hits found by a
     /// sample of evenly spaced rays (a sixteenth of them, at most 4096; at

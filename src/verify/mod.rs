@@ -197,18 +197,6 @@ pub fn check_one(
     (comparison, parity)
 }
 
-/// Every hit without a cap, as `multihit trace --max-hits all` does by
-/// default: per-ray slots from a sample of the rays, the overflowed rays
-/// traced again; the query with the capacity the sample chose.
-pub fn trace_uncapped(tracer: &Tracer, rays: &Rays, query: &Query) -> Result<(HitList, Query)> {
-    let q = Query {
-        capacity: tracer.sample_capacity(rays, query, 0.995)?,
-        ..query.clone()
-    };
-    let (hits, _) = tracer.trace_complete(rays, &q)?;
-    Ok((hits, q))
-}
-
 /// The N-closest methods compared at each of `ns` (keep-N, culling, exact
 /// next-hit), then epsilon re-trace at N = 16, on one backend.
 pub fn n_closest_queries(backend: Backend, ns: &[u32]) -> Vec<Query> {

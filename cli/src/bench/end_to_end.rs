@@ -115,21 +115,8 @@ pub fn warm_tracer(
         ..Query::default()
     };
     let call = || -> multihit::error::Result<(HitList, PassTimes, Query)> {
-        let q = Query {
-            capacity: tracer.sample_capacity(rays, &base, 0.995)?,
-            ..base.clone()
-        };
-        let mut all = HitList {
-            offsets: vec![0],
-            ..HitList::default()
-        };
-        let mut gpu = PassTimes::default();
-        tracer.trace_tiles_complete(rays, &q, |_, h, _, t| {
-            gpu.add(t);
-            all.append(h);
-            Ok(())
-        })?;
-        Ok((all, gpu, q))
+        let (hits, q, _, gpu) = tracer.trace_uncapped(rays, &base)?;
+        Ok((hits, gpu, q))
     };
     call()?;
     let (mut wall, mut gpu, mut rss) = (Vec::new(), Vec::new(), Vec::new());

@@ -147,7 +147,8 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
                 ..multihit::Query::default()
             };
             pb.set_message(format!("{} {} uncapped", scene.name, q.label()));
-            let (hits, q) = multihit::verify::trace_uncapped(&tracer, &rays, &q)
+            let (hits, q, _, _) = tracer
+                .trace_uncapped(&rays, &q)
                 .with_context(|| format!("{} {} uncapped", scene.name, q.label()))?;
             let (comparison, parity) =
                 multihit::verify::check_one(&rays, &hits, &reference, &oracle, &q);
