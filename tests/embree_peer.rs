@@ -79,3 +79,45 @@ fn grid_edges_are_embree_doubles() {
     assert_eq!(c.embree_crack, 0, "{c:?}");
     assert_validation_silent(&ctx);
 }
+
+/// The modes `bench --peer embree` times do the work they are named for:
+/// the culled N closest are the first N of all hits (the culling filter
+/// loses none), and Embree's first hit is the nearest of them.
+#[test]
+fn timed_peer_modes_agree_with_all_hits() {
+    use multihit::peer::embree::PeerQuery;
+    for name in ["shells", "m35", "soup"] {
+        let scene = Scene::load(&format!("builtin:{name}")).unwrap();
+        let rays = Rays::camera(&scene.camera, 48, 48).unwrap();
+        let e = Embree::new(&scene).unwrap();
+        let all = e.trace(&rays);
+        let first = e.trace_query(&rays, PeerQuery::FirstHit);
+        for n in [1, 4] {
+            let closest = e.trace_query(&rays, PeerQuery::Closest(n));
+            for i in 0..rays.len() {
+                let want: Vec<_> = all
+                    .ray(i)
+                    .iter()
+                    .take(n as usize)
+                    .map(|h| (h.t, h.inst, h.geom, h.prim))
+                    .collect();
+                let got: Vec<_> = closest
+                    .ray(i)
+                    .iter()
+                    .map(|h| (h.t, h.inst, h.geom, h.prim))
+                    .collect();
+                assert_eq!(got, want, "{name} ray {i}, N = {n}");
+            }
+        }
+        let mut hit_rays = 0;
+        for i in 0..rays.len() {
+            let want = all.ray(i).first().map(|h| h.t);
+            let got = first.ray(i).first().map(|h| h.t);
+            assert_eq!(got, want, "{name} ray {i}: first hit");
+            hit_rays += usize::from(got.is_some());
+        }
+        assert!(hit_rays > rays.len() / 10, "{name}: {hit_rays} rays hit");
+        let t = e.time(&rays, PeerQuery::AllHits, 2, 0, 1).unwrap();
+        assert!(t.hits >= all.hits.len() as u64, "{name}: {t:?}");
+    }
+}

@@ -370,3 +370,69 @@ fn info_reports_scene_memory_with_instancing() {
     }
     assert!(m["blas_bytes_compacted"].as_u64() <= m["blas_bytes"].as_u64());
 }
+
+/// `bench --peer embree` adds the compute rows and times Embree beside
+/// them; a build without Embree says "not installed" and still runs.
+#[test]
+fn bench_peer_embree_table() {
+    let dir = std::env::temp_dir().join(format!("multihit-bench-peer-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (code, stdout, stderr) = multihit(&[
+        "bench",
+        "--scene",
+        "builtin:m35",
+        "--res",
+        "24x24",
+        "--frames",
+        "1",
+        "--warmup",
+        "0",
+        "--backend",
+        "compute",
+        "--no-sweep",
+        "--no-stress",
+        "--no-builds",
+        "--no-end-to-end",
+        "--peer",
+        "embree",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{stdout}\n{stderr}");
+    assert!(stdout.contains("Against Embree"), "{stdout}");
+    let doc = BenchDoc::read(&dir.join("results.json")).unwrap();
+    let jobs: Vec<&str> = doc.peer.iter().map(|r| r.peer_query.as_str()).collect();
+    for job in [
+        "first hit",
+        "all hits (unsorted)",
+        "N=4 closest, culled",
+        "N=1 closest, culled",
+    ] {
+        assert!(jobs.contains(&job), "{job} missing: {jobs:?}");
+    }
+    for r in &doc.peer {
+        assert!(r.multihit_ms > 0.0, "{r:?}");
+        let row = doc
+            .rows
+            .iter()
+            .find(|b| b.config == r.config)
+            .expect("its row");
+        assert_eq!(row.query.backend, multihit::Backend::Compute);
+        if cfg!(feature = "embree") {
+            let (ms, hits) = (r.embree_ms.unwrap(), r.embree_hits.unwrap());
+            assert!(ms > 0.0 && hits > 0, "{r:?}");
+            assert!((r.speed_vs_embree.unwrap() - ms / r.multihit_ms).abs() < 1e-9);
+            // Embree returns what multihit returns, up to shared-edge doubles.
+            if r.peer_query.starts_with("N=") || r.peer_query == "first hit" {
+                assert!(
+                    hits.abs_diff(row.hits) * 100 <= row.hits,
+                    "{r:?}: {}",
+                    row.hits
+                );
+            }
+        } else {
+            assert!(r.embree_ms.is_none() && stdout.contains("not installed"));
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -6,7 +6,13 @@
 //!
 //! The scene is flattened: one Embree geometry per (instance, geometry),
 //! its vertices placed in world space in f64 and rounded to f32.
+//!
+//! It is also the speed peer of `bench --peer embree`: [`Embree::time`]
+//! traces a ray set through `rtcIntersect1M` in blocks on a thread pool,
+//! for Embree's first hit, all hits (unsorted, as a filter sees them) and
+//! the N closest with culling ([`PeerQuery`]).
 
+pub use super::PeerQuery;
 use crate::error::{Error, Result};
 use crate::hits::{Hit, HitList};
 use crate::rays::Rays;
@@ -49,7 +55,48 @@ extern "C" {
         out: *mut RawHit,
         cap: usize,
     ) -> usize;
+    fn mh_embree_trace_block(
+        e: *const RawEmbree,
+        mode: i32,
+        keep: c_uint,
+        rays: *const f32,
+        n: usize,
+        out: *mut RawHit,
+        cap: usize,
+        counts: *mut c_uint,
+    );
     fn mh_embree_free(e: *mut RawEmbree);
+}
+
+impl PeerQuery {
+    fn mode(self) -> (i32, c_uint) {
+        match self {
+            Self::FirstHit => (0, 1),
+            Self::AllHits => (1, 0),
+            Self::Closest(n) => (2, n.max(1)),
+        }
+    }
+}
+
+/// Rays per `rtcIntersect1M` call (the shim's limit).
+const BLOCK: usize = 256;
+
+/// Hits one ray may record in a timed all-hits block; a ray with more
+/// still traverses in full (its count goes on), only its records past
+/// this are dropped.
+const TIMED_CAP: usize = 256;
+
+/// Embree's wall-clock time for one ray set and query.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PeerTiming {
+    /// Median over the timed repetitions, ms.
+    pub median_ms: f64,
+    pub min_ms: f64,
+    pub max_ms: f64,
+    pub frames: usize,
+    pub threads: usize,
+    /// Hits reported (all hits: every candidate Embree gave the filter).
+    pub hits: u64,
 }
 
 /// A scene committed to an Embree device.
@@ -158,25 +205,156 @@ impl Embree {
                     }
                     buf.resize(n, RawHit::default());
                 };
-                let mut hits: Vec<Hit> = buf[..n]
-                    .iter()
-                    .map(|h| {
-                        let (inst, geom) = self.ids[h.geom as usize];
-                        Hit {
-                            t: h.t,
-                            prim: h.prim,
-                            geom,
-                            inst,
-                            bary: [0.0; 2],
-                        }
-                    })
-                    .collect();
+                let mut hits: Vec<Hit> = buf[..n].iter().map(|h| self.hit(h)).collect();
                 hits.sort_by(|a, b| a.key().partial_cmp(&b.key()).expect("finite t"));
                 hits.dedup_by(|a, b| (a.inst, a.geom, a.prim) == (b.inst, b.geom, b.prim));
                 hits
             })
             .collect();
         HitList::from_rays(per_ray, u32::MAX, Some(crate::MaxHits::All))
+    }
+}
+
+impl Embree {
+    /// One block through the shim: `out` and `counts` sized for it.
+    fn block(
+        &self,
+        q: PeerQuery,
+        rays: &[crate::rays::Ray],
+        cap: usize,
+        out: &mut [RawHit],
+        counts: &mut [c_uint],
+    ) {
+        assert!(rays.len() <= BLOCK && out.len() >= rays.len() * cap && counts.len() >= rays.len());
+        let (mode, keep) = q.mode();
+        // SAFETY: `raw` is committed; `Ray` is 8 packed f32 (origin, tmin,
+        // dir, tmax: the shim's layout), `out` holds rays x cap hits and
+        // `counts` one per ray (asserted above).
+        unsafe {
+            mh_embree_trace_block(
+                self.raw,
+                mode,
+                keep,
+                rays.as_ptr().cast::<f32>(),
+                rays.len(),
+                out.as_mut_ptr(),
+                cap,
+                counts.as_mut_ptr(),
+            )
+        }
+    }
+
+    /// The hits of `q` per ray (caller's ids, in the library's order; a
+    /// triangle reported twice counts once), for checking the timed modes.
+    /// All hits are gathered without a cap.
+    pub fn trace_query(&self, rays: &Rays, q: PeerQuery) -> HitList {
+        use rayon::prelude::*;
+        let cap = match q {
+            PeerQuery::FirstHit => 1,
+            PeerQuery::Closest(n) => n.max(1) as usize,
+            PeerQuery::AllHits => return self.trace(rays),
+        };
+        let per_ray: Vec<Vec<Hit>> = rays
+            .rays
+            .par_chunks(BLOCK)
+            .flat_map_iter(|block| {
+                let mut out = vec![RawHit::default(); block.len() * cap];
+                let mut counts = vec![0; block.len()];
+                self.block(q, block, cap, &mut out, &mut counts);
+                (0..block.len())
+                    .map(|i| {
+                        let n = (counts[i] as usize).min(cap);
+                        out[i * cap..i * cap + n]
+                            .iter()
+                            .map(|h| self.hit(h))
+                            .collect::<Vec<_>>()
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        let max_hits = match q {
+            PeerQuery::FirstHit => crate::MaxHits::N(1),
+            PeerQuery::Closest(n) => crate::MaxHits::N(n),
+            PeerQuery::AllHits => crate::MaxHits::All,
+        };
+        HitList::from_rays(per_ray, cap as u32, Some(max_hits))
+    }
+
+    fn hit(&self, h: &RawHit) -> Hit {
+        let (inst, geom) = self.ids[h.geom as usize];
+        Hit {
+            t: h.t,
+            prim: h.prim,
+            geom,
+            inst,
+            bary: [0.0; 2],
+        }
+    }
+
+    /// Embree's time for `q` on `rays`: blocks of 256 rays through
+    /// `rtcIntersect1M` on a pool of `threads`, each thread recording into
+    /// its own block buffer (all hits: up to 256 per ray). `warmup`
+    /// untimed runs, then the median of `frames`.
+    pub fn time(
+        &self,
+        rays: &Rays,
+        q: PeerQuery,
+        threads: usize,
+        warmup: u32,
+        frames: u32,
+    ) -> Result<PeerTiming> {
+        use rayon::prelude::*;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .build()
+            .map_err(|e| Error::Scene(format!("Embree timing: thread pool: {e}")))?;
+        let cap = match q {
+            PeerQuery::FirstHit => 1,
+            PeerQuery::AllHits => TIMED_CAP,
+            PeerQuery::Closest(n) => n.max(1) as usize,
+        };
+        let run = || -> u64 {
+            pool.install(|| {
+                rays.rays
+                    .par_chunks(BLOCK)
+                    .map_init(
+                        || (vec![RawHit::default(); BLOCK * cap], vec![0; BLOCK]),
+                        |(out, counts), block| {
+                            self.block(q, block, cap, out, counts);
+                            counts[..block.len()]
+                                .iter()
+                                .map(|&c| u64::from(c))
+                                .sum::<u64>()
+                        },
+                    )
+                    .sum()
+            })
+        };
+        for _ in 0..warmup {
+            run();
+        }
+        let mut ms = Vec::new();
+        let mut hits = 0;
+        for _ in 0..frames.max(1) {
+            let t = std::time::Instant::now();
+            hits = run();
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        ms.sort_by(f64::total_cmp);
+        let m = ms.len() / 2;
+        let median_ms = if ms.len() % 2 == 1 {
+            ms[m]
+        } else {
+            0.5 * (ms[m - 1] + ms[m])
+        };
+        Ok(PeerTiming {
+            median_ms,
+            min_ms: ms[0],
+            max_ms: ms[ms.len() - 1],
+            frames: ms.len(),
+            threads: pool.current_num_threads(),
+            hits,
+        })
     }
 }
 

@@ -34,6 +34,9 @@ pub struct BenchDoc {
     /// Whole all-hit calls: fresh processes and warm tracers.
     #[serde(default)]
     pub end_to_end: Vec<super::EndToEndRow>,
+    /// The compute rows against Embree on the same rays (`--peer embree`).
+    #[serde(default)]
+    pub peer: Vec<super::PeerRow>,
 }
 
 impl BenchDoc {

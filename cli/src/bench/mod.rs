@@ -3,13 +3,14 @@
 //! scene, ray set and configuration. By job: `measure` (one configuration's
 //! row), `queries` (what a run measures), `builds` (acceleration structure
 //! build variants), `end_to_end` (wall clock and memory of whole calls),
-//! `doc` (results.json and results.csv), `summary` (the ratio tables, rows
+//! `peer` (Embree on the same rays), `doc` (results.json and results.csv), `summary` (the ratio tables, rows
 //! found by typed keys).
 
 mod builds;
 mod doc;
 mod end_to_end;
 mod measure;
+mod peer;
 mod queries;
 mod summary;
 
@@ -17,6 +18,7 @@ pub use builds::{build_variants, measure_builds, BuildRow};
 pub use doc::{to_csv, BenchDoc, TIMED};
 pub use end_to_end::{fresh_process, warm_tracer, EndToEndRow};
 pub use measure::{measure, sort_simd, BenchRow};
+pub use peer::{peer_queries, peer_rows, PeerRow};
 pub use queries::{accuracy_queries, default_queries, RETRACE_EPS_SWEEP};
 pub use summary::{summaries, Key};
 

@@ -612,3 +612,10 @@ impl ResultsArgs {
         Ok(())
     }
 }
+
+/// A peer engine to run the same rays through (`verify --peer`, `bench --peer`).
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PeerArg {
+    /// Embree 3 (robust mode), from libembree-dev (a build with `--features embree`).
+    Embree,
+}

@@ -6,7 +6,7 @@
 
 use super::{
     load_scene, progress, report_validation, write_file, BackendArg, DeviceArgs, LayoutArg,
-    MethodArg, QueryArgs, SceneArgs, SortArg, TraversalArg,
+    MethodArg, PeerArg, QueryArgs, SceneArgs, SortArg, TraversalArg,
 };
 use crate::bench::{
     accuracy_queries, default_queries, measure, measure_builds, summaries, to_csv, BenchDoc,
@@ -71,6 +71,11 @@ pub struct BenchArgs {
     /// processes and 3 calls on the warm tracer, wall clock, GPU time, peak memory).
     #[arg(long)]
     no_end_to_end: bool,
+    /// Also time the same rays through a peer engine on this CPU (first hit, all hits, N closest
+    /// with culling) beside the compute backend's rows, with the ratio; adds those compute rows
+    /// to the run (when the compute backend is in it). Without a build with `--features embree` the table says "not installed".
+    #[arg(long, value_enum)]
+    peer: Option<PeerArg>,
     /// Output folder [default: bench-results/<UTC timestamp>].
     #[arg(short = 'o', long = "out", value_name = "DIR")]
     out: Option<PathBuf>,
@@ -98,10 +103,20 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     let out = a.out.clone().unwrap_or_else(default_out);
     let ctx = a.device.context(false)?;
     let info = ctx.info().clone();
-    let mut queries = multihit::with_traversals(
-        select_queries(&a, &ctx),
-        &a.query.traversals(TraversalArg::All, &ctx),
-    );
+    let mut selected = select_queries(&a, &ctx);
+    if a.peer.is_some()
+        && a.query
+            .backends(BackendArg::All, &ctx)
+            .contains(&Backend::Compute)
+    {
+        for q in crate::bench::peer_queries() {
+            if !selected.contains(&q) {
+                selected.push(q);
+            }
+        }
+    }
+    let mut queries =
+        multihit::with_traversals(selected, &a.query.traversals(TraversalArg::All, &ctx));
     for q in &mut queries {
         apply_flags(q, &a.query);
         q.validate()?;
@@ -135,6 +150,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     let mut rows: Vec<BenchRow> = Vec::new();
     let mut builds = Vec::new();
     let mut end_to_end = Vec::new();
+    let mut peer = Vec::new();
     let mut charts_written = Vec::new();
     let mut heatmaps_written = Vec::new();
     let started = std::time::Instant::now();
@@ -233,6 +249,15 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
                 )?);
             }
         }
+        if a.peer == Some(PeerArg::Embree) {
+            pb.set_message(format!("{} Embree", scene.name));
+            peer.extend(crate::bench::peer_rows(
+                &scene,
+                &rays,
+                &rows[first..],
+                protocol,
+            )?);
+        }
         let mine: Vec<&BenchRow> = rows[first..].iter().collect();
         let chart_dir = out.join("charts");
         let bars = chart_dir.join(format!("{}-mhits.png", scene.name));
@@ -292,6 +317,7 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
         stability,
         builds,
         end_to_end,
+        peer,
     };
     println!(
         "device: {} ({} {}), subgroup size {}; rays: {}; {} warm-up + {} timed frames; median GPU time (timestamps)",
@@ -317,6 +343,9 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
     }
     if !doc.end_to_end.is_empty() {
         print!("{}", tables::end_to_end(&doc.end_to_end).to_text());
+    }
+    if a.peer.is_some() {
+        print!("{}", tables::peer(&doc.peer).to_text());
     }
     if !a.no_check {
         print!("{}", tables::accuracy(&doc.rows).to_text());

@@ -1,7 +1,7 @@
 //! `multihit verify`: every configuration against the CPU reference.
 
 use super::{
-    load_scene, progress, report_validation, BackendArg, DeviceArgs, LayoutArg, MethodArg,
+    load_scene, progress, report_validation, BackendArg, DeviceArgs, LayoutArg, MethodArg, PeerArg,
     QueryArgs, ResultsArgs, SceneArgs, SortArg, TraversalArg,
 };
 use crate::report::tables;
@@ -40,12 +40,6 @@ pub struct VerifyArgs {
     /// classified (needs a build with `--features embree`).
     #[arg(long, value_enum)]
     peer: Option<PeerArg>,
-}
-
-#[derive(Clone, Copy, clap::ValueEnum)]
-enum PeerArg {
-    /// Embree 3 (robust mode), from libembree-dev.
-    Embree,
 }
 
 pub fn run(a: VerifyArgs) -> Result<ExitCode> {

@@ -130,6 +130,10 @@ pub fn markdown(doc: &crate::bench::BenchDoc) -> String {
         s += "\n## End to end\n\nWhat a user waits for: an all-hit call's wall clock next to its GPU time, and its peak memory, in a fresh `multihit trace` process and on a warm `Tracer`.\n";
         s += &tables::end_to_end(&doc.end_to_end).to_markdown();
     }
+    if !doc.peer.is_empty() {
+        s += "\n## Against Embree\n\nThe compute backend against Embree 3 on the same rays and CPU (`--peer embree`).\n";
+        s += &tables::peer(&doc.peer).to_markdown();
+    }
     if !doc.builds.is_empty() {
         s += "\n## Acceleration structure builds\n\nThe same scene built with its triangles, BLAS geometries and TLAS instances in file order or a spatial order (`--order`), one BLAS per mesh or single-use meshes merged (`--blas`), and pre-sorted on the host (`presorted`: built in its new file order). Hits are the same every way (ids are mapped back to the caller's).\n";
         s += &tables::builds(&doc.builds).to_markdown();

@@ -621,3 +621,42 @@ pub fn end_to_end(rows: &[crate::bench::EndToEndRow]) -> Table {
     }
     t
 }
+
+/// The compute rows against Embree on the same rays and CPU.
+pub fn peer(rows: &[crate::bench::PeerRow]) -> Table {
+    let mut t = Table::new(
+        "Against Embree 3 on this CPU, same rays: multihit's compute backend (GPU time, \
+         median) and Embree's rtcIntersect1M in blocks of 256 on every core (wall time, median), \
+         Embree recording through filter functions; speed = Embree's time / multihit's",
+        &[
+            "scene",
+            "multihit",
+            "Embree",
+            "multihit ms",
+            "Embree ms",
+            "speed vs Embree",
+        ],
+    );
+    for r in rows {
+        t.rows.push(vec![
+            r.scene.clone(),
+            r.config.clone(),
+            r.peer_query.clone(),
+            format!("{:.2}", r.multihit_ms),
+            r.embree_ms
+                .map_or("not installed".into(), |m| format!("{m:.2}")),
+            r.speed_vs_embree.map_or("-".into(), |s| format!("{s:.2}x")),
+        ]);
+    }
+    if rows.is_empty() {
+        t.rows.push(vec![
+            "-".into(),
+            "no compute rows".into(),
+            "-".into(),
+            "-".into(),
+            "-".into(),
+            "-".into(),
+        ]);
+    }
+    t
+}
