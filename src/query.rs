@@ -112,8 +112,9 @@ impl Backend {
     Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
 )]
 pub enum Traversal {
-    /// Chosen per device and rays ([`Traversal::resolve`]): `Packet` on CPU
-    /// devices (lavapipe) for coherent rays, `Lane` otherwise.
+    /// Chosen per device and rays ([`Traversal::resolve`]): on CPU devices
+    /// (lavapipe) `Packet` for coherent rays and `Wide` for the others,
+    /// `Lane` elsewhere.
     #[default]
     Auto,
     /// Each lane walks its own ray's path.
@@ -122,6 +123,11 @@ pub enum Traversal {
     /// path together, entering a node when any lane's ray enters it; needs
     /// subgroups of 8 or more lanes with vote and ballot in compute.
     Packet,
+    /// One ray per subgroup over a BVH of 8-wide nodes, a lane per child
+    /// box and per leaf triangle (as Embree on a CPU): no divergence, for
+    /// incoherent rays; needs subgroups of 8 or more lanes with vote,
+    /// ballot, arithmetic and shuffle in compute.
+    Wide,
 }
 
 impl Traversal {
@@ -129,7 +135,10 @@ impl Traversal {
     /// [`crate::PacketSpread::suits_packets`]): `Auto` becomes packet
     /// traversal on CPU devices for coherent rays, where it pays (1.0-2.4x
     /// on lavapipe at 512x512, README "Compute backend"; SIMD lanes run in
-    /// lockstep, as packets assume), and per-lane traversal elsewhere.
+    /// lockstep, as packets assume), wide traversal there for incoherent
+    /// rays (1.0-1.3x faster than per-lane on random rays, 3-4x slower
+    /// than packets on camera rays; docs/backends.md), and per-lane
+    /// traversal elsewhere.
     /// `Packet` where the device cannot run it is an error.
     pub fn resolve(self, info: &crate::vk::DeviceInfo, coherent: bool) -> Result<Traversal> {
         let packet_ok = info.subgroup_size >= 8 && info.vote_compute && info.ballot_compute;
@@ -147,7 +156,16 @@ impl Traversal {
                     ", no vote/ballot"
                 }
             ))),
+            Traversal::Wide if packet_ok && info.arithmetic_shuffle_compute => Ok(Traversal::Wide),
+            Traversal::Wide => Err(Error::MissingFeature(format!(
+                "wide traversal: subgroups of at least 8 lanes with vote, ballot, arithmetic \
+                 and shuffle in compute shaders ({} has {} lanes)",
+                info.name, info.subgroup_size
+            ))),
             Traversal::Auto if packet_ok && coherent && info.is_cpu() => Ok(Traversal::Packet),
+            Traversal::Auto if packet_ok && info.arithmetic_shuffle_compute && info.is_cpu() => {
+                Ok(Traversal::Wide)
+            }
             Traversal::Auto => Ok(Traversal::Lane),
         }
     }
@@ -158,6 +176,7 @@ impl Traversal {
             Traversal::Auto => "auto",
             Traversal::Lane => "lane",
             Traversal::Packet => "packet",
+            Traversal::Wide => "wide",
         }
     }
 }

@@ -16,16 +16,20 @@ use multihit::{
     SortMode, Tracer, Traversal,
 };
 
-/// The kernels this device runs; a device without packet support must say
-/// so in the error, not run something else.
+/// The kernels this device runs; a device without packet or wide support
+/// must say so in the error, not run something else.
 fn traversals() -> Vec<Traversal> {
-    match Traversal::Packet.resolve(ctx().info(), true) {
-        Ok(_) => vec![Traversal::Lane, Traversal::Packet],
-        Err(e) => {
-            assert!(e.to_string().contains("packet traversal"), "{e}");
-            vec![Traversal::Lane]
+    let mut out = vec![Traversal::Lane];
+    for (t, name) in [
+        (Traversal::Packet, "packet traversal"),
+        (Traversal::Wide, "wide traversal"),
+    ] {
+        match t.resolve(ctx().info(), true) {
+            Ok(_) => out.push(t),
+            Err(e) => assert!(e.to_string().contains(name), "{e}"),
         }
     }
+    out
 }
 
 fn tracer(scene: &Scene) -> Tracer {
@@ -424,9 +428,15 @@ fn auto_traversal_follows_the_device_and_the_rays() {
         Traversal::Lane
     };
     assert_eq!(t.resolve_traversal(Traversal::Auto, &fine).unwrap(), want);
+    // Incoherent rays: the wide kernel on CPU devices that run it.
+    let wide_ok = Traversal::Wide.resolve(c.info(), false).is_ok();
     assert_eq!(
         t.resolve_traversal(Traversal::Auto, &coarse).unwrap(),
-        Traversal::Lane
+        if wide_ok && c.info().is_cpu() {
+            Traversal::Wide
+        } else {
+            Traversal::Lane
+        }
     );
     // An explicit choice is kept, whatever the rays.
     assert_eq!(

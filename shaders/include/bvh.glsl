@@ -315,6 +315,128 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
         }
     }
 }
+#elif defined(BVH_WIDE)
+// Wide traversal, one ray per subgroup ("lanes are children", as Embree
+// walks a BVH8 on a CPU): every lane of the subgroup calls bvh_trace with
+// the same ray and state, so all control flow here is subgroup-uniform.
+// The tree is the BVH2 collapsed into groups of 8 child records (src/bvh/
+// wide.rs, in pc.bvh_nodes for this kernel): lane k tests child k's box,
+// the hit children are pushed far to near (max over the lanes) and the
+// nearest is entered; a leaf's triangles are tested one per lane and its
+// hits handed on nearest first, one at a time, by every lane alike (the
+// state stays identical across lanes). Slots without a child have count
+// BVH_WIDE_EMPTY. The world tree's group is 0; an instance's root is a
+// record (first: its group, count 0) like any inner child.
+
+// Every triangle of leaf n, one per lane, hits to bvh_candidate nearest first.
+void bvh_wide_leaf(uint ray, Ray r, RaySetup rs, BvhRef n, uint inst, inout BVH_STATE st,
+                   float lo, inout float limit) {
+    uint lane = gl_SubgroupInvocationID;
+    for (uint base = 0u; base < n.count; base += 8u) {
+        uint i = base + lane;
+        float t = 1.0 / 0.0;
+        vec2 bary = vec2(0.0);
+        bool hit = false;
+        if (lane < 8u && i < n.count) {
+            BvhTriLoad tri = bvh_tri_at(n.first + i);
+            hit = hit_triangle(r.origin, r.dir, rs.k, rs.s, tri.v0, tri.v1, tri.v2, lo, limit, t,
+                               bary);
+        }
+        while (subgroupAny(hit)) {
+            float tm = subgroupMin(hit ? t : 1.0 / 0.0);
+            uint j = subgroupBallotFindLSB(subgroupBallot(hit && t == tm));
+            vec2 bj = vec2(subgroupShuffle(bary.x, j), subgroupShuffle(bary.y, j));
+            if (lane == j) hit = false;
+            uint k = n.first + base + j;
+            bvh_candidate(ray, st, bvh_hit(bvh_tri_ids(k, bvh_tri_at(k)), tm, bj, inst), limit);
+            // Culling may have lowered the limit past the rest.
+            hit = hit && t <= limit;
+        }
+    }
+}
+
+// The subgroup's stack, in shared memory so the hit children of a node are
+// pushed at once, each by its own lane (a private stack would need every
+// lane to write every entry): child records (group * 8 + slot) with the
+// ray's entry into each. Subgroups have 8 lanes or more, so a workgroup of
+// 64 has at most 8.
+#define BVH_WIDE_SUBGROUPS 8u
+shared uint bvh_wide_stack[BVH_WIDE_SUBGROUPS * BVH_STACK];
+shared float bvh_wide_stack_t[BVH_WIDE_SUBGROUPS * BVH_STACK];
+
+void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool live) {
+    uint lane = gl_SubgroupInvocationID;
+    uint base = gl_SubgroupID * BVH_STACK;
+    Ray r = world;
+    RaySetup world_rs = ray_setup(r.dir);
+    RaySetup rs = world_rs;
+    uint inst = 0u;
+    uint sp = 0u;
+    float limit = hi;
+    BvhRef n = BvhRef(0u, 0u);
+    uint steps = bvh_max_steps();
+    while (true) {
+        if (steps-- == 0u) {
+            bvh_abort(lane == 0u);
+            break;
+        }
+        if (n.count == BVH_INSTANCE_LEAF) {
+            if (sp < BVH_STACK) {
+                if (lane == 0u) bvh_wide_stack[base + sp] = BVH_WORLD;
+                sp++;
+            }
+            subgroupMemoryBarrierShared();
+            n = bvh_enter(n.first, world, r, rs, inst);
+            continue;
+        } else if (n.count > 0u) {
+            bvh_wide_leaf(ray, r, rs, n, inst, st, lo, limit);
+        } else {
+            BvhNode c;
+            float e = 1.0 / 0.0;
+            if (lane < 8u) {
+                c = bvh_node_at(n.first * 8u + lane);
+                if (c.count != BVH_WIDE_EMPTY) e = box_entry(r.origin, rs.inv, c.lo, c.hi, lo, limit);
+            }
+            bool h = !isinf(e);
+            uint nh = subgroupBallotBitCount(subgroupBallot(h));
+            if (nh > 0u) {
+                // Rank among the hit children, far to near (ties by slot):
+                // all but the nearest go onto the stack at once, the
+                // nearest (rank nh - 1) is entered.
+                uint rank = 0u;
+                for (uint k = 0u; k < 8u; k++) {
+                    float ek = subgroupShuffle(e, k);
+                    if (!isinf(ek) && (ek > e || (ek == e && k < lane))) rank++;
+                }
+                if (h && rank + 1u < nh && sp + rank < BVH_STACK) {
+                    bvh_wide_stack[base + sp + rank] = n.first * 8u + lane;
+                    bvh_wide_stack_t[base + sp + rank] = e;
+                }
+                subgroupMemoryBarrierShared();
+                sp = min(sp + nh - 1u, BVH_STACK);
+                uint j = subgroupBallotFindLSB(subgroupBallot(h && rank + 1u == nh));
+                n = BvhRef(subgroupShuffle(c.first, j), subgroupShuffle(c.count, j));
+                continue;
+            }
+        }
+        bool found = false;
+        while (sp > 0u) {
+            sp--;
+            uint at = bvh_wide_stack[base + sp];
+            if (at == BVH_WORLD) {
+                r = world;
+                rs = world_rs;
+                continue;
+            }
+            if (bvh_wide_stack_t[base + sp] <= limit * 1.0000004) {
+                n = bvh_ref_at(at);
+                found = true;
+                break;
+            }
+        }
+        if (!found) break;
+    }
+}
 #else
 // Every candidate of ray `ray` in [lo, hi] to bvh_candidate, which may
 // lower the limit and so prune nodes. `live`: the packet variant's flag

@@ -22,6 +22,12 @@
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_ballot : require
 #endif
+#ifdef BVH_WIDE
+// The wide traversal (bvh.glsl): one ray per subgroup, lanes are children.
+#extension GL_KHR_shader_subgroup_vote : require
+#extension GL_KHR_shader_subgroup_arithmetic : require
+#extension GL_KHR_shader_subgroup_shuffle : require
+#endif
 
 #define BINDING_TLAS 0
 

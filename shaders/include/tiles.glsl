@@ -37,10 +37,19 @@ void main() {
         uint tiles = across * ((rows + 7u) / 8u);
         for (uint t = take_tile(); t < tiles; t = take_tile()) {
             uvec2 tile = uvec2(t % across, t / across);
+#ifdef BVH_WIDE
+            // One ray at a time, every lane on it (bvh.glsl's wide traversal).
+            for (uint li = 0u; li < 64u; li++) trace_at(tile, li);
+#else
             for (uint li = gl_SubgroupInvocationID; li < 64u; li += gl_SubgroupSize) trace_at(tile, li);
+#endif
         }
         return;
     }
 #endif
+#ifdef BVH_WIDE
+    for (uint li = gl_SubgroupID; li < 64u; li += gl_NumSubgroups) trace_at(gl_WorkGroupID.xy, li);
+#else
     trace_at(gl_WorkGroupID.xy, gl_LocalInvocationIndex);
+#endif
 }

@@ -11,7 +11,7 @@
 //! Files by job: this one the device records and the [`Bvh`] API; `build`
 //! the binned-SAH builder shared by both forms; `spatial` spatial splits;
 //! `two_level` the instance level; `walk` the host walk that measures a
-//! tree. The SAH helpers the build order shares live in `crate::geometry`.
+//! tree; `wide` the groups of 8 the wide traversal walks. The SAH helpers the build order shares live in `crate::geometry`.
 
 mod build;
 mod spatial;
@@ -19,9 +19,11 @@ mod spatial;
 mod tests;
 mod two_level;
 mod walk;
+mod wide;
 
 pub use crate::scene::{Instancing, Splits};
 pub use walk::BvhWalk;
+pub use wide::{WideBvh, WIDE};
 
 use crate::scene::Scene;
 use build::triangle_bvh;

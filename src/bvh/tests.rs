@@ -281,3 +281,58 @@ fn rounding_goes_outwards() {
         assert!((down(x) as f64) <= x && (up(x) as f64) >= x, "{x}");
     }
 }
+
+/// The wide groups hold every triangle reference of the BVH2 exactly once,
+/// each inside the boxes above it, at most 8 children per group, and each
+/// instance's root where its mesh tree is; no deeper than the BVH2.
+#[test]
+fn wide_groups_hold_every_reference_once_inside_their_boxes() {
+    use crate::layout::BVH_WIDE_EMPTY;
+    for (name, instancing) in [
+        ("m35", Instancing::Flatten),
+        ("soup", Instancing::Flatten),
+        ("grid", Instancing::Flatten),
+        ("tank_car", Instancing::TwoLevel),
+    ] {
+        let scene = crate::scene::builtin_scene(name).unwrap();
+        let bvh = Bvh::build(&scene, instancing, Splits::Spatial);
+        let wide = WideBvh::new(&bvh);
+        let mut seen = vec![0u32; bvh.tris.len()];
+        let mut mesh_roots: Vec<u32> = wide.instances.iter().map(|b| b.root).collect();
+        mesh_roots.sort();
+        mesh_roots.dedup();
+        // (group, boxes above it, depth) from the world's group and each mesh root.
+        let mut stack: Vec<(u32, Vec<BvhNode>, usize)> = vec![(0, Vec::new(), 1)];
+        for &r in &mesh_roots {
+            let rec = wide.nodes[r as usize];
+            assert_eq!(rec.count, 0, "{name}: instance root {r}");
+            stack.push((rec.first, vec![rec], 1));
+        }
+        let mut max_depth = 0;
+        while let Some((g, path, d)) = stack.pop() {
+            max_depth = max_depth.max(d);
+            for slot in 0..WIDE {
+                let c = wide.nodes[g as usize * WIDE + slot];
+                if c.count == BVH_WIDE_EMPTY {
+                    continue;
+                }
+                for p in &path {
+                    for k in 0..3 {
+                        assert!(p.lo[k] <= c.lo[k] && c.hi[k] <= p.hi[k], "{name}: group {g}");
+                    }
+                }
+                match c.count {
+                    0 => {
+                        let mut below = path.clone();
+                        below.push(c);
+                        stack.push((c.first, below, d + 1));
+                    }
+                    INSTANCE_LEAF => {}
+                    n => (c.first..c.first + n).for_each(|t| seen[t as usize] += 1),
+                }
+            }
+        }
+        assert!(seen.iter().all(|&c| c == 1), "{name}");
+        assert!(max_depth <= depth(&bvh), "{name}: {max_depth} > {}", depth(&bvh));
+    }
+}

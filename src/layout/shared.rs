@@ -340,6 +340,12 @@ pub const CONSTS: &[Const] = &[
         "a top-level leaf's count: one instance, first its BvhInstance",
     ),
     c(
+        "BVH_WIDE_EMPTY",
+        0xffff_fffe,
+        false,
+        "a wide BVH group's unused child slot (its count; src/bvh/wide.rs)",
+    ),
+    c(
         "BVH_CURRENT_INSTANCE",
         0xffff_ffff,
         false,

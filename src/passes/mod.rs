@@ -65,6 +65,7 @@ impl From<SortMode> for Order {
 pub(crate) fn walk_of(t: Traversal) -> Walk {
     match t {
         Traversal::Packet => Walk::Packet,
+        Traversal::Wide => Walk::Wide,
         _ => Walk::Lane,
     }
 }
@@ -329,7 +330,7 @@ mod tests {
         };
         let mut n = 0;
         for &mode in modes {
-            for walk in [Traversal::Lane, Traversal::Packet] {
+            for walk in [Traversal::Lane, Traversal::Packet, Traversal::Wide] {
                 for (any_hit, compute) in [(false, false), (true, true), (false, true)] {
                     let b = Ballots { any_hit, compute };
                     let stages = traversal_stages(q, mode, walk, b)

@@ -76,11 +76,13 @@ pub enum Mode {
 }
 
 /// The compute backend's traversal of its own BVH: each lane walks its own
-/// ray, or a subgroup's lanes walk the tree together.
+/// ray, a subgroup's lanes walk the tree together (packets), or a
+/// subgroup walks one ray with a lane per child of a wide node.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Walk {
     Lane,
     Packet,
+    Wide,
 }
 
 /// One compiled shader: its source and options. `None`: the source has no
@@ -175,6 +177,7 @@ impl Variant {
             d.push(match w {
                 Walk::Lane => "BVH_LANE",
                 Walk::Packet => "BVH_PACKET",
+                Walk::Wide => "BVH_WIDE",
             });
         }
         d
@@ -200,9 +203,19 @@ const ORDERS: [Order; 2] = [Order::Progressive, Order::Unsorted];
 #[cfg_attr(not(test), allow(dead_code))]
 const MODES: [Mode; 3] = [Mode::Keep, Mode::Cull, Mode::Probe];
 #[cfg_attr(not(test), allow(dead_code))]
-const WALKS: [Walk; 2] = [Walk::Lane, Walk::Packet];
+const WALKS: [Walk; 3] = [Walk::Lane, Walk::Packet, Walk::Wide];
 #[cfg_attr(not(test), allow(dead_code))]
 const BOOLS: [bool; 2] = [false, true];
+
+/// The walks compiled with or without ballots: the wide walk needs them.
+#[cfg_attr(not(test), allow(dead_code))]
+fn walks(simd: bool) -> &'static [Walk] {
+    if simd {
+        &WALKS
+    } else {
+        &WALKS[..2]
+    }
+}
 
 #[cfg_attr(not(test), allow(dead_code))]
 /// Every GLSL variant the library can use (build.rs compiles each).
@@ -225,7 +238,7 @@ pub fn shader_variants() -> Vec<Variant> {
                 v.push(base(SelectionSort).simd(simd));
                 for s in [NextHitComp, EpsComp] {
                     v.push(base(s).simd(simd));
-                    for walk in WALKS {
+                    for &walk in walks(simd) {
                         v.push(base(s).simd(simd).own_bvh(walk));
                     }
                 }
@@ -239,7 +252,7 @@ pub fn shader_variants() -> Vec<Variant> {
                     for simd in BOOLS {
                         v.push(g(GatherRahit).simd(simd));
                         v.push(g(GatherComp).simd(simd));
-                        for walk in WALKS {
+                        for &walk in walks(simd) {
                             v.push(g(GatherComp).simd(simd).own_bvh(walk));
                         }
                     }

@@ -14,9 +14,13 @@ impl OwnBvh {
     ) -> Result<Self> {
         let storage = vk::BufferUsageFlags::STORAGE_BUFFER;
         let bvh = crate::bvh::Bvh::build(scene, instancing, splits);
-        build.own_bvh_ms = bvh.build_ms;
-        build.own_bvh_bytes =
-            (32 * bvh.nodes.len() + 48 * bvh.tris.len() + 64 * bvh.instances.len()) as u64;
+        let started = std::time::Instant::now();
+        let wide = crate::bvh::WideBvh::new(&bvh);
+        build.own_bvh_ms = bvh.build_ms + started.elapsed().as_secs_f64() * 1e3;
+        build.own_bvh_bytes = (32 * (bvh.nodes.len() + wide.nodes.len())
+            + 48 * bvh.tris.len()
+            + 64 * (bvh.instances.len() + wide.instances.len()))
+            as u64;
         build.own_bvh_levels = if bvh.instances.is_empty() { 1 } else { 2 };
         build.own_bvh_triangles = bvh.triangles as u64;
         build.own_bvh_references = bvh.tris.len() as u64;
@@ -26,6 +30,10 @@ impl OwnBvh {
             tris: Buffer::upload(ctx, "BVH triangles", &bvh.tris, storage)?,
             instances: (!bvh.instances.is_empty())
                 .then(|| Buffer::upload(ctx, "BVH instances", &bvh.instances, storage))
+                .transpose()?,
+            wide_nodes: Buffer::upload(ctx, "wide BVH nodes", &wide.nodes, storage)?,
+            wide_instances: (!wide.instances.is_empty())
+                .then(|| Buffer::upload(ctx, "wide BVH instances", &wide.instances, storage))
                 .transpose()?,
             max_steps: bvh.max_visits().min(u32::MAX as u64) as u32,
             max_visits: bvh.max_visits().min(u32::MAX as u64) as u32,

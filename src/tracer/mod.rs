@@ -96,6 +96,10 @@ struct OwnBvh {
     tris: Buffer,
     /// Two levels only.
     instances: Option<Buffer>,
+    /// The same tree in groups of 8 for the wide traversal (`bvh::WideBvh`),
+    /// and its instances (two levels only).
+    wide_nodes: Buffer,
+    wide_instances: Option<Buffer>,
     /// `BvhStatus::max_steps` of its traversals, and the most a correct
     /// traversal can take (the default).
     max_steps: u32,

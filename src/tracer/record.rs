@@ -71,6 +71,10 @@ impl Tracer {
         // Zero the tile counters and the traversal guard's count (one
         // barrier for both) before the passes use them.
         let (mut push, mut probe_push) = (out.push, out.push);
+        if let (Traversal::Wide, Some(b)) = (walk, &self.own_bvh) {
+            push.bvh_nodes = b.wide_nodes.address();
+            push.bvh_instances = b.wide_instances.as_ref().map_or(0, Buffer::address);
+        }
         if let Some(c) = &out.tiles {
             c.record_zero(cmd);
             push.tiles = c.address();

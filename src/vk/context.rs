@@ -47,6 +47,10 @@ pub struct DeviceInfo {
     pub ballot_compute: bool,
     /// Subgroup votes in compute shaders (with ballots: packet traversal).
     pub vote_compute: bool,
+    /// Subgroup arithmetic and shuffles in compute shaders (with votes,
+    /// ballots and 8 lanes or more: wide traversal).
+    #[serde(default)]
+    pub arithmetic_shuffle_compute: bool,
     /// Subgroup ballots in any-hit shaders (not on lavapipe): the
     /// pipeline's progressive sort measures its SIMD utilisation.
     pub ballot_any_hit: bool,

@@ -242,6 +242,10 @@ pub(super) fn query_info(
         max_memory_allocation_size: m3.max_memory_allocation_size,
         subgroup_size: sg.subgroup_size,
         ballot_compute: ballot && sg.supported_stages.contains(vk::ShaderStageFlags::COMPUTE),
+        arithmetic_shuffle_compute: sg
+            .supported_operations
+            .contains(vk::SubgroupFeatureFlags::ARITHMETIC | vk::SubgroupFeatureFlags::SHUFFLE)
+            && sg.supported_stages.contains(vk::ShaderStageFlags::COMPUTE),
         vote_compute: sg
             .supported_operations
             .contains(vk::SubgroupFeatureFlags::VOTE)

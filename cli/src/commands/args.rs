@@ -153,6 +153,8 @@ pub enum TraversalArg {
     Lane,
     /// The lanes of a subgroup walk the tree together (subgroups of 8+ lanes).
     Packet,
+    /// One ray per subgroup over 8-wide nodes, a lane per child and per leaf triangle.
+    Wide,
     /// Every kernel the device can run (verify and bench compare them).
     All,
 }
@@ -424,12 +426,13 @@ impl QueryArgs {
                 TraversalArg::Auto => &[Traversal::Auto],
                 TraversalArg::Lane => &[Traversal::Lane],
                 TraversalArg::Packet => &[Traversal::Packet],
-                TraversalArg::All if Traversal::Packet.resolve(ctx.info(), true).is_ok() => {
-                    &[Traversal::Lane, Traversal::Packet]
-                }
-                TraversalArg::All => &[Traversal::Lane],
+                TraversalArg::Wide => &[Traversal::Wide],
+                TraversalArg::All => &[Traversal::Lane, Traversal::Packet, Traversal::Wide],
             };
-            for &x in these {
+            for &x in these
+                .iter()
+                .filter(|x| t != TraversalArg::All || x.resolve(ctx.info(), true).is_ok())
+            {
                 if !out.contains(&x) {
                     out.push(x);
                 }
@@ -537,6 +540,7 @@ impl QueryArgs {
             traversal: match self.traversal.first() {
                 Some(TraversalArg::Lane) => Traversal::Lane,
                 Some(TraversalArg::Packet) => Traversal::Packet,
+                Some(TraversalArg::Wide) => Traversal::Wide,
                 _ => Traversal::Auto,
             },
             ..Query::default()

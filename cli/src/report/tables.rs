@@ -502,7 +502,12 @@ pub fn backends(rows: &[BenchRow]) -> Table {
         Backend::Wgsl,
         Backend::Compute,
     ] {
-        for t in [Traversal::Auto, Traversal::Lane, Traversal::Packet] {
+        for t in [
+            Traversal::Auto,
+            Traversal::Lane,
+            Traversal::Packet,
+            Traversal::Wide,
+        ] {
             let present = rows
                 .iter()
                 .filter(plain)
