@@ -318,7 +318,10 @@ fn wide_groups_hold_every_reference_once_inside_their_boxes() {
                 }
                 for p in &path {
                     for k in 0..3 {
-                        assert!(p.lo[k] <= c.lo[k] && c.hi[k] <= p.hi[k], "{name}: group {g}");
+                        assert!(
+                            p.lo[k] <= c.lo[k] && c.hi[k] <= p.hi[k],
+                            "{name}: group {g}"
+                        );
                     }
                 }
                 match c.count {
@@ -333,6 +336,10 @@ fn wide_groups_hold_every_reference_once_inside_their_boxes() {
             }
         }
         assert!(seen.iter().all(|&c| c == 1), "{name}");
-        assert!(max_depth <= depth(&bvh), "{name}: {max_depth} > {}", depth(&bvh));
+        assert!(
+            max_depth <= depth(&bvh),
+            "{name}: {max_depth} > {}",
+            depth(&bvh)
+        );
     }
 }

@@ -137,10 +137,9 @@ impl WideBvh {
         let mut roots: HashMap<u32, u32> = HashMap::new();
         let mut pointers = Vec::new();
         for b in &bvh.instances {
-            if !roots.contains_key(&b.root) {
-                let rec = c.record_root(b.root);
-                roots.insert(b.root, pointers.len() as u32);
-                pointers.push(rec);
+            if let std::collections::hash_map::Entry::Vacant(v) = roots.entry(b.root) {
+                v.insert(pointers.len() as u32);
+                pointers.push(c.record_root(b.root));
             }
         }
         let base = c.out.len() as u32;
