@@ -4,8 +4,9 @@ bench-python``; ``--res`` and ``--scene`` to change them).
 
 Per scene, wall-clock ms per call, median of ``--repeat`` warm calls:
 multihit ``Tracer.list_intersections`` (hits sorted per ray) and Open3D
-``RaycastingScene.list_intersections`` followed by the per-ray sort a user
-needs (numpy ``lexsort`` by ray, then t); and each one's first call with the
+``RaycastingScene.list_intersections`` as it comes (unsorted) and followed by
+the per-ray sort a user needs (numpy ``lexsort`` by ray, then t); and each
+one's first call with the
 build (multihit: ``Tracer(scene)``, device upload and BVH; Open3D:
 ``add_triangles``, whose BVH is built on the first query).
 """
@@ -63,8 +64,8 @@ def main():
     specs = a.scene or [f"builtin:{n}" for n in ["m35", "ktank", "truck", "tank_car", "havoc"]]
     rows = []
     print(f"{a.res}x{a.res} camera rays, wall-clock ms per call (median of {a.repeat} warm calls)")
-    print(f"{'scene':<10} {'hits':>8} {'multihit':>9} {'open3d+sort':>12} {'ratio':>6} "
-          f"{'mh first':>9} {'o3d first':>10}")
+    print(f"{'scene':<10} {'hits':>8} {'multihit':>9} {'open3d':>8} {'ratio':>6} {'open3d+sort':>12} "
+          f"{'ratio':>6} {'mh first':>9} {'o3d first':>10}")
     for spec in specs:
         scene = multihit.Scene.load(spec)
         rays = scene.camera_rays(a.res, a.res)  # (height, width, 6), as Open3D's pinhole rays
@@ -79,12 +80,14 @@ def main():
         open3d_sorted(rc, rays_t)
         o3d_first = (time.perf_counter() - t0) * 1e3
         o3d_warm, oli = timed(lambda: open3d_sorted(rc, rays_t), a.repeat)
+        o3d_unsorted, _ = timed(lambda: rc.list_intersections(rays_t), a.repeat)
         row = {
             "scene": spec,
             "rays": len(rays),
             "hits": int(len(li["t_hit"])),
             "open3d_hits": int(len(oli["t_hit"])),
             "multihit_ms": mh_warm,
+            "open3d_ms": o3d_unsorted,
             "open3d_sort_ms": o3d_warm,
             "open3d_over_multihit": o3d_warm / mh_warm,
             "multihit_first_ms": mh_first,
@@ -94,8 +97,9 @@ def main():
         }
         rows.append(row)
         assert len(first["t_hit"]) == row["hits"]
-        print(f"{spec.split(':')[-1]:<10} {row['hits']:>8} {mh_warm:>9.1f} {o3d_warm:>12.1f} "
-              f"{o3d_warm / mh_warm:>5.2f}x {mh_first:>9.1f} {o3d_first:>10.1f}")
+        print(f"{spec.split(':')[-1]:<10} {row['hits']:>8} {mh_warm:>9.1f} {o3d_unsorted:>8.1f} "
+              f"{o3d_unsorted / mh_warm:>5.2f}x {o3d_warm:>12.1f} {o3d_warm / mh_warm:>5.2f}x "
+              f"{mh_first:>9.1f} {o3d_first:>10.1f}")
     print(f"device: {rows[0]['device']}, backend {rows[0]['backend']}; ratio > 1: multihit is faster")
     if a.json:
         with open(a.json, "w") as f:

@@ -86,14 +86,11 @@ const BLOCK: usize = 256;
 /// this are dropped.
 const TIMED_CAP: usize = 256;
 
-/// Embree's wall-clock time for one ray set and query.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+/// Embree's wall-clock times for one ray set and query.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PeerTiming {
-    /// Median over the timed repetitions, ms.
-    pub median_ms: f64,
-    pub min_ms: f64,
-    pub max_ms: f64,
-    pub frames: usize,
+    /// Each timed repetition, ms, in order.
+    pub frames_ms: Vec<f64>,
     pub threads: usize,
     /// Hits reported (all hits: every candidate Embree gave the filter).
     pub hits: u64,
@@ -294,7 +291,7 @@ impl Embree {
     /// Embree's time for `q` on `rays`: blocks of 256 rays through
     /// `rtcIntersect1M` on a pool of `threads`, each thread recording into
     /// its own block buffer (all hits: up to 256 per ray). `warmup`
-    /// untimed runs, then the median of `frames`.
+    /// untimed runs, then `frames` timed ones.
     pub fn time(
         &self,
         rays: &Rays,
@@ -340,18 +337,8 @@ impl Embree {
             hits = run();
             ms.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        ms.sort_by(f64::total_cmp);
-        let m = ms.len() / 2;
-        let median_ms = if ms.len() % 2 == 1 {
-            ms[m]
-        } else {
-            0.5 * (ms[m - 1] + ms[m])
-        };
         Ok(PeerTiming {
-            median_ms,
-            min_ms: ms[0],
-            max_ms: ms[ms.len() - 1],
-            frames: ms.len(),
+            frames_ms: ms,
             threads: pool.current_num_threads(),
             hits,
         })

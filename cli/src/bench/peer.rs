@@ -130,7 +130,7 @@ fn time_embree(
             continue;
         }
         let t = e.time(rays, *job, threads, protocol.warmup.max(1), protocol.frames)?;
-        let t = (t.median_ms, t.threads, t.hits);
+        let t = (super::Spread::of(&t.frames_ms).median, t.threads, t.hits);
         done.push((name.clone(), t));
         out.push(Some(t));
     }
