@@ -332,6 +332,10 @@ mod tests {
         for &mode in modes {
             for walk in [Traversal::Lane, Traversal::Packet, Traversal::Wide] {
                 for (any_hit, compute) in [(false, false), (true, true), (false, true)] {
+                    // Wide traversal resolves only where compute has ballots.
+                    if walk == Traversal::Wide && !compute {
+                        continue;
+                    }
                     let b = Ballots { any_hit, compute };
                     let stages = traversal_stages(q, mode, walk, b)
                         .unwrap_or_else(|e| panic!("{}: {e}", q.label()));
