@@ -165,8 +165,12 @@ impl Tracer {
 
     /// The capacity at which one traversal serves all but about `1 - share`
     /// of `rays`' all-hit query: the `share` quantile of the hits found by a
-    /// sample of evenly spaced rays (a sixteenth of them, at most 4096; at
-    /// least 1 slot). What the first trace of `trace_complete` should
+    /// sample of the rays (a sixteenth of them, at most 4096; at least 1
+    /// slot), taken as evenly spaced blocks of neighbours ([`sample_blocks`]):
+    /// 8x8 pixel tiles of an image, laid side by side, or runs of 64 rays,
+    /// so the sample is as coherent as the whole set and its packets as
+    /// cheap (single rays spread over an image made packets diverge: 24 ms
+    /// of a 290 ms call on shells at 512x512). What the first trace of `trace_complete` should
     /// reserve per ray: memory follows the scene's depth, not a fixed
     /// guess. Up to 4096 rays no sample is taken (it would cost a trace of
     /// its own): the query's capacity is returned.
@@ -179,11 +183,7 @@ impl Tracer {
         if rays.len() <= 4096 {
             return Ok(query.capacity);
         }
-        let step = rays.len().div_ceil((rays.len() / 16).min(4096));
-        let sample = Rays {
-            rays: rays.rays.iter().step_by(step).copied().collect(),
-            image: None,
-        };
+        let sample = sample_blocks(rays, (rays.len() / 16).min(4096));
         // Counts only, at the query's capacity: below it `found` is exact
         // (merged), past it an upper bound. A few MB for 4096 rays.
         let probe = Query {
@@ -511,5 +511,111 @@ impl Tracer {
         self.timed_pipeline(started);
         *m = Some(p.clone());
         Ok(p)
+    }
+}
+
+/// About `want` rays of `rays` in evenly spaced blocks of 64 neighbours:
+/// whole 8x8 tiles of a camera image (a `8k x 8` image of k tiles, so the
+/// kernels' tiles and packets are the original ones), else runs of 64
+/// consecutive rays (as coherent as the caller's order). At least one block.
+pub(crate) fn sample_blocks(rays: &Rays, want: usize) -> Rays {
+    let blocks = want.div_ceil(64).max(1);
+    if let Some((w, h)) = rays.image {
+        let (tx, ty) = ((w / 8) as usize, (h / 8) as usize);
+        if tx * ty >= blocks {
+            // A kx x ky grid of tiles over the image, each at its cell's centre.
+            let kx = ((blocks as f64 * tx as f64 / ty as f64).sqrt().ceil() as usize).clamp(1, tx);
+            let ky = blocks.div_ceil(kx).min(ty);
+            let tiles: Vec<usize> = (0..ky)
+                .flat_map(|j| (0..kx).map(move |i| (i, j)))
+                .map(|(i, j)| ((2 * j + 1) * ty / (2 * ky)) * tx + (2 * i + 1) * tx / (2 * kx))
+                .collect();
+            let mut out = Vec::with_capacity(tiles.len() * 64);
+            for y in 0..8 {
+                for &t in &tiles {
+                    let (x0, y0) = ((t % tx) * 8, (t / tx) * 8 + y);
+                    let row = y0 * w as usize + x0;
+                    out.extend_from_slice(&rays.rays[row..row + 8]);
+                }
+            }
+            return Rays {
+                rays: out,
+                image: Some((8 * tiles.len() as u32, 8)),
+            };
+        }
+    }
+    let runs = rays.len().div_ceil(64);
+    let step = (runs / blocks).max(1);
+    let rays_out = (0..runs)
+        .step_by(step)
+        .take(blocks)
+        .flat_map(|r| {
+            rays.rays[r * 64..(r * 64 + 64).min(rays.len())]
+                .iter()
+                .copied()
+        })
+        .collect();
+    Rays {
+        rays: rays_out,
+        image: None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rays numbered by their index (origin x), in a w x h image or none.
+    fn numbered(w: u32, h: u32, image: bool) -> Rays {
+        Rays {
+            rays: (0..w * h)
+                .map(|i| crate::rays::Ray::new([i as f32, 0.0, 0.0], [0.0, 0.0, 1.0]))
+                .collect(),
+            image: image.then_some((w, h)),
+        }
+    }
+
+    #[test]
+    fn samples_are_whole_tiles_spread_over_the_image() {
+        let rays = numbered(64, 48, true);
+        let s = sample_blocks(&rays, 6 * 64);
+        let (w, h) = s.image.unwrap();
+        assert_eq!(h, 8);
+        let tiles = (w / 8) as usize;
+        assert!(tiles >= 6, "{tiles} tiles");
+        let mut seen = std::collections::HashSet::new();
+        for t in 0..tiles {
+            // Each sample tile is one 8x8 tile of the image, row by row.
+            let first = s.rays[t * 8].origin[0] as u32;
+            let (x0, y0) = (first % 64, first / 64);
+            assert!(x0 % 8 == 0 && y0 % 8 == 0, "tile {t} starts at {x0},{y0}");
+            assert!(seen.insert(first), "tile {t} twice");
+            for y in 0..8 {
+                for x in 0..8 {
+                    let got = s.rays[y * w as usize + t * 8 + x].origin[0] as u32;
+                    assert_eq!(got, (y0 + y as u32) * 64 + x0 + x as u32);
+                }
+            }
+        }
+        // Spread in both directions, not one column or row.
+        let xs: std::collections::HashSet<u32> = seen.iter().map(|f| f % 64).collect();
+        let ys: std::collections::HashSet<u32> = seen.iter().map(|f| f / 64).collect();
+        assert!(xs.len() > 1 && ys.len() > 1, "{seen:?}");
+    }
+
+    #[test]
+    fn samples_of_ray_lists_are_runs_of_neighbours() {
+        let rays = numbered(1000, 1, false);
+        let s = sample_blocks(&rays, 200);
+        assert!(s.image.is_none() && s.rays.len() >= 192 && s.rays.len() <= 256);
+        for run in s.rays.chunks(64) {
+            let first = run[0].origin[0] as usize;
+            assert_eq!(first % 64, 0);
+            for (k, r) in run.iter().enumerate() {
+                assert_eq!(r.origin[0] as usize, first + k);
+            }
+        }
+        // An image too small for whole tiles falls back to runs.
+        assert!(sample_blocks(&numbered(4, 4, true), 64).image.is_none());
     }
 }
