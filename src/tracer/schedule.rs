@@ -166,7 +166,7 @@ impl Tracer {
     /// The capacity at which one traversal serves all but about `1 - share`
     /// of `rays`' all-hit query: the `share` quantile of the hits found by a
     /// sample of the rays (a sixteenth of them, at most 4096; at least 1
-    /// slot), taken as evenly spaced blocks of neighbours ([`sample_blocks`]):
+    /// slot), taken as evenly spaced blocks of neighbours (`sample_blocks`):
     /// 8x8 pixel tiles of an image, laid side by side, or runs of 64 rays,
     /// so the sample is as coherent as the whole set and its packets as
     /// cheap (single rays spread over an image made packets diverge: 24 ms
