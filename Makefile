@@ -41,8 +41,9 @@ bench-python: setup $(VENV)/bin/python
 	$(VENV)/bin/pip install -q "./python[test]"
 	$(VENV)/bin/python benches/python_vs_open3d.py
 
+# The main job, with Embree on the same rays beside the compute backend.
 bench: setup
-	$(CARGO) run --release --quiet -- bench
+	$(CARGO) run --release --quiet $(FEATURES) -- bench --peer embree
 
 verify: setup
 	$(CARGO) run --release --quiet -- verify
