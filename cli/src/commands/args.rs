@@ -147,7 +147,7 @@ pub enum BackendArg {
 
 #[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
 pub enum TraversalArg {
-    /// Per device: packet on CPU devices (lavapipe), per-lane on GPUs.
+    /// Per device and rays: packet for camera rays and wide for others on CPU devices (lavapipe), per-lane on GPUs.
     Auto,
     /// Each lane walks its own ray.
     Lane,
