@@ -46,15 +46,6 @@ extern "C" {
         nt: usize,
     ) -> c_uint;
     fn mh_embree_commit(e: *mut RawEmbree);
-    fn mh_embree_all_hits(
-        e: *const RawEmbree,
-        org: *const f32,
-        dir: *const f32,
-        tnear: f32,
-        tfar: f32,
-        out: *mut RawHit,
-        cap: usize,
-    ) -> usize;
     fn mh_embree_trace_block(
         e: *const RawEmbree,
         mode: i32,
@@ -177,38 +168,7 @@ impl Embree {
     /// Every hit of every ray (caller's ids, sorted in the library's order),
     /// on all cores; a triangle Embree reports twice for one ray counts once.
     pub fn trace(&self, rays: &Rays) -> HitList {
-        use rayon::prelude::*;
-        let per_ray: Vec<Vec<Hit>> = rays
-            .rays
-            .par_iter()
-            .map(|r| {
-                let mut buf = vec![RawHit::default(); 64];
-                let n = loop {
-                    // SAFETY: `raw` is committed; the arrays have 3 floats and
-                    // `buf.len()` hits.
-                    let n = unsafe {
-                        mh_embree_all_hits(
-                            self.raw,
-                            r.origin.as_ptr(),
-                            r.dir.as_ptr(),
-                            r.tmin,
-                            r.tmax,
-                            buf.as_mut_ptr(),
-                            buf.len(),
-                        )
-                    };
-                    if n <= buf.len() {
-                        break n;
-                    }
-                    buf.resize(n, RawHit::default());
-                };
-                let mut hits: Vec<Hit> = buf[..n].iter().map(|h| self.hit(h)).collect();
-                hits.sort_by(|a, b| a.key().partial_cmp(&b.key()).expect("finite t"));
-                hits.dedup_by(|a, b| (a.inst, a.geom, a.prim) == (b.inst, b.geom, b.prim));
-                hits
-            })
-            .collect();
-        HitList::from_rays(per_ray, u32::MAX, Some(crate::MaxHits::All))
+        self.trace_query(rays, PeerQuery::AllHits)
     }
 }
 
@@ -242,39 +202,51 @@ impl Embree {
     }
 
     /// The hits of `q` per ray (caller's ids, in the library's order; a
-    /// triangle reported twice counts once), for checking the timed modes.
-    /// All hits are gathered without a cap.
+    /// triangle reported twice counts once), on all cores. All hits are
+    /// gathered without a cap: a block whose rays had more than its buffer
+    /// held is traced again with room for them.
     pub fn trace_query(&self, rays: &Rays, q: PeerQuery) -> HitList {
         use rayon::prelude::*;
-        let cap = match q {
-            PeerQuery::FirstHit => 1,
-            PeerQuery::Closest(n) => n.max(1) as usize,
-            PeerQuery::AllHits => return self.trace(rays),
+        let (first_cap, max_hits) = match q {
+            PeerQuery::FirstHit => (1, crate::MaxHits::N(1)),
+            PeerQuery::Closest(n) => (n.max(1) as usize, crate::MaxHits::N(n)),
+            PeerQuery::AllHits => (64, crate::MaxHits::All),
         };
         let per_ray: Vec<Vec<Hit>> = rays
             .rays
             .par_chunks(BLOCK)
             .flat_map_iter(|block| {
-                let mut out = vec![RawHit::default(); block.len() * cap];
-                let mut counts = vec![0; block.len()];
-                self.block(q, block, cap, &mut out, &mut counts);
+                let mut cap = first_cap;
+                let (out, counts) = loop {
+                    let mut out = vec![RawHit::default(); block.len() * cap];
+                    let mut counts = vec![0; block.len()];
+                    self.block(q, block, cap, &mut out, &mut counts);
+                    let most = counts.iter().map(|&c| c as usize).max().unwrap_or(0);
+                    if q != PeerQuery::AllHits || most <= cap {
+                        break (out, counts);
+                    }
+                    cap = most;
+                };
                 (0..block.len())
                     .map(|i| {
                         let n = (counts[i] as usize).min(cap);
-                        out[i * cap..i * cap + n]
+                        let mut hits: Vec<Hit> = out[i * cap..i * cap + n]
                             .iter()
                             .map(|h| self.hit(h))
-                            .collect::<Vec<_>>()
+                            .collect();
+                        hits.sort_by(|a, b| a.key().partial_cmp(&b.key()).expect("finite t"));
+                        hits.dedup_by(|a, b| (a.inst, a.geom, a.prim) == (b.inst, b.geom, b.prim));
+                        hits
                     })
                     .collect::<Vec<_>>()
             })
             .collect();
-        let max_hits = match q {
-            PeerQuery::FirstHit => crate::MaxHits::N(1),
-            PeerQuery::Closest(n) => crate::MaxHits::N(n),
-            PeerQuery::AllHits => crate::MaxHits::All,
+        let capacity = if q == PeerQuery::AllHits {
+            u32::MAX
+        } else {
+            first_cap as u32
         };
-        HitList::from_rays(per_ray, cap as u32, Some(max_hits))
+        HitList::from_rays(per_ray, capacity, Some(max_hits))
     }
 
     fn hit(&self, h: &RawHit) -> Hit {

@@ -24,15 +24,6 @@ typedef struct {
     char error[256];
 } mh_embree;
 
-// The intersect context with the ray's output behind it: Embree hands the
-// filter the context pointer it was given.
-typedef struct {
-    struct RTCIntersectContext ctx;
-    mh_hit* out;
-    size_t cap;
-    size_t n;
-} mh_context;
-
 // A ray stream's context: hits of ray `id` (RTCRay::id, the index in the
 // block) go to out[id * cap ..], their number to counts[id].
 typedef struct {
@@ -74,20 +65,6 @@ static int hit_before(const mh_hit* a, const mh_hit* b) {
     if (a->t != b->t) return a->t < b->t;
     if (a->geom != b->geom) return a->geom < b->geom;
     return a->prim < b->prim;
-}
-
-static void gather(const struct RTCFilterFunctionNArguments* args) {
-    mh_context* c = (mh_context*)args->context;
-    for (unsigned i = 0; i < args->N; i++) {
-        if (args->valid[i] == 0) continue;
-        mh_hit h;
-        h.t = ray_tfar(args->ray, args->N, i);
-        h.geom = hit_geom(args->hit, args->N, i);
-        h.prim = hit_prim(args->hit, args->N, i);
-        if (c->n < c->cap) c->out[c->n] = h;
-        c->n++;
-        args->valid[i] = 0;  // reject: traversal goes on with tfar unchanged
-    }
 }
 
 // Stream all-hits: every candidate recorded (up to cap; counted past it)
@@ -184,35 +161,6 @@ unsigned mh_embree_add_mesh(mh_embree* e, const float* vertices, size_t nv,
 }
 
 void mh_embree_commit(mh_embree* e) { rtcCommitScene(e->scene); }
-
-// Every candidate of one ray in [tnear, tfar], in Embree's order; writes
-// up to `cap` and returns how many there were.
-size_t mh_embree_all_hits(const mh_embree* e, const float org[3], const float dir[3],
-                          float tnear, float tfar, mh_hit* out, size_t cap) {
-    mh_context c;
-    rtcInitIntersectContext(&c.ctx);
-    c.ctx.filter = gather;
-    c.out = out;
-    c.cap = cap;
-    c.n = 0;
-    struct RTCRayHit rh;
-    rh.ray.org_x = org[0];
-    rh.ray.org_y = org[1];
-    rh.ray.org_z = org[2];
-    rh.ray.dir_x = dir[0];
-    rh.ray.dir_y = dir[1];
-    rh.ray.dir_z = dir[2];
-    rh.ray.tnear = tnear;
-    rh.ray.tfar = tfar;
-    rh.ray.time = 0.0f;
-    rh.ray.mask = 0xffffffffu;
-    rh.ray.id = 0;
-    rh.ray.flags = 0;
-    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-    rtcIntersect1(e->scene, &c.ctx, &rh);
-    return c.n;
-}
 
 // A block of rays (8 floats each: origin, tnear, direction, tfar) through
 // rtcIntersect1M. mode 0: first hit (Embree's own closest hit, no filter;

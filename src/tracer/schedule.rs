@@ -147,12 +147,23 @@ impl Tracer {
             capacity: self.sample_capacity(rays, query, 0.995)?,
             ..query.clone()
         };
+        let (all, redone, gpu) = self.trace_tiles_complete_joined(rays, &q)?;
+        Ok((all, q, redone, gpu))
+    }
+
+    /// `trace_tiles_complete` with the tiles joined into one list; how many
+    /// rays were traced again, and the GPU times of every trace.
+    pub fn trace_tiles_complete_joined(
+        &self,
+        rays: &Rays,
+        query: &Query,
+    ) -> Result<(HitList, usize, PassTimes)> {
         let mut all = HitList {
             offsets: vec![0],
             ..HitList::default()
         };
         let (mut redone, mut gpu) = (0, PassTimes::default());
-        self.trace_tiles_complete(rays, &q, |_, hits, again, t| {
+        self.trace_tiles_complete(rays, query, |_, hits, again, t| {
             gpu.add(t);
             redone += again;
             all.capacity = all.capacity.max(hits.capacity);
@@ -160,7 +171,7 @@ impl Tracer {
             all.append(hits);
             Ok(())
         })?;
-        Ok((all, q, redone, gpu))
+        Ok((all, redone, gpu))
     }
 
     /// The capacity at which one traversal serves all but about `1 - share`

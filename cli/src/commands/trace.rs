@@ -319,19 +319,8 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     let started_trace = std::time::Instant::now();
     if format == Format::Json {
         let (hits, how) = if complete {
-            let mut all = HitList {
-                offsets: vec![0],
-                ..HitList::default()
-            };
-            let mut redone = 0;
-            tracer.trace_tiles_complete(&rays, &query, |_, hits, again, t| {
-                gpu.add(t);
-                redone += again;
-                all.capacity = all.capacity.max(hits.capacity);
-                all.max_hits = hits.max_hits;
-                all.append(hits);
-                Ok(())
-            })?;
+            let (all, redone, t) = tracer.trace_tiles_complete_joined(&rays, &query)?;
+            gpu.add(&t);
             let s = started_trace.elapsed().as_secs_f64();
             (
                 all,
