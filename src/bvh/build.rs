@@ -48,18 +48,111 @@ fn next_toward(f: f32, to: f32) -> f32 {
 /// Below this many triangles a subtree is built on the current thread.
 pub(super) const PARALLEL_MIN: usize = 4096;
 
+/// The most primitives a leaf holds: twice LEAF, where centroids coincide
+/// or no split pays on a node too big for one leaf.
+pub(super) const MAX_LEAF: usize = 2 * LEAF;
+
 /// The tree as the recursive builds make it, before flattening: leaves
 /// list their primitives (a triangle may be in several with spatial
-/// splits).
+/// splits), inner nodes count their subtree's nodes and leaf entries, so
+/// that flattening can hand each subtree its own slices on any thread.
 pub(super) enum Subtree {
     Leaf {
         bounds: ([f32; 3], [f32; 3]),
-        prims: Vec<u32>,
+        prims: [u32; MAX_LEAF],
+        count: usize,
     },
     Inner {
         bounds: ([f32; 3], [f32; 3]),
         children: Box<[Subtree; 2]>,
+        /// Nodes of this subtree, itself included.
+        nodes: usize,
+        /// Leaf entries under it.
+        prims: usize,
     },
+}
+
+impl Subtree {
+    /// A leaf of `prims` (at most MAX_LEAF: the builders' invariant).
+    pub(super) fn leaf(bounds: ([f32; 3], [f32; 3]), prims: impl ExactSizeIterator<Item = u32>) -> Self {
+        let count = prims.len();
+        assert!(count <= MAX_LEAF, "a leaf of {count} primitives");
+        let mut p = [0; MAX_LEAF];
+        for (slot, t) in p.iter_mut().zip(prims) {
+            *slot = t;
+        }
+        Subtree::Leaf {
+            bounds,
+            prims: p,
+            count,
+        }
+    }
+
+    pub(super) fn inner(bounds: ([f32; 3], [f32; 3]), a: Subtree, b: Subtree) -> Self {
+        let (nodes, prims) = (1 + a.nodes() + b.nodes(), a.prims() + b.prims());
+        Subtree::Inner {
+            bounds,
+            children: Box::new([a, b]),
+            nodes,
+            prims,
+        }
+    }
+
+    fn bounds(&self) -> ([f32; 3], [f32; 3]) {
+        match self {
+            Subtree::Leaf { bounds, .. } | Subtree::Inner { bounds, .. } => *bounds,
+        }
+    }
+
+    fn nodes(&self) -> usize {
+        match self {
+            Subtree::Leaf { .. } => 1,
+            Subtree::Inner { nodes, .. } => *nodes,
+        }
+    }
+
+    fn prims(&self) -> usize {
+        match self {
+            Subtree::Leaf { count, .. } => *count,
+            Subtree::Inner { prims, .. } => *prims,
+        }
+    }
+
+    /// Writes this subtree as node `at` with its descendants in `below` (whose first is node `base`) and its leaf
+    /// entries in `order` (the first is entry `first`); consumes the tree,
+    /// so it is freed on the threads that flatten it.
+    fn fill(self, at: &mut BvhNode, below: &mut [BvhNode], base: u32, order: &mut [u32], first: u32) {
+        let (lo, hi) = self.bounds();
+        at.lo = lo;
+        at.hi = hi;
+        match self {
+            Subtree::Leaf { prims, count, .. } => {
+                at.first = first;
+                at.count = count as u32;
+                order[..count].copy_from_slice(&prims[..count]);
+            }
+            Subtree::Inner { children, .. } => {
+                let [a, b] = *children;
+                at.first = base;
+                at.count = 0;
+                let parallel = below.len() >= PARALLEL_MIN;
+                let (pair, rest) = below.split_at_mut(2);
+                let (pa, pb) = pair.split_at_mut(1);
+                let (ra, rb) = rest.split_at_mut(a.nodes() - 1);
+                let (oa, ob) = order.split_at_mut(a.prims());
+                let (base_a, first_a) = (base + 2, first);
+                let (base_b, first_b) = (base_a + ra.len() as u32, first + oa.len() as u32);
+                let run_a = || a.fill(&mut pa[0], ra, base_a, oa, first_a);
+                let run_b = || b.fill(&mut pb[0], rb, base_b, ob, first_b);
+                if parallel {
+                    rayon::join(run_a, run_b);
+                } else {
+                    run_a();
+                    run_b();
+                }
+            }
+        }
+    }
 }
 
 /// What every subtree build reads.
@@ -112,10 +205,7 @@ impl Prims<'_> {
                 .or_else(|| (n > if leaf == 1 { 1 } else { 2 * leaf }).then_some(n / 2))
         };
         let Some(mid) = mid else {
-            return Subtree::Leaf {
-                bounds,
-                prims: order.to_vec(),
-            };
+            return Subtree::leaf(bounds, order.iter().copied());
         };
         let (l, r) = order.split_at_mut(mid);
         let (left, right) = if n >= PARALLEL_MIN {
@@ -123,49 +213,19 @@ impl Prims<'_> {
         } else {
             (self.build(l, depth + 1), self.build(r, depth + 1))
         };
-        Subtree::Inner {
-            bounds,
-            children: Box::new([left, right]),
-        }
-    }
-}
-
-impl Subtree {
-    fn bounds(&self) -> ([f32; 3], [f32; 3]) {
-        match self {
-            Subtree::Leaf { bounds, .. } | Subtree::Inner { bounds, .. } => *bounds,
-        }
+        Subtree::inner(bounds, left, right)
     }
 }
 
 /// Depth-first layout with siblings side by side (the kernel loads a
 /// node's two children from `first`, `first + 1`), and the leaves'
-/// primitives in leaf order, each leaf's `first` its first among them.
-pub(super) fn flatten(root: &Subtree) -> (Vec<BvhNode>, Vec<u32>) {
-    let mut nodes = vec![BvhNode::default()];
-    let mut order = Vec::new();
-    let mut stack = vec![(0usize, root)];
-    while let Some((ni, t)) = stack.pop() {
-        let (lo, hi) = t.bounds();
-        nodes[ni].lo = lo;
-        nodes[ni].hi = hi;
-        match t {
-            Subtree::Leaf { prims, .. } => {
-                nodes[ni].first = order.len() as u32;
-                nodes[ni].count = prims.len() as u32;
-                order.extend_from_slice(prims);
-            }
-            Subtree::Inner { children, .. } => {
-                let left = nodes.len();
-                nodes[ni].first = left as u32;
-                nodes[ni].count = 0;
-                nodes.push(BvhNode::default());
-                nodes.push(BvhNode::default());
-                stack.push((left + 1, &children[1]));
-                stack.push((left, &children[0]));
-            }
-        }
-    }
+/// primitives in leaf order, each leaf's `first` its first among them;
+/// large subtrees on all cores.
+pub(super) fn flatten(root: Subtree) -> (Vec<BvhNode>, Vec<u32>) {
+    let mut nodes = vec![BvhNode::default(); root.nodes()];
+    let mut order = vec![0u32; root.prims()];
+    let (at, below) = nodes.split_at_mut(1);
+    root.fill(&mut at[0], below, 1, &mut order, 0);
     (nodes, order)
 }
 
@@ -199,7 +259,7 @@ pub(super) fn triangle_bvh(
     } else if splits == Splits::Spatial {
         spatial_tree(verts, &boxes)
     } else {
-        flatten(&prims.build(&mut order, 0))
+        flatten(prims.build(&mut order, 0))
     };
     let tris = order
         .par_iter()

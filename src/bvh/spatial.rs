@@ -184,16 +184,15 @@ fn sorted_split(refs: &[Ref]) -> Option<(f64, usize, usize, f64)> {
 }
 
 fn leaf(bounds: ([f32; 3], [f32; 3]), refs: &[Ref]) -> Subtree {
-    Subtree::Leaf {
-        bounds,
-        prims: refs.iter().map(|r| r.tri).collect(),
-    }
+    Subtree::leaf(bounds, refs.iter().map(|r| r.tri))
 }
 
 impl SpatialBuild<'_> {
-    fn build(&self, mut refs: Vec<Ref>, depth: u32, budget: usize) -> Subtree {
+    /// Splits `refs` (reordered in place; spatial splits make new lists for
+    /// their two sides) down to leaves.
+    fn build(&self, refs: &mut [Ref], depth: u32, budget: usize) -> Subtree {
         let (mut b, mut cb) = (Vec3A::EMPTY, Vec3A::EMPTY);
-        for r in &refs {
+        for r in refs.iter() {
             b = Vec3A::union(b, r.lo, r.hi);
             let c = r.centroid();
             cb = Vec3A::union(cb, c, c);
@@ -202,75 +201,88 @@ impl SpatialBuild<'_> {
         let bounds = (lo.to_array(), hi.to_array());
         let n = refs.len();
         if n <= LEAF {
-            return leaf(bounds, &refs);
+            return leaf(bounds, refs);
         }
-        let (left, right) = if depth >= SAH_DEPTH {
+        if depth >= SAH_DEPTH {
             let axis = (chi - clo).max_position();
             refs.sort_by(|a, b| {
                 a.centroid()[axis]
                     .total_cmp(&b.centroid()[axis])
                     .then(a.tri.cmp(&b.tri))
             });
-            let right = refs.split_off(n / 2);
-            (refs, right)
+            let (l, r) = refs.split_at_mut(n / 2);
+            return self.children(bounds, l, r, depth, 0);
+        }
+        let leaf_cost = Vec3A::half_area(lo, hi) * n as f64;
+        let (mut best, overlap) = if n <= SMALL {
+            let s = sorted_split(refs);
+            (
+                s.map(|(cost, axis, m, _)| (cost, Split::Sorted { axis, m })),
+                s.map_or(0.0, |s| s.3),
+            )
         } else {
-            let leaf_cost = Vec3A::half_area(lo, hi) * n as f64;
-            let (mut best, overlap) = if n <= SMALL {
-                let s = sorted_split(&refs);
-                (
-                    s.map(|(cost, axis, m, _)| (cost, Split::Sorted { axis, m })),
-                    s.map_or(0.0, |s| s.3),
-                )
-            } else {
-                let o = object_bins(refs.iter().map(|r| (r.lo, r.hi, r.centroid())), clo, chi);
-                (
-                    o.map(|o| (o.cost, Split::Object(o))),
-                    o.map_or(0.0, |o| o.overlap),
-                )
-            };
-            if budget > 0 && overlap > SPATIAL_ALPHA * self.root_area {
-                if let Some((cost, axis, plane)) = self.spatial_split(&refs, lo, hi) {
-                    if best.as_ref().map_or(true, |b| cost < b.0) {
-                        best = Some((cost, Split::Spatial { axis, plane }));
-                    }
-                }
-            }
-            let sides = match best.filter(|b| b.0 < leaf_cost) {
-                Some((_, Split::Object(o))) => {
-                    let k = Vec3A::bin_scale(clo, chi);
-                    let m = partition_in_place(&mut refs, |r| {
-                        Vec3A::bins(r.centroid(), clo, k)[o.axis] <= o.bin
-                    });
-                    (m > 0 && m < n).then(|| {
-                        let right = refs.split_off(m);
-                        (std::mem::take(&mut refs), right)
-                    })
-                }
-                Some((_, Split::Sorted { axis, m })) => {
-                    let (o, _) = centroid_order(&refs, axis);
-                    let mut sorted: Vec<Ref> = o[..n].iter().map(|&i| refs[i as usize]).collect();
-                    let right = sorted.split_off(m);
-                    Some((sorted, right))
-                }
-                Some((_, Split::Spatial { axis, plane })) => {
-                    let (l, r) = self.spatial_partition(&refs, axis, plane);
-                    (!l.is_empty() && !r.is_empty()).then_some((l, r))
-                }
-                None => None,
-            };
-            match sides {
-                Some(sides) => sides,
-                None => return self.halve_or_leaf(refs, bounds, depth, budget),
-            }
+            let o = object_bins(refs.iter().map(|r| (r.lo, r.hi, r.centroid())), clo, chi);
+            (
+                o.map(|o| (o.cost, Split::Object(o))),
+                o.map_or(0.0, |o| o.overlap),
+            )
         };
-        // A node with budget left may spend more than it has (up to all of
-        // its references; its subtrees then get none): capping each split at
-        // the budget starves the deep nodes where bundles of slivers
-        // straddle every plane (havoc: a third more triangle tests).
-        let budget = (n + budget).saturating_sub(left.len() + right.len());
+        if budget > 0 && overlap > SPATIAL_ALPHA * self.root_area {
+            if let Some((cost, axis, plane)) = self.spatial_split(refs, lo, hi) {
+                if best.as_ref().map_or(true, |b| cost < b.0) {
+                    best = Some((cost, Split::Spatial { axis, plane }));
+                }
+            }
+        }
+        let m = match best.filter(|b| b.0 < leaf_cost) {
+            Some((_, Split::Object(o))) => {
+                let k = Vec3A::bin_scale(clo, chi);
+                partition_in_place(refs, |r| Vec3A::bins(r.centroid(), clo, k)[o.axis] <= o.bin)
+            }
+            Some((_, Split::Sorted { axis, m })) => {
+                let (o, _) = centroid_order(refs, axis);
+                let mut sorted = [refs[0]; SMALL];
+                for (s, &i) in sorted.iter_mut().zip(&o[..n]) {
+                    *s = refs[i as usize];
+                }
+                refs.copy_from_slice(&sorted[..n]);
+                m
+            }
+            Some((_, Split::Spatial { axis, plane })) => {
+                let (mut l, mut r) = self.spatial_partition(refs, axis, plane);
+                if !l.is_empty() && !r.is_empty() {
+                    return self.children(bounds, &mut l, &mut r, depth, n + budget);
+                }
+                0
+            }
+            None => 0,
+        };
+        if m == 0 || m >= n {
+            return self.halve_or_leaf(refs, bounds, depth, budget);
+        }
+        let (l, r) = refs.split_at_mut(m);
+        self.children(bounds, l, r, depth, n + budget)
+    }
+
+    /// An inner node over `left` and `right`, sharing out what is left of
+    /// `allowance` (the parent's references plus its budget) in proportion
+    /// to their references. A node with budget left may spend more than it
+    /// has (up to all of its references; its subtrees then get none):
+    /// capping each split at the budget starves the deep nodes where
+    /// bundles of slivers straddle every plane (havoc: a third more
+    /// triangle tests).
+    fn children(
+        &self,
+        bounds: ([f32; 3], [f32; 3]),
+        left: &mut [Ref],
+        right: &mut [Ref],
+        depth: u32,
+        allowance: usize,
+    ) -> Subtree {
+        let budget = allowance.saturating_sub(left.len() + right.len());
         let lb = budget * left.len() / (left.len() + right.len());
         let (bl, br) = (lb, budget - lb);
-        let (a, b) = if n >= PARALLEL_MIN {
+        let (a, b) = if left.len() + right.len() >= PARALLEL_MIN {
             rayon::join(
                 || self.build(left, depth + 1, bl),
                 || self.build(right, depth + 1, br),
@@ -281,33 +293,27 @@ impl SpatialBuild<'_> {
                 self.build(right, depth + 1, br),
             )
         };
-        Subtree::Inner {
-            bounds,
-            children: Box::new([a, b]),
-        }
+        Subtree::inner(bounds, a, b)
     }
 
     /// No split pays: a leaf, or halves by count where it would be too big.
     fn halve_or_leaf(
         &self,
-        mut refs: Vec<Ref>,
+        refs: &mut [Ref],
         bounds: ([f32; 3], [f32; 3]),
         depth: u32,
         budget: usize,
     ) -> Subtree {
         let n = refs.len();
         if n <= 2 * LEAF {
-            return leaf(bounds, &refs);
+            return leaf(bounds, refs);
         }
-        let right = refs.split_off(n / 2);
+        let (l, r) = refs.split_at_mut(n / 2);
         let (a, b) = (
-            self.build(refs, depth + 1, budget / 2),
-            self.build(right, depth + 1, budget - budget / 2),
+            self.build(l, depth + 1, budget / 2),
+            self.build(r, depth + 1, budget - budget / 2),
         );
-        Subtree::Inner {
-            bounds,
-            children: Box::new([a, b]),
-        }
+        Subtree::inner(bounds, a, b)
     }
 
     /// Binned spatial split (Stich et al. 2009): (cost, axis, plane).
@@ -509,5 +515,6 @@ pub(super) fn spatial_tree(
         root_area: Vec3A::half_area(lo, hi),
     };
     let budget = (verts.len() as f64 * SPATIAL_BUDGET) as usize;
-    flatten(&b.build(refs, 0, budget))
+    let mut refs = refs;
+    flatten(b.build(&mut refs, 0, budget))
 }

@@ -58,7 +58,7 @@ impl Bvh {
             centroid: &centroid,
             leaf: 1,
         };
-        let (mut nodes, order) = flatten(&prims.build(&mut order, 0));
+        let (mut nodes, order) = flatten(prims.build(&mut order, 0));
         for n in nodes.iter_mut().filter(|n| n.count > 0) {
             // A leaf of one instance: `first` its record.
             n.first = order[n.first as usize];
