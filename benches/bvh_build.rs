@@ -1,7 +1,8 @@
 //! The own BVH's host build against Embree's on the same triangles, in one
 //! run (no device needed): median wall ms of several builds per scene,
-//! with the tree's references and its host walk (what traversal quality a
-//! faster build may not lose). `cargo bench --bench bvh_build --features
+//! with the tree's references, its host walk (what traversal quality a
+//! faster build may not lose) and a digest of the tree (a speed-up that
+//! keeps it changed nothing else). `cargo bench --bench bvh_build --features
 //! embree [-- SCENE...]`; `BUILDS=N` sets the builds per median (default 5).
 
 use multihit::bvh::{Bvh, Instancing, Splits};
@@ -34,7 +35,7 @@ fn main() {
         rayon::current_num_threads()
     );
     println!(
-        "{:<9} {:>8} {:>10} {:>11} {:>8} {:>8} {:>11} {:>11} {:>10} {:>11} {:>10}",
+        "{:<9} {:>8} {:>10} {:>11} {:>8} {:>8} {:>11} {:>11} {:>10} {:>11} {:>10} {:>8}",
         "scene",
         "tris",
         "spatial ms",
@@ -45,7 +46,8 @@ fn main() {
         "packet n/t",
         "object ms",
         "embree ms",
-        "vs embree"
+        "vs embree",
+        "tree"
     );
     for name in names {
         let spec = if name.contains('.') {
@@ -80,7 +82,7 @@ fn main() {
         let walk = bvh.walk(&rays.rays, 256);
         let embree_ms = embree_ms(&scene, builds);
         println!(
-            "{:<9} {:>8} {:>10.1} {:>11} {:>8.2} {:>8.2} {:>11} {:>11} {:>10.1} {:>11} {:>10}",
+            "{:<9} {:>8} {:>10.1} {:>11} {:>8.2} {:>8.2} {:>11} {:>11} {:>10.1} {:>11} {:>10} {:>8}",
             name,
             bvh.triangles,
             spatial_ms,
@@ -96,8 +98,19 @@ fn main() {
             object_ms,
             embree_ms.map_or("-".into(), |m| format!("{m:.1}")),
             embree_ms.map_or("-".into(), |m| format!("{:.2}x", spatial_ms / m)),
+            digest(&bvh),
         );
     }
+}
+
+/// A short digest of the spatial tree's nodes and triangles: a faster
+/// build that keeps it builds the very same tree.
+fn digest(bvh: &Bvh) -> String {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    bytemuck::cast_slice::<_, u8>(&bvh.nodes).hash(&mut h);
+    bytemuck::cast_slice::<_, u8>(&bvh.tris).hash(&mut h);
+    format!("{:08x}", h.finish() as u32)
 }
 
 /// Median ms of Embree builds (device, geometry copies and commit: what

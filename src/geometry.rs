@@ -198,34 +198,72 @@ where
     I: Iterator<Item = (B, B, B)>,
 {
     let k = B::bin_scale(clo, chi);
-    let mut count = [[0usize; BINS]; 3];
-    let mut bins = [[B::EMPTY; BINS]; 3];
-    for (lo, hi, c) in prims {
-        let b = B::bins(c, clo, k);
-        for axis in 0..3 {
-            count[axis][b[axis]] += 1;
-            bins[axis][b[axis]] = B::union(bins[axis][b[axis]], lo, hi);
+    let mut bins = ObjectBins::new();
+    bins.add(prims, clo, k);
+    bins.best(k)
+}
+
+/// The three axes' bins of an object split: counts and boxes, filled in
+/// parts (on several threads) and merged exactly (min, max, sums).
+pub(crate) struct ObjectBins<B: BinBox> {
+    count: [[usize; BINS]; 3],
+    bins: [[(B, B); BINS]; 3],
+}
+
+impl<B: BinBox> ObjectBins<B> {
+    pub(crate) fn new() -> Self {
+        Self {
+            count: [[0; BINS]; 3],
+            bins: [[B::EMPTY; BINS]; 3],
         }
     }
-    let mut best: Option<ObjectSplit> = None;
-    for axis in 0..3 {
-        if k.lane(axis) <= 0.0 {
-            continue;
-        }
-        if let Some((cost, i, l, r)) = sweep(&count[axis], &count[axis], &bins[axis]) {
-            if best.map_or(true, |b| cost < b.cost) {
-                best = Some(ObjectSplit {
-                    cost,
-                    axis,
-                    bin: i,
-                    scale: k.lane(axis),
-                    overlap: {
-                        let o = B::intersect(l, r);
-                        B::half_area(o.0, o.1)
-                    },
-                });
+
+    /// Bins `prims` by centroid, bins of `1 / k` from `clo`.
+    pub(crate) fn add<I: Iterator<Item = (B, B, B)>>(&mut self, prims: I, clo: B, k: B) {
+        for (lo, hi, c) in prims {
+            let b = B::bins(c, clo, k);
+            for axis in 0..3 {
+                self.count[axis][b[axis]] += 1;
+                self.bins[axis][b[axis]] = B::union(self.bins[axis][b[axis]], lo, hi);
             }
         }
     }
-    best
+
+    pub(crate) fn merge(mut self, o: Self) -> Self {
+        for axis in 0..3 {
+            for b in 0..BINS {
+                self.count[axis][b] += o.count[axis][b];
+                let x = o.bins[axis][b];
+                self.bins[axis][b] = B::union(self.bins[axis][b], x.0, x.1);
+            }
+        }
+        self
+    }
+
+    /// The cheapest split over the axes with extent (`k`, as binned).
+    pub(crate) fn best(&self, k: B) -> Option<ObjectSplit> {
+        let mut best: Option<ObjectSplit> = None;
+        for axis in 0..3 {
+            if k.lane(axis) <= 0.0 {
+                continue;
+            }
+            if let Some((cost, i, l, r)) =
+                sweep(&self.count[axis], &self.count[axis], &self.bins[axis])
+            {
+                if best.map_or(true, |b| cost < b.cost) {
+                    best = Some(ObjectSplit {
+                        cost,
+                        axis,
+                        bin: i,
+                        scale: k.lane(axis),
+                        overlap: {
+                            let o = B::intersect(l, r);
+                            B::half_area(o.0, o.1)
+                        },
+                    });
+                }
+            }
+        }
+        best
+    }
 }

@@ -74,7 +74,10 @@ pub(super) enum Subtree {
 
 impl Subtree {
     /// A leaf of `prims` (at most MAX_LEAF: the builders' invariant).
-    pub(super) fn leaf(bounds: ([f32; 3], [f32; 3]), prims: impl ExactSizeIterator<Item = u32>) -> Self {
+    pub(super) fn leaf(
+        bounds: ([f32; 3], [f32; 3]),
+        prims: impl ExactSizeIterator<Item = u32>,
+    ) -> Self {
         let count = prims.len();
         assert!(count <= MAX_LEAF, "a leaf of {count} primitives");
         let mut p = [0; MAX_LEAF];
@@ -121,7 +124,14 @@ impl Subtree {
     /// Writes this subtree as node `at` with its descendants in `below` (whose first is node `base`) and its leaf
     /// entries in `order` (the first is entry `first`); consumes the tree,
     /// so it is freed on the threads that flatten it.
-    fn fill(self, at: &mut BvhNode, below: &mut [BvhNode], base: u32, order: &mut [u32], first: u32) {
+    fn fill(
+        self,
+        at: &mut BvhNode,
+        below: &mut [BvhNode],
+        base: u32,
+        order: &mut [u32],
+        first: u32,
+    ) {
         let (lo, hi) = self.bounds();
         at.lo = lo;
         at.hi = hi;
@@ -242,13 +252,6 @@ pub(super) fn triangle_bvh(
         .par_iter()
         .map(|p| (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2])))
         .collect();
-    let centroid: Vec<DVec3> = boxes.par_iter().map(|(l, h)| (*l + *h) * 0.5).collect();
-    let mut order: Vec<u32> = (0..verts.len() as u32).collect();
-    let prims = Prims {
-        boxes: &boxes,
-        centroid: &centroid,
-        leaf: LEAF,
-    };
     let (nodes, order) = if verts.is_empty() {
         let empty = BvhNode {
             lo: [f32::INFINITY; 3],
@@ -259,6 +262,13 @@ pub(super) fn triangle_bvh(
     } else if splits == Splits::Spatial {
         spatial_tree(verts, &boxes)
     } else {
+        let centroid: Vec<DVec3> = boxes.par_iter().map(|(l, h)| (*l + *h) * 0.5).collect();
+        let mut order: Vec<u32> = (0..verts.len() as u32).collect();
+        let prims = Prims {
+            boxes: &boxes,
+            centroid: &centroid,
+            leaf: LEAF,
+        };
         flatten(prims.build(&mut order, 0))
     };
     let tris = order

@@ -6,8 +6,9 @@
 
 use super::build::{down, flatten, up, Subtree, LEAF, PARALLEL_MIN, SAH_DEPTH};
 use super::BvhNode;
-use crate::geometry::{object_bins, sweep, BinBox, ObjectSplit, BINS};
+use crate::geometry::{sweep, BinBox, ObjectBins, ObjectSplit, BINS};
 use glam::{DVec3, Vec3A};
+use rayon::prelude::*;
 
 /// How many references spatial splits may add, as a fraction of the
 /// triangles, shared out down the tree in proportion to the references;
@@ -100,6 +101,49 @@ fn partition_in_place(v: &mut [Ref], left: impl Fn(&Ref) -> bool) -> usize {
     i
 }
 
+/// Nodes of at least this many references bin them on all cores (in
+/// chunks of BIN_CHUNK, merged exactly: the same tree on any thread count).
+const PARALLEL_BINS: usize = 16384;
+const BIN_CHUNK: usize = 4096;
+
+/// A spatial split's bins on its axis: references entering and leaving
+/// each bin, and the box of their parts in it.
+struct SpatialBins {
+    enter: [usize; BINS],
+    exit: [usize; BINS],
+    bins: [(Vec3A, Vec3A); BINS],
+}
+
+impl SpatialBins {
+    fn new() -> Self {
+        Self {
+            enter: [0; BINS],
+            exit: [0; BINS],
+            bins: [Vec3A::EMPTY; BINS],
+        }
+    }
+
+    fn merge(mut self, o: Self) -> Self {
+        for b in 0..BINS {
+            self.enter[b] += o.enter[b];
+            self.exit[b] += o.exit[b];
+            self.bins[b] = Vec3A::union(self.bins[b], o.bins[b].0, o.bins[b].1);
+        }
+        self
+    }
+}
+
+/// The box of `refs` and of their centroids.
+fn ref_bounds(refs: &[Ref]) -> ((Vec3A, Vec3A), (Vec3A, Vec3A)) {
+    let (mut b, mut cb) = (Vec3A::EMPTY, Vec3A::EMPTY);
+    for r in refs {
+        b = Vec3A::union(b, r.lo, r.hi);
+        let c = r.centroid();
+        cb = Vec3A::union(cb, c, c);
+    }
+    (b, cb)
+}
+
 struct SpatialBuild<'a> {
     /// The triangles in f64, for exact clipping.
     verts: &'a [[DVec3; 3]],
@@ -111,10 +155,10 @@ struct SpatialBuild<'a> {
 /// A split of a spatial-split build.
 enum Split {
     Object(ObjectSplit),
-    /// The first `m` of the references in `axis`'s centroid order (nodes
-    /// of up to SMALL references).
+    /// The first `m` of the references in `order` (nodes of up to SMALL
+    /// references, in their centroid order on the split's axis).
     Sorted {
-        axis: usize,
+        order: [u8; SMALL],
         m: usize,
     },
     Spatial {
@@ -128,23 +172,21 @@ enum Split {
 const SMALL: usize = 16;
 
 /// The references' order along `axis` by centroid, ties by triangle (an
-/// insertion sort: at most SMALL of them).
-fn centroid_order(refs: &[Ref], axis: usize) -> ([u8; SMALL], usize) {
-    let key = |i: u8| {
-        let r = &refs[i as usize];
-        (r.lo[axis] + r.hi[axis], r.tri)
+/// insertion sort of one integer key each: at most SMALL of them).
+fn centroid_order(refs: &[Ref], axis: usize) -> [u8; SMALL] {
+    // total_cmp's order of the f32 sum as an unsigned integer, the
+    // triangle below it.
+    let key = |r: &Ref| {
+        let x = (r.lo[axis] + r.hi[axis]).to_bits() as i32;
+        let ordered = (x ^ (((x >> 31) as u32) >> 1) as i32) as u32 ^ 0x8000_0000;
+        (ordered as u64) << 32 | r.tri as u64
     };
-    let mut keys = [(0f32, 0u32); SMALL];
+    let mut keys = [0u64; SMALL];
     let mut o = [0u8; SMALL];
-    for i in 0..refs.len() {
-        let k = key(i as u8);
+    for (i, r) in refs.iter().enumerate() {
+        let k = key(r);
         let mut j = i;
-        while j > 0
-            && k.0
-                .total_cmp(&keys[j - 1].0)
-                .then(k.1.cmp(&keys[j - 1].1))
-                .is_lt()
-        {
+        while j > 0 && k < keys[j - 1] {
             keys[j] = keys[j - 1];
             o[j] = o[j - 1];
             j -= 1;
@@ -152,16 +194,16 @@ fn centroid_order(refs: &[Ref], axis: usize) -> ([u8; SMALL], usize) {
         keys[j] = k;
         o[j] = i as u8;
     }
-    (o, refs.len())
+    o
 }
 
-/// Exact SAH object split of at most SMALL references: (cost, axis, m,
-/// overlap area of the two sides).
-fn sorted_split(refs: &[Ref]) -> Option<(f64, usize, usize, f64)> {
+/// Exact SAH object split of at most SMALL references: (cost, the
+/// references' order on its axis, m, overlap area of the two sides).
+fn sorted_split(refs: &[Ref]) -> Option<(f64, [u8; SMALL], usize, f64)> {
     let n = refs.len();
-    let mut best: Option<(f64, usize, usize, f64)> = None;
+    let mut best: Option<(f64, [u8; SMALL], usize, f64)> = None;
     for axis in 0..3 {
-        let (o, _) = centroid_order(refs, axis);
+        let o = centroid_order(refs, axis);
         let mut right = [(0f64, Vec3A::EMPTY); SMALL];
         let mut acc = Vec3A::EMPTY;
         for i in (1..n).rev() {
@@ -176,7 +218,7 @@ fn sorted_split(refs: &[Ref]) -> Option<(f64, usize, usize, f64)> {
             let cost = Vec3A::half_area(acc.0, acc.1) * m as f64 + right[m].0;
             if best.map_or(true, |b| cost < b.0) {
                 let ov = Vec3A::intersect(acc, right[m].1);
-                best = Some((cost, axis, m, Vec3A::half_area(ov.0, ov.1)));
+                best = Some((cost, o, m, Vec3A::half_area(ov.0, ov.1)));
             }
         }
     }
@@ -191,13 +233,15 @@ impl SpatialBuild<'_> {
     /// Splits `refs` (reordered in place; spatial splits make new lists for
     /// their two sides) down to leaves.
     fn build(&self, refs: &mut [Ref], depth: u32, budget: usize) -> Subtree {
-        let (mut b, mut cb) = (Vec3A::EMPTY, Vec3A::EMPTY);
-        for r in refs.iter() {
-            b = Vec3A::union(b, r.lo, r.hi);
-            let c = r.centroid();
-            cb = Vec3A::union(cb, c, c);
-        }
-        let ((lo, hi), (clo, chi)) = (b, cb);
+        let ((lo, hi), (clo, chi)) = if refs.len() >= PARALLEL_BINS {
+            let join = |a: (Vec3A, Vec3A), b: (Vec3A, Vec3A)| Vec3A::union(a, b.0, b.1);
+            refs.par_chunks(BIN_CHUNK).map(ref_bounds).reduce(
+                || (Vec3A::EMPTY, Vec3A::EMPTY),
+                |a, b| (join(a.0, b.0), join(a.1, b.1)),
+            )
+        } else {
+            ref_bounds(refs)
+        };
         let bounds = (lo.to_array(), hi.to_array());
         let n = refs.len();
         if n <= LEAF {
@@ -217,11 +261,24 @@ impl SpatialBuild<'_> {
         let (mut best, overlap) = if n <= SMALL {
             let s = sorted_split(refs);
             (
-                s.map(|(cost, axis, m, _)| (cost, Split::Sorted { axis, m })),
+                s.map(|(cost, order, m, _)| (cost, Split::Sorted { order, m })),
                 s.map_or(0.0, |s| s.3),
             )
         } else {
-            let o = object_bins(refs.iter().map(|r| (r.lo, r.hi, r.centroid())), clo, chi);
+            let prims = |refs: &[Ref]| {
+                let k = Vec3A::bin_scale(clo, chi);
+                let mut bins = ObjectBins::new();
+                bins.add(refs.iter().map(|r| (r.lo, r.hi, r.centroid())), clo, k);
+                bins
+            };
+            let bins = if n >= PARALLEL_BINS {
+                refs.par_chunks(BIN_CHUNK)
+                    .map(prims)
+                    .reduce(ObjectBins::new, ObjectBins::merge)
+            } else {
+                prims(refs)
+            };
+            let o = bins.best(Vec3A::bin_scale(clo, chi));
             (
                 o.map(|o| (o.cost, Split::Object(o))),
                 o.map_or(0.0, |o| o.overlap),
@@ -239,10 +296,9 @@ impl SpatialBuild<'_> {
                 let k = Vec3A::bin_scale(clo, chi);
                 partition_in_place(refs, |r| Vec3A::bins(r.centroid(), clo, k)[o.axis] <= o.bin)
             }
-            Some((_, Split::Sorted { axis, m })) => {
-                let (o, _) = centroid_order(refs, axis);
+            Some((_, Split::Sorted { order, m })) => {
                 let mut sorted = [refs[0]; SMALL];
-                for (s, &i) in sorted.iter_mut().zip(&o[..n]) {
+                for (s, &i) in sorted.iter_mut().zip(&order[..n]) {
                     *s = refs[i as usize];
                 }
                 refs.copy_from_slice(&sorted[..n]);
@@ -345,63 +401,73 @@ impl SpatialBuild<'_> {
                 }
                 b
             };
-            let mut enter = [0usize; BINS];
-            let mut exit = [0usize; BINS];
-            let mut bins = [Vec3A::EMPTY; BINS];
-            // One straddling reference's part in each bin, reset after use
-            // over the bins it spans only.
-            let mut part = [Vec3A::EMPTY; BINS];
-            for r in refs {
-                let (b0, b1) = (bin_of(r.lo[axis]), bin_of(r.hi[axis]));
-                enter[b0] += 1;
-                exit[b1] += 1;
-                if b0 == b1 {
-                    bins[b0] = Vec3A::union(bins[b0], r.lo, r.hi);
-                    continue;
-                }
-                // The box of the triangle's part in each bin: its vertices
-                // there and its edges' crossings of the bin's two planes
-                // (each crossing found once for both bins), within the
-                // reference's box. Only costs depend on these boxes: the
-                // partition clips exactly (spatial_partition).
-                let v = &self.verts32[r.tri as usize];
-                let vb = [0, 1, 2].map(|i| bin_of(v[i][axis]));
-                let mut add = |b: usize, x: Vec3A| {
-                    if (b0..=b1).contains(&b) {
-                        part[b] = Vec3A::union(part[b], x, x);
-                    }
-                };
-                for i in 0..3 {
-                    add(vb[i], v[i]);
-                    let j = (i + 1) % 3;
-                    let (lo_b, hi_b) = (vb[i].min(vb[j]), vb[i].max(vb[j]));
-                    let first = (lo_b + 1).max(b0);
-                    let last = hi_b.min(b1 + 1);
-                    if first > last {
+            let bin_part = |refs: &[Ref]| {
+                let mut sb = SpatialBins::new();
+                let SpatialBins { enter, exit, bins } = &mut sb;
+                // One straddling reference's part in each bin, reset after use
+                // over the bins it spans only.
+                let mut part = [Vec3A::EMPTY; BINS];
+                for r in refs {
+                    let (b0, b1) = (bin_of(r.lo[axis]), bin_of(r.hi[axis]));
+                    enter[b0] += 1;
+                    exit[b1] += 1;
+                    if b0 == b1 {
+                        bins[b0] = Vec3A::union(bins[b0], r.lo, r.hi);
                         continue;
                     }
-                    let (p, d) = (v[i], v[j] - v[i]);
-                    let inv = 1.0 / d[axis];
-                    for (kk, &plane) in planes.iter().enumerate().take(last + 1).skip(first) {
-                        // A select, not `x[axis] = plane`: a lane store
-                        // then a vector load stalls store forwarding.
-                        let x = Vec3A::select(
-                            on_axis,
-                            Vec3A::splat(plane),
-                            p + d * ((plane - p[axis]) * inv),
-                        );
-                        add(kk - 1, x);
-                        add(kk, x);
+                    // The box of the triangle's part in each bin: its vertices
+                    // there and its edges' crossings of the bin's two planes
+                    // (each crossing found once for both bins), within the
+                    // reference's box. Only costs depend on these boxes: the
+                    // partition clips exactly (spatial_partition).
+                    let v = &self.verts32[r.tri as usize];
+                    let vb = [0, 1, 2].map(|i| bin_of(v[i][axis]));
+                    let mut add = |b: usize, x: Vec3A| {
+                        if (b0..=b1).contains(&b) {
+                            part[b] = Vec3A::union(part[b], x, x);
+                        }
+                    };
+                    for i in 0..3 {
+                        add(vb[i], v[i]);
+                        let j = (i + 1) % 3;
+                        let (lo_b, hi_b) = (vb[i].min(vb[j]), vb[i].max(vb[j]));
+                        let first = (lo_b + 1).max(b0);
+                        let last = hi_b.min(b1 + 1);
+                        if first > last {
+                            continue;
+                        }
+                        let (p, d) = (v[i], v[j] - v[i]);
+                        let inv = 1.0 / d[axis];
+                        for (kk, &plane) in planes.iter().enumerate().take(last + 1).skip(first) {
+                            // A select, not `x[axis] = plane`: a lane store
+                            // then a vector load stalls store forwarding.
+                            let x = Vec3A::select(
+                                on_axis,
+                                Vec3A::splat(plane),
+                                p + d * ((plane - p[axis]) * inv),
+                            );
+                            add(kk - 1, x);
+                            add(kk, x);
+                        }
+                    }
+                    for b in b0..=b1 {
+                        if !Vec3A::is_empty(part[b]) {
+                            bins[b] =
+                                Vec3A::union(bins[b], part[b].0.max(r.lo), part[b].1.min(r.hi));
+                        }
+                        part[b] = Vec3A::EMPTY;
                     }
                 }
-                for b in b0..=b1 {
-                    if !Vec3A::is_empty(part[b]) {
-                        bins[b] = Vec3A::union(bins[b], part[b].0.max(r.lo), part[b].1.min(r.hi));
-                    }
-                    part[b] = Vec3A::EMPTY;
-                }
-            }
-            sweep(&enter, &exit, &bins).map(|(cost, i, _, _)| (cost, axis, planes[i + 1]))
+                sb
+            };
+            let sb = if refs.len() >= PARALLEL_BINS {
+                refs.par_chunks(BIN_CHUNK)
+                    .map(bin_part)
+                    .reduce(SpatialBins::new, SpatialBins::merge)
+            } else {
+                bin_part(refs)
+            };
+            sweep(&sb.enter, &sb.exit, &sb.bins).map(|(cost, i, _, _)| (cost, axis, planes[i + 1]))
         }
     }
 
@@ -493,7 +559,6 @@ pub(super) fn spatial_tree(
     verts: &[[DVec3; 3]],
     boxes: &[(DVec3, DVec3)],
 ) -> (Vec<BvhNode>, Vec<u32>) {
-    use rayon::prelude::*;
     let refs: Vec<Ref> = boxes
         .par_iter()
         .enumerate()
