@@ -222,9 +222,9 @@ impl<B: BinBox> ObjectBins<B> {
     pub(crate) fn add<I: Iterator<Item = (B, B, B)>>(&mut self, prims: I, clo: B, k: B) {
         for (lo, hi, c) in prims {
             let b = B::bins(c, clo, k);
-            for axis in 0..3 {
-                self.count[axis][b[axis]] += 1;
-                self.bins[axis][b[axis]] = B::union(self.bins[axis][b[axis]], lo, hi);
+            for ((count, bins), b) in self.count.iter_mut().zip(&mut self.bins).zip(b) {
+                count[b] += 1;
+                bins[b] = B::union(bins[b], lo, hi);
             }
         }
     }
