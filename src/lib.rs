@@ -55,7 +55,7 @@ pub use query::{
 };
 pub use rays::{PacketSpread, Ray, Rays};
 pub use scene::{BlasMode, BuildOptions, BuildOrder, Scene};
-pub use tracer::{BuildStats, GpuHits, GpuRays, PassTimes, Tracer};
+pub use tracer::{BuildStats, GpuHits, GpuRays, HitSample, PassTimes, Tracer};
 pub use vk::AccelStats;
 pub use vk::{Context, ContextOptions, DeviceInfo, EnabledFeatures, RawDevice};
 

@@ -380,9 +380,10 @@ impl Tracer {
         let tracer = &self.tracer;
         let hits = detached(py, || {
             if query.max_hits == MaxHits::All {
-                // No capacity given: the slots a sample of the rays needs.
+                // No capacity given: the slots a sample of the rays needs,
+                // in launches whose slots hold about the call's hits.
                 if capacity.is_none() {
-                    query.capacity = tracer.sample_capacity(&rays, &query, 0.995)?;
+                    return Ok(tracer.trace_uncapped(&rays, &query)?.0);
                 }
                 Ok(tracer.trace_complete(&rays, &query)?.0)
             } else {

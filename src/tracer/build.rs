@@ -294,6 +294,7 @@ impl Tracer {
             transforms: scene.instances.iter().map(|i| i.transform).collect(),
             generation: 0,
             memory_budget: DEFAULT_MEMORY_BUDGET,
+            hit_slot_peak: Default::default(),
             share_tiles: ctx.info().shares_tiles(),
             build,
             scale: scene.scale(),

@@ -138,6 +138,9 @@ impl GpuHits {
             )
         };
         let hits = gpu("hit slots", hit_bytes)?;
+        tracer
+            .hit_slot_peak
+            .fetch_max(hit_bytes, std::sync::atomic::Ordering::Relaxed);
         let stats = gpu(
             "ray stats",
             rays.count as u64 * std::mem::size_of::<RayStats>() as u64,

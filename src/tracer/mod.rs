@@ -17,6 +17,7 @@ mod record;
 mod schedule;
 mod stats;
 
+pub use schedule::HitSample;
 pub use stats::BuildStats;
 
 use crate::error::{Error, Result};
@@ -159,6 +160,9 @@ pub struct Tracer {
     scan: Mutex<Option<Arc<ScanPass>>>,
     /// Host ms spent creating pipelines (see [`Tracer::pipeline_ms`]).
     pipeline_ms: Mutex<f64>,
+    /// The largest hit-slot buffer allocated since the last
+    /// [`Tracer::take_hit_slot_peak`].
+    hit_slot_peak: std::sync::atomic::AtomicU64,
 }
 
 /// One TLAS entry: which BLAS, placed by which scene instance (`None`: a
@@ -226,6 +230,14 @@ pub struct GpuHits {
 impl Tracer {
     pub fn context(&self) -> &Arc<Context> {
         &self.ctx
+    }
+
+    /// Bytes of the largest hit-slot buffer allocated since the last call
+    /// (resets it): a trace's launches run one after another, so after a
+    /// call this is the device memory its hits took at the most.
+    pub fn take_hit_slot_peak(&self) -> u64 {
+        self.hit_slot_peak
+            .swap(0, std::sync::atomic::Ordering::Relaxed)
     }
 
     /// Whether compute kernels share out their 8x8 ray tiles from a

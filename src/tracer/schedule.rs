@@ -113,6 +113,19 @@ impl Tracer {
         &self,
         rays: &Rays,
         query: &Query,
+        each: impl FnMut(usize, HitList, usize, &PassTimes) -> Result<()>,
+    ) -> Result<()> {
+        self.trace_tiles_complete_sized(rays, query, usize::MAX, each)
+    }
+
+    /// `trace_tiles_complete` in launches of at most `tile_rays` rays (and
+    /// within the memory budget): [`HitSample::tile_rays`] sizes them so
+    /// that the hit slots on the device stay near the bytes of the hits.
+    pub fn trace_tiles_complete_sized(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        tile_rays: usize,
         mut each: impl FnMut(usize, HitList, usize, &PassTimes) -> Result<()>,
     ) -> Result<()> {
         if query.max_hits != MaxHits::All {
@@ -124,7 +137,14 @@ impl Tracer {
             traversal: self.traversal_for(rays, query)?,
             ..query.clone()
         };
-        self.trace_tiles_timed(rays, query, |start, hits, times| {
+        query.validate()?;
+        rays.validate()?;
+        self.run_tiles(rays, query, 0, 1, tile_rays, |start, hits, t| {
+            let mut times = PassTimes::default();
+            for x in &t {
+                times.add(x);
+            }
+            let times = &times;
             let n = hits.len();
             let (hits, redone, again) = self.complete(&rays.rays[start..start + n], hits, query)?;
             let mut t = *times;
@@ -134,7 +154,8 @@ impl Tracer {
     }
 
     /// Every hit without a cap, as `multihit trace --max-hits all` does by
-    /// default: per-ray slots from `sample_capacity` (99.5 %), then
+    /// default: per-ray slots from `sample_hits` (99.5 %), in launches
+    /// that `HitSample::tile_rays` sizes to the hits, then
     /// `trace_tiles_complete`. Returns the hits, the query with the
     /// capacity the sample chose, how many rays were traced again, and the
     /// GPU times of the traces after the sample.
@@ -143,27 +164,30 @@ impl Tracer {
         rays: &Rays,
         query: &Query,
     ) -> Result<(HitList, Query, usize, PassTimes)> {
+        let sample = self.sample_hits(rays, query, 0.995)?;
         let q = Query {
-            capacity: self.sample_capacity(rays, query, 0.995)?,
+            capacity: sample.capacity,
             ..query.clone()
         };
-        let (all, redone, gpu) = self.trace_tiles_complete_joined(rays, &q)?;
+        let (all, redone, gpu) =
+            self.trace_tiles_complete_joined(rays, &q, sample.tile_rays(rays.len()))?;
         Ok((all, q, redone, gpu))
     }
 
-    /// `trace_tiles_complete` with the tiles joined into one list; how many
-    /// rays were traced again, and the GPU times of every trace.
+    /// `trace_tiles_complete_sized` with the tiles joined into one list;
+    /// how many rays were traced again, and the GPU times of every trace.
     pub fn trace_tiles_complete_joined(
         &self,
         rays: &Rays,
         query: &Query,
+        tile_rays: usize,
     ) -> Result<(HitList, usize, PassTimes)> {
         let mut all = HitList {
             offsets: vec![0],
             ..HitList::default()
         };
         let (mut redone, mut gpu) = (0, PassTimes::default());
-        self.trace_tiles_complete(rays, query, |_, hits, again, t| {
+        self.trace_tiles_complete_sized(rays, query, tile_rays, |_, hits, again, t| {
             gpu.add(t);
             redone += again;
             all.capacity = all.capacity.max(hits.capacity);
@@ -186,13 +210,23 @@ impl Tracer {
     /// guess. Up to 4096 rays no sample is taken (it would cost a trace of
     /// its own): the query's capacity is returned.
     pub fn sample_capacity(&self, rays: &Rays, query: &Query, share: f64) -> Result<u32> {
+        Ok(self.sample_hits(rays, query, share)?.capacity)
+    }
+
+    /// `sample_capacity`'s sample, with the mean hits per ray it found (no
+    /// sample up to 4096 rays: the query's capacity, and a mean of that).
+    pub fn sample_hits(&self, rays: &Rays, query: &Query, share: f64) -> Result<HitSample> {
         if query.max_hits != MaxHits::All {
             return Err(Error::Query(
                 "sample_capacity is for all hits (MaxHits::All)".into(),
             ));
         }
         if rays.len() <= 4096 {
-            return Ok(query.capacity);
+            return Ok(HitSample {
+                capacity: query.capacity,
+                mean: query.capacity as f64,
+                min_tile: self.min_tile_rays(),
+            });
         }
         let sample = sample_blocks(rays, (rays.len() / 16).min(4096));
         // Counts only, at the query's capacity: below it `found` is exact
@@ -208,7 +242,27 @@ impl Tracer {
         let k = ((found.len() as f64 * share.clamp(0.0, 1.0)).ceil() as usize)
             .clamp(1, found.len())
             - 1;
-        Ok(found[k].clamp(1, crate::query::MAX_SLOTS_PER_RAY))
+        let capacity = found[k].clamp(1, crate::query::MAX_SLOTS_PER_RAY);
+        // Past the capacity `found` overcounts; those rays are traced
+        // again at their own size, so count them at the capacity.
+        let kept: u64 = found.iter().map(|&f| f.min(capacity) as u64).sum();
+        Ok(HitSample {
+            capacity,
+            mean: kept as f64 / found.len().max(1) as f64,
+            min_tile: self.min_tile_rays(),
+        })
+    }
+
+    /// Fewest rays per launch `HitSample::tile_rays` gives: a GPU needs
+    /// tens of thousands of rays in flight; a CPU device's few cores are
+    /// busy with far fewer, and more launches cost it little (m35 at
+    /// 1024x1024: 16 launches as fast as one).
+    fn min_tile_rays(&self) -> usize {
+        if self.ctx.info().is_cpu() {
+            8192
+        } else {
+            65536
+        }
     }
 
     /// Traces `warmup + frames` times, timing each of the last `frames` with
@@ -252,7 +306,7 @@ impl Tracer {
             ..Default::default()
         };
         let mut times: Vec<PassTimes> = Vec::new();
-        self.run_tiles(rays, query, warmup, frames, |_, hits, t| {
+        self.run_tiles(rays, query, warmup, frames, usize::MAX, |_, hits, t| {
             all.append(hits);
             if times.is_empty() {
                 times = t;
@@ -282,7 +336,9 @@ impl Tracer {
     ) -> Result<()> {
         query.validate()?;
         rays.validate()?;
-        self.run_tiles(rays, query, 0, 1, |start, hits, _| each(start, hits))
+        self.run_tiles(rays, query, 0, 1, usize::MAX, |start, hits, _| {
+            each(start, hits)
+        })
     }
 
     /// `trace_tiles`, each tile with its GPU times (and readback).
@@ -294,7 +350,7 @@ impl Tracer {
     ) -> Result<()> {
         query.validate()?;
         rays.validate()?;
-        self.run_tiles(rays, query, 0, 1, |start, hits, t| {
+        self.run_tiles(rays, query, 0, 1, usize::MAX, |start, hits, t| {
             let mut sum = PassTimes::default();
             for x in &t {
                 sum.add(x);
@@ -309,9 +365,15 @@ impl Tracer {
         query: &Query,
         warmup: u32,
         frames: u32,
+        most: usize,
         mut each: impl FnMut(usize, HitList, Vec<PassTimes>) -> Result<()>,
     ) -> Result<()> {
-        let tile = self.tile_rays(rays, query)?.max(1);
+        let budget = self.tile_rays(rays, query)?.max(1);
+        let tile = if most < budget {
+            whole_rows(rays, most).min(budget)
+        } else {
+            budget
+        };
         for start in (0..rays.len()).step_by(tile) {
             let end = (start + tile).min(rays.len());
             let part = Rays {
@@ -350,15 +412,7 @@ impl Tracer {
         let fit = fit
             .min(info.max_ray_dispatch_invocation_count as usize)
             .max(1);
-        if fit >= rays.len() {
-            return Ok(rays.len());
-        }
-        Ok(match rays.image {
-            Some((w, _)) if (w as usize) <= fit && w <= LAUNCH_WIDTH => {
-                fit / w as usize * w as usize
-            }
-            _ => fit,
-        })
+        Ok(whole_rows(rays, fit))
     }
 
     /// Hit-slot bytes one launch may use; larger traces are split into ray
@@ -522,6 +576,43 @@ impl Tracer {
         self.timed_pipeline(started);
         *m = Some(p.clone());
         Ok(p)
+    }
+}
+
+/// What a capacity sample found (`Tracer::sample_hits`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HitSample {
+    /// Slots per ray that serve the sample's share of rays in one trace.
+    pub capacity: u32,
+    /// Hits per ray the first trace keeps (each ray's found, at most the
+    /// capacity): what its slots will hold on average.
+    pub mean: f64,
+    /// Fewest rays per launch on this device (`tile_rays`).
+    pub min_tile: usize,
+}
+
+impl HitSample {
+    /// Rays per launch so that one launch's hit slots (capacity each) take
+    /// about the bytes of all `rays`' hits (the sample's mean each), and
+    /// never fewer than `min_tile`: on m35 at 1024x1024 (1.15 hits a ray,
+    /// 22 slots) 20 launches and 9 MiB of slots instead of one and 176
+    /// MiB. Launches run one after the other, so that is the device's hit
+    /// memory for the call.
+    pub fn tile_rays(&self, rays: usize) -> usize {
+        let fit = (self.mean * rays as f64 / self.capacity.max(1) as f64).ceil() as usize;
+        fit.max(self.min_tile).min(rays.max(1))
+    }
+}
+
+/// At most `fit` of `rays` per launch, rounded down to whole image rows
+/// for camera rays (so launches keep the 2D shape); all of them if they fit.
+fn whole_rows(rays: &Rays, fit: usize) -> usize {
+    if fit >= rays.len() {
+        return rays.len();
+    }
+    match rays.image {
+        Some((w, _)) if (w as usize) <= fit && w <= LAUNCH_WIDTH => fit / w as usize * w as usize,
+        _ => fit.max(1),
     }
 }
 

@@ -269,8 +269,12 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     }
     let t = std::time::Instant::now();
     let before_sample = tracer.pipeline_ms();
+    // Launches sized so that their hit slots hold about the call's hits.
+    let mut tile_rays = usize::MAX;
     if complete {
-        query.capacity = tracer.sample_capacity(&rays, &query, 0.995)?;
+        let sample = tracer.sample_hits(&rays, &query, 0.995)?;
+        query.capacity = sample.capacity;
+        tile_rays = sample.tile_rays(rays.len());
     }
     let after_sample = tracer.pipeline_ms();
     let sample_ms = (t.elapsed().as_secs_f64() * 1e3 - (after_sample - before_sample)).max(0.0);
@@ -295,8 +299,12 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
         }
     }
     let summary = |hits: usize, overflowed: usize, how: String| {
+        // The device's hit memory: the largest slot buffer of the trace's
+        // launches (they run one after another).
+        let slots = tracer.take_hit_slot_peak() as f64 / (1 << 20) as f64;
         eprintln!(
-            "{} ({} triangles), {desc}, {}: {} rays, {hits} hits ({:.2}/ray), {overflowed} overflowed, {how}",
+            "{} ({} triangles), {desc}, {}: {} rays, {hits} hits ({:.2}/ray), {overflowed} overflowed, {how}, \
+             {slots:.1} MiB of hit slots on the device",
             scene.name,
             scene.instance_triangle_count(),
             query.label(),
@@ -316,10 +324,11 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     };
     let mut gpu = multihit::PassTimes::default();
     let mut write_ms = 0.0;
+    tracer.take_hit_slot_peak();
     let started_trace = std::time::Instant::now();
     if format == Format::Json {
         let (hits, how) = if complete {
-            let (all, redone, t) = tracer.trace_tiles_complete_joined(&rays, &query)?;
+            let (all, redone, t) = tracer.trace_tiles_complete_joined(&rays, &query, tile_rays)?;
             gpu.add(&t);
             let s = started_trace.elapsed().as_secs_f64();
             (
@@ -409,7 +418,7 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
                 Ok(())
             };
         if complete {
-            tracer.trace_tiles_complete(&rays, &query, &mut write_tile)?;
+            tracer.trace_tiles_complete_sized(&rays, &query, tile_rays, &mut write_tile)?;
         } else {
             tracer.trace_tiles_timed(&rays, &query, |first, hits, t| {
                 write_tile(first, hits, 0, t)
