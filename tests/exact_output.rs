@@ -229,8 +229,9 @@ fn sampled_capacity_tiles_equal_one_large_buffer_on_every_builtin() {
 /// The uncapped call's launches are sized to the hits (`HitSample::
 /// tile_rays`): once the rays are many enough that the fewest rays per
 /// launch do not dominate, the device's hit slots take at most twice the
-/// bytes of the hit records returned, and the hits are bit for bit those of
-/// one large buffer.
+/// bytes of the hit records returned, with one launch at a time and with
+/// two in flight (`Tracer::set_overlap`), and the hits are bit for bit
+/// those of one large buffer.
 #[test]
 fn uncapped_hit_slots_stay_within_twice_the_hits() {
     let ctx = ctx();
@@ -239,39 +240,43 @@ fn uncapped_hit_slots_stay_within_twice_the_hits() {
         own_bvh: true,
         ..Default::default()
     };
-    let tracer = Tracer::with_options(&ctx, &scene, options).unwrap();
+    let mut tracer = Tracer::with_options(&ctx, &scene, options).unwrap();
     let base = Query {
         backend: Backend::Compute,
         ..Query::default()
     };
-    // A first sample says how many rays make the floor small beside them.
-    let probe = Rays::camera(&scene.camera, 96, 96).unwrap();
-    let s = tracer.sample_hits(&probe, &base, 0.995).unwrap();
-    assert!(s.mean > 1.0 && s.capacity as f64 >= s.mean, "{s:?}");
-    let want = 1.5 * s.min_tile as f64 * s.capacity as f64 / s.mean;
-    let res = (want.sqrt().ceil() as u32).next_multiple_of(8);
-    let rays = Rays::camera(&scene.camera, res, res).unwrap();
-    tracer.take_hit_slot_peak();
-    let (hits, q, _, _) = tracer.trace_uncapped(&rays, &base).unwrap();
-    let peak = tracer.take_hit_slot_peak();
-    let bytes = hits.hits.len() as u64 * q.record_size();
-    assert!(
-        peak <= 2 * bytes,
-        "{res}x{res}: {peak} bytes of hit slots for {bytes} bytes of hits"
-    );
-    let big = tracer
-        .trace(
-            &rays,
-            &Query {
-                capacity: 1024,
-                ..base.clone()
-            },
-        )
-        .unwrap();
-    assert_eq!(big.overflowed_rays(), 0);
-    assert!(
-        same(&hits, &big),
-        "{res}x{res}: hits differ from one buffer"
-    );
+    for overlap in [false, true] {
+        tracer.set_overlap(overlap);
+        // A first sample says how many rays make the floor small beside them.
+        let probe = Rays::camera(&scene.camera, 96, 96).unwrap();
+        let s = tracer.sample_hits(&probe, &base, 0.995).unwrap();
+        assert!(s.mean > 1.0 && s.capacity as f64 >= s.mean, "{s:?}");
+        assert_eq!(s.in_flight, if overlap { 2 } else { 1 });
+        let want = 1.5 * (s.in_flight * s.min_tile) as f64 * s.capacity as f64 / s.mean;
+        let res = (want.sqrt().ceil() as u32).next_multiple_of(8);
+        let rays = Rays::camera(&scene.camera, res, res).unwrap();
+        tracer.take_hit_slot_peak();
+        let (hits, q, _, _) = tracer.trace_uncapped(&rays, &base).unwrap();
+        let peak = tracer.take_hit_slot_peak();
+        let bytes = hits.hits.len() as u64 * q.record_size();
+        assert!(
+            peak <= 2 * bytes,
+            "{res}x{res}, overlap {overlap}: {peak} bytes of hit slots for {bytes} bytes of hits"
+        );
+        let big = tracer
+            .trace(
+                &rays,
+                &Query {
+                    capacity: 1024,
+                    ..base.clone()
+                },
+            )
+            .unwrap();
+        assert_eq!(big.overflowed_rays(), 0);
+        assert!(
+            same(&hits, &big),
+            "{res}x{res}, overlap {overlap}: hits differ from one buffer"
+        );
+    }
     assert_validation_silent(&ctx);
 }

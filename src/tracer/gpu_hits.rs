@@ -138,9 +138,6 @@ impl GpuHits {
             )
         };
         let hits = gpu("hit slots", hit_bytes)?;
-        tracer
-            .hit_slot_peak
-            .fetch_max(hit_bytes, std::sync::atomic::Ordering::Relaxed);
         let stats = gpu(
             "ray stats",
             rays.count as u64 * std::mem::size_of::<RayStats>() as u64,
@@ -220,6 +217,7 @@ impl GpuHits {
         if let Some(b) = &bvh_status {
             push.bvh_status = b.address();
         }
+        tracer.slot_meter.add(hit_bytes);
         Ok(Self {
             hits,
             stats,
@@ -235,6 +233,7 @@ impl GpuHits {
             csr,
             tiles,
             bvh_status,
+            meter: tracer.slot_meter.clone(),
         })
     }
 

@@ -34,7 +34,7 @@ use crate::rays::{PacketSpread, Rays};
 use crate::scene::{BlasLimits, BuildOptions, BuildPlan, KeyTable, PlannedGeometry, Scene};
 use crate::vk::{
     build_blases, build_tlas, shader_barrier, AccelStats, AccelStruct, BlasGeometry, Buffer,
-    Context, DescriptorSet, MemoryLocation, Timestamps, TlasInstance,
+    Context, DescriptorSet, MemoryLocation, Submitted, Timestamps, TlasInstance,
 };
 use ash::vk;
 use std::collections::HashMap;
@@ -153,6 +153,8 @@ pub struct Tracer {
     memory_budget: u64,
     /// Compute kernels share out tiles (`DeviceInfo::shares_tiles`).
     share_tiles: bool,
+    /// See [`Tracer::set_overlap`].
+    overlap: bool,
     build: BuildStats,
     scale: f64,
     traversals: Mutex<HashMap<TraversalKey, Arc<Launch>>>,
@@ -160,9 +162,36 @@ pub struct Tracer {
     scan: Mutex<Option<Arc<ScanPass>>>,
     /// Host ms spent creating pipelines (see [`Tracer::pipeline_ms`]).
     pipeline_ms: Mutex<f64>,
-    /// The largest hit-slot buffer allocated since the last
+    /// Hit-slot bytes on the device now, and their peak since the last
     /// [`Tracer::take_hit_slot_peak`].
-    hit_slot_peak: std::sync::atomic::AtomicU64,
+    slot_meter: Arc<SlotMeter>,
+}
+
+/// Bytes of hit slots alive on the device (every `GpuHits` adds its slots
+/// and takes them back when dropped) and their high-water mark.
+#[derive(Default)]
+pub(crate) struct SlotMeter {
+    live: std::sync::atomic::AtomicU64,
+    peak: std::sync::atomic::AtomicU64,
+}
+
+impl SlotMeter {
+    fn add(&self, bytes: u64) {
+        use std::sync::atomic::Ordering::Relaxed;
+        let now = self.live.fetch_add(bytes, Relaxed) + bytes;
+        self.peak.fetch_max(now, Relaxed);
+    }
+
+    fn sub(&self, bytes: u64) {
+        self.live
+            .fetch_sub(bytes, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// The peak since the last take; starts the next from what is alive.
+    fn take_peak(&self) -> u64 {
+        use std::sync::atomic::Ordering::Relaxed;
+        self.peak.swap(self.live.load(Relaxed), Relaxed)
+    }
 }
 
 /// One TLAS entry: which BLAS, placed by which scene instance (`None`: a
@@ -225,6 +254,14 @@ pub struct GpuHits {
     tiles: Option<Buffer>,
     /// The compute backend: its traversal guard (`BvhStatus`).
     bvh_status: Option<Buffer>,
+    /// Where `hit_bytes` is counted while this lives.
+    meter: Arc<SlotMeter>,
+}
+
+impl Drop for GpuHits {
+    fn drop(&mut self) {
+        self.meter.sub(self.hit_bytes);
+    }
 }
 
 impl Tracer {
@@ -232,12 +269,11 @@ impl Tracer {
         &self.ctx
     }
 
-    /// Bytes of the largest hit-slot buffer allocated since the last call
-    /// (resets it): a trace's launches run one after another, so after a
-    /// call this is the device memory its hits took at the most.
+    /// The most bytes of hit slots alive on the device at once since the
+    /// last call (which starts the next count): after a trace, the device
+    /// memory its hits took (every launch in flight together).
     pub fn take_hit_slot_peak(&self) -> u64 {
-        self.hit_slot_peak
-            .swap(0, std::sync::atomic::Ordering::Relaxed)
+        self.slot_meter.take_peak()
     }
 
     /// Whether compute kernels share out their 8x8 ray tiles from a
@@ -248,6 +284,16 @@ impl Tracer {
     /// hits made after the call; results are the same either way.
     pub fn set_tile_sharing(&mut self, on: bool) {
         self.share_tiles = on;
+    }
+
+    /// Whether a trace in several launches keeps two in flight, reading
+    /// one back (and handing it on) while the next runs. On by default
+    /// on GPUs; off on CPU devices, where the device's threads are the
+    /// host's cores and the overlap only shares them out (m35 1024x1024 in
+    /// 31 overlapped launches 0.34-0.38 s, in 16 one at a time 0.32-0.35
+    /// s). The same launches and hits either way.
+    pub fn set_overlap(&mut self, on: bool) {
+        self.overlap = on;
     }
 
     /// The compute backend's traversal guard: a traversal taking more

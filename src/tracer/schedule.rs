@@ -226,6 +226,7 @@ impl Tracer {
                 capacity: query.capacity,
                 mean: query.capacity as f64,
                 min_tile: self.min_tile_rays(),
+                in_flight: self.in_flight(),
             });
         }
         let sample = sample_blocks(rays, (rays.len() / 16).min(4096));
@@ -250,6 +251,7 @@ impl Tracer {
             capacity,
             mean: kept as f64 / found.len().max(1) as f64,
             min_tile: self.min_tile_rays(),
+            in_flight: self.in_flight(),
         })
     }
 
@@ -262,6 +264,15 @@ impl Tracer {
             8192
         } else {
             65536
+        }
+    }
+
+    /// Launches in flight at once in a trace of several (`set_overlap`).
+    fn in_flight(&self) -> usize {
+        if self.overlap {
+            2
+        } else {
+            1
         }
     }
 
@@ -374,16 +385,42 @@ impl Tracer {
         } else {
             budget
         };
-        for start in (0..rays.len()).step_by(tile) {
+        let part = |start: usize| {
             let end = (start + tile).min(rays.len());
-            let part = Rays {
+            Rays {
                 rays: rays.rays[start..end].to_vec(),
                 // Whole image rows keep the 2D launch shape.
                 image: rays
                     .image
                     .map(|(w, _)| (w, ((end - start) as u32).div_ceil(w))),
-            };
-            let (hits, t) = self.run_tile(&part, query, warmup, frames)?;
+            }
+        };
+        if self.overlap
+            && tile < rays.len()
+            && warmup == 0
+            && frames <= 1
+            && query.output == Output::Fixed
+        {
+            // One launch runs while the host reads back, decodes and hands
+            // on the one before (two in flight at most): the same launches
+            // and hits in the same order, so the same output.
+            let mut pending: Option<(usize, InFlight)> = None;
+            for start in (0..rays.len()).step_by(tile) {
+                let next = self.launch(&part(start), query)?;
+                if let Some((s, f)) = pending.take() {
+                    let (hits, t) = self.finish(f)?;
+                    each(s, hits, t)?;
+                }
+                pending = Some((start, next));
+            }
+            if let Some((s, f)) = pending {
+                let (hits, t) = self.finish(f)?;
+                each(s, hits, t)?;
+            }
+            return Ok(());
+        }
+        for start in (0..rays.len()).step_by(tile) {
+            let (hits, t) = self.run_tile(&part(start), query, warmup, frames)?;
             each(start, hits, t)?;
         }
         Ok(())
@@ -538,6 +575,44 @@ impl Tracer {
         Ok((list, times))
     }
 
+    /// Uploads `rays` and submits their fixed-capacity trace without
+    /// waiting for it.
+    fn launch(&self, rays: &Rays, query: &Query) -> Result<InFlight<'_>> {
+        let gpu_rays = GpuRays::upload(&self.ctx, rays)?;
+        let out = GpuHits::new(self, &gpu_rays, query)?;
+        let timestamps = Timestamps::new(&self.ctx, 4)?;
+        let ((), submitted) = self.ctx.submit("tracing", |cmd| {
+            self.record_passes(cmd, &gpu_rays, &out, query, Some(&timestamps))
+        })?;
+        Ok(InFlight {
+            submitted,
+            _rays: gpu_rays,
+            out,
+            timestamps,
+        })
+    }
+
+    /// Waits for a launch and reads its hits and GPU times back.
+    fn finish(&self, f: InFlight) -> Result<(HitList, Vec<PassTimes>)> {
+        let InFlight {
+            submitted,
+            _rays,
+            out,
+            timestamps,
+        } = f;
+        submitted.wait()?;
+        let mut times = Vec::new();
+        if self.ctx.info().timestamps {
+            times.push(pass_times(&timestamps.read_ns()?, 0.0));
+        }
+        let started = std::time::Instant::now();
+        let list = out.read()?;
+        if let Some(last) = times.last_mut() {
+            last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
+        }
+        Ok((list, times))
+    }
+
     /// Traces one frame of `out`'s passes and, when `timed` (not a warm-up)
     /// and the device has timestamps, reads their GPU times; `count_ms` is
     /// the frame's exact-output count pass, timed apart.
@@ -556,14 +631,7 @@ impl Tracer {
         if !(timed && self.ctx.info().timestamps) {
             return Ok(None);
         }
-        let t = timestamps.read_ns()?;
-        Ok(Some(PassTimes {
-            trace_ms: (t[1] - t[0]) * 1e-6,
-            probe_ms: (t[2] - t[1]) * 1e-6,
-            sort_ms: (t[3] - t[2]) * 1e-6,
-            readback_ms: 0.0,
-            count_ms,
-        }))
+        Ok(Some(pass_times(&timestamps.read_ns()?, count_ms)))
     }
 
     pub(super) fn scan_pass(&self) -> Result<Arc<ScanPass>> {
@@ -579,6 +647,27 @@ impl Tracer {
     }
 }
 
+/// The passes' GPU times from a frame's four timestamps (ns).
+fn pass_times(t: &[f64], count_ms: f64) -> PassTimes {
+    PassTimes {
+        trace_ms: (t[1] - t[0]) * 1e-6,
+        probe_ms: (t[2] - t[1]) * 1e-6,
+        sort_ms: (t[3] - t[2]) * 1e-6,
+        readback_ms: 0.0,
+        count_ms,
+    }
+}
+
+/// A launch submitted and not yet read back (`Tracer::launch`). The
+/// submission is the first field, so an unfinished launch waits for the
+/// device before its buffers go.
+struct InFlight<'a> {
+    submitted: Submitted<'a>,
+    _rays: GpuRays,
+    out: GpuHits,
+    timestamps: Timestamps,
+}
+
 /// What a capacity sample found (`Tracer::sample_hits`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HitSample {
@@ -589,17 +678,19 @@ pub struct HitSample {
     pub mean: f64,
     /// Fewest rays per launch on this device (`tile_rays`).
     pub min_tile: usize,
+    /// Launches the tracer keeps in flight at once (`Tracer::set_overlap`).
+    pub in_flight: usize,
 }
 
 impl HitSample {
-    /// Rays per launch so that one launch's hit slots (capacity each) take
-    /// about the bytes of all `rays`' hits (the sample's mean each), and
-    /// never fewer than `min_tile`: on m35 at 1024x1024 (1.15 hits a ray,
-    /// 22 slots) 20 launches and 9 MiB of slots instead of one and 176
-    /// MiB. Launches run one after the other, so that is the device's hit
-    /// memory for the call.
+    /// Rays per launch so that the hit slots of the launches in flight
+    /// (capacity each) take about the bytes of all `rays`' hits (the
+    /// sample's mean each), and never fewer than `min_tile` rays. On m35
+    /// at 1024x1024 on lavapipe (1.15 hits a ray, 22 slots, one launch at a
+    /// time): 16 launches and 12 MiB of slots instead of one and 176 MiB.
     pub fn tile_rays(&self, rays: usize) -> usize {
-        let fit = (self.mean * rays as f64 / self.capacity.max(1) as f64).ceil() as usize;
+        let slots = self.capacity.max(1) as f64 * self.in_flight.max(1) as f64;
+        let fit = (self.mean * rays as f64 / slots).ceil() as usize;
         fit.max(self.min_tile).min(rays.max(1))
     }
 }

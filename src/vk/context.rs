@@ -502,6 +502,18 @@ impl Context {
         what: &'static str,
         f: impl FnOnce(vk::CommandBuffer) -> Result<R>,
     ) -> Result<R> {
+        let (r, submitted) = self.submit(what, f)?;
+        submitted.wait()?;
+        Ok(r)
+    }
+
+    /// Records `f` into a one-time command buffer and submits it without
+    /// waiting: the host can read back one launch while the next runs.
+    pub(crate) fn submit<R>(
+        &self,
+        what: &'static str,
+        f: impl FnOnce(vk::CommandBuffer) -> Result<R>,
+    ) -> Result<(R, Submitted<'_>)> {
         let pool = self
             .command_pool
             .lock()
@@ -529,15 +541,74 @@ impl Context {
                 let queue = self.queue.lock().expect("queue lock poisoned");
                 unsafe { self.device.queue_submit(*queue, &[si], fence) }.vk(what)
             };
-            let waited = submitted.and_then(|_| {
-                unsafe { self.device.wait_for_fences(&[fence], true, u64::MAX) }.vk(what)
-            });
-            unsafe { self.device.destroy_fence(fence, None) };
-            waited.map(|_| r)
+            match submitted {
+                Ok(()) => Ok((r, fence)),
+                Err(e) => {
+                    unsafe { self.device.destroy_fence(fence, None) };
+                    Err(e)
+                }
+            }
         })();
-        // SAFETY: the work has completed (or was never submitted).
-        unsafe { self.device.free_command_buffers(*pool, &[cmd]) };
-        result
+        match result {
+            Ok((r, fence)) => Ok((
+                r,
+                Submitted {
+                    ctx: self,
+                    what,
+                    cmd,
+                    fence,
+                    waited: false,
+                },
+            )),
+            Err(e) => {
+                // SAFETY: nothing was submitted.
+                unsafe { self.device.free_command_buffers(*pool, &[cmd]) };
+                Err(e)
+            }
+        }
+    }
+}
+
+/// Work submitted by [`Context::submit`]: `wait` for it; dropped unwaited
+/// (an error path), it still waits before freeing its command buffer.
+pub(crate) struct Submitted<'a> {
+    ctx: &'a Context,
+    what: &'static str,
+    cmd: vk::CommandBuffer,
+    fence: vk::Fence,
+    waited: bool,
+}
+
+impl Submitted<'_> {
+    pub(crate) fn wait(mut self) -> Result<()> {
+        self.waited = true;
+        // SAFETY: the fence is this submission's, destroyed only in Drop.
+        unsafe {
+            self.ctx
+                .device
+                .wait_for_fences(&[self.fence], true, u64::MAX)
+        }
+        .vk(self.what)
+    }
+}
+
+impl Drop for Submitted<'_> {
+    fn drop(&mut self) {
+        let device = &self.ctx.device;
+        // SAFETY: once the fence has signalled (or the wait failed: a lost
+        // device runs nothing more), the command buffer is no longer in use.
+        unsafe {
+            if !self.waited {
+                let _ = device.wait_for_fences(&[self.fence], true, u64::MAX);
+            }
+            device.destroy_fence(self.fence, None);
+            let pool = self
+                .ctx
+                .command_pool
+                .lock()
+                .expect("command pool lock poisoned");
+            device.free_command_buffers(*pool, &[self.cmd]);
+        }
     }
 }
 

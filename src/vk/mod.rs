@@ -10,6 +10,7 @@ mod pipeline_cache;
 
 pub use accel::{build_blases, build_tlas, AccelStats, AccelStruct, BlasGeometry, TlasInstance};
 pub use buffer::Buffer;
+pub(crate) use context::Submitted;
 pub use context::{Context, ContextOptions, DeviceInfo, EnabledFeatures, RawDevice};
 pub use gpu_allocator::MemoryLocation;
 pub use pipeline::{
