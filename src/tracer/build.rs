@@ -4,6 +4,16 @@
 
 use super::*;
 
+/// The own BVH built on the host, not yet uploaded (`OwnBvh::host`).
+pub(super) struct HostBvh {
+    bvh: crate::bvh::Bvh,
+    wide: crate::bvh::WideBvh,
+    ms: f64,
+    scene: Scene,
+    instancing: crate::bvh::Instancing,
+    splits: crate::bvh::Splits,
+}
+
 impl OwnBvh {
     pub(super) fn new(
         ctx: &Arc<Context>,
@@ -12,11 +22,45 @@ impl OwnBvh {
         splits: crate::bvh::Splits,
         build: &mut BuildStats,
     ) -> Result<Self> {
-        let storage = vk::BufferUsageFlags::STORAGE_BUFFER;
-        let bvh = crate::bvh::Bvh::build(scene, instancing, splits);
+        Self::upload(ctx, Self::host(scene.clone(), instancing, splits), build)
+    }
+
+    /// The host half of the build: touches no device, so it may run on
+    /// another thread while the driver builds its BVH.
+    pub(super) fn host(
+        scene: Scene,
+        instancing: crate::bvh::Instancing,
+        splits: crate::bvh::Splits,
+    ) -> HostBvh {
+        let bvh = crate::bvh::Bvh::build(&scene, instancing, splits);
         let started = std::time::Instant::now();
         let wide = crate::bvh::WideBvh::new(&bvh);
-        build.own_bvh_ms = bvh.build_ms + started.elapsed().as_secs_f64() * 1e3;
+        let ms = bvh.build_ms + started.elapsed().as_secs_f64() * 1e3;
+        HostBvh {
+            bvh,
+            wide,
+            ms,
+            scene,
+            instancing,
+            splits,
+        }
+    }
+
+    pub(super) fn upload(
+        ctx: &Arc<Context>,
+        host: HostBvh,
+        build: &mut BuildStats,
+    ) -> Result<Self> {
+        let HostBvh {
+            bvh,
+            wide,
+            ms,
+            scene,
+            instancing,
+            splits,
+        } = host;
+        let storage = vk::BufferUsageFlags::STORAGE_BUFFER;
+        build.own_bvh_ms = ms;
         build.own_bvh_bytes = (32 * (bvh.nodes.len() + wide.nodes.len())
             + 48 * bvh.tris.len()
             + 64 * (bvh.instances.len() + wide.instances.len()))
@@ -38,7 +82,7 @@ impl OwnBvh {
             max_steps: bvh.max_visits().min(u32::MAX as u64) as u32,
             max_visits: bvh.max_visits().min(u32::MAX as u64) as u32,
             repeats: bvh.repeats(),
-            scene: scene.clone(),
+            scene,
             instancing,
             splits,
         })
@@ -92,6 +136,12 @@ impl Tracer {
                 scene.instances.len()
             )));
         }
+        // The own BVH's host build runs beside the driver's (build order,
+        // uploads, BLAS and TLAS builds) on its own thread.
+        let host_bvh = options.own_bvh.then(|| {
+            let (scene, instancing, splits) = (scene.clone(), options.instancing, options.splits);
+            std::thread::spawn(move || OwnBvh::host(scene, instancing, splits))
+        });
         let info = ctx.info();
         if KeyTable::new(scene).is_none() {
             return Err(Error::Limit(format!(
@@ -280,9 +330,13 @@ impl Tracer {
                 .collect(),
             id_table: Buffer::upload(ctx, "id table", &plan.id_table, storage)?,
             keys: Arc::new(plan.keys.clone()),
-            own_bvh: options
-                .own_bvh
-                .then(|| OwnBvh::new(ctx, scene, options.instancing, options.splits, &mut build))
+            own_bvh: host_bvh
+                .map(|h| {
+                    let host = h
+                        .join()
+                        .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+                    OwnBvh::upload(ctx, host, &mut build)
+                })
                 .transpose()?,
             vertices: vbuf,
             indices: ibuf,

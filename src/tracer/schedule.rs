@@ -164,6 +164,11 @@ impl Tracer {
         rays: &Rays,
         query: &Query,
     ) -> Result<(HitList, Query, usize, PassTimes)> {
+        // One kernel for the sample and the trace, chosen once.
+        let query = &Query {
+            traversal: self.traversal_for(rays, query)?,
+            ..query.clone()
+        };
         let sample = self.sample_hits(rays, query, 0.995)?;
         let q = Query {
             capacity: sample.capacity,
@@ -477,7 +482,9 @@ impl Tracer {
                 vec![],
             ));
         }
-        let gpu_rays = GpuRays::upload(&self.ctx, rays)?;
+        // Validated by the public entry points; the spread only where the
+        // kernel is still to be chosen by it.
+        let gpu_rays = GpuRays::upload_checked(&self.ctx, rays, needs_spread(query))?;
         if query.output == Output::Exact {
             return self.run_exact(&gpu_rays, query, warmup, frames);
         }
@@ -578,7 +585,9 @@ impl Tracer {
     /// Uploads `rays` and submits their fixed-capacity trace without
     /// waiting for it.
     fn launch(&self, rays: &Rays, query: &Query) -> Result<InFlight<'_>> {
-        let gpu_rays = GpuRays::upload(&self.ctx, rays)?;
+        // Validated by the public entry points; the spread only where the
+        // kernel is still to be chosen by it.
+        let gpu_rays = GpuRays::upload_checked(&self.ctx, rays, needs_spread(query))?;
         let out = GpuHits::new(self, &gpu_rays, query)?;
         let timestamps = Timestamps::new(&self.ctx, 4)?;
         let ((), submitted) = self.ctx.submit("tracing", |cmd| {
@@ -645,6 +654,11 @@ impl Tracer {
         *m = Some(p.clone());
         Ok(p)
     }
+}
+
+/// Whether recording `query` picks its kernel by the rays' packet spread.
+fn needs_spread(query: &Query) -> bool {
+    query.backend == Backend::Compute && query.traversal == Traversal::Auto
 }
 
 /// The passes' GPU times from a frame's four timestamps (ns).

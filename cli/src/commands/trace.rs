@@ -241,6 +241,9 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     let t = std::time::Instant::now();
     let (rays, desc) = a.scene.rays_for(&scene)?;
     timings.since("rays", t);
+    // The compute kernel, chosen once for every trace below (and named in
+    // the summary).
+    query.traversal = tracer.traversal_for(&rays, &query)?;
     // All hits and no --capacity: every hit of every ray, with per-ray
     // slots for what 99.5 % of a sample of the rays need, and the rays
     // that overflow them traced again (Tracer::trace_tiles_complete).
