@@ -51,16 +51,9 @@ impl OwnBvh {
         host: HostBvh,
         build: &mut BuildStats,
     ) -> Result<Self> {
-        let HostBvh {
-            bvh,
-            wide,
-            ms,
-            scene,
-            instancing,
-            splits,
-        } = host;
+        let (bvh, wide) = (&host.bvh, &host.wide);
         let storage = vk::BufferUsageFlags::STORAGE_BUFFER;
-        build.own_bvh_ms = ms;
+        build.own_bvh_ms = host.ms;
         build.own_bvh_bytes = (32 * (bvh.nodes.len() + wide.nodes.len())
             + 48 * bvh.tris.len()
             + 64 * (bvh.instances.len() + wide.instances.len()))
@@ -68,7 +61,7 @@ impl OwnBvh {
         build.own_bvh_levels = if bvh.instances.is_empty() { 1 } else { 2 };
         build.own_bvh_triangles = bvh.triangles as u64;
         build.own_bvh_references = bvh.tris.len() as u64;
-        build.own_bvh_splits = splits;
+        build.own_bvh_splits = host.splits;
         Ok(Self {
             nodes: Buffer::upload(ctx, "BVH nodes", &bvh.nodes, storage)?,
             tris: Buffer::upload(ctx, "BVH triangles", &bvh.tris, storage)?,
@@ -82,9 +75,9 @@ impl OwnBvh {
             max_steps: bvh.max_visits().min(u32::MAX as u64) as u32,
             max_visits: bvh.max_visits().min(u32::MAX as u64) as u32,
             repeats: bvh.repeats(),
-            scene,
-            instancing,
-            splits,
+            scene: host.scene,
+            instancing: host.instancing,
+            splits: host.splits,
         })
     }
 }
