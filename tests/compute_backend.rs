@@ -450,3 +450,44 @@ fn auto_traversal_follows_the_device_and_the_rays() {
         );
     }
 }
+
+/// Unmerged all hits are every triangle the watertight test accepts, so
+/// they cannot depend on which leaves a traversal visits: lanes, packets
+/// (a leaf any lane enters is tested by all) and wide give the same lists
+/// on the stress scenes. stress-edges has rays in the plane y = 0 through
+/// vertex fans in it: with the ray's own origin in the slab test, a box
+/// whose face lies in that plane was left at t = 0 and culled, so lanes
+/// missed fan triangles packets found (ray 2232: 137, 138, 141, 142
+/// against 136 to 142), and the merged crossing's id differed.
+#[test]
+fn every_traversal_reports_the_same_unmerged_hits() {
+    for name in [
+        "stress-edges",
+        "stress-coplanar",
+        "stress-layers",
+        "stress-grazing",
+    ] {
+        let c = stress_case(name).unwrap();
+        let t = tracer(&c.scene);
+        let q = |traversal| Query {
+            backend: Backend::Compute,
+            merge: false,
+            capacity: 256,
+            traversal,
+            ..Query::default()
+        };
+        let lane = t.trace(&c.rays, &q(Traversal::Lane)).unwrap();
+        assert_eq!(lane.overflowed_rays(), 0, "{name}");
+        for traversal in traversals() {
+            let other = t.trace(&c.rays, &q(traversal)).unwrap();
+            if let Some(i) = (0..lane.len()).find(|&i| lane.ray(i) != other.ray(i)) {
+                panic!(
+                    "{name}: ray {i}\n  lane {:?}\n  {traversal:?} {:?}",
+                    lane.ray(i),
+                    other.ray(i)
+                );
+            }
+        }
+    }
+    assert_validation_silent(&ctx());
+}

@@ -30,10 +30,11 @@ void bvh_abort(bool live) {
 
 // Entry distance of the ray into the box, or +inf when it misses within
 // [lo, hi]. The far distance is widened by 2 ulps x 3 (Ize 2013) so
-// rounding cannot cull a box the ray touches.
-float box_entry(vec3 org, vec3 inv, vec3 blo, vec3 bhi, float lo, float hi) {
-    vec3 t0 = (blo - org) * inv;
-    vec3 t1 = (bhi - org) * inv;
+// rounding cannot cull a box the ray touches. olo and ohi are the ray's
+// origin as the low and the high planes see it (RaySetup).
+float box_entry(vec3 olo, vec3 ohi, vec3 inv, vec3 blo, vec3 bhi, float lo, float hi) {
+    vec3 t0 = (blo - olo) * inv;
+    vec3 t1 = (bhi - ohi) * inv;
     vec3 tn = min(t0, t1);
     vec3 tf = max(t0, t1);
     float tnear = max(max(tn.x, tn.y), max(tn.z, lo));
@@ -85,8 +86,10 @@ struct RaySetup {
     uvec3 k;
     vec3 s;
     vec3 inv;
+    vec3 olo, ohi;
 };
-RaySetup ray_setup(vec3 dir) {
+RaySetup ray_setup(Ray r) {
+    vec3 dir = r.dir;
     vec3 ad = abs(dir);
     uint kz = ad.x > ad.y ? (ad.x > ad.z ? 0u : 2u) : (ad.y > ad.z ? 1u : 2u);
     uint kx = (kz + 1u) % 3u, ky = (kx + 1u) % 3u;
@@ -101,6 +104,21 @@ RaySetup ray_setup(vec3 dir) {
         if (ad[i] < 1e-30) safe[i] = dir[i] < 0.0 ? -1e-30 : 1e-30;
     }
     rs.inv = 1.0 / safe;
+    // Along an axis the ray does not move (inv = +-1e30), a slab holds the
+    // ray where blo <= origin <= bhi, faces included; but with the origin
+    // itself a face in the ray's own plane gives 0 x 1e30 = 0, as if the
+    // ray left the box at t = 0, so boxes on one side of that plane were
+    // culled and those on the other entered. At a vertex fan in the plane
+    // which triangles reported (and so the merged crossing's id) then
+    // depended on which leaves a traversal visited. The origin moved by a
+    // hair towards each plane makes the faces inside: 2^-22 of the
+    // coordinate (at least one f32 ulp, so the sum moves) plus 1e-12 for a
+    // zero coordinate (x 1e30 still past any t). Axes the ray moves along
+    // keep the origin itself: the same test as before, bit for bit.
+    vec3 o = r.origin;
+    vec3 pad = vec3(lessThan(ad, vec3(1e-30))) * (abs(o) * 2.384185791015625e-7 + 1e-12);
+    rs.olo = o + pad;
+    rs.ohi = o - pad;
     return rs;
 }
 
@@ -187,13 +205,14 @@ BvhRef bvh_ref_at(uint i) {
 
 // Entry distances of the ray into inner node n's two children (+inf:
 // missed), and the children: the one entered next needs no second load.
-vec2 bvh_child_entries(BvhRef n, vec3 org, vec3 inv, float lo, float limit, out BvhRef cl,
+vec2 bvh_child_entries(BvhRef n, RaySetup rs, float lo, float limit, out BvhRef cl,
                        out BvhRef cr) {
     BvhNode l = bvh_node_at(n.first);
     BvhNode r = bvh_node_at(n.first + 1u);
     cl = bvh_ref(l);
     cr = bvh_ref(r);
-    return vec2(box_entry(org, inv, l.lo, l.hi, lo, limit), box_entry(org, inv, r.lo, r.hi, lo, limit));
+    return vec2(box_entry(rs.olo, rs.ohi, rs.inv, l.lo, l.hi, lo, limit),
+                box_entry(rs.olo, rs.ohi, rs.inv, r.lo, r.hi, lo, limit));
 }
 
 // Every triangle of leaf n against the ray, hits to bvh_candidate.
@@ -225,7 +244,7 @@ Ray bvh_to_object(BvhInstance b, Ray w) {
 BvhRef bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uint inst) {
     BvhInstance b = BvhInstanceRef(pc.bvh_instances + BVH_INSTANCE_SIZE * uint64_t(i)).v;
     r = bvh_to_object(b, world);
-    rs = ray_setup(r.dir);
+    rs = ray_setup(r);
     inst = b.inst;
     return bvh_ref_at(b.root);
 }
@@ -253,7 +272,7 @@ BvhRef bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uint inst) {
 void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool live) {
     // The ray in the space being traversed: world, or an instance's.
     Ray r = world;
-    RaySetup world_rs = ray_setup(r.dir);
+    RaySetup world_rs = ray_setup(r);
     RaySetup rs = world_rs;
     uint inst = 0u;
     uint stack[BVH_STACK];
@@ -263,7 +282,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     float lo_ = live ? lo : 1.0;
     BvhNode root = BvhNodeRef(pc.bvh_nodes).v;
     BvhRef n = bvh_ref(root);
-    bool go = subgroupAny(!isinf(box_entry(r.origin, rs.inv, root.lo, root.hi, lo_, limit)));
+    bool go = subgroupAny(!isinf(box_entry(rs.olo, rs.ohi, rs.inv, root.lo, root.hi, lo_, limit)));
     uint steps = bvh_max_steps();
     while (go) {
         if (steps-- == 0u) {
@@ -280,7 +299,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
             bvh_leaf(ray, r, rs, n, inst, st, lo_, limit);
         } else {
             BvhRef cl, cr;
-            vec2 e = bvh_child_entries(n, r.origin, rs.inv, lo_, limit, cl, cr);
+            vec2 e = bvh_child_entries(n, rs, lo_, limit, cl, cr);
             float el = e.x, er = e.y;
             bool hl = !isinf(el), hr = !isinf(er);
             bool anyl = subgroupAny(hl), anyr = subgroupAny(hr);
@@ -368,7 +387,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     uint lane = gl_SubgroupInvocationID;
     uint base = gl_SubgroupID * BVH_STACK;
     Ray r = world;
-    RaySetup world_rs = ray_setup(r.dir);
+    RaySetup world_rs = ray_setup(r);
     RaySetup rs = world_rs;
     uint inst = 0u;
     uint sp = 0u;
@@ -395,7 +414,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
             float e = 1.0 / 0.0;
             if (lane < 8u) {
                 c = bvh_node_at(n.first * 8u + lane);
-                if (c.count != BVH_WIDE_EMPTY) e = box_entry(r.origin, rs.inv, c.lo, c.hi, lo, limit);
+                if (c.count != BVH_WIDE_EMPTY) e = box_entry(rs.olo, rs.ohi, rs.inv, c.lo, c.hi, lo, limit);
             }
             bool h = !isinf(e);
             uint nh = subgroupBallotBitCount(subgroupBallot(h));
@@ -444,7 +463,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
 void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool live) {
     // The ray in the space being traversed: world, or an instance's.
     Ray r = world;
-    RaySetup world_rs = ray_setup(r.dir);
+    RaySetup world_rs = ray_setup(r);
     RaySetup rs = world_rs;
     uint inst = 0u;
     // Pushed nodes with the ray's entry distance into each: a pop tests it
@@ -454,7 +473,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     uint sp = 0u;
     float limit = hi;
     BvhNode root = BvhNodeRef(pc.bvh_nodes).v;
-    if (isinf(box_entry(r.origin, rs.inv, root.lo, root.hi, lo, limit))) return;
+    if (isinf(box_entry(rs.olo, rs.ohi, rs.inv, root.lo, root.hi, lo, limit))) return;
     BvhRef n = bvh_ref(root);
     uint steps = bvh_max_steps();
     while (true) {
@@ -471,7 +490,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
             bvh_leaf(ray, r, rs, n, inst, st, lo, limit);
         } else {
             BvhRef cl, cr;
-            vec2 e = bvh_child_entries(n, r.origin, rs.inv, lo, limit, cl, cr);
+            vec2 e = bvh_child_entries(n, rs, lo, limit, cl, cr);
             float el = e.x, er = e.y;
             bool left_first = el <= er;
             float en = min(el, er), ef = max(el, er);
