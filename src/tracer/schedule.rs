@@ -137,14 +137,7 @@ impl Tracer {
             traversal: self.traversal_for(rays, query)?,
             ..query.clone()
         };
-        query.validate()?;
-        rays.validate()?;
-        self.run_tiles(rays, query, 0, 1, tile_rays, |start, hits, t| {
-            let mut times = PassTimes::default();
-            for x in &t {
-                times.add(x);
-            }
-            let times = &times;
+        self.tiles_timed(rays, query, tile_rays, |start, hits, times| {
             let n = hits.len();
             let (hits, redone, again) = self.complete(&rays.rays[start..start + n], hits, query)?;
             let mut t = *times;
@@ -362,11 +355,22 @@ impl Tracer {
         &self,
         rays: &Rays,
         query: &Query,
+        each: impl FnMut(usize, HitList, &PassTimes) -> Result<()>,
+    ) -> Result<()> {
+        self.tiles_timed(rays, query, usize::MAX, each)
+    }
+
+    /// `trace_tiles_timed` in launches of at most `most` rays.
+    fn tiles_timed(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        most: usize,
         mut each: impl FnMut(usize, HitList, &PassTimes) -> Result<()>,
     ) -> Result<()> {
         query.validate()?;
         rays.validate()?;
-        self.run_tiles(rays, query, 0, 1, usize::MAX, |start, hits, t| {
+        self.run_tiles(rays, query, 0, 1, most, |start, hits, t| {
             let mut sum = PassTimes::default();
             for x in &t {
                 sum.add(x);
@@ -484,7 +488,7 @@ impl Tracer {
         }
         // Validated by the public entry points; the spread only where the
         // kernel is still to be chosen by it.
-        let gpu_rays = GpuRays::upload_checked(&self.ctx, rays, needs_spread(query))?;
+        let gpu_rays = GpuRays::upload_validated(&self.ctx, rays, needs_spread(query))?;
         if query.output == Output::Exact {
             return self.run_exact(&gpu_rays, query, warmup, frames);
         }
@@ -587,7 +591,7 @@ impl Tracer {
     fn launch(&self, rays: &Rays, query: &Query) -> Result<InFlight<'_>> {
         // Validated by the public entry points; the spread only where the
         // kernel is still to be chosen by it.
-        let gpu_rays = GpuRays::upload_checked(&self.ctx, rays, needs_spread(query))?;
+        let gpu_rays = GpuRays::upload_validated(&self.ctx, rays, needs_spread(query))?;
         let out = GpuHits::new(self, &gpu_rays, query)?;
         let timestamps = Timestamps::new(&self.ctx, 4)?;
         let ((), submitted) = self.ctx.submit("tracing", |cmd| {
