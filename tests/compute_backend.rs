@@ -314,11 +314,12 @@ fn culling_keeps_the_records_of_keep_n_without_a_probe() {
 
 #[test]
 fn a_traversal_past_the_step_guard_is_an_error() {
-    // The guard: one visit per node and instance entry, the flattened size.
+    // The guard: one visit per node and instance entry, the flattened size,
+    // and the step into each tree.
     let sheets = Scene::load("builtin:sheets").unwrap();
     let two = multihit::bvh::Bvh::build(&sheets, Instancing::TwoLevel, Splits::Spatial);
     let flat = multihit::bvh::Bvh::build(&sheets, Instancing::Flatten, Splits::Spatial);
-    assert_eq!(flat.max_visits(), flat.nodes.len() as u64);
+    assert_eq!(flat.max_visits(), flat.nodes.len() as u64 + 1);
     assert!(two.max_visits() < two.nodes.len() as u64 * sheets.instances.len() as u64);
     assert!(two.max_visits() > two.nodes.len() as u64);
     let scene = Scene::load("builtin:shells").unwrap();
@@ -487,6 +488,55 @@ fn every_traversal_reports_the_same_unmerged_hits() {
                     other.ray(i)
                 );
             }
+        }
+    }
+    assert_validation_silent(&ctx());
+}
+
+/// A scene small enough that its whole BVH is one leaf (the root): every
+/// traversal finds its hits in the step bound `Bvh::max_visits` gives,
+/// which counts that one node.
+#[test]
+fn a_tree_that_is_one_leaf_is_traversed_within_its_step_bound() {
+    use multihit::scene::{Geometry, Instance, Mesh};
+    for n in 1..=4u32 {
+        // n parallel squares' halves at z = 0, -1, ...: one triangle each.
+        let mut p = Vec::new();
+        let mut tris = Vec::new();
+        for k in 0..n {
+            let z = -(k as f32);
+            let b = p.len() as u32;
+            p.extend([[-1.0, -1.0, z], [1.0, -1.0, z], [-1.0, 1.0, z]]);
+            tris.push([b, b + 1, b + 2]);
+        }
+        let scene = Scene::new(
+            "one-leaf",
+            vec![Mesh {
+                name: "one-leaf".into(),
+                geometries: vec![Geometry::new(&p, &tris).unwrap()],
+            }],
+            vec![Instance {
+                name: "one-leaf".into(),
+                mesh: 0,
+                transform: glam::DAffine3::IDENTITY,
+            }],
+        )
+        .unwrap();
+        let t = tracer(&scene);
+        let rays = Rays::from_list(vec![
+            multihit::Ray::new([-0.5, -0.5, 1.0], [0.0, 0.0, -1.0]),
+            multihit::Ray::new([0.9, 0.9, 1.0], [0.0, 0.0, -1.0]),
+        ])
+        .unwrap();
+        for traversal in traversals() {
+            let q = Query {
+                backend: Backend::Compute,
+                traversal,
+                ..Query::default()
+            };
+            let hits = t.trace(&rays, &q).unwrap();
+            assert_eq!(hits.ray(0).len(), n as usize, "{n} {traversal:?}");
+            assert_eq!(hits.ray(1).len(), 0, "{n} {traversal:?}");
         }
     }
     assert_validation_silent(&ctx());

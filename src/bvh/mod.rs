@@ -89,12 +89,15 @@ impl Bvh {
 
     /// The most loop steps one traversal can take: each node is visited at
     /// most once per entry of its tree, so the instance BVH's nodes plus,
-    /// for each instance, its mesh BVH's (the flattened node count). The
-    /// kernels end a traversal past it as a bug (`BvhStatus` in bvh.glsl).
+    /// for each instance, its mesh BVH's (the flattened node count), plus
+    /// one per tree: the wide kernel enters a tree through a group of its
+    /// own, a step beside the leaf when the root is one. The kernels end a
+    /// traversal past it as a bug (`BvhStatus` in bvh.glsl).
     pub fn max_visits(&self) -> u64 {
-        // Nodes of the tree under `root`, stopping at instance leaves.
+        // Nodes of the tree under `root`, stopping at instance leaves, and
+        // the step into it.
         let subtree = |root: u32| {
-            let (mut n, mut stack) = (0u64, vec![root]);
+            let (mut n, mut stack) = (1u64, vec![root]);
             while let Some(i) = stack.pop() {
                 n += 1;
                 let node = &self.nodes[i as usize];
@@ -105,7 +108,7 @@ impl Bvh {
             n
         };
         if self.instances.is_empty() {
-            return self.nodes.len() as u64;
+            return self.nodes.len() as u64 + 1;
         }
         let mut mesh_nodes = HashMap::new();
         let meshes: u64 = self
