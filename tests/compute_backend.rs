@@ -355,6 +355,103 @@ fn compute_backend_needs_its_bvh() {
     assert!(e.contains("own_bvh"), "{e}");
 }
 
+/// A tracer without the driver's BVH: the compute backend's hits are the
+/// same as a full tracer's (also after moving instances), no BLAS is
+/// built, and the driver's backends are refused by name.
+#[test]
+fn a_compute_only_tracer_traces_the_same_hits_and_refuses_the_driver_backends() {
+    let scene = Scene::load("builtin:sheets").unwrap();
+    let rays = Rays::camera(&scene.camera, 16, 16).unwrap();
+    let full = tracer(&scene);
+    let only = BuildOptions {
+        compute_only: true,
+        ..Default::default()
+    };
+    let mut lean = Tracer::with_options(&ctx(), &scene, only).unwrap();
+    assert_eq!(lean.build_stats().blas_count, 0);
+    assert_eq!(lean.build_stats().accel.blas_bytes, 0);
+    assert!(lean.build_stats().own_bvh_bytes > 0);
+    let q = Query {
+        backend: Backend::Compute,
+        max_hits: MaxHits::All,
+        ..Query::default()
+    };
+    let a = full.trace(&rays, &q).unwrap();
+    let b = lean.trace(&rays, &q).unwrap();
+    assert!((0..a.len()).all(|i| a.ray(i) == b.ray(i)));
+    assert!((0..a.len()).map(|i| a.ray(i).len()).sum::<usize>() > 100);
+    for backend in [Backend::Pipeline, Backend::RayQuery, Backend::Wgsl] {
+        let q = Query { backend, ..q };
+        let e = lean.trace(&rays, &q).unwrap_err();
+        assert!(matches!(e, multihit::Error::Query(_)), "{e}");
+        assert!(e.to_string().contains("compute_only"), "{e}");
+    }
+    // Moved instances: the own BVH is built again, no TLAS.
+    let moved: Vec<_> = scene
+        .instances
+        .iter()
+        .map(|i| glam::DAffine3::from_translation(glam::DVec3::new(0.0, 0.1, 0.0)) * i.transform)
+        .collect();
+    let mut full = full;
+    full.update_transforms(&moved).unwrap();
+    lean.update_transforms(&moved).unwrap();
+    let a = full.trace(&rays, &q).unwrap();
+    let b = lean.trace(&rays, &q).unwrap();
+    assert!((0..a.len()).all(|i| a.ray(i) == b.ray(i)));
+    assert_validation_silent(&ctx());
+}
+
+/// Pipelines made ahead (`with_pipelines`, `prepare`) are the ones the
+/// traces use: no pipeline is created at the first trace, the hits are
+/// the same, and a query the tracer cannot run is refused up front.
+#[test]
+fn pipelines_made_during_the_build_serve_the_traces() {
+    let scene = Scene::load("builtin:grid").unwrap();
+    let rays = Rays::camera(&scene.camera, 16, 16).unwrap();
+    let mut q = Query {
+        backend: Backend::Compute,
+        max_hits: MaxHits::N(4),
+        sort: SortMode::PostPass,
+        ..Query::default()
+    };
+    q.traversal = Tracer::traversal_for_scene(&ctx(), &scene, &rays, &q).unwrap();
+    assert_ne!(q.traversal, Traversal::Auto);
+    let only = BuildOptions {
+        compute_only: true,
+        ..Default::default()
+    };
+    let t = Tracer::with_pipelines(&ctx(), &scene, only, std::slice::from_ref(&q)).unwrap();
+    let made = t.pipeline_ms();
+    assert!(made > 0.0);
+    let hits = t.trace(&rays, &q).unwrap();
+    assert_eq!(t.pipeline_ms(), made, "a pipeline was made at the trace");
+    let plain = tracer(&scene).trace(&rays, &q).unwrap();
+    assert!((0..hits.len()).all(|i| hits.ray(i) == plain.ray(i)));
+    // prepare on a built tracer: the same, for another query.
+    let cull = Query {
+        method: Method::Cull,
+        sort: SortMode::Progressive,
+        ..q.clone()
+    };
+    t.prepare(&cull).unwrap();
+    let made = t.pipeline_ms();
+    t.trace(&rays, &cull).unwrap();
+    assert_eq!(t.pipeline_ms(), made);
+    // What the tracer cannot run, refused before any trace.
+    let pipeline = Query {
+        backend: Backend::Pipeline,
+        ..Query::default()
+    };
+    let e = t.prepare(&pipeline).unwrap_err().to_string();
+    assert!(e.contains("compute_only"), "{e}");
+    let e = Tracer::with_pipelines(&ctx(), &scene, BuildOptions::default(), &[q])
+        .err()
+        .expect("no own BVH for the compute query")
+        .to_string();
+    assert!(e.contains("own_bvh"), "{e}");
+    assert_validation_silent(&ctx());
+}
+
 #[test]
 fn compute_next_hit_and_first_hit_are_exact_and_eps_retrace_like_the_ray_query_one() {
     for name in ["shells", "grid", "m35"] {

@@ -648,7 +648,8 @@ fn bad_solid_and_field_input() {
 }
 
 /// `trace --timings` names every step on standard error and in json
-/// output, and the steps add up to no more than the whole.
+/// output, and the steps (less those beside others) add up to no more
+/// than the whole.
 #[test]
 fn trace_timings_name_every_step() {
     let out = temp("timed.json", b"");
@@ -689,7 +690,21 @@ fn trace_timings_name_every_step() {
         .find_map(|l| l.trim().strip_prefix("total (wall)"))
         .and_then(|v| v.trim().parse().ok())
         .expect("a total");
-    let parts: f64 = t.values().filter_map(|v| v.as_f64()).sum();
+    // Steps on another thread (scene load beside the device, pipelines
+    // beside the own BVH's build) are listed apart and not summed.
+    let beside: Vec<&str> = t["beside"]
+        .as_array()
+        .expect("a beside list")
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert!(beside.contains(&"scene load"), "{beside:?}");
+    assert!(beside.contains(&"pipeline creation"), "{beside:?}");
+    let parts: f64 = t
+        .iter()
+        .filter(|(k, _)| !beside.contains(&k.as_str()))
+        .filter_map(|(_, v)| v.as_f64())
+        .sum();
     assert!(
         parts <= total * 1.02 + 1.0,
         "steps {parts} ms > total {total} ms"

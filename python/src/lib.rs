@@ -316,8 +316,11 @@ impl Tracer {
         let backend = backend_of(backend)?;
         let ctx = context(py, device)?;
         let s = scene.inner.clone();
+        // A tracer traces with its one backend: the compute backend's
+        // skips the driver's BVH.
         let options = BuildOptions {
             own_bvh: backend == Backend::Compute,
+            compute_only: backend == Backend::Compute,
             ..Default::default()
         };
         let tracer = detached(py, move || {

@@ -174,7 +174,14 @@ impl Launch {
     /// The pipeline of `stages`: a ray tracing pipeline, or the kernel's
     /// compute pipeline as its variant needs (the TLAS bound for ray
     /// queries, a descriptor set for WGSL, neither for the own BVH).
-    pub(crate) fn build(ctx: &Arc<Context>, tlas: &AccelStruct, stages: &Stages) -> Result<Self> {
+    /// `tlas` is None for a tracer built `compute_only`, which
+    /// `GpuHits::allocate` lets run the compute kernels only.
+    pub(crate) fn build(
+        ctx: &Arc<Context>,
+        tlas: Option<&AccelStruct>,
+        stages: &Stages,
+    ) -> Result<Self> {
+        let tlas = || tlas.ok_or_else(|| Error::Internal("a driver pass without a TLAS".into()));
         match *stages {
             Stages::Pipeline {
                 raygen,
@@ -182,7 +189,7 @@ impl Launch {
                 closest_hit,
             } => Self::pipeline(
                 ctx,
-                tlas,
+                tlas()?,
                 &RtShaders {
                     raygen: spirv(&raygen)?,
                     miss: spirv(&Variant::of(Source::GatherMiss))?,
@@ -192,7 +199,7 @@ impl Launch {
             ),
             Stages::Kernel(v) if v.source == Source::GatherWgsl => Self::wgsl(ctx, spirv(&v)?),
             Stages::Kernel(v) if v.own_bvh.is_some() => Self::compute(ctx, spirv(&v)?),
-            Stages::Kernel(v) => Self::ray_query(ctx, tlas, spirv(&v)?),
+            Stages::Kernel(v) => Self::ray_query(ctx, tlas()?, spirv(&v)?),
         }
     }
 

@@ -41,6 +41,11 @@ pub struct BuildOptions {
     pub instancing: Instancing,
     /// How that BVH splits its nodes.
     pub splits: Splits,
+    /// Build the own BVH only (implies `own_bvh`): no build order, no
+    /// driver BLAS or TLAS, so only the compute backend traces (the
+    /// others are refused). A call that only traces with it saves the
+    /// driver's build: 40 ms of m35's on lavapipe, and its device memory.
+    pub compute_only: bool,
 }
 
 /// How the own BVH handles instances.

@@ -122,7 +122,23 @@ impl Tracer {
     /// Uploads `scene` and builds its acceleration structures as `options`
     /// say. Hits (and their ids) are the same for every option.
     pub fn with_options(ctx: &Arc<Context>, scene: &Scene, options: BuildOptions) -> Result<Self> {
+        Self::with_pipelines(ctx, scene, options, &[])
+    }
+
+    /// `with_options`, and the pipelines `queries` use ([`Tracer::prepare`])
+    /// created while the own BVH builds on another thread: a driver that
+    /// compiles on one core (lavapipe's SPIR-V to NIR, 66 ms for m35's
+    /// packet kernel) then fills the core the build leaves idle.
+    pub fn with_pipelines(
+        ctx: &Arc<Context>,
+        scene: &Scene,
+        options: BuildOptions,
+        queries: &[Query],
+    ) -> Result<Self> {
         scene.validate()?;
+        for q in queries {
+            q.validate()?;
+        }
         if scene.instances.len() >= 1 << 24 {
             return Err(Error::Limit(format!(
                 "{} instances; at most 2^24 fit a TLAS custom index",
@@ -131,7 +147,7 @@ impl Tracer {
         }
         // The own BVH's host build runs beside the driver's (build order,
         // uploads, BLAS and TLAS builds) on its own thread.
-        let host_bvh = options.own_bvh.then(|| {
+        let host_bvh = (options.own_bvh || options.compute_only).then(|| {
             let (scene, instancing, splits) = (scene.clone(), options.instancing, options.splits);
             std::thread::spawn(move || OwnBvh::host(scene, instancing, splits))
         });
@@ -143,9 +159,18 @@ impl Tracer {
                 scene.instance_triangle_count()
             )));
         }
+        // Without the driver's BVH the caller's order is the build order.
+        let plan_options = BuildOptions {
+            order: if options.compute_only {
+                crate::BuildOrder::File
+            } else {
+                options.order
+            },
+            ..options
+        };
         let plan = BuildPlan::new(
             scene,
-            options,
+            plan_options,
             BlasLimits {
                 max_geometries: info.max_geometry_count,
                 max_primitives: info.max_primitive_count,
@@ -272,10 +297,21 @@ impl Tracer {
             order_ms: plan.order_ms,
             ..Default::default()
         };
-        let blases = build_blases(ctx, &blas_inputs, true, &mut build.accel)?;
+        let blases = if options.compute_only {
+            merged.clear();
+            build.blas_count = 0;
+            build.tlas_instance_count = 0;
+            Vec::new()
+        } else {
+            build_blases(ctx, &blas_inputs, true, &mut build.accel)?
+        };
         drop(transforms_buf);
-        let tlas_instances: Vec<TlasEntry> = plan
-            .entries
+        let entries = if options.compute_only {
+            &[][..]
+        } else {
+            &plan.entries[..]
+        };
+        let tlas_instances: Vec<TlasEntry> = entries
             .iter()
             .enumerate()
             .map(|(c, e)| TlasEntry {
@@ -291,7 +327,9 @@ impl Tracer {
             })
             .collect();
         let raw: Vec<TlasInstance> = tlas_instances.iter().map(|x| x.raw).collect();
-        let tlas = build_tlas(ctx, &raw, &mut build.accel)?;
+        let tlas = (!options.compute_only)
+            .then(|| build_tlas(ctx, &raw, &mut build.accel))
+            .transpose()?;
         build.vertex_bytes = vbuf.size();
         build.index_bytes = ibuf.size();
         // Build-order triangles are needed again only to rebuild merged BLASes.
@@ -299,7 +337,7 @@ impl Tracer {
         build.build_index_bytes = build_indices.as_ref().map_or(0, |b| b.size());
         build.id_table_bytes = 4 * plan.id_table.len() as u64;
         let storage = vk::BufferUsageFlags::empty();
-        Ok(Self {
+        let mut tracer = Self {
             ctx: ctx.clone(),
             geometry_table: Buffer::upload(ctx, "geometry table", &geometry_table, storage)?,
             geometry_words: Buffer::upload(
@@ -323,14 +361,7 @@ impl Tracer {
                 .collect(),
             id_table: Buffer::upload(ctx, "id table", &plan.id_table, storage)?,
             keys: Arc::new(plan.keys.clone()),
-            own_bvh: host_bvh
-                .map(|h| {
-                    let host = h
-                        .join()
-                        .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-                    OwnBvh::upload(ctx, host, &mut build)
-                })
-                .transpose()?,
+            own_bvh: None,
             vertices: vbuf,
             indices: ibuf,
             blases,
@@ -350,7 +381,21 @@ impl Tracer {
             sorts: Mutex::default(),
             scan: Mutex::default(),
             pipeline_ms: Mutex::default(),
-        })
+        };
+        for q in queries {
+            // The own BVH is still building where there will be one.
+            if q.backend != Backend::Compute || host_bvh.is_none() {
+                tracer.check_backend(q.backend)?;
+            }
+            tracer.prepare_passes(q)?;
+        }
+        if let Some(h) = host_bvh {
+            let host = h
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+            tracer.own_bvh = Some(OwnBvh::upload(ctx, host, &mut tracer.build)?);
+        }
+        Ok(tracer)
     }
 
     /// Moves the scene's instances: `transforms[i]` for instance i (all of
@@ -430,12 +475,13 @@ impl Tracer {
         self.instance_table = upload_instance_table(&self.ctx, &entries)?;
         let raw: Vec<TlasInstance> = self.tlas_instances.iter().map(|x| x.raw).collect();
         let mut stats = AccelStats::default();
-        let tlas = build_tlas(&self.ctx, &raw, &mut stats)?;
+        if self.tlas.is_some() {
+            self.tlas = Some(build_tlas(&self.ctx, &raw, &mut stats)?);
+        }
         self.traversals
             .get_mut()
             .expect("pipeline cache poisoned")
             .clear();
-        self.tlas = tlas;
         // The compute backend's BVH is built again around the moved scene.
         if let Some(own) = self.own_bvh.take() {
             let mut moved = own.scene;

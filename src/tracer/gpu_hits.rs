@@ -76,7 +76,10 @@ impl GpuHits {
             let set = DescriptorSet::new(
                 ctx,
                 vk::ShaderStageFlags::COMPUTE,
-                &tracer.tlas,
+                tracer
+                    .tlas
+                    .as_ref()
+                    .ok_or_else(|| Error::Internal("the WGSL kernel without a TLAS".into()))?,
                 &[
                     &params,
                     ray_buf,
@@ -119,13 +122,7 @@ impl GpuHits {
         slots: u64,
         csr: Option<ScanBuffers>,
     ) -> Result<Self> {
-        if query.backend == Backend::Compute && tracer.own_bvh.is_none() {
-            return Err(Error::Query(
-                "the compute backend traverses the library's own BVH: build the tracer with \
-                 BuildOptions { own_bvh: true, .. }"
-                    .into(),
-            ));
-        }
+        tracer.check_backend(query.backend)?;
         let ctx = &tracer.ctx;
         let hit_bytes = slots * query.record_size();
         let gpu = |what, bytes| {

@@ -138,7 +138,8 @@ pub struct Tracer {
     /// (`BuildOptions::own_bvh`).
     own_bvh: Option<OwnBvh>,
     blases: Vec<AccelStruct>,
-    tlas: AccelStruct,
+    /// None when built `compute_only`.
+    tlas: Option<AccelStruct>,
     /// The TLAS entries, in build order (custom index = position).
     tlas_instances: Vec<TlasEntry>,
     /// Merged BLASes, rebuilt when their parts move.

@@ -49,25 +49,11 @@ impl Tracer {
                 "these GpuHits were made before update_transforms: make new ones".into(),
             ));
         }
-        let mode = match query.method {
-            Method::Cull => GatherMode::Cull,
-            _ => GatherMode::Keep,
-        };
         let walk = match query.backend {
             Backend::Compute => self.resolve_traversal(query.traversal, rays)?,
             _ => Traversal::Auto,
         };
-        let traversal = self.traversal(query, mode, walk)?;
-        // After culling, the tie probe revisits the rays it flagged; the
-        // compute backend's culling keeps the probe's interval in its own
-        // traversal (gather.comp) and flags none.
-        let probe = (mode == GatherMode::Cull && query.backend != Backend::Compute)
-            .then(|| self.traversal(query, GatherMode::Probe, walk))
-            .transpose()?;
-        let gathers = matches!(query.method, Method::Gather | Method::Cull);
-        let sort = (gathers && query.sort == SortMode::PostPass)
-            .then(|| self.sort_pass(query.layout, query.barycentrics))
-            .transpose()?;
+        let (traversal, probe, sort) = self.passes(query, walk)?;
         // Zero the tile counters and the traversal guard's count (one
         // barrier for both) before the passes use them.
         let (mut push, mut probe_push) = (out.push, out.push);
@@ -113,6 +99,74 @@ impl Tracer {
         Ok(())
     }
 
+    /// The pipelines of `query`'s passes with the compute kernel `walk`
+    /// (`Traversal::Auto` for the driver's backends): the traversal,
+    /// culling's tie probe, the post-pass sort.
+    #[allow(clippy::type_complexity)]
+    fn passes(
+        &self,
+        query: &Query,
+        walk: Traversal,
+    ) -> Result<(Arc<Launch>, Option<Arc<Launch>>, Option<Arc<SortPass>>)> {
+        let mode = match query.method {
+            Method::Cull => GatherMode::Cull,
+            _ => GatherMode::Keep,
+        };
+        let traversal = self.traversal(query, mode, walk)?;
+        // After culling, the tie probe revisits the rays it flagged; the
+        // compute backend's culling keeps the probe's interval in its own
+        // traversal (gather.comp) and flags none.
+        let probe = (mode == GatherMode::Cull && query.backend != Backend::Compute)
+            .then(|| self.traversal(query, GatherMode::Probe, walk))
+            .transpose()?;
+        let gathers = matches!(query.method, Method::Gather | Method::Cull);
+        let sort = (gathers && query.sort == SortMode::PostPass)
+            .then(|| self.sort_pass(query.layout, query.barycentrics))
+            .transpose()?;
+        Ok((traversal, probe, sort))
+    }
+
+    /// Creates the pipelines a trace of `query` uses now, not at its first
+    /// trace: to keep driver compilation out of a timed loop, or, through
+    /// [`Tracer::with_pipelines`], to hide it behind the own BVH's build.
+    /// The compute backend's kernel is the query's traversal; `Auto` picks
+    /// by the rays, so resolve it first ([`Tracer::traversal_for`]), or it
+    /// is taken as coherent rays' (packets on CPU devices).
+    pub fn prepare(&self, query: &Query) -> Result<()> {
+        self.check_backend(query.backend)?;
+        self.prepare_passes(query)
+    }
+
+    /// `prepare` before the own BVH is on the device (no kernel reads it
+    /// at creation).
+    pub(super) fn prepare_passes(&self, query: &Query) -> Result<()> {
+        query.validate()?;
+        let walk = match query.backend {
+            Backend::Compute => query.traversal.resolve(self.ctx.info(), true)?,
+            _ => Traversal::Auto,
+        };
+        self.passes(query, walk).map(|_| ())
+    }
+
+    /// Whether this tracer has the BVH `backend` traverses.
+    pub(super) fn check_backend(&self, backend: Backend) -> Result<()> {
+        if backend == Backend::Compute && self.own_bvh.is_none() {
+            return Err(Error::Query(
+                "the compute backend traverses the library's own BVH: build the tracer with \
+                 BuildOptions { own_bvh: true, .. }"
+                    .into(),
+            ));
+        }
+        if backend != Backend::Compute && self.tlas.is_none() {
+            return Err(Error::Query(format!(
+                "the {} backend traverses the driver's BVH, which a tracer built with \
+                 BuildOptions {{ compute_only: true, .. }} does not have",
+                backend.name()
+            )));
+        }
+        Ok(())
+    }
+
     /// The traversal pass for a query, built once and cached.
     pub(super) fn traversal(
         &self,
@@ -135,7 +189,7 @@ impl Tracer {
         }
         let stages = traversal_stages(q, mode, walk, Ballots::of(self.ctx.info()))?;
         let started = std::time::Instant::now();
-        let p = Arc::new(Launch::build(&self.ctx, &self.tlas, &stages)?);
+        let p = Arc::new(Launch::build(&self.ctx, self.tlas.as_ref(), &stages)?);
         self.timed_pipeline(started);
         m.insert(key, p.clone());
         Ok(p)

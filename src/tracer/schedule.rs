@@ -96,12 +96,19 @@ impl Tracer {
     /// overflowed rays, a warm-up) given it use the same kernel, so one
     /// pipeline, not two.
     pub fn traversal_for(&self, rays: &Rays, query: &Query) -> Result<Traversal> {
-        if query.backend != Backend::Compute || query.traversal != Traversal::Auto {
-            return Ok(query.traversal);
-        }
-        let width = launch_width(rays.len(), rays.image.map(|i| i.0));
-        let coherent = rays.packet_spread(width).suits_packets(self.scale);
-        query.traversal.resolve(self.ctx.info(), coherent)
+        pick_traversal(self.ctx.info(), self.scale, rays, query)
+    }
+
+    /// `traversal_for` before the tracer of `scene` exists: to name the
+    /// kernel whose pipeline [`Tracer::with_pipelines`] makes during the
+    /// build.
+    pub fn traversal_for_scene(
+        ctx: &Context,
+        scene: &Scene,
+        rays: &Rays,
+        query: &Query,
+    ) -> Result<Traversal> {
+        pick_traversal(ctx.info(), scene.scale(), rays, query)
     }
 
     /// `trace_tiles` with `trace_complete`'s guarantee: every hit of every
@@ -658,6 +665,21 @@ impl Tracer {
         *m = Some(p.clone());
         Ok(p)
     }
+}
+
+/// `Tracer::traversal_for` on a device, for a scene of this scale.
+fn pick_traversal(
+    info: &crate::vk::DeviceInfo,
+    scale: f64,
+    rays: &Rays,
+    query: &Query,
+) -> Result<Traversal> {
+    if query.backend != Backend::Compute || query.traversal != Traversal::Auto {
+        return Ok(query.traversal);
+    }
+    let width = launch_width(rays.len(), rays.image.map(|i| i.0));
+    let coherent = rays.packet_spread(width).suits_packets(scale);
+    query.traversal.resolve(info, coherent)
 }
 
 /// Whether recording `query` picks its kernel by the rays' packet spread.

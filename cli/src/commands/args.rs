@@ -25,6 +25,32 @@ pub struct DeviceArgs {
 }
 
 impl DeviceArgs {
+    /// The device and the scene `spec`, the scene loaded on a thread of its
+    /// own while the device starts (each step timed into `t`). A device
+    /// error comes first, as when made one after the other.
+    pub fn context_and_scene(
+        &self,
+        spec: &str,
+        t: &mut super::timings::Timings,
+    ) -> Result<(Arc<Context>, Scene)> {
+        std::thread::scope(|s| {
+            let scene = s.spawn(|| {
+                let start = std::time::Instant::now();
+                load_scene(spec).map(|scene| (scene, start.elapsed()))
+            });
+            let start = std::time::Instant::now();
+            let ctx = self.context(false);
+            t.since("device", start);
+            let scene = scene
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+            let ctx = ctx?;
+            let (scene, took) = scene?;
+            t.push_beside("scene load", took.as_secs_f64() * 1e3);
+            Ok((ctx, scene))
+        })
+    }
+
     pub fn context(&self, default_validation: bool) -> Result<Arc<Context>> {
         let validation =
             (self.validation || self.sync_validation || default_validation).then_some(true);
@@ -318,6 +344,7 @@ impl BuildArgs {
                 BlasArg::Auto => multihit::BlasMode::Auto,
             }),
             own_bvh: false,
+            compute_only: false,
             instancing: match self.instancing {
                 Some(InstancingArg::Flatten) => multihit::bvh::Instancing::Flatten,
                 Some(InstancingArg::TwoLevel) => multihit::bvh::Instancing::TwoLevel,
@@ -368,7 +395,36 @@ impl QueryArgs {
             self.backend.unwrap_or(default),
             BackendArg::Compute | BackendArg::All
         );
-        let mut t = multihit::Tracer::with_options(ctx, scene, options)?;
+        self.tracer_with(ctx, scene, options, &[])
+    }
+
+    /// `tracer` for a command that traces only the one configuration
+    /// `single` gives, `query`: with `--backend compute` the driver's BVH,
+    /// which no trace of it would read, is not built, and the query's
+    /// pipelines are made while the own BVH builds.
+    pub fn single_tracer(
+        &self,
+        ctx: &Arc<Context>,
+        scene: &Scene,
+        default: BackendArg,
+        query: &Query,
+    ) -> Result<multihit::Tracer> {
+        let mut options = self.build.options();
+        let compute = self.backend.unwrap_or(default) == BackendArg::Compute;
+        options.own_bvh = compute;
+        options.compute_only = compute;
+        let prepare = if compute { &[query.clone()][..] } else { &[] };
+        self.tracer_with(ctx, scene, options, prepare)
+    }
+
+    fn tracer_with(
+        &self,
+        ctx: &Arc<Context>,
+        scene: &Scene,
+        options: multihit::BuildOptions,
+        prepare: &[Query],
+    ) -> Result<multihit::Tracer> {
+        let mut t = multihit::Tracer::with_pipelines(ctx, scene, options, prepare)?;
         if let Some(b) = self.memory_budget {
             t.set_memory_budget(b);
         }

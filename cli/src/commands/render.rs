@@ -79,11 +79,15 @@ pub fn run(a: RenderArgs) -> Result<ExitCode> {
         }
     }
     let scene = load_scene(&specs[0])?;
+    let (rays, what) = a.scene.rays_for(&scene)?;
+    let q = multihit::Query {
+        traversal: multihit::Tracer::traversal_for_scene(&ctx, &scene, &rays, &q)?,
+        ..q
+    };
     let tracer = a
         .query
-        .tracer(&ctx, &scene, super::BackendArg::Pipeline)
+        .single_tracer(&ctx, &scene, super::BackendArg::Pipeline, &q)
         .with_context(|| format!("uploading {}", specs[0]))?;
-    let (rays, what) = a.scene.rays_for(&scene)?;
     let hits = tracer.trace(&rays, &q)?;
     let title = format!("{}: {} ({what})", scene.name, metric.name());
     heatmap::draw_traces(&a.out, &title, metric, rays.image, &[(&q.label(), &hits)])?;

@@ -3,9 +3,7 @@
 //! library's public API (`multihit::solid`).
 
 use super::timings::Timings;
-use super::{
-    load_scene, parse_res, report_validation, write_file, BuildArgs, DeviceArgs, ResultsArgs,
-};
+use super::{parse_res, report_validation, write_file, BuildArgs, DeviceArgs, ResultsArgs};
 use anyhow::{bail, Context as _, Result};
 use clap::{Args, ValueEnum};
 use glam::DVec3;
@@ -56,12 +54,7 @@ pub struct SolidArgs {
 impl SolidArgs {
     /// The device, scene and tracer, each step timed into `t`.
     fn open(&self, t: &mut Timings) -> Result<(std::sync::Arc<multihit::Context>, Scene, Tracer)> {
-        let start = std::time::Instant::now();
-        let ctx = self.device.context(false)?;
-        t.since("device", start);
-        let start = std::time::Instant::now();
-        let scene = load_scene(&self.scene)?;
-        t.since("scene load", start);
+        let (ctx, scene) = self.device.context_and_scene(&self.scene, t)?;
         let start = std::time::Instant::now();
         let tracer = Tracer::with_options(&ctx, &scene, self.build.options())
             .with_context(|| format!("uploading {}", self.scene))?;

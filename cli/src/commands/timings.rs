@@ -1,9 +1,11 @@
 //! `--timings`: where one command's wall clock went, step by step, for
 //! `trace`, `xray`, `shotline` and `inside`.
 
-/// Wall-clock ms of each step of one `trace`, in order.
+/// Wall-clock ms of each step of one `trace`, in order; a step that ran
+/// beside others (on another thread) is marked so and does not add to
+/// the wall clock.
 #[derive(Default)]
-pub struct Timings(Vec<(&'static str, f64)>);
+pub struct Timings(Vec<(&'static str, f64, bool)>);
 
 impl Timings {
     /// The trace's steps: the capacity sample (less its pipeline
@@ -23,7 +25,13 @@ impl Timings {
         self.push("capacity sample", sample_ms);
         // vkCreate*Pipelines only: lavapipe compiles at the first launch,
         // so there the first trace (the sample, by default) carries it.
-        self.push("pipeline creation", pipeline_ms);
+        // Those made during the tracer's build are there already.
+        let before = self.get("pipeline creation").unwrap_or(0.0);
+        match pipeline_ms - before {
+            later if before == 0.0 => self.push("pipeline creation", later),
+            later if later > 0.0 => self.push("pipeline creation, later", later),
+            _ => {}
+        }
         self.push("GPU trace", gpu.total_ms());
         self.push("readback + decode", gpu.readback_ms);
         self.push(
@@ -46,29 +54,51 @@ impl Timings {
             "tracer, other",
             (tracer_ms - b.order_ms - b.accel.build_ms - b.own_bvh_ms).max(0.0),
         );
+        // Made beside the own BVH's build (`Tracer::with_pipelines`).
+        if tracer.pipeline_ms() > 0.0 {
+            self.push_beside("pipeline creation", tracer.pipeline_ms());
+        }
     }
 
     pub fn push(&mut self, step: &'static str, ms: f64) {
-        self.0.push((step, ms));
+        self.0.push((step, ms, false));
+    }
+
+    /// A step that ran beside the ones before it.
+    pub fn push_beside(&mut self, step: &'static str, ms: f64) {
+        self.0.push((step, ms, true));
+    }
+
+    fn get(&self, step: &str) -> Option<f64> {
+        self.0.iter().find(|s| s.0 == step).map(|s| s.1)
     }
 
     pub fn since(&mut self, step: &'static str, t: std::time::Instant) {
         self.push(step, t.elapsed().as_secs_f64() * 1e3);
     }
 
+    /// Step -> ms, and `beside`: the steps that ran beside others (not
+    /// part of the wall clock's sum).
     pub fn json(&self) -> serde_json::Value {
-        serde_json::Value::Object(
-            self.0
-                .iter()
-                .map(|(k, v)| (k.to_string(), serde_json::json!((v * 1e3).round() / 1e3)))
-                .collect(),
-        )
+        let mut o: serde_json::Map<String, serde_json::Value> = self
+            .0
+            .iter()
+            .map(|(k, v, _)| (k.to_string(), serde_json::json!((v * 1e3).round() / 1e3)))
+            .collect();
+        let beside: Vec<&str> = self.0.iter().filter(|s| s.2).map(|s| s.0).collect();
+        o.insert("beside".into(), serde_json::json!(beside));
+        serde_json::Value::Object(o)
     }
 
     pub fn print(&self) {
-        eprintln!("timings (ms):");
-        for (k, v) in &self.0 {
-            eprintln!("  {k:<24} {v:>10.1}");
+        eprintln!("timings (ms; \"beside\": on another thread, not in the sum):");
+        for (k, v, beside) in &self.0 {
+            let k = if *beside {
+                format!("  {k} (beside)")
+            } else {
+                k.to_string()
+            };
+            eprintln!("  {k:<26} {v:>10.1}");
         }
     }
 }

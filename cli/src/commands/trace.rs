@@ -1,7 +1,7 @@
 //! `multihit trace`: one configuration, hits written out.
 
 use super::timings::Timings;
-use super::{load_scene, report_validation, write_file, DeviceArgs, QueryArgs, SceneArgs};
+use super::{report_validation, write_file, DeviceArgs, QueryArgs, SceneArgs};
 use anyhow::{bail, Context as _, Result};
 use clap::Args;
 use multihit::HitList;
@@ -228,22 +228,19 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     let fields = fields(&a);
     // Barycentrics are recorded on the device only when written.
     query.barycentrics = fields.contains(&FieldArg::Bary);
-    let t = std::time::Instant::now();
-    let ctx = a.device.context(false)?;
-    timings.since("device", t);
-    let t = std::time::Instant::now();
-    let scene = load_scene(&specs[0])?;
-    timings.since("scene load", t);
-    let t = std::time::Instant::now();
-    let tracer = a.query.tracer(&ctx, &scene, super::BackendArg::Pipeline)?;
-    let tracer_ms = t.elapsed().as_secs_f64() * 1e3;
-    timings.tracer(&tracer, tracer_ms);
+    let (ctx, scene) = a.device.context_and_scene(&specs[0], &mut timings)?;
     let t = std::time::Instant::now();
     let (rays, desc) = a.scene.rays_for(&scene)?;
     timings.since("rays", t);
     // The compute kernel, chosen once for every trace below (and named in
-    // the summary).
-    query.traversal = tracer.traversal_for(&rays, &query)?;
+    // the summary), and its pipeline made while the tracer builds.
+    query.traversal = multihit::Tracer::traversal_for_scene(&ctx, &scene, &rays, &query)?;
+    let t = std::time::Instant::now();
+    let tracer = a
+        .query
+        .single_tracer(&ctx, &scene, super::BackendArg::Pipeline, &query)?;
+    let tracer_ms = t.elapsed().as_secs_f64() * 1e3;
+    timings.tracer(&tracer, tracer_ms);
     // All hits and no --capacity: every hit of every ray, with per-ray
     // slots for what 99.5 % of a sample of the rays need, and the rays
     // that overflow them traced again (Tracer::trace_tiles_complete).
