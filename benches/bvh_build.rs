@@ -3,7 +3,8 @@
 //! with the tree's references, its host walk (what traversal quality a
 //! faster build may not lose) and a digest of the tree (a speed-up that
 //! keeps it changed nothing else). `cargo bench --bench bvh_build --features
-//! embree [-- SCENE...]`; `BUILDS=N` sets the builds per median (default 5).
+//! embree [-- SCENE...]`; `BUILDS=N` sets the builds per median (default 5),
+//! `LEAF=N` the leaf size (default 4, a GPU tracer's; CPU tracers use 8).
 
 use multihit::bvh::{Bvh, Instancing, Splits};
 use multihit::{Rays, Scene};
@@ -15,6 +16,11 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
+    // Triangles per leaf at most (4 by default, as on GPUs; CPU tracers use 8).
+    let leaf: usize = std::env::var("LEAF")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(4);
     let builds: usize = std::env::var("BUILDS")
         .ok()
         .and_then(|s| s.parse().ok())
@@ -31,7 +37,7 @@ fn main() {
             .to_vec();
     }
     println!(
-        "{} threads, median of {builds} builds; walk: all-hit host walk of 256x256 camera rays",
+        "{} threads, median of {builds} builds, leaves of at most {leaf} triangles; walk: all-hit host walk of 256x256 camera rays",
         rayon::current_num_threads()
     );
     println!(
@@ -67,7 +73,7 @@ fn main() {
             let ms = median(
                 (0..builds)
                     .map(|_| {
-                        let b = Bvh::build(&scene, Instancing::Flatten, splits);
+                        let b = Bvh::build_leaves(&scene, Instancing::Flatten, splits, leaf);
                         let ms = b.build_ms;
                         last = Some(b);
                         ms

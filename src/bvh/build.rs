@@ -7,8 +7,10 @@ use super::{BvhNode, BvhTri, Splits};
 use crate::geometry::{area, best_split, partition};
 use glam::DVec3;
 
-/// Largest leaf of triangles.
+/// Largest leaf of triangles by default (`Leaves::Four`).
 pub(super) const LEAF: usize = 4;
+/// The most a leaf size may be (`Leaves::Eight`).
+pub(super) const MOST_LEAF: usize = 8;
 /// SAH splits down to this depth, count halving below it: at most 32 +
 /// log2(2^32 / 4) = 62 levels, within bvh.glsl's 64-entry stack.
 pub(super) const SAH_DEPTH: u32 = 32;
@@ -48,9 +50,9 @@ fn next_toward(f: f32, to: f32) -> f32 {
 /// Below this many triangles a subtree is built on the current thread.
 pub(super) const PARALLEL_MIN: usize = 4096;
 
-/// The most primitives a leaf holds: twice LEAF, where centroids coincide
-/// or no split pays on a node too big for one leaf.
-pub(super) const MAX_LEAF: usize = 2 * LEAF;
+/// The most primitives a leaf holds: twice the leaf size, where centroids
+/// coincide or no split pays on a node too big for one leaf.
+pub(super) const MAX_LEAF: usize = 2 * MOST_LEAF;
 
 /// The tree as the recursive builds make it, before flattening: leaves
 /// list their primitives (a triangle may be in several with spatial
@@ -169,7 +171,7 @@ impl Subtree {
 pub(super) struct Prims<'a> {
     pub(super) boxes: &'a [(DVec3, DVec3)],
     pub(super) centroid: &'a [DVec3],
-    /// Largest leaf: LEAF for triangles, 1 for instances.
+    /// Largest leaf: the leaf size for triangles, 1 for instances.
     pub(super) leaf: usize,
 }
 
@@ -246,7 +248,9 @@ pub(super) fn triangle_bvh(
     verts: &[[DVec3; 3]],
     ids: &[[u32; 3]],
     splits: Splits,
+    leaf: usize,
 ) -> (Vec<BvhNode>, Vec<BvhTri>) {
+    let leaf = leaf.clamp(1, MOST_LEAF);
     use rayon::prelude::*;
     let boxes: Vec<(DVec3, DVec3)> = verts
         .par_iter()
@@ -260,14 +264,14 @@ pub(super) fn triangle_bvh(
         };
         (vec![empty], Vec::new())
     } else if splits == Splits::Spatial {
-        spatial_tree(verts, &boxes)
+        spatial_tree(verts, &boxes, leaf)
     } else {
         let centroid: Vec<DVec3> = boxes.par_iter().map(|(l, h)| (*l + *h) * 0.5).collect();
         let mut order: Vec<u32> = (0..verts.len() as u32).collect();
         let prims = Prims {
             boxes: &boxes,
             centroid: &centroid,
-            leaf: LEAF,
+            leaf,
         };
         flatten(prims.build(&mut order, 0))
     };

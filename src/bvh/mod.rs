@@ -21,7 +21,7 @@ mod two_level;
 mod walk;
 mod wide;
 
-pub use crate::scene::{Instancing, Splits};
+pub use crate::scene::{Instancing, Leaves, Splits};
 pub use walk::BvhWalk;
 pub use wide::{WideBvh, WIDE};
 
@@ -54,6 +54,11 @@ impl Bvh {
     /// Builds over every instance's triangles (degenerate ones too: the
     /// triangle test never hits them), on all cores (rayon's pool).
     pub fn new(scene: &Scene, splits: Splits) -> Self {
+        Self::new_leaves(scene, splits, build::LEAF)
+    }
+
+    /// `new` with leaves of at most `leaf` triangles (1 to 8).
+    pub fn new_leaves(scene: &Scene, splits: Splits, leaf: usize) -> Self {
         use rayon::prelude::*;
         let start = std::time::Instant::now();
         // (instance, geometry, primitive) of every triangle, in scene order.
@@ -77,7 +82,7 @@ impl Bvh {
                 })
             })
             .collect();
-        let (nodes, tris) = triangle_bvh(&world, &ids, splits);
+        let (nodes, tris) = triangle_bvh(&world, &ids, splits, leaf);
         Self {
             nodes,
             tris,
@@ -119,12 +124,23 @@ impl Bvh {
         subtree(0) + meshes
     }
 
-    /// The BVH `instancing` asks for.
+    /// The BVH `instancing` asks for, with leaves of at most 4 triangles.
     pub fn build(scene: &Scene, instancing: Instancing, splits: Splits) -> Self {
+        Self::build_leaves(scene, instancing, splits, build::LEAF)
+    }
+
+    /// `build` with leaves of at most `leaf` triangles (1 to 8;
+    /// [`Leaves::triangles`]).
+    pub fn build_leaves(
+        scene: &Scene,
+        instancing: Instancing,
+        splits: Splits,
+        leaf: usize,
+    ) -> Self {
         if instancing.two_level(scene) {
-            Self::two_level(scene, splits)
+            Self::two_level_leaves(scene, splits, leaf)
         } else {
-            Self::new(scene, splits)
+            Self::new_leaves(scene, splits, leaf)
         }
     }
 

@@ -4,7 +4,7 @@
 //! (boxes rounded outwards, so they still hold their parts); the clipping
 //! that makes a reference's box is f64.
 
-use super::build::{down, flatten, up, Subtree, LEAF, PARALLEL_MIN, SAH_DEPTH};
+use super::build::{down, flatten, up, Subtree, PARALLEL_MIN, SAH_DEPTH};
 use super::BvhNode;
 use crate::geometry::{sweep, BinBox, ObjectBins, ObjectSplit, BINS};
 use glam::{DVec3, Vec3A};
@@ -150,6 +150,8 @@ struct SpatialBuild<'a> {
     /// The same f32 values, for the cost estimates of spatial binning.
     verts32: Vec<[Vec3A; 3]>,
     root_area: f64,
+    /// Nodes of at most this many references are leaves.
+    leaf: usize,
 }
 
 /// A split of a spatial-split build.
@@ -244,7 +246,7 @@ impl SpatialBuild<'_> {
         };
         let bounds = (lo.to_array(), hi.to_array());
         let n = refs.len();
-        if n <= LEAF {
+        if n <= self.leaf {
             return leaf(bounds, refs);
         }
         if depth >= SAH_DEPTH {
@@ -361,7 +363,7 @@ impl SpatialBuild<'_> {
         budget: usize,
     ) -> Subtree {
         let n = refs.len();
-        if n <= 2 * LEAF {
+        if n <= 2 * self.leaf {
             return leaf(bounds, refs);
         }
         let (l, r) = refs.split_at_mut(n / 2);
@@ -558,6 +560,7 @@ impl SpatialBuild<'_> {
 pub(super) fn spatial_tree(
     verts: &[[DVec3; 3]],
     boxes: &[(DVec3, DVec3)],
+    leaf: usize,
 ) -> (Vec<BvhNode>, Vec<u32>) {
     let refs: Vec<Ref> = boxes
         .par_iter()
@@ -578,6 +581,7 @@ pub(super) fn spatial_tree(
         verts,
         verts32: verts.par_iter().map(|v| v.map(|p| p.as_vec3a())).collect(),
         root_area: Vec3A::half_area(lo, hi),
+        leaf,
     };
     let budget = (verts.len() as f64 * SPATIAL_BUDGET) as usize;
     let mut refs = refs;

@@ -12,6 +12,11 @@ impl Bvh {
     /// mesh's BVH over its f32 vertices in object space; triangles carry
     /// [`CURRENT_INSTANCE`].
     pub fn two_level(scene: &Scene, splits: Splits) -> Self {
+        Self::two_level_leaves(scene, splits, super::build::LEAF)
+    }
+
+    /// `two_level` with mesh leaves of at most `leaf` triangles.
+    pub fn two_level_leaves(scene: &Scene, splits: Splits, leaf: usize) -> Self {
         use rayon::prelude::*;
         let start = std::time::Instant::now();
         let mut used = vec![false; scene.meshes.len()];
@@ -21,7 +26,7 @@ impl Bvh {
         // Each used mesh's BVH, built in parallel, laid out after the top.
         let meshes: Vec<Option<(Vec<BvhNode>, Vec<BvhTri>)>> = (0..scene.meshes.len())
             .into_par_iter()
-            .map(|m| used[m].then(|| mesh_bvh(scene, m, splits)))
+            .map(|m| used[m].then(|| mesh_bvh(scene, m, splits, leaf)))
             .collect();
         // Instances: world boxes of their mesh's root box (8 corners,
         // transformed in f64, rounded outwards by the builder).
@@ -115,7 +120,7 @@ impl Bvh {
 }
 
 /// Mesh `m`'s BVH in object space: nodes from 0, triangles from 0.
-fn mesh_bvh(scene: &Scene, m: usize, splits: Splits) -> (Vec<BvhNode>, Vec<BvhTri>) {
+fn mesh_bvh(scene: &Scene, m: usize, splits: Splits, leaf: usize) -> (Vec<BvhNode>, Vec<BvhTri>) {
     let mut ids: Vec<[u32; 3]> = Vec::new();
     let mut verts: Vec<[DVec3; 3]> = Vec::new();
     for (g, geom) in scene.meshes[m].geometries.iter().enumerate() {
@@ -124,5 +129,5 @@ fn mesh_bvh(scene: &Scene, m: usize, splits: Splits) -> (Vec<BvhNode>, Vec<BvhTr
             verts.push(t.map(|k| DVec3::from(geom.positions[k as usize].map(f64::from))));
         }
     }
-    triangle_bvh(&verts, &ids, splits)
+    triangle_bvh(&verts, &ids, splits, leaf)
 }

@@ -13,7 +13,7 @@ pub mod topology;
 
 pub use builtin::{box_geometry, builtin_names, builtin_scene, grid_stress_rays, torus_geometry};
 pub use keys::KeyTable;
-pub use options::{BlasMode, BuildOptions, Instancing, Splits};
+pub use options::{BlasMode, BuildOptions, Instancing, Leaves, Splits};
 pub use order::BuildOrder;
 pub use plan::{BlasLimits, BuildPlan, PlannedEntry, PlannedGeometry};
 pub use stress::{stress_case, stress_names, StressCase, LAYER_GAPS};

@@ -41,6 +41,35 @@ pub struct BuildOptions {
     pub instancing: Instancing,
     /// How that BVH splits its nodes.
     pub splits: Splits,
+    /// How many triangles its leaves hold at most.
+    pub leaves: Leaves,
+}
+
+/// The own BVH's leaf size: nodes of at most this many triangles are not
+/// split. Packets (8 rays test every triangle of a leaf together) want
+/// fewer, larger leaves than single-ray lanes do: on lavapipe leaves of 8
+/// made packets 1-10 % faster on camera rays (shells, soup, m35 at
+/// 512x512, every method) and lanes up to 9 % slower.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum Leaves {
+    /// Eight on CPU devices (packets for camera rays, the wide kernel for
+    /// others, which was as fast either way), four on GPUs (lanes).
+    #[default]
+    Auto,
+    Four,
+    Eight,
+}
+
+impl Leaves {
+    /// Triangles per leaf at most, on a CPU device or not.
+    pub fn triangles(self, cpu_device: bool) -> usize {
+        match self {
+            Leaves::Four => 4,
+            Leaves::Eight => 8,
+            Leaves::Auto if cpu_device => 8,
+            Leaves::Auto => 4,
+        }
+    }
 }
 
 /// How the own BVH handles instances.

@@ -12,6 +12,7 @@ pub(super) struct HostBvh {
     scene: Scene,
     instancing: crate::bvh::Instancing,
     splits: crate::bvh::Splits,
+    leaf: usize,
 }
 
 impl OwnBvh {
@@ -20,9 +21,14 @@ impl OwnBvh {
         scene: &Scene,
         instancing: crate::bvh::Instancing,
         splits: crate::bvh::Splits,
+        leaf: usize,
         build: &mut BuildStats,
     ) -> Result<Self> {
-        Self::upload(ctx, Self::host(scene.clone(), instancing, splits), build)
+        Self::upload(
+            ctx,
+            Self::host(scene.clone(), instancing, splits, leaf),
+            build,
+        )
     }
 
     /// The host half of the build: touches no device, so it may run on
@@ -31,8 +37,9 @@ impl OwnBvh {
         scene: Scene,
         instancing: crate::bvh::Instancing,
         splits: crate::bvh::Splits,
+        leaf: usize,
     ) -> HostBvh {
-        let bvh = crate::bvh::Bvh::build(&scene, instancing, splits);
+        let bvh = crate::bvh::Bvh::build_leaves(&scene, instancing, splits, leaf);
         let started = std::time::Instant::now();
         let wide = crate::bvh::WideBvh::new(&bvh);
         let ms = bvh.build_ms + started.elapsed().as_secs_f64() * 1e3;
@@ -43,6 +50,7 @@ impl OwnBvh {
             scene,
             instancing,
             splits,
+            leaf,
         }
     }
 
@@ -62,6 +70,7 @@ impl OwnBvh {
         build.own_bvh_triangles = bvh.triangles as u64;
         build.own_bvh_references = bvh.tris.len() as u64;
         build.own_bvh_splits = host.splits;
+        build.own_bvh_leaf = host.leaf;
         Ok(Self {
             nodes: Buffer::upload(ctx, "BVH nodes", &bvh.nodes, storage)?,
             tris: Buffer::upload(ctx, "BVH triangles", &bvh.tris, storage)?,
@@ -78,6 +87,7 @@ impl OwnBvh {
             scene: host.scene,
             instancing: host.instancing,
             splits: host.splits,
+            leaf: host.leaf,
         })
     }
 }
@@ -133,7 +143,8 @@ impl Tracer {
         // uploads, BLAS and TLAS builds) on its own thread.
         let host_bvh = options.own_bvh.then(|| {
             let (scene, instancing, splits) = (scene.clone(), options.instancing, options.splits);
-            std::thread::spawn(move || OwnBvh::host(scene, instancing, splits))
+            let leaf = options.leaves.triangles(ctx.info().is_cpu());
+            std::thread::spawn(move || OwnBvh::host(scene, instancing, splits, leaf))
         });
         let info = ctx.info();
         if KeyTable::new(scene).is_none() {
@@ -447,6 +458,7 @@ impl Tracer {
                 &moved,
                 own.instancing,
                 own.splits,
+                own.leaf,
                 &mut self.build,
             )?);
         }

@@ -111,6 +111,8 @@ struct OwnBvh {
     scene: Scene,
     instancing: crate::bvh::Instancing,
     splits: crate::bvh::Splits,
+    /// Triangles per leaf at most (`BuildOptions::leaves` on this device).
+    leaf: usize,
 }
 
 /// A scene on the device, ready to trace.

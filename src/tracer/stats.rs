@@ -40,4 +40,6 @@ pub struct BuildStats {
     pub own_bvh_references: u64,
     /// How it split its nodes.
     pub own_bvh_splits: crate::bvh::Splits,
+    /// Triangles per leaf at most.
+    pub own_bvh_leaf: usize,
 }

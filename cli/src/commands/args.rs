@@ -282,6 +282,22 @@ pub struct BuildArgs {
     /// only [default: spatial].
     #[arg(long, value_enum)]
     pub splits: Option<SplitsArg>,
+    /// The compute backend's BVH: the most triangles a leaf holds [default: auto: 8 on CPU
+    /// devices, where packets of 8 rays test a leaf together, 4 on GPUs].
+    #[arg(long, value_enum)]
+    pub leaves: Option<LeavesArg>,
+}
+
+#[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
+pub enum LeavesArg {
+    /// 8 on CPU devices, 4 on GPUs.
+    Auto,
+    /// Leaves of at most 4 triangles.
+    #[value(name = "4")]
+    Four,
+    /// Leaves of at most 8 triangles.
+    #[value(name = "8")]
+    Eight,
 }
 
 #[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
@@ -326,6 +342,11 @@ impl BuildArgs {
             splits: match self.splits {
                 Some(SplitsArg::Object) => multihit::bvh::Splits::Object,
                 _ => multihit::bvh::Splits::Spatial,
+            },
+            leaves: match self.leaves {
+                Some(LeavesArg::Four) => multihit::bvh::Leaves::Four,
+                Some(LeavesArg::Eight) => multihit::bvh::Leaves::Eight,
+                _ => multihit::bvh::Leaves::Auto,
             },
         }
     }

@@ -41,7 +41,13 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
             let walk = match a.walk {
                 Some((w, h)) => {
                     let rays = multihit::Rays::camera(&scene.camera, w, h)?;
-                    let bvh = multihit::bvh::Bvh::build(&scene, options.instancing, options.splits);
+                    let leaf = options.leaves.triangles(ctx.info().is_cpu());
+                    let bvh = multihit::bvh::Bvh::build_leaves(
+                        &scene,
+                        options.instancing,
+                        options.splits,
+                        leaf,
+                    );
                     Some(bvh.walk(&rays.rays, w as usize))
                 }
                 None => None,
@@ -164,7 +170,7 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
         println!("largest build scratch  {}", kib(b.accel.scratch_bytes));
         if b.own_bvh_bytes > 0 {
             println!(
-                "own BVH (compute)      {}, {}, built in {:.1} ms on the host (binned SAH{}, {} threads)",
+                "own BVH (compute)      {}, {}, built in {:.1} ms on the host (binned SAH{}, leaves of at most {} triangles, {} threads)",
                 kib(b.own_bvh_bytes),
                 if b.own_bvh_levels == 2 {
                     "two levels (a BVH per mesh under one of instances)"
@@ -177,6 +183,7 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
                 } else {
                     ""
                 },
+                b.own_bvh_leaf,
                 rayon::current_num_threads()
             );
             println!(
