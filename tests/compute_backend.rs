@@ -493,13 +493,14 @@ fn every_traversal_reports_the_same_unmerged_hits() {
     assert_validation_silent(&ctx());
 }
 
-/// A scene small enough that its whole BVH is one leaf (the root): every
+/// A scene small enough that its whole BVH is one leaf (the root; up to 4
+/// or 8 triangles as the leaf size is, the CPU default 8): every
 /// traversal finds its hits in the step bound `Bvh::max_visits` gives,
 /// which counts that one node.
 #[test]
 fn a_tree_that_is_one_leaf_is_traversed_within_its_step_bound() {
     use multihit::scene::{Geometry, Instance, Mesh};
-    for n in 1..=4u32 {
+    for n in 1..=8u32 {
         // n parallel squares' halves at z = 0, -1, ...: one triangle each.
         let mut p = Vec::new();
         let mut tris = Vec::new();
