@@ -229,22 +229,16 @@ impl Rays {
     /// Rejects what Vulkan leaves undefined: non-finite origins or
     /// directions, zero directions, negative tmin, tmax < tmin.
     pub fn validate(&self) -> Result<()> {
-        for (i, r) in self.rays.iter().enumerate() {
-            let finite = r.origin.iter().chain(&r.dir).all(|c| c.is_finite());
-            if !finite || r.tmin.is_nan() || r.tmax.is_nan() {
-                return Err(Error::Rays(format!("ray {i} is not finite: {r:?}")));
-            }
-            if r.dir == [0.0; 3] {
-                return Err(Error::Rays(format!("ray {i} has a zero direction")));
-            }
-            if r.tmin < 0.0 || r.tmax < r.tmin {
-                return Err(Error::Rays(format!(
-                    "ray {i} has tmin {} and tmax {}: need 0 <= tmin <= tmax",
-                    r.tmin, r.tmax
-                )));
-            }
+        // On all cores; the first bad ray (lowest index) is the one named.
+        use rayon::prelude::*;
+        match self
+            .rays
+            .par_iter()
+            .position_first(|r| problem(0, r).is_some())
+        {
+            Some(i) => Err(Error::Rays(problem(i, &self.rays[i]).expect("a bad ray"))),
+            None => Ok(()),
         }
-        Ok(())
     }
 
     /// Reads a ray file: binary `RAY1` by magic, otherwise CSV.
@@ -345,6 +339,23 @@ fn parse_csv(text: &str) -> std::result::Result<Vec<Ray>, String> {
         rays.push(r);
     }
     Ok(rays)
+}
+
+/// What is wrong with ray `i`, if anything.
+fn problem(i: usize, r: &Ray) -> Option<String> {
+    let finite = r.origin.iter().chain(&r.dir).all(|c| c.is_finite());
+    if !finite || r.tmin.is_nan() || r.tmax.is_nan() {
+        Some(format!("ray {i} is not finite: {r:?}"))
+    } else if r.dir == [0.0; 3] {
+        Some(format!("ray {i} has a zero direction"))
+    } else if r.tmin < 0.0 || r.tmax < r.tmin {
+        Some(format!(
+            "ray {i} has tmin {} and tmax {}: need 0 <= tmin <= tmax",
+            r.tmin, r.tmax
+        ))
+    } else {
+        None
+    }
 }
 
 #[cfg(test)]

@@ -181,21 +181,21 @@ impl Writer<'_> {
     fn bin_record(&self, buf: &mut Vec<u8>, ray: usize, x: &multihit::Hit) {
         for f in &self.bin_order {
             match f {
-                FieldArg::T => buf.extend(x.t.to_le_bytes()),
-                FieldArg::Inst => buf.extend(x.inst.to_le_bytes()),
-                FieldArg::Geom => buf.extend(x.geom.to_le_bytes()),
-                FieldArg::Prim => buf.extend(x.prim.to_le_bytes()),
+                FieldArg::T => buf.extend_from_slice(&x.t.to_le_bytes()),
+                FieldArg::Inst => buf.extend_from_slice(&x.inst.to_le_bytes()),
+                FieldArg::Geom => buf.extend_from_slice(&x.geom.to_le_bytes()),
+                FieldArg::Prim => buf.extend_from_slice(&x.prim.to_le_bytes()),
                 FieldArg::Bary => {
-                    buf.extend(x.bary[0].to_le_bytes());
-                    buf.extend(x.bary[1].to_le_bytes());
+                    buf.extend_from_slice(&x.bary[0].to_le_bytes());
+                    buf.extend_from_slice(&x.bary[1].to_le_bytes());
                 }
                 FieldArg::Normal => {
                     let n = self.normal(x).as_vec3();
                     for c in [n.x, n.y, n.z] {
-                        buf.extend(c.to_le_bytes());
+                        buf.extend_from_slice(&c.to_le_bytes());
                     }
                 }
-                FieldArg::Entering => buf.extend(self.entering(ray, x).to_le_bytes()),
+                FieldArg::Entering => buf.extend_from_slice(&self.entering(ray, x).to_le_bytes()),
                 FieldArg::Node | FieldArg::Mesh => {}
             }
         }
@@ -501,17 +501,34 @@ fn write_bin_tile(
     w.write_all(b"TILE")?;
     w.write_all(&(h.len() as u32).to_le_bytes())?;
     w.write_all(&first.to_le_bytes())?;
-    for i in 0..h.len() {
-        let n = h.ray(i).len() as u32 | if h.overflowed(i) { 1 << 31 } else { 0 };
-        w.write_all(&n.to_le_bytes())?;
+    let counts: Vec<u8> = (0..h.len())
+        .flat_map(|i| {
+            (h.ray(i).len() as u32 | if h.overflowed(i) { 1 << 31 } else { 0 }).to_le_bytes()
+        })
+        .collect();
+    w.write_all(&counts)?;
+    // Runs of rays encoded on all cores (the device is idle meanwhile on
+    // a CPU device), written in ray order.
+    use rayon::prelude::*;
+    const RUN: usize = 8192;
+    let runs: Vec<Vec<u8>> = (0..h.len().div_ceil(RUN))
+        .into_par_iter()
+        .map(|r| {
+            let rays = r * RUN..((r + 1) * RUN).min(h.len());
+            let hits = (h.offsets[rays.end] - h.offsets[rays.start]) as usize;
+            let mut buf = Vec::with_capacity(hits * writer.record_bytes() as usize);
+            for i in rays {
+                for x in h.ray(i) {
+                    writer.bin_record(&mut buf, first as usize + i, x);
+                }
+            }
+            buf
+        })
+        .collect();
+    for run in &runs {
+        w.write_all(run)?;
     }
-    let mut buf = Vec::with_capacity(h.hits.len() * writer.record_bytes() as usize);
-    for i in 0..h.len() {
-        for x in h.ray(i) {
-            writer.bin_record(&mut buf, first as usize + i, x);
-        }
-    }
-    w.write_all(&buf)
+    Ok(())
 }
 
 impl Writer<'_> {
