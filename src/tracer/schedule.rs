@@ -181,25 +181,38 @@ impl Tracer {
 
     /// `trace_tiles_complete_sized` with the tiles joined into one list;
     /// how many rays were traced again, and the GPU times of every trace.
+    /// The overflowed rays of all the tiles are traced again together at
+    /// the end: one launch, not one per tile (on lavapipe each launch
+    /// costs about half a millisecond however few its rays).
     pub fn trace_tiles_complete_joined(
         &self,
         rays: &Rays,
         query: &Query,
         tile_rays: usize,
     ) -> Result<(HitList, usize, PassTimes)> {
+        if query.max_hits != MaxHits::All {
+            return Err(Error::Query(
+                "trace_tiles_complete is for all hits (MaxHits::All)".into(),
+            ));
+        }
+        let query = &Query {
+            traversal: self.traversal_for(rays, query)?,
+            ..query.clone()
+        };
         let mut all = HitList {
             offsets: vec![0],
+            capacity: query.slots_per_ray(),
+            max_hits: Some(MaxHits::All),
             ..HitList::default()
         };
-        let (mut redone, mut gpu) = (0, PassTimes::default());
-        self.trace_tiles_complete_sized(rays, query, tile_rays, |_, hits, again, t| {
+        let mut gpu = PassTimes::default();
+        self.tiles_timed(rays, query, tile_rays, |_, hits, t| {
             gpu.add(t);
-            redone += again;
-            all.capacity = all.capacity.max(hits.capacity);
-            all.max_hits = hits.max_hits;
             all.append(hits);
             Ok(())
         })?;
+        let (all, redone, again) = self.complete(&rays.rays, all, query)?;
+        gpu.add(&again);
         Ok((all, redone, gpu))
     }
 
