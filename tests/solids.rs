@@ -204,34 +204,57 @@ fn rays_starting_inside_and_open_parts_are_reported_not_guessed() {
 fn xray_of_sheets_has_the_analytic_path_length_at_its_centre() {
     let ctx = ctx();
     let scene = Scene::load("builtin:sheets").unwrap();
-    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    for tracer in [Tracer::new(&ctx, &scene).unwrap(), compute_only(&scene)] {
+        xray_of_sheets(&tracer, &scene);
+    }
+    assert_validation_silent(&ctx);
+}
+
+/// A tracer with only the own BVH: the applications trace with the
+/// compute backend (`Tracer::default_backend`).
+fn compute_only(scene: &Scene) -> Tracer {
+    let options = multihit::BuildOptions {
+        compute_only: true,
+        ..Default::default()
+    };
+    let t = Tracer::with_options(&ctx(), scene, options).unwrap();
+    assert_eq!(t.default_backend(), multihit::Backend::Compute);
+    t
+}
+
+fn xray_of_sheets(tracer: &Tracer, scene: &Scene) {
     // Looking down -z, the centre ray runs along the z axis, where every
     // sheet (z = z_k + 0.03 sin 3x cos 2y, turned about z) sits at z_k =
     // -0.75 + 0.1 k: parity pairs them into 8 gaps of 0.1.
-    let rays = beam(&scene, View::Along(-DVec3::Z), (65, 65)).unwrap();
+    let rays = beam(scene, View::Along(-DVec3::Z), (65, 65)).unwrap();
     let centre = 32 * 65 + 32;
     let o = rays.rays[centre].origin;
     assert!(o[0].abs() < 1e-6 && o[1].abs() < 1e-6, "{o:?}");
-    let x = xray(&tracer, &scene, rays.clone(), Pairing::Parity, None).unwrap();
+    let x = xray(tracer, scene, rays.clone(), Pairing::Parity, None).unwrap();
     assert!(
         (x.path_length[centre] - 0.8).abs() < 1e-5,
         "{}",
         x.path_length[centre]
     );
-    let s = x.pixel(&scene, 32, 32).unwrap();
+    let s = x.pixel(scene, 32, 32).unwrap();
     assert_eq!(s.segments.len(), 8);
     // The sheets are open and all face +z: by normals, 16 unmatched entries.
-    let x = xray(&tracer, &scene, rays, Pairing::Normals, None).unwrap();
+    let x = xray(tracer, scene, rays, Pairing::Normals, None).unwrap();
     assert_eq!(x.path_length[centre], 0.0);
-    assert_eq!(x.pixel(&scene, 32, 32).unwrap().unmatched_entries, 16);
-    assert_validation_silent(&ctx);
+    assert_eq!(x.pixel(scene, 32, 32).unwrap().unmatched_entries, 16);
 }
 
 #[test]
 fn points_inside_and_outside_a_torus_classify_correctly() {
     let ctx = ctx();
     let scene = scene_of(vec![torus_geometry(1.0, 0.4, 64, 32).unwrap()]);
-    let tracer = Tracer::new(&ctx, &scene).unwrap();
+    for tracer in [Tracer::new(&ctx, &scene).unwrap(), compute_only(&scene)] {
+        torus_points(&tracer, &scene);
+    }
+    assert_validation_silent(&ctx);
+}
+
+fn torus_points(tracer: &Tracer, scene: &Scene) {
     let at = |a: f64, r: f64, z: f64| DVec3::new(r * a.cos(), r * a.sin(), z);
     let cases = [
         (at(0.0, 1.0, 0.0), true),  // on the tube's centre circle
@@ -246,15 +269,14 @@ fn points_inside_and_outside_a_torus_classify_correctly() {
     ];
     let points: Vec<DVec3> = cases.iter().map(|c| c.0).collect();
     for rule in [InsideRule::Parity, InsideRule::Winding] {
-        let classes = classify(&tracer, &scene, &points, 7, rule).unwrap();
+        let classes = classify(tracer, scene, &points, 7, rule).unwrap();
         for ((p, expected), c) in cases.iter().zip(&classes) {
             assert_eq!(!c.inside.is_empty(), *expected, "{rule:?} {p}: {c:?}");
             assert!(!c.disagree, "{rule:?} {p}: {c:?}");
         }
     }
     assert!(
-        classify(&tracer, &scene, &points, 4, InsideRule::Parity).is_err(),
+        classify(tracer, scene, &points, 4, InsideRule::Parity).is_err(),
         "an even vote can tie"
     );
-    assert_validation_silent(&ctx);
 }

@@ -323,8 +323,23 @@ impl Tracer {
             compute_only: backend == Backend::Compute,
             ..Default::default()
         };
+        // The compute backend's all-hit kernel for camera rays (what
+        // list_intersections runs) is made while the own BVH builds, so
+        // the first call does not pay for it.
+        let prepare: Vec<Query> = if backend == Backend::Compute {
+            let mut q = Query {
+                backend,
+                max_hits: MaxHits::All,
+                barycentrics: true,
+                ..Query::default()
+            };
+            q.traversal = q.traversal.resolve(ctx.info(), true).map_err(py_err)?;
+            vec![q]
+        } else {
+            Vec::new()
+        };
         let tracer = detached(py, move || {
-            multihit::Tracer::with_options(&ctx, &s, options)
+            multihit::Tracer::with_pipelines(&ctx, &s, options, &prepare)
         })?;
         Ok(Self {
             tracer,

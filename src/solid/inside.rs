@@ -88,6 +88,7 @@ pub fn classify(
         })
         .collect();
     let query = Query {
+        backend: tracer.default_backend(),
         max_hits: MaxHits::All,
         output: Output::Exact,
         ..Query::default()

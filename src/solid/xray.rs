@@ -161,6 +161,7 @@ pub fn xray(
         .image
         .ok_or_else(|| Error::Rays("an X-ray image needs an image of rays".into()))?;
     let query = Query {
+        backend: tracer.default_backend(),
         max_hits: MaxHits::All,
         output: Output::Exact,
         ..Query::default()

@@ -148,6 +148,17 @@ impl Tracer {
         self.passes(query, walk).map(|_| ())
     }
 
+    /// The backend for traces that name none (the X-ray and inside
+    /// applications): the pipeline, or the compute backend where the
+    /// tracer was built `compute_only` and has no driver BVH.
+    pub fn default_backend(&self) -> Backend {
+        if self.tlas.is_some() {
+            Backend::Pipeline
+        } else {
+            Backend::Compute
+        }
+    }
+
     /// Whether this tracer has the BVH `backend` traverses.
     pub(super) fn check_backend(&self, backend: Backend) -> Result<()> {
         if backend == Backend::Compute && self.own_bvh.is_none() {
