@@ -135,21 +135,27 @@ impl Tracer {
         tile_rays: usize,
         mut each: impl FnMut(usize, HitList, usize, &PassTimes) -> Result<()>,
     ) -> Result<()> {
-        if query.max_hits != MaxHits::All {
-            return Err(Error::Query(
-                "trace_tiles_complete is for all hits (MaxHits::All)".into(),
-            ));
-        }
-        let query = &Query {
-            traversal: self.traversal_for(rays, query)?,
-            ..query.clone()
-        };
+        let query = &self.complete_query(rays, query)?;
         self.tiles_timed(rays, query, tile_rays, |start, hits, times| {
             let n = hits.len();
             let (hits, redone, again) = self.complete(&rays.rays[start..start + n], hits, query)?;
             let mut t = *times;
             t.add(&again);
             each(start, hits, redone, &t)
+        })
+    }
+
+    /// `query` with its kernel chosen for `rays`, for the traces that
+    /// complete every ray's hits (all hits only).
+    fn complete_query(&self, rays: &Rays, query: &Query) -> Result<Query> {
+        if query.max_hits != MaxHits::All {
+            return Err(Error::Query(
+                "trace_tiles_complete is for all hits (MaxHits::All)".into(),
+            ));
+        }
+        Ok(Query {
+            traversal: self.traversal_for(rays, query)?,
+            ..query.clone()
         })
     }
 
@@ -183,22 +189,14 @@ impl Tracer {
     /// how many rays were traced again, and the GPU times of every trace.
     /// The overflowed rays of all the tiles are traced again together at
     /// the end: one launch, not one per tile (on lavapipe each launch
-    /// costs about half a millisecond however few its rays).
+    /// costs 0.3-0.4 ms however few its rays).
     pub fn trace_tiles_complete_joined(
         &self,
         rays: &Rays,
         query: &Query,
         tile_rays: usize,
     ) -> Result<(HitList, usize, PassTimes)> {
-        if query.max_hits != MaxHits::All {
-            return Err(Error::Query(
-                "trace_tiles_complete is for all hits (MaxHits::All)".into(),
-            ));
-        }
-        let query = &Query {
-            traversal: self.traversal_for(rays, query)?,
-            ..query.clone()
-        };
+        let query = &self.complete_query(rays, query)?;
         let mut all = HitList {
             offsets: vec![0],
             capacity: query.slots_per_ray(),
