@@ -165,7 +165,8 @@ pub enum BackendArg {
     /// The same ray-query gather in WGSL, compiled by naga.
     Wgsl,
     /// The GLSL kernels over the library's own BVH in a plain compute shader (keep-N,
-    /// culling, next-hit, epsilon re-trace; no ray tracing extension needed).
+    /// culling, next-hit, epsilon re-trace; no ray tracing shader stage; trace and render
+    /// then build no driver BVH).
     Compute,
     /// Every backend the device supports.
     All,
