@@ -4,7 +4,8 @@
 use crate::query::MaxHits;
 
 /// One hit, in the library's order (t, inst, geom, prim).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
 pub struct Hit {
     pub t: f32,
     /// Triangle index within its geometry, as in the caller's index buffer.
@@ -107,6 +108,64 @@ impl HitList {
         self.stats.extend(other.stats);
     }
 
+    /// `parts` (all-hit lists of consecutive rays, in ray order) joined into one,
+    /// the rays at `over` (ascending indices into the joined rays) taking
+    /// their hits and statistics from `redo` (its k-th ray for `over[k]`).
+    /// Runs of rays between them are copied whole, so the join costs one
+    /// copy of the hits; one part and nothing redone costs none.
+    pub(crate) fn spliced(
+        mut parts: Vec<HitList>,
+        redo: &HitList,
+        over: &[usize],
+        capacity: u32,
+    ) -> Self {
+        debug_assert_eq!(redo.len(), over.len());
+        if parts.len() == 1 && over.is_empty() {
+            let mut one = parts.pop().expect("one part");
+            one.capacity = capacity;
+            return one;
+        }
+        let rays: usize = parts.iter().map(HitList::len).sum();
+        let kept: usize = parts.iter().map(|p| p.hits.len()).sum();
+        let mut out = HitList {
+            offsets: Vec::with_capacity(rays + 1),
+            hits: Vec::with_capacity(kept + redo.hits.len()),
+            stats: Vec::with_capacity(rays),
+            capacity,
+            max_hits: Some(MaxHits::All),
+        };
+        out.offsets.push(0);
+        let mut next = over.iter().copied().enumerate().peekable();
+        let mut base = 0;
+        for p in &parts {
+            let n = p.len();
+            out.stats.extend_from_slice(&p.stats);
+            let mut r = 0;
+            while r < n {
+                let stop = match next.peek() {
+                    Some(&(_, j)) if j < base + n => j - base,
+                    _ => n,
+                };
+                // Rays r..stop as they are: their offsets shifted.
+                let (a, b) = (p.offsets[r], p.offsets[stop]);
+                let at = out.hits.len() as u64;
+                out.offsets
+                    .extend(p.offsets[r + 1..=stop].iter().map(|&o| o - a + at));
+                out.hits.extend_from_slice(&p.hits[a as usize..b as usize]);
+                if stop < n {
+                    let (k, _) = next.next().expect("peeked");
+                    out.hits.extend_from_slice(redo.ray(k));
+                    out.stats[base + stop] = redo.stats[k];
+                    out.offsets.push(out.hits.len() as u64);
+                }
+                r = stop + 1;
+            }
+            base += n;
+        }
+        debug_assert!(next.peek().is_none(), "redone rays past the parts");
+        out
+    }
+
     /// Builds a list from per-ray hit vectors (tests and tools).
     pub fn from_rays(rays: Vec<Vec<Hit>>, capacity: u32, max_hits: Option<MaxHits>) -> Self {
         let mut offsets = vec![0u64];
@@ -133,5 +192,80 @@ impl HitList {
             capacity,
             max_hits,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hit(ray: usize, k: usize, redone: bool) -> Hit {
+        Hit {
+            t: k as f32,
+            prim: ray as u32,
+            geom: redone as u32,
+            inst: 0,
+            bary: [0.0; 2],
+        }
+    }
+
+    /// Rays with `counts[r]` hits each, as one list.
+    fn list(first: usize, counts: &[usize], redone: bool) -> HitList {
+        HitList::from_rays(
+            counts
+                .iter()
+                .enumerate()
+                .map(|(i, &n)| (0..n).map(|k| hit(first + i, k, redone)).collect())
+                .collect(),
+            4,
+            Some(MaxHits::All),
+        )
+    }
+
+    #[test]
+    fn spliced_parts_equal_the_rays_joined_one_by_one() {
+        // Three parts of 3, 0 and 4 rays; rays 0, 2, 3 and 6 redone with
+        // more hits (the first, a part's last, the next part's first and
+        // the very last ray).
+        let counts = [2, 0, 4, 1, 3, 0, 4];
+        let parts = vec![
+            list(0, &counts[0..3], false),
+            list(3, &[], false),
+            list(3, &counts[3..7], false),
+        ];
+        let over = [0, 2, 3, 6];
+        let redo_counts = [5, 7, 1, 9];
+        let redo = HitList::from_rays(
+            over.iter()
+                .zip(redo_counts)
+                .map(|(&r, n)| (0..n).map(|k| hit(r, k, true)).collect())
+                .collect(),
+            16,
+            Some(MaxHits::All),
+        );
+        let got = HitList::spliced(parts, &redo, &over, 16);
+        assert_eq!(got.len(), counts.len());
+        assert_eq!(got.capacity, 16);
+        for (r, &n) in counts.iter().enumerate() {
+            let want: Vec<Hit> = match over.iter().position(|&o| o == r) {
+                Some(k) => (0..redo_counts[k]).map(|j| hit(r, j, true)).collect(),
+                None => (0..n).map(|j| hit(r, j, false)).collect(),
+            };
+            assert_eq!(got.ray(r), &want[..], "ray {r}");
+            assert_eq!(got.stats[r].count as usize, want.len(), "ray {r} stats");
+        }
+        assert_eq!(got.offsets.last().copied(), Some(got.hits.len() as u64));
+    }
+
+    #[test]
+    fn one_part_with_nothing_redone_is_returned_as_it_is() {
+        let one = list(0, &[3, 0, 2], false);
+        let got = HitList::spliced(vec![one.clone()], &HitList::default(), &[], 8);
+        assert_eq!(got.hits, one.hits);
+        assert_eq!(got.offsets, one.offsets);
+        assert_eq!(got.capacity, 8);
+        let two = HitList::spliced(vec![one.clone(), one.clone()], &HitList::default(), &[], 8);
+        assert_eq!(two.len(), 6);
+        assert_eq!(two.ray(5), one.ray(2));
     }
 }

@@ -64,11 +64,11 @@ fn unpack_hits(
         Some(o) => (o[ray] as u64, o[ray + 1] - o[ray]),
         None => (ray as u64 * cap as u64, cap),
     };
-    let decode_ray = |ray: usize, out: &mut Vec<Hit>| {
-        let (first, room) = room(ray);
-        let count = stats[ray].count.min(room) as u64;
-        for k in 0..count {
-            let slot = first + k;
+    // Each ray's hits into its own slice of `out`, in slot order.
+    let decode_ray = |ray: usize, out: &mut [Hit]| {
+        let (first, _) = room(ray);
+        for (k, hit) in out.iter_mut().enumerate() {
+            let slot = first + k as u64;
             let at = slot as usize * size;
             let (t, key, bary) = match (q.layout, q.barycentrics) {
                 (HitLayout::Aos, false) => {
@@ -94,13 +94,13 @@ fn unpack_hits(
                 ),
             };
             let (inst, geom, prim) = keys.decode(key);
-            out.push(Hit {
+            *hit = Hit {
                 t,
                 prim,
                 geom,
                 inst,
                 bary,
-            });
+            };
         }
     };
     let mut offsets = Vec::with_capacity(stats.len() + 1);
@@ -109,24 +109,26 @@ fn unpack_hits(
         let n = stats[ray].count.min(room(ray).1) as u64;
         offsets.push(offsets[ray] + n);
     }
-    // Rays in chunks decoded on all cores, then joined in ray order.
+    // Rays in chunks decoded on all cores, each straight into its part of
+    // one zeroed allocation (fresh pages: no fill pass, no join copy).
     use rayon::prelude::*;
     const CHUNK: usize = 1 << 15;
-    let parts: Vec<Vec<Hit>> = (0..stats.len().div_ceil(CHUNK))
-        .into_par_iter()
-        .map(|c| {
-            let (a, b) = (c * CHUNK, ((c + 1) * CHUNK).min(stats.len()));
-            let mut out = Vec::with_capacity((offsets[b] - offsets[a]) as usize);
-            for ray in a..b {
-                decode_ray(ray, &mut out);
-            }
-            out
-        })
-        .collect();
-    let mut hits = Vec::with_capacity(offsets[stats.len()] as usize);
-    for p in parts {
-        hits.extend_from_slice(&p);
+    let mut hits: Vec<Hit> = bytemuck::zeroed_vec(offsets[stats.len()] as usize);
+    let mut parts = Vec::with_capacity(stats.len().div_ceil(CHUNK));
+    let mut rest = &mut hits[..];
+    for a in (0..stats.len()).step_by(CHUNK) {
+        let b = (a + CHUNK).min(stats.len());
+        let (part, tail) = rest.split_at_mut((offsets[b] - offsets[a]) as usize);
+        parts.push((a..b, part));
+        rest = tail;
     }
+    parts.into_par_iter().for_each(|(rays, part)| {
+        let base = offsets[rays.start];
+        for ray in rays {
+            let (a, b) = (offsets[ray] - base, offsets[ray + 1] - base);
+            decode_ray(ray, &mut part[a as usize..b as usize]);
+        }
+    });
     HitList {
         offsets,
         hits,

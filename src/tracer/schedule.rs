@@ -39,14 +39,40 @@ impl Tracer {
     fn complete(
         &self,
         rays: &[crate::Ray],
-        mut hits: HitList,
+        hits: HitList,
         query: &Query,
     ) -> Result<(HitList, usize, PassTimes)> {
-        let over: Vec<usize> = (0..hits.len()).filter(|&i| hits.overflowed(i)).collect();
-        if over.is_empty() {
-            return Ok((hits, 0, PassTimes::default()));
+        self.complete_parts(rays, vec![hits], query)
+    }
+
+    /// `complete` of `parts`, lists of consecutive rays of `rays` in ray
+    /// order: every overflowed ray of all of them traced again in one
+    /// launch, and the parts joined with their hits spliced in (one copy
+    /// of the hits; none for one part that needed no second trace).
+    fn complete_parts(
+        &self,
+        rays: &[crate::Ray],
+        parts: Vec<HitList>,
+        query: &Query,
+    ) -> Result<(HitList, usize, PassTimes)> {
+        let mut over = Vec::new();
+        let mut most = 0;
+        let mut base = 0;
+        for p in &parts {
+            for i in (0..p.len()).filter(|&i| p.overflowed(i)) {
+                over.push(base + i);
+                most = most.max(p.stats[i].found);
+            }
+            base += p.len();
         }
-        let most = over.iter().map(|&i| hits.stats[i].found).max().unwrap_or(0);
+        if over.is_empty() {
+            let capacity = parts.first().map_or(query.slots_per_ray(), |p| p.capacity);
+            return Ok((
+                HitList::spliced(parts, &HitList::default(), &[], capacity),
+                0,
+                PassTimes::default(),
+            ));
+        }
         let again = Query {
             capacity: most.max(query.capacity).next_power_of_two(),
             ..query.clone()
@@ -60,33 +86,7 @@ impl Tracer {
         for t in &times {
             redo_times.add(t);
         }
-        // Splice into one new CSR list: each overflowed ray's hits and
-        // statistics from the redo (no per-ray vectors: a million rays
-        // would be a million allocations).
-        let extra: usize = redo.hits.len();
-        let mut out = HitList {
-            offsets: Vec::with_capacity(hits.offsets.len()),
-            hits: Vec::with_capacity(hits.hits.len() + extra),
-            stats: std::mem::take(&mut hits.stats),
-            capacity: again.capacity,
-            max_hits: Some(MaxHits::All),
-        };
-        out.offsets.push(0);
-        let mut next = over.iter().enumerate().peekable();
-        for i in 0..out.stats.len() {
-            match next.peek() {
-                Some(&(k, &j)) if j == i => {
-                    out.hits.extend_from_slice(redo.ray(k));
-                    out.stats[i] = redo.stats[k];
-                    next.next();
-                }
-                _ => {
-                    let (a, b) = (hits.offsets[i] as usize, hits.offsets[i + 1] as usize);
-                    out.hits.extend_from_slice(&hits.hits[a..b]);
-                }
-            }
-            out.offsets.push(out.hits.len() as u64);
-        }
+        let out = HitList::spliced(parts, &redo, &over, again.capacity);
         Ok((out, over.len(), redo_times))
     }
 
@@ -197,19 +197,14 @@ impl Tracer {
         tile_rays: usize,
     ) -> Result<(HitList, usize, PassTimes)> {
         let query = &self.complete_query(rays, query)?;
-        let mut all = HitList {
-            offsets: vec![0],
-            capacity: query.slots_per_ray(),
-            max_hits: Some(MaxHits::All),
-            ..HitList::default()
-        };
+        let mut parts = Vec::new();
         let mut gpu = PassTimes::default();
         self.tiles_timed(rays, query, tile_rays, |_, hits, t| {
             gpu.add(t);
-            all.append(hits);
+            parts.push(hits);
             Ok(())
         })?;
-        let (all, redone, again) = self.complete(&rays.rays, all, query)?;
+        let (all, redone, again) = self.complete_parts(&rays.rays, parts, query)?;
         gpu.add(&again);
         Ok((all, redone, gpu))
     }
