@@ -2,6 +2,7 @@
 //! the per-ray statistics the shaders counted.
 
 use crate::query::MaxHits;
+use bytemuck::Zeroable;
 
 /// One hit, in the library's order (t, inst, geom, prim).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, bytemuck::Pod, bytemuck::Zeroable)]
@@ -108,11 +109,12 @@ impl HitList {
         self.stats.extend(other.stats);
     }
 
-    /// `parts` (all-hit lists of consecutive rays, in ray order) joined into one,
-    /// the rays at `over` (ascending indices into the joined rays) taking
-    /// their hits and statistics from `redo` (its k-th ray for `over[k]`).
-    /// Runs of rays between them are copied whole, so the join costs one
-    /// copy of the hits; one part and nothing redone costs none.
+    /// `parts` (all-hit lists of consecutive rays, in ray order) joined
+    /// into one, the rays at `over` (ascending indices into the joined
+    /// rays) taking their hits and statistics from `redo` (its k-th ray
+    /// for `over[k]`). The first part's buffers are kept: the others are
+    /// appended to them and the redone rays' hits moved in place, so a
+    /// tile traced again costs no new allocation.
     pub(crate) fn spliced(
         mut parts: Vec<HitList>,
         redo: &HitList,
@@ -120,49 +122,95 @@ impl HitList {
         capacity: u32,
     ) -> Self {
         debug_assert_eq!(redo.len(), over.len());
-        if parts.len() == 1 && over.is_empty() {
-            let mut one = parts.pop().expect("one part");
-            one.capacity = capacity;
-            return one;
+        let mut rest = parts.drain(..);
+        let mut out = rest.next().unwrap_or_else(|| HitList {
+            offsets: vec![0],
+            ..HitList::default()
+        });
+        for p in rest {
+            out.append(p);
         }
-        let rays: usize = parts.iter().map(HitList::len).sum();
-        let kept: usize = parts.iter().map(|p| p.hits.len()).sum();
+        out.capacity = capacity;
+        out.max_hits = Some(MaxHits::All);
+        let grows = over
+            .iter()
+            .enumerate()
+            .all(|(k, &r)| redo.ray(k).len() >= out.ray(r).len());
+        if grows {
+            out.splice_in_place(redo, over);
+            out
+        } else {
+            out.splice_copied(redo, over)
+        }
+    }
+
+    /// `spliced`'s work where every redone ray has at least the hits it
+    /// had: the hits after each redone ray move up (back to front), then
+    /// the offsets shift.
+    fn splice_in_place(&mut self, redo: &HitList, over: &[usize]) {
+        let Some(&first) = over.first() else {
+            return;
+        };
+        let old_len = self.hits.len();
+        let extra: usize = over
+            .iter()
+            .enumerate()
+            .map(|(k, &r)| redo.ray(k).len() - self.ray(r).len())
+            .sum();
+        self.hits.resize(old_len + extra, Hit::zeroed());
+        let (mut src_end, mut dst_end) = (old_len, old_len + extra);
+        for (k, &r) in over.iter().enumerate().rev() {
+            // The rays after r (up to the next redone one) as they are.
+            let after = self.offsets[r + 1] as usize;
+            let n = src_end - after;
+            self.hits.copy_within(after..src_end, dst_end - n);
+            dst_end -= n;
+            let new = redo.ray(k);
+            dst_end -= new.len();
+            self.hits[dst_end..dst_end + new.len()].copy_from_slice(new);
+            src_end = self.offsets[r] as usize;
+            self.stats[r] = redo.stats[k];
+        }
+        debug_assert_eq!(src_end, dst_end);
+        let (mut delta, mut k) = (0u64, 0);
+        let mut start = self.offsets[first];
+        for i in first..self.len() {
+            let end = self.offsets[i + 1];
+            if over.get(k) == Some(&i) {
+                delta += redo.ray(k).len() as u64 - (end - start);
+                k += 1;
+            }
+            self.offsets[i + 1] = end + delta;
+            start = end;
+        }
+    }
+
+    /// `spliced`'s work in general: a new list, the runs of rays between
+    /// redone ones copied whole.
+    fn splice_copied(&self, redo: &HitList, over: &[usize]) -> Self {
         let mut out = HitList {
-            offsets: Vec::with_capacity(rays + 1),
-            hits: Vec::with_capacity(kept + redo.hits.len()),
-            stats: Vec::with_capacity(rays),
-            capacity,
-            max_hits: Some(MaxHits::All),
+            offsets: Vec::with_capacity(self.offsets.len()),
+            hits: Vec::with_capacity(self.hits.len() + redo.hits.len()),
+            stats: self.stats.clone(),
+            capacity: self.capacity,
+            max_hits: self.max_hits,
         };
         out.offsets.push(0);
-        let mut next = over.iter().copied().enumerate().peekable();
-        let mut base = 0;
-        for p in &parts {
-            let n = p.len();
-            out.stats.extend_from_slice(&p.stats);
-            let mut r = 0;
-            while r < n {
-                let stop = match next.peek() {
-                    Some(&(_, j)) if j < base + n => j - base,
-                    _ => n,
-                };
-                // Rays r..stop as they are: their offsets shifted.
-                let (a, b) = (p.offsets[r], p.offsets[stop]);
-                let at = out.hits.len() as u64;
-                out.offsets
-                    .extend(p.offsets[r + 1..=stop].iter().map(|&o| o - a + at));
-                out.hits.extend_from_slice(&p.hits[a as usize..b as usize]);
-                if stop < n {
-                    let (k, _) = next.next().expect("peeked");
-                    out.hits.extend_from_slice(redo.ray(k));
-                    out.stats[base + stop] = redo.stats[k];
-                    out.offsets.push(out.hits.len() as u64);
-                }
-                r = stop + 1;
+        let mut r = 0;
+        for (k, stop) in over.iter().copied().chain([self.len()]).enumerate() {
+            let (a, b) = (self.offsets[r], self.offsets[stop]);
+            let at = out.hits.len() as u64;
+            out.offsets
+                .extend(self.offsets[r + 1..=stop].iter().map(|&o| o - a + at));
+            out.hits
+                .extend_from_slice(&self.hits[a as usize..b as usize]);
+            if stop < self.len() {
+                out.hits.extend_from_slice(redo.ray(k));
+                out.stats[stop] = redo.stats[k];
+                out.offsets.push(out.hits.len() as u64);
             }
-            base += n;
+            r = stop + 1;
         }
-        debug_assert!(next.peek().is_none(), "redone rays past the parts");
         out
     }
 
@@ -222,11 +270,10 @@ mod tests {
         )
     }
 
-    #[test]
-    fn spliced_parts_equal_the_rays_joined_one_by_one() {
-        // Three parts of 3, 0 and 4 rays; rays 0, 2, 3 and 6 redone with
-        // more hits (the first, a part's last, the next part's first and
-        // the very last ray).
+    /// Three parts of 3, 0 and 4 rays; rays 0, 2, 3 and 6 redone with
+    /// `redo_counts` hits (the first, a part's last, the next part's first
+    /// and the very last ray), checked ray by ray.
+    fn check_splice(redo_counts: [usize; 4]) {
         let counts = [2, 0, 4, 1, 3, 0, 4];
         let parts = vec![
             list(0, &counts[0..3], false),
@@ -234,7 +281,6 @@ mod tests {
             list(3, &counts[3..7], false),
         ];
         let over = [0, 2, 3, 6];
-        let redo_counts = [5, 7, 1, 9];
         let redo = HitList::from_rays(
             over.iter()
                 .zip(redo_counts)
@@ -255,6 +301,14 @@ mod tests {
             assert_eq!(got.stats[r].count as usize, want.len(), "ray {r} stats");
         }
         assert_eq!(got.offsets.last().copied(), Some(got.hits.len() as u64));
+    }
+
+    #[test]
+    fn spliced_parts_equal_the_rays_joined_one_by_one() {
+        // Every redone ray with at least its hits (moved in place), then
+        // one with fewer (a new list).
+        check_splice([5, 7, 1, 9]);
+        check_splice([5, 2, 0, 9]);
     }
 
     #[test]
