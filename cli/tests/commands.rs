@@ -277,3 +277,77 @@ fn shotline_xray_and_inside_commands_agree_with_the_library() {
         assert_eq!(got, expect, "{rule}: {json}");
     }
 }
+
+/// `trace --bvh-cache` with its cache in a folder of its own (Mesa's
+/// shader cache left where it was, so nothing compiles cold): stderr and
+/// the binary output.
+fn trace_cached(cache: &std::path::Path, out: &std::path::Path) -> (String, Vec<u8>) {
+    let home = std::env::var_os("HOME").unwrap_or_default();
+    let mesa = std::env::var_os("MESA_SHADER_CACHE_DIR").unwrap_or_else(|| {
+        let base = std::env::var_os("XDG_CACHE_HOME")
+            .filter(|v| !v.is_empty())
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| std::path::PathBuf::from(&home).join(".cache"));
+        base.join("mesa_shader_cache").into()
+    });
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_multihit"))
+        .args([
+            "trace",
+            "--scene",
+            "builtin:grid",
+            "--res",
+            "32x32",
+            "--backend",
+            "compute",
+            "--instancing",
+            "two-level",
+            "--bvh-cache",
+            "--timings",
+            "--format",
+            "bin",
+            "-o",
+        ])
+        .arg(out)
+        .env("XDG_CACHE_HOME", cache)
+        .env("MESA_SHADER_CACHE_DIR", mesa)
+        .env_remove("MULTIHIT_NO_CACHE")
+        .output()
+        .expect("running multihit");
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{err}");
+    (err, std::fs::read(out).unwrap())
+}
+
+#[test]
+fn the_bvh_cache_is_loaded_the_second_time_and_a_damaged_file_is_rebuilt() {
+    let dir = common::temp_dir("bvh-cache");
+    let cache = dir.join("cache");
+    let _ = std::fs::remove_dir_all(&cache);
+    let out = dir.join("hits.bin");
+    let (first, built) = trace_cached(&cache, &out);
+    assert!(first.contains("own BVH build"), "{first}");
+    let files: Vec<_> = std::fs::read_dir(cache.join("multihit").join("bvh"))
+        .expect("the cache folder")
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let (second, loaded) = trace_cached(&cache, &out);
+    assert!(second.contains("own BVH load (cache)"), "{second}");
+    assert!(!second.contains("warning"), "{second}");
+    assert_eq!(built, loaded, "the same hits from the cached BVH");
+    // One byte of the tree flipped: refused with a warning, rebuilt, and
+    // the same hits again; the rebuilt file serves the next run.
+    let mut data = std::fs::read(&files[0]).unwrap();
+    let at = data.len() - 100;
+    data[at] ^= 0x40;
+    std::fs::write(&files[0], &data).unwrap();
+    let (third, rebuilt) = trace_cached(&cache, &out);
+    assert!(
+        third.contains("warning: ignoring the cached BVH"),
+        "{third}"
+    );
+    assert!(third.contains("own BVH build"), "{third}");
+    assert_eq!(built, rebuilt);
+    let (fourth, _) = trace_cached(&cache, &out);
+    assert!(fourth.contains("own BVH load (cache)"), "{fourth}");
+}

@@ -311,8 +311,14 @@ struct Tracer {
 #[pymethods]
 impl Tracer {
     #[new]
-    #[pyo3(signature = (scene, backend = "auto", device = None))]
-    fn new(py: Python<'_>, scene: &Scene, backend: &str, device: Option<String>) -> PyResult<Self> {
+    #[pyo3(signature = (scene, backend = "auto", device = None, bvh_cache = false))]
+    fn new(
+        py: Python<'_>,
+        scene: &Scene,
+        backend: &str,
+        device: Option<String>,
+        bvh_cache: bool,
+    ) -> PyResult<Self> {
         let backend = backend_of(backend)?;
         let ctx = context(py, device)?;
         let s = scene.inner.clone();
@@ -321,6 +327,7 @@ impl Tracer {
         let options = BuildOptions {
             own_bvh: backend == Backend::Compute,
             compute_only: backend == Backend::Compute,
+            bvh_cache,
             ..Default::default()
         };
         // The compute backend's all-hit kernel for camera rays (what

@@ -160,3 +160,31 @@ def test_one_tracer_from_several_threads_with_the_interpreter_free():
     # Python ran on while the traces did: ticks kept coming every few ms.
     during = [x for x in ticks if start <= x <= start + elapsed]
     assert len(during) > elapsed / 0.02, (len(during), elapsed)
+
+
+def test_a_cached_bvh_traces_the_same_hits(tmp_path, monkeypatch, capfd):
+    # Our cache in a folder of its own; Mesa's shader cache where it was.
+    import os
+
+    home = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    monkeypatch.setenv("MESA_SHADER_CACHE_DIR", os.environ.get(
+        "MESA_SHADER_CACHE_DIR", os.path.join(home, "mesa_shader_cache")))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("MULTIHIT_NO_CACHE", raising=False)
+    scene = multihit.Scene.load("builtin:shells")
+    rays = scene.camera_rays(32, 24)
+    want = multihit.Tracer(scene).trace(rays)
+    first = multihit.Tracer(scene, bvh_cache=True).trace(rays)
+    files = list((tmp_path / "multihit" / "bvh").glob("*.bvh"))
+    assert len(files) == 1
+    again = multihit.Tracer(scene, bvh_cache=True).trace(rays)
+    data = bytearray(files[0].read_bytes())
+    data[-50] ^= 1
+    files[0].write_bytes(bytes(data))
+    capfd.readouterr()
+    rebuilt = multihit.Tracer(scene, bvh_cache=True).trace(rays)
+    assert "ignoring the cached BVH" in capfd.readouterr().err
+    for h in (first, again, rebuilt):
+        assert np.array_equal(h.ray_splits, want.ray_splits)
+        assert np.array_equal(h.t_hit, want.t_hit)
+        assert np.array_equal(h.primitive_ids, want.primitive_ids)

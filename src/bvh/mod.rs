@@ -14,6 +14,7 @@
 //! tree; `wide` the groups of 8 the wide traversal walks. The SAH helpers the build order shares live in `crate::geometry`.
 
 mod build;
+pub mod cache;
 mod spatial;
 #[cfg(test)]
 mod tests;
@@ -38,6 +39,7 @@ pub use crate::layout::{
     BVH_INSTANCE_LEAF as INSTANCE_LEAF,
 };
 
+#[derive(Clone)]
 pub struct Bvh {
     pub nodes: Vec<BvhNode>,
     pub tris: Vec<BvhTri>,

@@ -48,6 +48,12 @@ pub struct BuildOptions {
     pub compute_only: bool,
     /// How many triangles its leaves hold at most.
     pub leaves: Leaves,
+    /// Keep the own BVH on disk and load it when the same scene is built
+    /// with the same options again, instead of building it (m35: a 9 MB
+    /// file loaded and checked in a few ms instead of an 88-140 ms
+    /// build). Off by default: it writes under the user's cache folder
+    /// ([`crate::bvh::cache`]); `MULTIHIT_NO_CACHE=1` turns it off.
+    pub bvh_cache: bool,
 }
 
 /// The own BVH's leaf size: nodes of at most this many triangles are not

@@ -13,6 +13,8 @@ pub(super) struct HostBvh {
     instancing: crate::bvh::Instancing,
     splits: crate::bvh::Splits,
     leaf: usize,
+    /// Loaded from the BVH cache, not built.
+    cached: bool,
 }
 
 impl OwnBvh {
@@ -26,23 +28,42 @@ impl OwnBvh {
     ) -> Result<Self> {
         Self::upload(
             ctx,
-            Self::host(scene.clone(), instancing, splits, leaf),
+            Self::host(scene.clone(), instancing, splits, leaf, false),
             build,
         )
     }
 
     /// The host half of the build: touches no device, so it may run on
-    /// another thread while the driver builds its BVH.
+    /// another thread while the driver builds its BVH. With `cache`, the
+    /// BVH comes from the disk cache where a good one is there, and goes
+    /// there when built.
     pub(super) fn host(
         scene: Scene,
         instancing: crate::bvh::Instancing,
         splits: crate::bvh::Splits,
         leaf: usize,
+        cache: bool,
     ) -> HostBvh {
-        let bvh = crate::bvh::Bvh::build_leaves(&scene, instancing, splits, leaf);
+        use crate::bvh::cache;
         let started = std::time::Instant::now();
+        let dir = cache.then(cache::folder).flatten();
+        let key = dir
+            .as_ref()
+            .map(|_| cache::key(&scene, instancing, splits, leaf));
+        let loaded = dir
+            .as_deref()
+            .zip(key.as_ref())
+            .and_then(|(d, k)| cache::load(d, k, &scene, leaf));
+        let cached = loaded.is_some();
+        let bvh = loaded.unwrap_or_else(|| {
+            let bvh = crate::bvh::Bvh::build_leaves(&scene, instancing, splits, leaf);
+            if let (Some(d), Some(k)) = (&dir, &key) {
+                cache::save(d, k, &bvh);
+            }
+            bvh
+        });
         let wide = crate::bvh::WideBvh::new(&bvh);
-        let ms = bvh.build_ms + started.elapsed().as_secs_f64() * 1e3;
+        let ms = started.elapsed().as_secs_f64() * 1e3;
         HostBvh {
             bvh,
             wide,
@@ -51,6 +72,7 @@ impl OwnBvh {
             instancing,
             splits,
             leaf,
+            cached,
         }
     }
 
@@ -62,6 +84,7 @@ impl OwnBvh {
         let (bvh, wide) = (&host.bvh, &host.wide);
         let storage = vk::BufferUsageFlags::STORAGE_BUFFER;
         build.own_bvh_ms = host.ms;
+        build.own_bvh_cached = host.cached;
         build.own_bvh_bytes = (32 * (bvh.nodes.len() + wide.nodes.len())
             + 48 * bvh.tris.len()
             + 64 * (bvh.instances.len() + wide.instances.len()))
@@ -160,7 +183,8 @@ impl Tracer {
         let host_bvh = (options.own_bvh || options.compute_only).then(|| {
             let (scene, instancing, splits) = (scene.clone(), options.instancing, options.splits);
             let leaf = options.leaves.triangles(ctx.info().is_cpu());
-            std::thread::spawn(move || OwnBvh::host(scene, instancing, splits, leaf))
+            let cache = options.bvh_cache;
+            std::thread::spawn(move || OwnBvh::host(scene, instancing, splits, leaf, cache))
         });
         let info = ctx.info();
         if KeyTable::new(scene).is_none() {

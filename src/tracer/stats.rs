@@ -31,6 +31,9 @@ pub struct BuildStats {
     /// The compute backend's own BVH: host build ms and device bytes (0
     /// when not built).
     pub own_bvh_ms: f64,
+    /// It came from the BVH cache (`BuildOptions::bvh_cache`): `own_bvh_ms`
+    /// is the load and check.
+    pub own_bvh_cached: bool,
     pub own_bvh_bytes: u64,
     /// 1: instances flattened, 2: a BVH per mesh under one of instances.
     pub own_bvh_levels: u32,

@@ -313,6 +313,12 @@ pub struct BuildArgs {
     /// devices, where packets of 8 rays test a leaf together, 4 on GPUs].
     #[arg(long, value_enum)]
     pub leaves: Option<LeavesArg>,
+    /// The compute backend's BVH: keep it on disk ($XDG_CACHE_HOME/multihit/bvh, else
+    /// ~/.cache/multihit/bvh; at most 1 GiB, oldest out first) and load it when the same
+    /// scene is built with the same options again instead of building it. A file that
+    /// does not check out is ignored with a warning. MULTIHIT_NO_CACHE=1 turns it off.
+    #[arg(long)]
+    pub bvh_cache: bool,
 }
 
 #[derive(ValueEnum, Clone, Copy, PartialEq, Eq)]
@@ -376,6 +382,7 @@ impl BuildArgs {
                 Some(LeavesArg::Eight) => multihit::bvh::Leaves::Eight,
                 _ => multihit::bvh::Leaves::Auto,
             },
+            bvh_cache: self.bvh_cache,
         }
     }
 }

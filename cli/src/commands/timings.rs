@@ -49,7 +49,11 @@ impl Timings {
         let b = tracer.build_stats();
         self.push("build order", b.order_ms);
         self.push("AS build (driver)", b.accel.build_ms);
-        self.push("own BVH build", b.own_bvh_ms);
+        if b.own_bvh_cached {
+            self.push("own BVH load (cache)", b.own_bvh_ms);
+        } else {
+            self.push("own BVH build", b.own_bvh_ms);
+        }
         self.push(
             "tracer, other",
             (tracer_ms - b.order_ms - b.accel.build_ms - b.own_bvh_ms).max(0.0),

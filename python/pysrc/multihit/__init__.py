@@ -225,12 +225,21 @@ class Tracer:
     runs wherever compute runs, and is the fastest measured on lavapipe),
     ``"pipeline"`` (ray tracing pipeline), ``"query"`` or ``"wgsl"`` (inline
     ray queries), ``"compute"``. ``device``: an index or a name substring,
-    as ``MULTIHIT_DEVICE``."""
+    as ``MULTIHIT_DEVICE``. ``bvh_cache``: keep the compute backend's BVH on
+    disk (``$XDG_CACHE_HOME/multihit/bvh``) and load it when the same scene is
+    traced again with the same options, instead of building it (a file that
+    does not check out is rebuilt; ``MULTIHIT_NO_CACHE=1`` turns it off)."""
 
-    def __init__(self, scene: Scene, backend: str = "auto", device: Union[int, str, None] = None):
+    def __init__(
+        self,
+        scene: Scene,
+        backend: str = "auto",
+        device: Union[int, str, None] = None,
+        bvh_cache: bool = False,
+    ):
         self.scene = scene
         self._inner = _multihit.Tracer(
-            scene._inner, backend, None if device is None else str(device)
+            scene._inner, backend, None if device is None else str(device), bool(bvh_cache)
         )
 
     @property
