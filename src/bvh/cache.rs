@@ -13,6 +13,7 @@
 //! `MULTIHIT_NO_CACHE=1`. The folder is trimmed to [`MAX_BYTES`], oldest
 //! files first.
 
+use super::build::MAX_LEAF;
 use super::{
     Bvh, BvhInstance, BvhNode, BvhTri, Instancing, Splits, CURRENT_INSTANCE, INSTANCE_LEAF,
 };
@@ -72,10 +73,10 @@ fn file(dir: &Path, key: &[u8; 32]) -> PathBuf {
 
 /// The BVH stored for `key` in `dir`, if a good one is there; a file that
 /// is there and not good is reported on stderr and left to be replaced.
-pub fn load(dir: &Path, key: &[u8; 32], scene: &Scene, leaf: usize) -> Option<Bvh> {
+pub fn load(dir: &Path, key: &[u8; 32], scene: &Scene) -> Option<Bvh> {
     let path = file(dir, key);
     let data = std::fs::read(&path).ok()?;
-    match decode(&data, key).and_then(|bvh| check(&bvh, scene, leaf).map(|()| bvh)) {
+    match decode(&data, key).and_then(|bvh| check(&bvh, scene).map(|()| bvh)) {
         Ok(bvh) => Some(bvh),
         Err(why) => {
             eprintln!(
@@ -186,9 +187,10 @@ fn decode(data: &[u8], key: &[u8; 32]) -> Result<Bvh, String> {
 
 /// Whether `bvh` is a tree the walks and kernels can traverse for `scene`:
 /// node 0 the root, each inner node's children after it and each node the
-/// child of one parent (mesh trees the roots of instances), leaves of 1 to
-/// `leaf` triangles in range, instances and ids within the scene.
-pub fn check(bvh: &Bvh, scene: &Scene, leaf: usize) -> Result<(), String> {
+/// child of one parent (mesh trees the roots of instances), leaves of at
+/// most the builders' largest (twice the leaf size, where centroids
+/// coincide) in range, instances and ids within the scene.
+pub fn check(bvh: &Bvh, scene: &Scene) -> Result<(), String> {
     let n = bvh.nodes.len();
     if n == 0 {
         return Err("no nodes".into());
@@ -199,6 +201,12 @@ pub fn check(bvh: &Bvh, scene: &Scene, leaf: usize) -> Result<(), String> {
     let mut parent = vec![false; n];
     for (i, node) in bvh.nodes.iter().enumerate() {
         let (first, count) = (node.first as usize, node.count);
+        // The one node of a tree without triangles: no children, a box
+        // that no ray meets.
+        let empty = count == 0 && first == 0 && node.lo[0] > node.hi[0];
+        if empty {
+            continue;
+        }
         if count == 0 {
             if first <= i || first + 1 >= n {
                 return Err(format!("node {i}: children {first} out of order or range"));
@@ -212,7 +220,7 @@ pub fn check(bvh: &Bvh, scene: &Scene, leaf: usize) -> Result<(), String> {
             if first >= bvh.instances.len() {
                 return Err(format!("node {i}: instance {first} out of range"));
             }
-        } else if count as usize > leaf || first + count as usize > bvh.tris.len() {
+        } else if count as usize > MAX_LEAF || first + count as usize > bvh.tris.len() {
             return Err(format!("node {i}: leaf of {count} at {first} out of range"));
         }
     }
@@ -279,10 +287,13 @@ mod tests {
 
     #[test]
     fn built_trees_pass_the_check_in_both_forms() {
-        for name in ["sheets", "shells", "grid"] {
+        // Every built-in and stress scene (havoc has leaves past 8
+        // triangles: coincident centroids), both forms.
+        let stress = crate::scene::stress_names().iter();
+        for name in crate::scene::builtin_names().iter().chain(stress) {
             for inst in [Instancing::Flatten, Instancing::TwoLevel] {
                 let (scene, bvh) = built(name, inst);
-                assert_eq!(check(&bvh, &scene, 8), Ok(()), "{name} {inst:?}");
+                assert_eq!(check(&bvh, &scene), Ok(()), "{name} {inst:?}");
             }
         }
     }
@@ -293,7 +304,7 @@ mod tests {
         let (scene, bvh) = built("grid", Instancing::TwoLevel);
         let k = key(&scene, Instancing::TwoLevel, Splits::default(), 8);
         save(&dir, &k, &bvh);
-        let back = load(&dir, &k, &scene, 8).expect("loads");
+        let back = load(&dir, &k, &scene).expect("loads");
         assert_eq!(
             bytemuck::cast_slice::<_, u8>(&back.nodes),
             bytemuck::cast_slice::<_, u8>(&bvh.nodes)
@@ -324,7 +335,7 @@ mod tests {
             .unwrap()
             .contains("another scene"));
         std::fs::write(file(&dir, &k), &flipped).unwrap();
-        assert!(load(&dir, &k, &scene, 8).is_none());
+        assert!(load(&dir, &k, &scene).is_none());
         std::fs::remove_dir_all(&dir).ok();
     }
 
@@ -339,26 +350,28 @@ mod tests {
         let leaf = bvh.nodes.iter().position(|n| n.count != 0).expect("a leaf");
         let mut cycle = bvh.clone();
         cycle.nodes[inner].first = 0;
-        assert!(check(&cycle, &scene, 8).is_err());
+        assert!(check(&cycle, &scene).is_err());
         // The root adopting another inner node's children: in order, but
         // a DAG (walks would count shared subtrees twice).
         let mut shared = bvh.clone();
         let other = bvh.nodes.iter().rposition(|n| n.count == 0).expect("inner");
         assert!(other > 0, "a tree with more than one inner node");
         shared.nodes[0].first = bvh.nodes[other].first;
-        assert!(check(&shared, &scene, 8)
+        assert!(check(&shared, &scene)
             .err()
             .unwrap()
             .contains("two parents"));
         let mut past = bvh.clone();
         past.nodes[leaf].first = bvh.tris.len() as u32;
-        assert!(check(&past, &scene, 8).is_err());
+        assert!(check(&past, &scene).is_err());
         let mut ids = bvh.clone();
         ids.tris[0].prim = u32::MAX - 1;
-        assert!(check(&ids, &scene, 8).is_err());
+        assert!(check(&ids, &scene).is_err());
+        let mut big = bvh.clone();
+        big.nodes[leaf].count = MAX_LEAF as u32 + 1;
         assert!(
-            check(&bvh, &scene, 2).is_err(),
-            "leaves of 8 are not leaves of 2"
+            check(&big, &scene).is_err(),
+            "a leaf past the builders' largest"
         );
     }
 

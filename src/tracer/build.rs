@@ -53,7 +53,7 @@ impl OwnBvh {
         let loaded = dir
             .as_deref()
             .zip(key.as_ref())
-            .and_then(|(d, k)| cache::load(d, k, &scene, leaf));
+            .and_then(|(d, k)| cache::load(d, k, &scene));
         let cached = loaded.is_some();
         let bvh = loaded.unwrap_or_else(|| {
             let bvh = crate::bvh::Bvh::build_leaves(&scene, instancing, splits, leaf);
