@@ -60,6 +60,8 @@ def main():
     ap.add_argument("--repeat", type=int, default=5, help="warm calls timed (median)")
     ap.add_argument("--backend", default="auto")
     ap.add_argument("--json", help="also write the rows here")
+    ap.add_argument("--bvh-cache", action="store_true",
+                    help="Tracer(bvh_cache=True): the first call loads a cached BVH where one is")
     a = ap.parse_args()
     specs = a.scene or [f"builtin:{n}" for n in ["m35", "ktank", "truck", "tank_car", "havoc"]]
     rows = []
@@ -70,7 +72,7 @@ def main():
         scene = multihit.Scene.load(spec)
         rays = scene.camera_rays(a.res, a.res)  # (height, width, 6), as Open3D's pinhole rays
         t0 = time.perf_counter()
-        tracer = multihit.Tracer(scene, backend=a.backend)
+        tracer = multihit.Tracer(scene, backend=a.backend, bvh_cache=a.bvh_cache)
         first = tracer.list_intersections(rays)
         mh_first = (time.perf_counter() - t0) * 1e3
         mh_warm, li = timed(lambda: tracer.list_intersections(rays), a.repeat)
