@@ -672,6 +672,7 @@ fn trace_timings_name_every_step() {
     for step in [
         "device",
         "scene load",
+        "rays",
         "own BVH build",
         "first launch (compile)",
         "capacity sample",
@@ -690,8 +691,8 @@ fn trace_timings_name_every_step() {
         .find_map(|l| l.trim().strip_prefix("total (wall)"))
         .and_then(|v| v.trim().parse().ok())
         .expect("a total");
-    // Steps on another thread (scene load beside the device, pipelines
-    // beside the own BVH's build) are listed apart and not summed.
+    // Steps on another thread (scene load and rays beside the device,
+    // pipelines beside the own BVH's build) are listed apart and not summed.
     let beside: Vec<&str> = t["beside"]
         .as_array()
         .expect("a beside list")
@@ -699,6 +700,7 @@ fn trace_timings_name_every_step() {
         .map(|v| v.as_str().unwrap())
         .collect();
     assert!(beside.contains(&"scene load"), "{beside:?}");
+    assert!(beside.contains(&"rays"), "{beside:?}");
     assert!(beside.contains(&"pipeline creation"), "{beside:?}");
     let parts: f64 = t
         .iter()

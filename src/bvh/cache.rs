@@ -3,8 +3,8 @@
 //! it again (m35: 88-140 ms of host time per process).
 //!
 //! One file per scene and build options, named by a BLAKE3 hash of both
-//! (every vertex, triangle, instance transform, the options and the
-//! library version), in `$XDG_CACHE_HOME/multihit/bvh` (else
+//! (every vertex, triangle, instance transform, the options, the library
+//! version and the builders' sources), in `$XDG_CACHE_HOME/multihit/bvh` (else
 //! `~/.cache/multihit/bvh`). A file is used only when its header names the
 //! same hash, its payload matches the checksum beside it, and the tree
 //! passes [`check`] (every index in range, every node the child of one
@@ -41,12 +41,27 @@ pub fn folder() -> Option<PathBuf> {
     Some(base.join("multihit").join("bvh"))
 }
 
+/// The sources that decide what a stored tree means (its records and how
+/// the builders lay them out): any change to them misses every old file,
+/// so a file is never read with another build's rules.
+const SOURCES: &[&str] = &[
+    include_str!("mod.rs"),
+    include_str!("build.rs"),
+    include_str!("spatial.rs"),
+    include_str!("two_level.rs"),
+    include_str!("cache.rs"),
+    include_str!("../layout/shared.rs"),
+];
+
 /// What a BVH is built from: the scene's geometry and the options.
 pub fn key(scene: &Scene, instancing: Instancing, splits: Splits, leaf: usize) -> [u8; 32] {
     let mut h = blake3::Hasher::new();
     h.update(MAGIC);
     h.update(&FORMAT.to_le_bytes());
     h.update(env!("CARGO_PKG_VERSION").as_bytes());
+    for src in SOURCES {
+        h.update(src.as_bytes());
+    }
     h.update(format!("{:?} {:?} {leaf}", instancing.two_level(scene), splits).as_bytes());
     h.update(&(scene.meshes.len() as u64).to_le_bytes());
     for mesh in &scene.meshes {

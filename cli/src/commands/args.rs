@@ -33,10 +33,29 @@ impl DeviceArgs {
         spec: &str,
         t: &mut super::timings::Timings,
     ) -> Result<(Arc<Context>, Scene)> {
+        let (ctx, scene, ()) = self.context_and_scene_then(spec, t, "", |_| Ok(()))?;
+        Ok((ctx, scene))
+    }
+
+    /// `context_and_scene`, and `then` of the scene on the scene's thread
+    /// once it is loaded (the rays, say: the device's start leaves a core
+    /// idle), timed as `step` beside the device. Errors in the order the
+    /// steps would have made them one after the other.
+    pub fn context_and_scene_then<T: Send>(
+        &self,
+        spec: &str,
+        t: &mut super::timings::Timings,
+        step: &'static str,
+        then: impl FnOnce(&Scene) -> Result<T> + Send,
+    ) -> Result<(Arc<Context>, Scene, T)> {
         std::thread::scope(|s| {
             let scene = s.spawn(|| {
                 let start = std::time::Instant::now();
-                load_scene(spec).map(|scene| (scene, start.elapsed()))
+                let scene = load_scene(spec)?;
+                let loaded = start.elapsed();
+                let start = std::time::Instant::now();
+                let made = then(&scene);
+                anyhow::Ok((scene, loaded, made.map(|m| (m, start.elapsed()))))
             });
             let start = std::time::Instant::now();
             let ctx = self.context(false);
@@ -45,9 +64,13 @@ impl DeviceArgs {
                 .join()
                 .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
             let ctx = ctx?;
-            let (scene, took) = scene?;
-            t.push_beside("scene load", took.as_secs_f64() * 1e3);
-            Ok((ctx, scene))
+            let (scene, loaded, made) = scene?;
+            t.push_beside("scene load", loaded.as_secs_f64() * 1e3);
+            let (made, took) = made?;
+            if !step.is_empty() {
+                t.push_beside(step, took.as_secs_f64() * 1e3);
+            }
+            Ok((ctx, scene, made))
         })
     }
 

@@ -228,10 +228,12 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     let fields = fields(&a);
     // Barycentrics are recorded on the device only when written.
     query.barycentrics = fields.contains(&FieldArg::Bary);
-    let (ctx, scene) = a.device.context_and_scene(&specs[0], &mut timings)?;
-    let t = std::time::Instant::now();
-    let (rays, desc) = a.scene.rays_for(&scene)?;
-    timings.since("rays", t);
+    // The rays are made on the scene's thread while the device starts.
+    let (ctx, scene, (rays, desc)) =
+        a.device
+            .context_and_scene_then(&specs[0], &mut timings, "rays", |scene| {
+                a.scene.rays_for(scene)
+            })?;
     // The compute kernel, chosen once for every trace below (and named in
     // the summary), and its pipeline made while the tracer builds.
     query.traversal = multihit::Tracer::traversal_for_scene(&ctx, &scene, &rays, &query)?;
