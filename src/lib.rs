@@ -32,6 +32,7 @@
 //! are dropped, and before [`Tracer::update_transforms`].
 
 pub mod bvh;
+mod cache_dir;
 pub mod error;
 mod geometry;
 pub mod hits;

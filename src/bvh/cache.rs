@@ -31,14 +31,10 @@ pub const MAX_BYTES: u64 = 1 << 30;
 /// The folder: `$XDG_CACHE_HOME/multihit/bvh` or `~/.cache/multihit/bvh`;
 /// None when `MULTIHIT_NO_CACHE=1` or neither is set.
 pub fn folder() -> Option<PathBuf> {
-    if std::env::var("MULTIHIT_NO_CACHE").is_ok_and(|v| v == "1") {
+    if crate::cache_dir::caches_off() {
         return None;
     }
-    let base = std::env::var_os("XDG_CACHE_HOME")
-        .filter(|v| !v.is_empty())
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))?;
-    Some(base.join("multihit").join("bvh"))
+    Some(crate::cache_dir::cache_dir()?.join("bvh"))
 }
 
 /// The sources that decide what a stored tree means (its records and how
@@ -320,18 +316,7 @@ mod tests {
         let k = key(&scene, Instancing::TwoLevel, Splits::default(), 8);
         save(&dir, &k, &bvh);
         let back = load(&dir, &k, &scene).expect("loads");
-        assert_eq!(
-            bytemuck::cast_slice::<_, u8>(&back.nodes),
-            bytemuck::cast_slice::<_, u8>(&bvh.nodes)
-        );
-        assert_eq!(
-            bytemuck::cast_slice::<_, u8>(&back.tris),
-            bytemuck::cast_slice::<_, u8>(&bvh.tris)
-        );
-        assert_eq!(
-            bytemuck::cast_slice::<_, u8>(&back.instances),
-            bytemuck::cast_slice::<_, u8>(&bvh.instances)
-        );
+        crate::bvh::tests::assert_same_records(&back, &bvh);
         assert_eq!(back.triangles, bvh.triangles);
         // Other options or scenes have other keys.
         assert_ne!(k, key(&scene, Instancing::Flatten, Splits::default(), 8));

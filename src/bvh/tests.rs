@@ -264,15 +264,20 @@ fn the_tree_does_not_depend_on_the_thread_count() {
     let (one, four) = (with(1), with(4));
     for (a, b) in [(&one.0, &four.0), (&one.1, &four.1)] {
         assert!(a.tris.len() > 10_000);
-        assert_eq!(
-            bytemuck::cast_slice::<_, u8>(&a.nodes),
-            bytemuck::cast_slice::<_, u8>(&b.nodes)
-        );
-        assert_eq!(
-            bytemuck::cast_slice::<_, u8>(&a.tris),
-            bytemuck::cast_slice::<_, u8>(&b.tris)
-        );
+        assert_same_records(a, b);
     }
+}
+
+/// The same device records, byte for byte: nodes, triangles, instances.
+pub(super) fn assert_same_records(a: &Bvh, b: &Bvh) {
+    let bytes = |x: &Bvh| {
+        (
+            bytemuck::cast_slice::<_, u8>(&x.nodes).to_vec(),
+            bytemuck::cast_slice::<_, u8>(&x.tris).to_vec(),
+            bytemuck::cast_slice::<_, u8>(&x.instances).to_vec(),
+        )
+    };
+    assert!(bytes(a) == bytes(b), "the BVHs' records differ");
 }
 
 #[test]

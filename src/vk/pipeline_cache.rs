@@ -26,21 +26,11 @@ pub(crate) struct PipelineCache {
 
 /// Whether the cache is on for this driver (see the module docs).
 fn wanted(driver_name: &str) -> bool {
-    let env = |k: &str| std::env::var(k).is_ok_and(|v| v == "1");
-    if env("MULTIHIT_NO_CACHE") {
+    if crate::cache_dir::caches_off() {
         return false;
     }
-    env("MULTIHIT_CACHE")
+    std::env::var("MULTIHIT_CACHE").is_ok_and(|v| v == "1")
         || !driver_name.to_ascii_lowercase().contains("mesa") && !driver_name.contains("llvmpipe")
-}
-
-/// The cache folder: `$XDG_CACHE_HOME/multihit` or `~/.cache/multihit`.
-fn folder() -> Option<PathBuf> {
-    let base = std::env::var_os("XDG_CACHE_HOME")
-        .filter(|v| !v.is_empty())
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))?;
-    Some(base.join("multihit"))
 }
 
 /// Why `data` is not a cache of this device, if it is not.
@@ -72,20 +62,23 @@ impl PipelineCache {
     ) -> Self {
         // SAFETY: a valid physical device of this instance.
         let props = unsafe { instance.get_physical_device_properties(physical) };
-        let path = wanted(driver_name).then(folder).flatten().map(|dir| {
-            let uuid: String = props
-                .pipeline_cache_uuid
-                .iter()
-                .map(|b| format!("{b:02x}"))
-                .collect();
-            dir.join(format!(
-                "pipelines-{:04x}-{:04x}-{uuid}-{:x}-v{}.bin",
-                props.vendor_id,
-                props.device_id,
-                props.driver_version,
-                env!("CARGO_PKG_VERSION")
-            ))
-        });
+        let path = wanted(driver_name)
+            .then(crate::cache_dir::cache_dir)
+            .flatten()
+            .map(|dir| {
+                let uuid: String = props
+                    .pipeline_cache_uuid
+                    .iter()
+                    .map(|b| format!("{b:02x}"))
+                    .collect();
+                dir.join(format!(
+                    "pipelines-{:04x}-{:04x}-{uuid}-{:x}-v{}.bin",
+                    props.vendor_id,
+                    props.device_id,
+                    props.driver_version,
+                    env!("CARGO_PKG_VERSION")
+                ))
+            });
         let mut data = path
             .as_ref()
             .and_then(|p| std::fs::read(p).ok())
