@@ -106,7 +106,10 @@ pub fn save(dir: &Path, key: &[u8; 32], bvh: &Bvh) {
     let path = file(dir, key);
     let write = || -> std::io::Result<()> {
         std::fs::create_dir_all(dir)?;
-        let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+        // One name per writer (process and call), so two never share one.
+        static WRITES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = WRITES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let tmp = path.with_extension(format!("tmp{}-{n}", std::process::id()));
         std::fs::write(&tmp, encode(bvh, key))?;
         std::fs::rename(&tmp, &path)
     };
