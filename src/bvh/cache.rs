@@ -260,7 +260,7 @@ pub fn check(bvh: &Bvh, scene: &Scene) -> Result<(), String> {
 }
 
 /// Removes the oldest `.bvh` files of `dir` until they take at most
-/// `limit` bytes.
+/// `limit` bytes, and temporary files left an hour ago.
 fn trim(dir: &Path, limit: u64) {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return;
@@ -270,7 +270,14 @@ fn trim(dir: &Path, limit: u64) {
             let e = e.ok()?;
             let p = e.path();
             let m = e.metadata().ok()?;
-            if p.extension()? != "bvh" {
+            let ext = p.extension()?.to_str()?;
+            let age = m.modified().ok()?.elapsed().unwrap_or_default();
+            // A writer's temporary file an hour old was left by a process
+            // that died writing it.
+            if ext.starts_with("tmp") && age > std::time::Duration::from_secs(3600) {
+                let _ = std::fs::remove_file(&p);
+            }
+            if ext != "bvh" {
                 return None;
             }
             Some((m.modified().ok()?, m.len(), p))
@@ -394,7 +401,19 @@ mod tests {
                 .unwrap();
         }
         std::fs::write(dir.join("keep.txt"), vec![0u8; 500]).unwrap();
+        let stale = dir.join("d.tmp42-0");
+        std::fs::write(&stale, b"half").unwrap();
+        std::fs::File::options()
+            .write(true)
+            .open(&stale)
+            .unwrap()
+            .set_modified(std::time::SystemTime::now() - std::time::Duration::from_secs(7200))
+            .unwrap();
+        let fresh = dir.join("e.tmp42-1");
+        std::fs::write(&fresh, b"being written").unwrap();
         trim(&dir, 250);
+        assert!(!stale.exists(), "a writer's file left two hours ago goes");
+        assert!(fresh.exists(), "one being written stays");
         assert!(!dir.join("a.bvh").exists());
         assert!(dir.join("b.bvh").exists() && dir.join("c.bvh").exists());
         assert!(
