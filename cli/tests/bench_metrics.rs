@@ -189,10 +189,12 @@ fn profiles_and_the_reference_sample() {
 }
 
 fn multihit(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_multihit"))
-        .args(args)
-        .output()
-        .expect("run multihit");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_multihit"));
+    cmd.args(args);
+    // The end-to-end rows' BVH cache in a folder of this test's.
+    let caches = std::env::temp_dir().join(format!("multihit-bench-caches-{}", std::process::id()));
+    common::own_caches(&mut cmd, &caches);
+    let out = cmd.output().expect("run multihit");
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -273,7 +275,7 @@ fn bench_writes_every_output_and_compare_reads_them() {
     // End to end: each backend as a fresh process and on the warm tracer,
     // wall clock at least the GPU time, the same hits both ways.
     assert!(report.contains("## End to end") && stdout.contains("End to end"));
-    for mode in ["fresh process", "warm tracer"] {
+    for mode in ["fresh process", "fresh process, BVH cached", "warm tracer"] {
         assert!(
             doc.end_to_end.iter().any(|r| r.mode == mode),
             "{mode} missing"

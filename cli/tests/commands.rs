@@ -282,37 +282,26 @@ fn shotline_xray_and_inside_commands_agree_with_the_library() {
 /// shader cache left where it was, so nothing compiles cold): stderr and
 /// the binary output.
 fn trace_cached(cache: &std::path::Path, out: &std::path::Path) -> (String, Vec<u8>) {
-    let home = std::env::var_os("HOME").unwrap_or_default();
-    let mesa = std::env::var_os("MESA_SHADER_CACHE_DIR").unwrap_or_else(|| {
-        let base = std::env::var_os("XDG_CACHE_HOME")
-            .filter(|v| !v.is_empty())
-            .map(std::path::PathBuf::from)
-            .unwrap_or_else(|| std::path::PathBuf::from(&home).join(".cache"));
-        base.join("mesa_shader_cache").into()
-    });
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_multihit"))
-        .args([
-            "trace",
-            "--scene",
-            "builtin:grid",
-            "--res",
-            "32x32",
-            "--backend",
-            "compute",
-            "--instancing",
-            "two-level",
-            "--bvh-cache",
-            "--timings",
-            "--format",
-            "bin",
-            "-o",
-        ])
-        .arg(out)
-        .env("XDG_CACHE_HOME", cache)
-        .env("MESA_SHADER_CACHE_DIR", mesa)
-        .env_remove("MULTIHIT_NO_CACHE")
-        .output()
-        .expect("running multihit");
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_multihit"));
+    cmd.args([
+        "trace",
+        "--scene",
+        "builtin:grid",
+        "--res",
+        "32x32",
+        "--backend",
+        "compute",
+        "--instancing",
+        "two-level",
+        "--bvh-cache",
+        "--timings",
+        "--format",
+        "bin",
+        "-o",
+    ])
+    .arg(out);
+    common::own_caches(&mut cmd, cache);
+    let o = cmd.output().expect("running multihit");
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
     assert!(o.status.success(), "{err}");
     (err, std::fs::read(out).unwrap())

@@ -15,7 +15,8 @@ use multihit::HitList;
 pub struct EndToEndRow {
     pub scene: String,
     pub backend: Backend,
-    /// `fresh process` or `warm tracer`.
+    /// `fresh process`, `fresh process, BVH cached` (compute, with
+    /// `--bvh-cache` and the file there) or `warm tracer`.
     pub mode: String,
     pub calls: u32,
     /// Median wall ms of a call, and of its GPU time (timestamps).
@@ -36,34 +37,42 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// `calls` fresh `multihit trace` processes of `spec` at `res`, output to
-/// a discarded bin file; the GPU time from their `--timings`.
+/// a discarded bin file; the GPU time from their `--timings`. With
+/// `cached`, `--bvh-cache` after one untimed process that stores the BVH:
+/// what a later process on the same scene waits for.
 pub fn fresh_process(
     spec: &str,
     name: &str,
     res: (u32, u32),
     backend: Backend,
     calls: u32,
+    cached: bool,
 ) -> anyhow::Result<EndToEndRow> {
     let exe = std::env::current_exe()?;
     let (mut wall, mut gpu, mut rss) = (Vec::new(), Vec::new(), Vec::new());
     let (mut hits, mut slots) = (0u64, 0u64);
-    for _ in 0..calls.max(1) {
+    let cache: &[&str] = if cached { &["--bvh-cache"] } else { &[] };
+    for call in 0..calls.max(1) + cached as u32 {
         let started = std::time::Instant::now();
         let mut child = std::process::Command::new(&exe)
             .args(["trace", "--scene", spec, "--res"])
             .arg(format!("{}x{}", res.0, res.1))
             .args(["--backend", backend_flag(backend), "--max-hits", "all"])
             .args(["--format", "bin", "-o", null_path(), "--timings"])
+            .args(cache)
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::piped())
             .spawn()?;
         let mut err = String::new();
         std::io::Read::read_to_string(&mut child.stderr.take().expect("piped"), &mut err)?;
         let (ok, peak) = wait_with_peak(child)?;
-        wall.push(started.elapsed().as_secs_f64() * 1e3);
         if !ok {
             anyhow::bail!("multihit trace --scene {spec} failed: {}", err.trim());
         }
+        if cached && call == 0 {
+            continue; // it stored the BVH
+        }
+        wall.push(started.elapsed().as_secs_f64() * 1e3);
         rss.extend(peak);
         let step = |name: &str| {
             err.lines()
@@ -91,7 +100,11 @@ pub fn fresh_process(
     Ok(EndToEndRow {
         scene: name.to_string(),
         backend,
-        mode: "fresh process".into(),
+        mode: if cached {
+            "fresh process, BVH cached".into()
+        } else {
+            "fresh process".into()
+        },
         calls: calls.max(1),
         wall_ms: median(wall),
         gpu_ms: median(gpu),

@@ -238,7 +238,12 @@ pub fn run(a: BenchArgs) -> Result<ExitCode> {
             {
                 pb.set_message(format!("{} end to end {b:?}", scene.name));
                 if a.scene.rays.is_none() {
-                    end_to_end.push(crate::bench::fresh_process(spec, &scene.name, res, b, 3)?);
+                    let fresh =
+                        |cached| crate::bench::fresh_process(spec, &scene.name, res, b, 3, cached);
+                    end_to_end.push(fresh(false)?);
+                    if b == Backend::Compute {
+                        end_to_end.push(fresh(true)?);
+                    }
                 }
                 end_to_end.push(crate::bench::warm_tracer(
                     &tracer,

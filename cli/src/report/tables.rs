@@ -593,8 +593,8 @@ pub fn backends(rows: &[BenchRow]) -> Table {
 pub fn end_to_end(rows: &[crate::bench::EndToEndRow]) -> Table {
     let mut t = Table::new(
         "End to end: all-hit calls (gather, no cap), median of the calls; fresh process = a whole \
-         `multihit trace` (device, scene, build, shaders, trace, writing to /dev/null); warm \
-         tracer = the call alone",
+         `multihit trace` (device, scene, build, shaders, trace, writing to /dev/null; BVH \
+         cached: with --bvh-cache, the file there); warm tracer = the call alone",
         &[
             "scene",
             "backend",

@@ -31,3 +31,21 @@ pub fn temp_dir(what: &str) -> std::path::PathBuf {
     std::fs::create_dir_all(&d).expect("creating a temporary folder");
     d
 }
+
+/// Points `cmd`'s caches (the pipeline and BVH caches) at `dir`, keeping
+/// Mesa's shader cache where it was (else every shader compiles cold).
+pub fn own_caches(cmd: &mut std::process::Command, dir: &std::path::Path) {
+    let mesa = std::env::var_os("MESA_SHADER_CACHE_DIR").unwrap_or_else(|| {
+        let base = std::env::var_os("XDG_CACHE_HOME")
+            .filter(|v| !v.is_empty())
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| {
+                std::path::PathBuf::from(std::env::var_os("HOME").unwrap_or_default())
+                    .join(".cache")
+            });
+        base.join("mesa_shader_cache").into()
+    });
+    cmd.env("XDG_CACHE_HOME", dir)
+        .env("MESA_SHADER_CACHE_DIR", mesa)
+        .env_remove("MULTIHIT_NO_CACHE");
+}
