@@ -170,12 +170,17 @@ pub fn run(a: InfoArgs) -> Result<ExitCode> {
         println!("largest build scratch  {}", kib(b.accel.scratch_bytes));
         if b.own_bvh_bytes > 0 {
             println!(
-                "own BVH (compute)      {}, {}, built in {:.1} ms on the host (binned SAH{}, leaves of at most {} triangles, {} threads)",
+                "own BVH (compute)      {}, {}, {} in {:.1} ms on the host (binned SAH{}, leaves of at most {} triangles, {} threads)",
                 kib(b.own_bvh_bytes),
                 if b.own_bvh_levels == 2 {
                     "two levels (a BVH per mesh under one of instances)"
                 } else {
                     "one level (instances flattened)"
+                },
+                if b.own_bvh_cached {
+                    "loaded from the BVH cache"
+                } else {
+                    "built"
                 },
                 b.own_bvh_ms,
                 if b.own_bvh_splits == multihit::bvh::Splits::Spatial {
