@@ -50,7 +50,7 @@ pub fn fresh_process(
 ) -> anyhow::Result<EndToEndRow> {
     let exe = std::env::current_exe()?;
     let (mut wall, mut gpu, mut rss) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut hits, mut slots) = (0u64, 0u64);
+    let (mut hits, mut slot_mib) = (0u64, None);
     let cache: &[&str] = if cached { &["--bvh-cache"] } else { &[] };
     for call in 0..calls.max(1) + cached as u32 {
         let started = std::time::Instant::now();
@@ -73,12 +73,14 @@ pub fn fresh_process(
             continue; // it stored the BVH
         }
         wall.push(started.elapsed().as_secs_f64() * 1e3);
-        rss.extend(peak);
         let step = |name: &str| {
             err.lines()
                 .find_map(|l| l.trim().strip_prefix(name))
-                .and_then(|v| v.trim().parse::<f64>().ok())
+                .and_then(|v| v.trim().trim_end_matches("MB").trim().parse::<f64>().ok())
         };
+        // The child's own peak where it reports one (`wait4`'s counts the
+        // bench's memory at the fork).
+        rss.extend(step("peak RSS").or(peak));
         gpu.push(step("GPU trace").unwrap_or(0.0));
         // "..., 1203238 hits (1.15/ray), ..., 20 slots per ray (sampled)"
         let word_before = |what: &str| {
@@ -91,12 +93,13 @@ pub fn fresh_process(
             })
         };
         hits = word_before(" hits").unwrap_or(0);
-        slots = word_before(" slots per ray").unwrap_or(0);
+        // "..., 11.7 MiB of hit slots on the device": the launches' at once.
+        slot_mib = err.lines().flat_map(|l| l.split(',')).find_map(|part| {
+            part.trim()
+                .strip_suffix("MiB of hit slots on the device")
+                .and_then(|n| n.trim().parse::<f64>().ok())
+        });
     }
-    let q = Query {
-        backend,
-        ..Query::default()
-    };
     Ok(EndToEndRow {
         scene: name.to_string(),
         backend,
@@ -109,7 +112,7 @@ pub fn fresh_process(
         wall_ms: median(wall),
         gpu_ms: median(gpu),
         peak_rss_mb: (!rss.is_empty()).then(|| median(rss)),
-        hit_slot_bytes: slots * q.record_size() * res.0 as u64 * res.1 as u64,
+        hit_slot_bytes: slot_mib.map_or(0, |m| (m * (1 << 20) as f64) as u64),
         hits,
     })
 }
@@ -127,24 +130,26 @@ pub fn warm_tracer(
         max_hits: MaxHits::All,
         ..Query::default()
     };
-    let call = || -> multihit::error::Result<(HitList, PassTimes, Query)> {
-        let (hits, q, _, gpu) = tracer.trace_uncapped(rays, &base)?;
-        Ok((hits, gpu, q))
+    let call = || -> multihit::error::Result<(HitList, PassTimes)> {
+        let (hits, _, _, gpu) = tracer.trace_uncapped(rays, &base)?;
+        Ok((hits, gpu))
     };
     call()?;
     let (mut wall, mut gpu, mut rss) = (Vec::new(), Vec::new(), Vec::new());
     let (mut hits, mut slots) = (0, 0);
     for _ in 0..calls.max(1) {
         let resettable = reset_peak_rss();
+        tracer.take_hit_slot_peak();
         let started = std::time::Instant::now();
-        let (h, t, q) = call()?;
+        let (h, t) = call()?;
         wall.push(started.elapsed().as_secs_f64() * 1e3);
         gpu.push(t.total_ms());
         if resettable {
-            rss.extend(peak_rss_mb());
+            rss.extend(crate::commands::timings::peak_rss_mb());
         }
         hits = h.hits.len() as u64;
-        slots = q.slots_per_ray() as u64 * q.record_size() * rays.len() as u64;
+        // The launches' slots alive at once, not one launch of all rays.
+        slots = tracer.take_hit_slot_peak();
     }
     Ok(EndToEndRow {
         scene: name.to_string(),
@@ -206,18 +211,4 @@ fn wait_with_peak(mut child: std::process::Child) -> anyhow::Result<(bool, Optio
 /// false where it cannot.
 fn reset_peak_rss() -> bool {
     std::fs::write("/proc/self/clear_refs", "5").is_ok()
-}
-
-/// This process's peak RSS since the last reset, MB (Linux `VmHWM`).
-fn peak_rss_mb() -> Option<f64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let kb: f64 = s
-        .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))?
-        .trim()
-        .trim_end_matches("kB")
-        .trim()
-        .parse()
-        .ok()?;
-    Some(kb / 1024.0)
 }

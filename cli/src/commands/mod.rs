@@ -6,7 +6,7 @@ mod bench;
 mod info;
 mod render;
 mod solid;
-mod timings;
+pub(crate) mod timings;
 mod trace;
 mod verify;
 

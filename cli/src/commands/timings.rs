@@ -104,5 +104,25 @@ impl Timings {
             };
             eprintln!("  {k:<26} {v:>10.1}");
         }
+        if let Some(mb) = peak_rss_mb() {
+            eprintln!("peak RSS {mb:.1} MB");
+        }
     }
+}
+
+/// This process's peak resident memory since it started or since
+/// `/proc/self/clear_refs` was last written "5", MB (Linux `VmHWM`; None
+/// elsewhere). A parent's `wait4` cannot tell a child's: Linux counts the
+/// parent's memory at the fork in the child's peak.
+pub fn peak_rss_mb() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: f64 = s
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kb / 1024.0)
 }
