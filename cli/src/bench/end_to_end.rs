@@ -181,8 +181,10 @@ fn null_path() -> &'static str {
     }
 }
 
-/// Waits for `child`; its success and, on Unix, its peak RSS in MB
-/// (`wait4`'s rusage: this child alone, not every child so far).
+/// Waits for `child`; its success and, on Unix, its peak RSS in MB from
+/// `wait4`'s rusage: this child's, not every child's so far, but on Linux
+/// at least the parent's RSS at the fork, so only a fallback for children
+/// that do not report their own.
 #[cfg(unix)]
 fn wait_with_peak(child: std::process::Child) -> anyhow::Result<(bool, Option<f64>)> {
     let pid = child.id() as libc::pid_t;
