@@ -639,3 +639,65 @@ fn a_tree_that_is_one_leaf_is_traversed_within_its_step_bound() {
     }
     assert_validation_silent(&ctx());
 }
+
+/// An instanced mesh without triangles (as a glTF mesh of lines only
+/// loads): two levels leave its instances out of the instance tree (its
+/// empty tree's node would read as an inner node with children past the
+/// end: the host's step bound indexed past the nodes), and every traversal
+/// finds the other instances' hits, as one level does.
+#[test]
+fn instances_of_a_mesh_without_triangles_are_left_out() {
+    use multihit::scene::{Geometry, Instance, Mesh};
+    let tri = Geometry::new(
+        &[[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [-1.0, 1.0, 0.0]],
+        &[[0, 1, 2]],
+    )
+    .unwrap();
+    let meshes = vec![
+        Mesh {
+            name: "lines only".into(),
+            geometries: vec![],
+        },
+        Mesh {
+            name: "triangle".into(),
+            geometries: vec![tri],
+        },
+    ];
+    let at = |mesh: usize, x: f64| Instance {
+        name: format!("{mesh} at {x}"),
+        mesh,
+        transform: glam::DAffine3::from_translation(glam::DVec3::new(x, 0.0, 0.0)),
+    };
+    let scene = Scene::new(
+        "empty mesh",
+        meshes,
+        vec![at(0, 0.0), at(1, 3.0), at(0, 6.0), at(1, 9.0)],
+    )
+    .unwrap();
+    let rays = Rays::from_list(
+        [-0.5, 2.5, 5.5, 8.5]
+            .iter()
+            .map(|&x| multihit::Ray::new([x, -0.5, 1.0], [0.0, 0.0, -1.0]))
+            .collect(),
+    )
+    .unwrap();
+    for instancing in [Instancing::TwoLevel, Instancing::Flatten] {
+        let options = BuildOptions {
+            compute_only: true,
+            instancing,
+            ..Default::default()
+        };
+        let t = Tracer::with_options(&ctx(), &scene, options).unwrap();
+        for traversal in traversals() {
+            let q = Query {
+                backend: Backend::Compute,
+                traversal,
+                ..Query::default()
+            };
+            let hits = t.trace(&rays, &q).unwrap();
+            let counts: Vec<usize> = (0..4).map(|r| hits.ray(r).len()).collect();
+            assert_eq!(counts, [0, 1, 0, 1], "{instancing:?} {traversal:?}");
+            assert_eq!((hits.ray(1)[0].inst, hits.ray(3)[0].inst), (1, 3));
+        }
+    }
+}

@@ -177,7 +177,10 @@ fn decode(data: &[u8], key: &[u8; 32]) -> Result<Bvh, String> {
     for k in 0..3 {
         let bytes = counts[k]
             .checked_mul(sizes[k])
-            .filter(|&b| at + b <= data.len() as u64)
+            .filter(|&b| {
+                at.checked_add(b)
+                    .is_some_and(|end| end <= data.len() as u64)
+            })
             .ok_or("shorter than its header says")?;
         parts[k] = at as usize..(at + bytes) as usize;
         at += bytes;
@@ -340,6 +343,9 @@ mod tests {
         flipped[HEADER + 5] ^= 1;
         assert!(decode(&flipped, &k).err().unwrap().contains("checksum"));
         assert!(decode(&data[..data.len() - 1], &k).is_err());
+        let mut huge = data.clone();
+        huge[12..20].copy_from_slice(&(u64::MAX / 16).to_le_bytes());
+        assert!(decode(&huge, &k).err().unwrap().contains("shorter"));
         assert!(decode(&data, &[7; 32])
             .err()
             .unwrap()

@@ -8,9 +8,9 @@ use glam::DVec3;
 
 impl Bvh {
     /// Two levels: nodes are the instance BVH (from 0; its leaves hold one
-    /// instance each, `count` = [`INSTANCE_LEAF`]) and then each used
-    /// mesh's BVH over its f32 vertices in object space; triangles carry
-    /// [`CURRENT_INSTANCE`].
+    /// instance each, `count` = [`INSTANCE_LEAF`]; instances of meshes
+    /// without triangles have none) and then each used mesh's BVH over its
+    /// f32 vertices in object space; triangles carry [`CURRENT_INSTANCE`].
     pub fn two_level(scene: &Scene, splits: Splits) -> Self {
         Self::two_level_leaves(scene, splits, super::build::LEAF)
     }
@@ -19,10 +19,23 @@ impl Bvh {
     pub fn two_level_leaves(scene: &Scene, splits: Splits, leaf: usize) -> Self {
         use rayon::prelude::*;
         let start = std::time::Instant::now();
+        // Meshes with triangles that an instance uses. A mesh without any
+        // (a glTF mesh of lines or points only) gets no tree and its
+        // instances no leaf: an empty tree's one node would read as an
+        // inner node with children past the end.
         let mut used = vec![false; scene.meshes.len()];
+        let has_triangles = |m: usize| {
+            scene.meshes[m]
+                .geometries
+                .iter()
+                .any(|g| !g.triangles.is_empty())
+        };
         for inst in &scene.instances {
-            used[inst.mesh] = true;
+            used[inst.mesh] = has_triangles(inst.mesh);
         }
+        let live: Vec<u32> = (0..scene.instances.len() as u32)
+            .filter(|&i| used[scene.instances[i as usize].mesh])
+            .collect();
         // Each used mesh's BVH, built in parallel, laid out after the top.
         let meshes: Vec<Option<(Vec<BvhNode>, Vec<BvhTri>)>> = (0..scene.meshes.len())
             .into_par_iter()
@@ -42,10 +55,10 @@ impl Bvh {
                 DVec3::new(pick(0), pick(1), pick(2))
             })
         };
-        let boxes: Vec<(DVec3, DVec3)> = scene
-            .instances
+        let boxes: Vec<(DVec3, DVec3)> = live
             .iter()
-            .map(|inst| {
+            .map(|&i| {
+                let inst = &scene.instances[i as usize];
                 let root = meshes[inst.mesh].as_ref().expect("used mesh").0[0];
                 corners(root).fold(
                     (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
@@ -66,7 +79,7 @@ impl Bvh {
         let (mut nodes, order) = flatten(prims.build(&mut order, 0));
         for n in nodes.iter_mut().filter(|n| n.count > 0) {
             // A leaf of one instance: `first` its record.
-            n.first = order[n.first as usize];
+            n.first = live[order[n.first as usize] as usize];
             n.count = INSTANCE_LEAF;
         }
         let mut tris = Vec::new();
