@@ -640,13 +640,9 @@ fn a_tree_that_is_one_leaf_is_traversed_within_its_step_bound() {
     assert_validation_silent(&ctx());
 }
 
-/// An instanced mesh without triangles (as a glTF mesh of lines only
-/// loads): two levels leave its instances out of the instance tree (its
-/// empty tree's node would read as an inner node with children past the
-/// end: the host's step bound indexed past the nodes), and every traversal
-/// finds the other instances' hits, as one level does.
-#[test]
-fn instances_of_a_mesh_without_triangles_are_left_out() {
+/// Instances of a mesh without triangles (as a glTF mesh of lines only
+/// loads) beside two of a triangle, and a ray down through each.
+fn scene_with_an_empty_mesh() -> (Scene, Rays) {
     use multihit::scene::{Geometry, Instance, Mesh};
     let tri = Geometry::new(
         &[[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [-1.0, 1.0, 0.0]],
@@ -681,6 +677,23 @@ fn instances_of_a_mesh_without_triangles_are_left_out() {
             .collect(),
     )
     .unwrap();
+    (scene, rays)
+}
+
+/// The hits of instances 1 and 3 only.
+fn assert_the_triangles_hit(hits: &multihit::HitList, what: &str) {
+    let counts: Vec<usize> = (0..4).map(|r| hits.ray(r).len()).collect();
+    assert_eq!(counts, [0, 1, 0, 1], "{what}");
+    assert_eq!((hits.ray(1)[0].inst, hits.ray(3)[0].inst), (1, 3), "{what}");
+}
+
+/// Two levels leave the empty mesh's instances out of the instance tree
+/// (its empty tree's node read as an inner node with children past the
+/// end: the host's step bound overflowed its stack), and every traversal
+/// finds the other instances' hits, as one level does.
+#[test]
+fn instances_of_a_mesh_without_triangles_are_left_out() {
+    let (scene, rays) = scene_with_an_empty_mesh();
     for instancing in [Instancing::TwoLevel, Instancing::Flatten] {
         let options = BuildOptions {
             compute_only: true,
@@ -695,9 +708,24 @@ fn instances_of_a_mesh_without_triangles_are_left_out() {
                 ..Query::default()
             };
             let hits = t.trace(&rays, &q).unwrap();
-            let counts: Vec<usize> = (0..4).map(|r| hits.ray(r).len()).collect();
-            assert_eq!(counts, [0, 1, 0, 1], "{instancing:?} {traversal:?}");
-            assert_eq!((hits.ray(1)[0].inst, hits.ray(3)[0].inst), (1, 3));
+            assert_the_triangles_hit(&hits, &format!("{instancing:?} {traversal:?}"));
         }
     }
+    // The driver's BVHs trace it too, validation silent.
+    for blas in [multihit::BlasMode::PerMesh, multihit::BlasMode::Merged] {
+        let options = BuildOptions {
+            blas,
+            ..Default::default()
+        };
+        let t = Tracer::with_options(&ctx(), &scene, options).unwrap();
+        for backend in [Backend::Pipeline, Backend::RayQuery] {
+            let q = Query {
+                backend,
+                ..Query::default()
+            };
+            let hits = t.trace(&rays, &q).unwrap();
+            assert_the_triangles_hit(&hits, &format!("{blas:?} {backend:?}"));
+        }
+    }
+    assert_validation_silent(&ctx());
 }
