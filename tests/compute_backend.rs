@@ -694,6 +694,9 @@ fn assert_the_triangles_hit(hits: &multihit::HitList, what: &str) {
 #[test]
 fn instances_of_a_mesh_without_triangles_are_left_out() {
     let (scene, rays) = scene_with_an_empty_mesh();
+    let reference = Reference::new(&scene).trace(&rays);
+    let counts: Vec<usize> = reference.iter().map(Vec::len).collect();
+    assert_eq!(counts, [0, 1, 0, 1], "the reference");
     for instancing in [Instancing::TwoLevel, Instancing::Flatten] {
         let options = BuildOptions {
             compute_only: true,
