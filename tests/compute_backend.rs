@@ -640,8 +640,9 @@ fn a_tree_that_is_one_leaf_is_traversed_within_its_step_bound() {
     assert_validation_silent(&ctx());
 }
 
-/// Instances of a mesh without triangles (as a glTF mesh of lines only
-/// loads) beside two of a triangle, and a ray down through each.
+/// Instances of a mesh without triangles (`Scene::new` takes one; glTF
+/// loading drops such meshes) beside two of a triangle, and a ray down
+/// through each.
 fn scene_with_an_empty_mesh() -> (Scene, Rays) {
     use multihit::scene::{Geometry, Instance, Mesh};
     let tri = Geometry::new(
@@ -651,7 +652,7 @@ fn scene_with_an_empty_mesh() -> (Scene, Rays) {
     .unwrap();
     let meshes = vec![
         Mesh {
-            name: "lines only".into(),
+            name: "no triangles".into(),
             geometries: vec![],
         },
         Mesh {

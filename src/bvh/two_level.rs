@@ -20,7 +20,7 @@ impl Bvh {
         use rayon::prelude::*;
         let start = std::time::Instant::now();
         // Meshes with triangles that an instance uses. A mesh without any
-        // (a glTF mesh of lines or points only) gets no tree and its
+        // (`Scene::new` takes one; glTF loading drops such meshes) gets no tree and its
         // instances no leaf: an empty tree's one node would read as an
         // inner node with children past the end.
         let mut used = vec![false; scene.meshes.len()];
