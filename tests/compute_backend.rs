@@ -32,6 +32,15 @@ fn traversals() -> Vec<Traversal> {
     out
 }
 
+/// Every hit, on the compute backend with `traversal`.
+fn compute_all_hits(traversal: Traversal) -> Query {
+    Query {
+        backend: Backend::Compute,
+        traversal,
+        ..Query::default()
+    }
+}
+
 fn tracer(scene: &Scene) -> Tracer {
     let options = BuildOptions {
         own_bvh: true,
@@ -627,12 +636,7 @@ fn a_tree_that_is_one_leaf_is_traversed_within_its_step_bound() {
         ])
         .unwrap();
         for traversal in traversals() {
-            let q = Query {
-                backend: Backend::Compute,
-                traversal,
-                ..Query::default()
-            };
-            let hits = t.trace(&rays, &q).unwrap();
+            let hits = t.trace(&rays, &compute_all_hits(traversal)).unwrap();
             assert_eq!(hits.ray(0).len(), n as usize, "{n} {traversal:?}");
             assert_eq!(hits.ray(1).len(), 0, "{n} {traversal:?}");
         }
@@ -706,12 +710,7 @@ fn instances_of_a_mesh_without_triangles_are_left_out() {
         };
         let t = Tracer::with_options(&ctx(), &scene, options).unwrap();
         for traversal in traversals() {
-            let q = Query {
-                backend: Backend::Compute,
-                traversal,
-                ..Query::default()
-            };
-            let hits = t.trace(&rays, &q).unwrap();
+            let hits = t.trace(&rays, &compute_all_hits(traversal)).unwrap();
             assert_the_triangles_hit(&hits, &format!("{instancing:?} {traversal:?}"));
         }
     }
