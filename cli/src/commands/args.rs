@@ -33,19 +33,19 @@ impl DeviceArgs {
         spec: &str,
         t: &mut super::timings::Timings,
     ) -> Result<(Arc<Context>, Scene)> {
-        let (ctx, scene, ()) = self.context_and_scene_then(spec, t, "", |_| Ok(()))?;
+        let (ctx, scene, ()) = self.context_and_scene_then(spec, t, None, |_| Ok(()))?;
         Ok((ctx, scene))
     }
 
     /// `context_and_scene`, and `then` of the scene on the scene's thread
     /// once it is loaded (the rays, say: the device's start leaves a core
-    /// idle), timed as `step` beside the device. Errors in the order the
-    /// steps would have made them one after the other.
+    /// idle), timed as `step` (where named) beside the device. Errors in
+    /// the order the steps would have made them one after the other.
     pub fn context_and_scene_then<T: Send>(
         &self,
         spec: &str,
         t: &mut super::timings::Timings,
-        step: &'static str,
+        step: Option<&'static str>,
         then: impl FnOnce(&Scene) -> Result<T> + Send,
     ) -> Result<(Arc<Context>, Scene, T)> {
         std::thread::scope(|s| {
@@ -67,7 +67,7 @@ impl DeviceArgs {
             let (scene, loaded, made) = scene?;
             t.push_beside("scene load", loaded.as_secs_f64() * 1e3);
             let (made, took) = made?;
-            if !step.is_empty() {
+            if let Some(step) = step {
                 t.push_beside(step, took.as_secs_f64() * 1e3);
             }
             Ok((ctx, scene, made))

@@ -231,7 +231,7 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     // The rays are made on the scene's thread while the device starts.
     let (ctx, scene, (rays, desc)) =
         a.device
-            .context_and_scene_then(&specs[0], &mut timings, "rays", |scene| {
+            .context_and_scene_then(&specs[0], &mut timings, Some("rays"), |scene| {
                 a.scene.rays_for(scene)
             })?;
     // The compute kernel, chosen once for every trace below (and named in
