@@ -175,6 +175,48 @@ impl Rays {
     /// distance of an origin from the block's mean origin). Camera rays at
     /// 128x128 spread 0.0086 rad, at 512x512 0.0021; random directions 2.2.
     pub fn packet_spread(&self, launch_width: u32) -> PacketSpread {
+        self.span().packet_spread(launch_width)
+    }
+
+    /// All the rays, borrowed.
+    pub(crate) fn span(&self) -> RaySpan<'_> {
+        RaySpan {
+            rays: &self.rays,
+            image: self.image,
+        }
+    }
+
+    /// Rays `start..end`, borrowed; camera rays keep their image width
+    /// (tiles of whole rows keep the 2D launch shape).
+    pub(crate) fn tile(&self, start: usize, end: usize) -> RaySpan<'_> {
+        RaySpan {
+            rays: &self.rays[start..end],
+            image: self
+                .image
+                .map(|(w, _)| (w, ((end - start) as u32).div_ceil(w))),
+        }
+    }
+}
+
+/// Consecutive rays of a [`Rays`], borrowed: one launch's tile, uploaded
+/// without a copy of its own (m35 at 1024x1024: 32 MB copied less).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct RaySpan<'a> {
+    pub rays: &'a [Ray],
+    pub image: Option<(u32, u32)>,
+}
+
+impl RaySpan<'_> {
+    pub fn len(&self) -> usize {
+        self.rays.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rays.is_empty()
+    }
+
+    /// [`Rays::packet_spread`] of these rays.
+    pub fn packet_spread(&self, launch_width: u32) -> PacketSpread {
         let w = launch_width.max(1) as usize;
         let n = self.rays.len();
         let rows = n.div_ceil(w);
@@ -225,18 +267,29 @@ impl Rays {
             origin: median(&mut dists),
         }
     }
+}
 
+impl Rays {
     /// Rejects what Vulkan leaves undefined: non-finite origins or
     /// directions, zero directions, negative tmin, tmax < tmin.
     pub fn validate(&self) -> Result<()> {
-        // On all cores; the first bad ray (lowest index) is the one named.
+        // On all cores, in runs scanned one after the other (a search per
+        // ray checks a shared flag per ray: 4x slower on a million); the
+        // first bad ray (lowest index) is the one named.
         use rayon::prelude::*;
-        match self
+        const RUN: usize = 1 << 14;
+        let bad = self
             .rays
-            .par_iter()
-            .position_first(|r| problem(0, r).is_some())
+            .par_chunks(RUN)
+            .position_first(|run| run.iter().any(|r| !plausible(r)));
+        let Some(run) = bad else { return Ok(()) };
+        let first = run * RUN;
+        match self.rays[first..]
+            .iter()
+            .enumerate()
+            .find_map(|(k, r)| problem(first + k, r))
         {
-            Some(i) => Err(Error::Rays(problem(i, &self.rays[i]).expect("a bad ray"))),
+            Some(m) => Err(Error::Rays(m)),
             None => Ok(()),
         }
     }
@@ -342,6 +395,14 @@ fn parse_csv(text: &str) -> std::result::Result<Vec<Ray>, String> {
 }
 
 /// What is wrong with ray `i`, if anything.
+/// `problem` finds nothing in `r`, without making its message.
+fn plausible(r: &Ray) -> bool {
+    r.origin.iter().chain(&r.dir).all(|c| c.is_finite())
+        && r.dir != [0.0; 3]
+        && r.tmin >= 0.0
+        && r.tmax >= r.tmin
+}
+
 fn problem(i: usize, r: &Ray) -> Option<String> {
     let finite = r.origin.iter().chain(&r.dir).all(|c| c.is_finite());
     if !finite || r.tmin.is_nan() || r.tmax.is_nan() {
@@ -361,6 +422,44 @@ fn problem(i: usize, r: &Ray) -> Option<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn validation_names_the_first_bad_ray_across_runs() {
+        let good = Ray::new([0.0; 3], [0.0, 0.0, 1.0]);
+        let mut rays = Rays {
+            rays: vec![good; 50_000],
+            image: None,
+        };
+        assert!(rays.validate().is_ok());
+        // Bad rays in two runs and at the end of one: the lowest is named.
+        rays.rays[49_999].dir = [f32::NAN, 0.0, 1.0];
+        rays.rays[33_000].tmax = -1.0;
+        rays.rays[20_001].dir = [0.0; 3];
+        let err = |r: &Rays| r.validate().unwrap_err().to_string();
+        assert!(
+            err(&rays).contains("ray 20001 has a zero direction"),
+            "{}",
+            err(&rays)
+        );
+        rays.rays[20_001] = good;
+        assert!(
+            err(&rays).contains("ray 33000 has tmin 0 and tmax -1"),
+            "{}",
+            err(&rays)
+        );
+        rays.rays[33_000] = good;
+        assert!(
+            err(&rays).contains("ray 49999 is not finite"),
+            "{}",
+            err(&rays)
+        );
+        rays.rays[49_999].dir = [0.0, 0.0, 1.0];
+        rays.rays[7].tmin = f32::NAN;
+        assert!(err(&rays).contains("ray 7 is not finite"), "{}", err(&rays));
+        rays.rays[7].tmin = 0.5;
+        rays.rays[7].tmax = 0.25;
+        assert!(err(&rays).contains("ray 7 has tmin 0.5"), "{}", err(&rays));
+    }
 
     #[test]
     fn camera_centre_ray_points_at_lookat() {

@@ -6,16 +6,20 @@ impl GpuRays {
     /// Uploads `rays` into a device buffer owned by the result.
     pub fn upload(ctx: &Arc<Context>, rays: &Rays) -> Result<Self> {
         rays.validate()?;
-        Self::upload_validated(ctx, rays, true)
+        Self::upload_validated(ctx, rays.span(), true)
     }
 
     /// `upload` of rays the caller has validated; their packet spread
     /// (what `Traversal::Auto` decides by) only when `spread`.
-    pub(super) fn upload_validated(ctx: &Arc<Context>, rays: &Rays, spread: bool) -> Result<Self> {
+    pub(super) fn upload_validated(
+        ctx: &Arc<Context>,
+        rays: RaySpan,
+        spread: bool,
+    ) -> Result<Self> {
         if rays.is_empty() {
             return Err(Error::Rays("no rays to upload".into()));
         }
-        let buffer = Buffer::upload(ctx, "rays", &rays.rays, vk::BufferUsageFlags::empty())?;
+        let buffer = Buffer::upload(ctx, "rays", rays.rays, vk::BufferUsageFlags::empty())?;
         let launch_width = launch_width(rays.len(), rays.image.map(|i| i.0));
         Ok(Self {
             address: buffer.address(),

@@ -30,7 +30,7 @@ use crate::passes::{
     traversal_stages, Ballots, GatherMode, Launch, ScanBuffers, ScanPass, SortPass, WgslParams,
 };
 use crate::query::{Backend, HitLayout, MaxHits, Method, Output, Query, SortMode, Traversal};
-use crate::rays::{PacketSpread, Rays};
+use crate::rays::{PacketSpread, RaySpan, Rays};
 use crate::scene::{BlasLimits, BuildOptions, BuildPlan, KeyTable, PlannedGeometry, Scene};
 use crate::vk::{
     build_blases, build_tlas, shader_barrier, AccelStats, AccelStruct, BlasGeometry, Buffer,

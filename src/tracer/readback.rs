@@ -18,9 +18,6 @@ impl GpuHits {
             }
         }
         let stats_bytes = self.ray_count as u64 * std::mem::size_of::<RayStats>() as u64;
-        let stats: Vec<RayStats> =
-            self.stats
-                .read_with(0, stats_bytes, bytemuck::pod_collect_to_vec)?;
         let offsets: Option<Vec<u32>> = match &self.csr {
             Some(b) => Some(b.offsets.read_with(
                 0,
@@ -29,17 +26,19 @@ impl GpuHits {
             )?),
             None => None,
         };
-        self.hits.read_with(0, self.hit_bytes, |raw| {
-            unpack_hits(
-                raw,
-                stats,
-                &self.query,
-                self.capacity,
-                self.slots,
-                offsets.as_deref(),
-                &self.keys,
-            )
-        })
+        self.stats.read_with(0, stats_bytes, |stats| {
+            self.hits.read_with(0, self.hit_bytes, |raw| {
+                unpack_hits(
+                    raw,
+                    stats,
+                    &self.query,
+                    self.capacity,
+                    self.slots,
+                    offsets.as_deref(),
+                    &self.keys,
+                )
+            })
+        })?
     }
 }
 
@@ -48,7 +47,7 @@ impl GpuHits {
 /// exact-size buffer, else `cap` slots per ray.
 fn unpack_hits(
     raw: &[u8],
-    stats: Vec<RayStats>,
+    stats_raw: &[u8],
     q: &Query,
     cap: u32,
     slots: u64,
@@ -103,26 +102,34 @@ fn unpack_hits(
             };
         }
     };
-    let mut offsets = Vec::with_capacity(stats.len() + 1);
+    const STATS: usize = std::mem::size_of::<RayStats>();
+    let n_rays = stats_raw.len() / STATS;
+    let mut offsets = Vec::with_capacity(n_rays + 1);
     offsets.push(0u64);
-    for ray in 0..stats.len() {
-        let n = stats[ray].count.min(room(ray).1) as u64;
-        offsets.push(offsets[ray] + n);
+    for ray in 0..n_rays {
+        // RayStats::count is its first field.
+        let count: u32 = bytemuck::pod_read_unaligned(&stats_raw[ray * STATS..ray * STATS + 4]);
+        offsets.push(offsets[ray] + count.min(room(ray).1) as u64);
     }
-    // Rays in chunks decoded on all cores, each straight into its part of
-    // one zeroed allocation (fresh pages: no fill pass, no join copy).
+    // Rays in chunks decoded on all cores, each chunk's hits and
+    // statistics straight into its parts of zeroed allocations (fresh
+    // pages: no fill pass, no join copy, page faults on both cores).
     use rayon::prelude::*;
     const CHUNK: usize = 1 << 15;
-    let mut hits: Vec<Hit> = bytemuck::zeroed_vec(offsets[stats.len()] as usize);
-    let mut parts = Vec::with_capacity(stats.len().div_ceil(CHUNK));
+    let mut hits: Vec<Hit> = bytemuck::zeroed_vec(offsets[n_rays] as usize);
+    let mut stats: Vec<RayStats> = bytemuck::zeroed_vec(n_rays);
+    let mut parts = Vec::with_capacity(n_rays.div_ceil(CHUNK));
     let mut rest = &mut hits[..];
-    for a in (0..stats.len()).step_by(CHUNK) {
-        let b = (a + CHUNK).min(stats.len());
+    for (k, ray_stats) in stats.chunks_mut(CHUNK).enumerate() {
+        let a = k * CHUNK;
+        let b = a + ray_stats.len();
         let (part, tail) = rest.split_at_mut((offsets[b] - offsets[a]) as usize);
-        parts.push((a..b, part));
+        parts.push((a..b, part, ray_stats));
         rest = tail;
     }
-    parts.into_par_iter().for_each(|(rays, part)| {
+    parts.into_par_iter().for_each(|(rays, part, ray_stats)| {
+        bytemuck::cast_slice_mut(ray_stats)
+            .copy_from_slice(&stats_raw[rays.start * STATS..rays.end * STATS]);
         let base = offsets[rays.start];
         for ray in rays {
             let (a, b) = (offsets[ray] - base, offsets[ray + 1] - base);

@@ -319,7 +319,7 @@ impl Tracer {
         frames: u32,
     ) -> Result<(HitList, Vec<PassTimes>)> {
         if self.tile_rays(rays, query)? >= rays.len() {
-            return self.run_tile(rays, query, warmup, frames);
+            return self.run_tile(rays.span(), query, warmup, frames);
         }
         let mut all = HitList {
             offsets: vec![0],
@@ -407,16 +407,7 @@ impl Tracer {
         } else {
             budget
         };
-        let part = |start: usize| {
-            let end = (start + tile).min(rays.len());
-            Rays {
-                rays: rays.rays[start..end].to_vec(),
-                // Whole image rows keep the 2D launch shape.
-                image: rays
-                    .image
-                    .map(|(w, _)| (w, ((end - start) as u32).div_ceil(w))),
-            }
-        };
+        let part = |start: usize| rays.tile(start, (start + tile).min(rays.len()));
         if self.overlap
             && tile < rays.len()
             && warmup == 0
@@ -428,7 +419,7 @@ impl Tracer {
             // and hits in the same order, so the same output.
             let mut pending: Option<(usize, InFlight)> = None;
             for start in (0..rays.len()).step_by(tile) {
-                let next = self.launch(&part(start), query)?;
+                let next = self.launch(part(start), query)?;
                 if let Some((s, f)) = pending.take() {
                     let (hits, t) = self.finish(f)?;
                     each(s, hits, t)?;
@@ -442,7 +433,7 @@ impl Tracer {
             return Ok(());
         }
         for start in (0..rays.len()).step_by(tile) {
-            let (hits, t) = self.run_tile(&part(start), query, warmup, frames)?;
+            let (hits, t) = self.run_tile(part(start), query, warmup, frames)?;
             each(start, hits, t)?;
         }
         Ok(())
@@ -483,7 +474,7 @@ impl Tracer {
     /// One launch: the GPU work and the readback.
     pub(super) fn run_tile(
         &self,
-        rays: &Rays,
+        rays: RaySpan,
         query: &Query,
         warmup: u32,
         frames: u32,
@@ -601,7 +592,7 @@ impl Tracer {
 
     /// Uploads `rays` and submits their fixed-capacity trace without
     /// waiting for it.
-    fn launch(&self, rays: &Rays, query: &Query) -> Result<InFlight<'_>> {
+    fn launch(&self, rays: RaySpan, query: &Query) -> Result<InFlight<'_>> {
         // Validated by the public entry points; the spread only where the
         // kernel is still to be chosen by it.
         let gpu_rays = GpuRays::upload_validated(&self.ctx, rays, needs_spread(query))?;
