@@ -64,7 +64,7 @@ fn unpack_hits(
         None => (ray as u64 * cap as u64, cap),
     };
     // Each ray's hits into its own slice of `out`, in slot order.
-    let decode_ray = |ray: usize, out: &mut [Hit]| {
+    let decode_ray = |ray: usize, out: &mut [std::mem::MaybeUninit<Hit>]| {
         let (first, _) = room(ray);
         for (k, hit) in out.iter_mut().enumerate() {
             let slot = first + k as u64;
@@ -93,49 +93,79 @@ fn unpack_hits(
                 ),
             };
             let (inst, geom, prim) = keys.decode(key);
-            *hit = Hit {
+            hit.write(Hit {
                 t,
                 prim,
                 geom,
                 inst,
                 bary,
-            };
+            });
         }
     };
     const STATS: usize = std::mem::size_of::<RayStats>();
-    let n_rays = stats_raw.len() / STATS;
-    let mut offsets = Vec::with_capacity(n_rays + 1);
-    offsets.push(0u64);
-    for ray in 0..n_rays {
-        // RayStats::count is its first field.
-        let count: u32 = bytemuck::pod_read_unaligned(&stats_raw[ray * STATS..ray * STATS + 4]);
-        offsets.push(offsets[ray] + count.min(room(ray).1) as u64);
-    }
-    // Rays in chunks decoded on all cores, each chunk's hits and
-    // statistics straight into its parts of zeroed allocations (fresh
-    // pages: no fill pass, no join copy, page faults on both cores).
-    use rayon::prelude::*;
     const CHUNK: usize = 1 << 15;
-    let mut hits: Vec<Hit> = bytemuck::zeroed_vec(offsets[n_rays] as usize);
-    let mut stats: Vec<RayStats> = bytemuck::zeroed_vec(n_rays);
-    let mut parts = Vec::with_capacity(n_rays.div_ceil(CHUNK));
-    let mut rest = &mut hits[..];
-    for (k, ray_stats) in stats.chunks_mut(CHUNK).enumerate() {
-        let a = k * CHUNK;
-        let b = a + ray_stats.len();
-        let (part, tail) = rest.split_at_mut((offsets[b] - offsets[a]) as usize);
-        parts.push((a..b, part, ray_stats));
-        rest = tail;
+    use rayon::prelude::*;
+    let n_rays = stats_raw.len() / STATS;
+    // A ray's hits kept: RayStats::count (its first field) within its room.
+    let kept = |ray: usize| {
+        let count: u32 = bytemuck::pod_read_unaligned(&stats_raw[ray * STATS..ray * STATS + 4]);
+        count.min(room(ray).1) as u64
+    };
+    // Chunks of rays on all cores: first each chunk's running sums of its
+    // rays' hits, then (once the chunks' bases are known) its statistics
+    // and hits written straight into their parts of one allocation each
+    // (no zeroing, no join copy, page faults shared out) and its sums
+    // moved by its base.
+    let mut offsets = vec![0u64; n_rays + 1];
+    let totals: Vec<u64> = offsets[1..]
+        .par_chunks_mut(CHUNK)
+        .enumerate()
+        .map(|(k, sums)| {
+            let mut at = 0;
+            for (j, sum) in sums.iter_mut().enumerate() {
+                at += kept(k * CHUNK + j);
+                *sum = at;
+            }
+            at
+        })
+        .collect();
+    let total: u64 = totals.iter().sum();
+    let mut hits: Vec<Hit> = Vec::with_capacity(total as usize);
+    let mut stats: Vec<RayStats> = Vec::with_capacity(n_rays);
+    let mut parts = Vec::with_capacity(totals.len());
+    let mut hits_left = &mut hits.spare_capacity_mut()[..total as usize];
+    let mut base = 0;
+    for (k, (ray_stats, sums)) in stats.spare_capacity_mut()[..n_rays]
+        .chunks_mut(CHUNK)
+        .zip(offsets[1..].chunks_mut(CHUNK))
+        .enumerate()
+    {
+        let (part, rest) = hits_left.split_at_mut(totals[k] as usize);
+        hits_left = rest;
+        parts.push((k * CHUNK, part, ray_stats, sums, base));
+        base += totals[k];
     }
-    parts.into_par_iter().for_each(|(rays, part, ray_stats)| {
-        bytemuck::cast_slice_mut(ray_stats)
-            .copy_from_slice(&stats_raw[rays.start * STATS..rays.end * STATS]);
-        let base = offsets[rays.start];
-        for ray in rays {
-            let (a, b) = (offsets[ray] - base, offsets[ray + 1] - base);
-            decode_ray(ray, &mut part[a as usize..b as usize]);
-        }
-    });
+    parts
+        .into_par_iter()
+        .for_each(|(first, part, ray_stats, sums, base)| {
+            for (j, s) in ray_stats.iter_mut().enumerate() {
+                let at = (first + j) * STATS;
+                s.write(bytemuck::pod_read_unaligned(&stats_raw[at..at + STATS]));
+            }
+            let mut start = 0;
+            for (j, sum) in sums.iter_mut().enumerate() {
+                decode_ray(first + j, &mut part[start as usize..*sum as usize]);
+                start = *sum;
+                *sum += base;
+            }
+        });
+    // SAFETY: the parts cover the first `total` hits and `n_rays`
+    // statistics exactly, and every element of every part was written
+    // above (decode_ray writes each slot of the slice it is given).
+    unsafe {
+        hits.set_len(total as usize);
+        stats.set_len(n_rays);
+    }
     HitList {
         offsets,
         hits,

@@ -503,12 +503,13 @@ fn write_bin_tile(
     w.write_all(b"TILE")?;
     w.write_all(&(h.len() as u32).to_le_bytes())?;
     w.write_all(&first.to_le_bytes())?;
-    let counts: Vec<u8> = (0..h.len())
-        .flat_map(|i| {
-            (h.ray(i).len() as u32 | if h.overflowed(i) { 1 << 31 } else { 0 }).to_le_bytes()
+    let counts: Vec<u32> = (0..h.len())
+        .map(|i| {
+            let n = (h.offsets[i + 1] - h.offsets[i]) as u32;
+            (n | if h.overflowed(i) { 1 << 31 } else { 0 }).to_le()
         })
         .collect();
-    w.write_all(&counts)?;
+    w.write_all(bytemuck::cast_slice(&counts))?;
     // Runs of rays encoded on all cores (the device is idle meanwhile on
     // a CPU device), written in ray order.
     use rayon::prelude::*;
