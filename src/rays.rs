@@ -95,18 +95,24 @@ impl Rays {
         }
         let th = (cam.fov_y_deg.to_radians() * 0.5).tan();
         let (w, h) = (width as f64, height as f64);
-        // Every pixel on its own: on all cores, in row order.
+        // Rows on all cores, into one zeroed allocation (fresh pages), each
+        // column's offset computed once: no division per pixel (a third of
+        // the time at 1024x1024).
         use rayon::prelude::*;
-        let rays = (0..n as usize)
-            .into_par_iter()
-            .map(|i| {
-                let (x, y) = ((i % width as usize) as f64, (i / width as usize) as f64);
-                let sx = (2.0 * (x + 0.5) / w - 1.0) * th * w / h;
-                let sy = (1.0 - 2.0 * (y + 0.5) / h) * th;
-                let d = (f + sx * r + sy * u).normalize();
-                Ray::new(eye.as_vec3().to_array(), d.as_vec3().to_array())
-            })
+        let sxs: Vec<f64> = (0..width)
+            .map(|x| (2.0 * (x as f64 + 0.5) / w - 1.0) * th * w / h)
             .collect();
+        let origin = eye.as_vec3().to_array();
+        let mut rays: Vec<Ray> = bytemuck::zeroed_vec(n as usize);
+        rays.par_chunks_mut(width as usize)
+            .enumerate()
+            .for_each(|(y, row)| {
+                let sy = (1.0 - 2.0 * (y as f64 + 0.5) / h) * th;
+                for (ray, &sx) in row.iter_mut().zip(&sxs) {
+                    let d = (f + sx * r + sy * u).normalize();
+                    *ray = Ray::new(origin, d.as_vec3().to_array());
+                }
+            });
         Ok(Self {
             rays,
             image: Some((width, height)),
