@@ -84,7 +84,7 @@ bool is_repeat(uint64_t base, GatherState g, Hit h) {
 
 #ifdef SORT_PROGRESSIVE
 // Insertion sort (paper's progressive variant); state in g.
-bool insert_hit(uint ray, inout GatherState g, Hit h) {
+bool insert_hit_anywhere(uint ray, inout GatherState g, Hit h) {
     uint64_t base = slot_of(ray, 0u);
     uint cap = ray_capacity(ray);
     if (is_repeat(base, g, h)) return false;
@@ -133,6 +133,32 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
     store_hit(base + uint64_t(j), h);
     g.count = min(g.count + 1u, cap);
     return g.count == cap && j == cap - 1u;
+}
+
+// insert_hit_anywhere, with no load where h lies past the farthest stored
+// hit by more than merge_eps (the common case: traversal meets crossings
+// roughly near to far): it can be no repeat and merge with nothing, and it
+// goes last. The same slots and statistics as the general path, which
+// would find just that after loading the last slot three times (on
+// lavapipe a load is a loop over the lanes). Packets, all hits, 512x512:
+// shells 210 -> 186 ms, soup 365 -> 330, m35 63 -> 58 (44 with no
+// insertion at all).
+bool insert_hit(uint ray, inout GatherState g, Hit h) {
+#ifndef MODE_PROBE
+    if (g.count == 0u || g.last_t < h.t - pc.merge_eps) {
+        uint cap = ray_capacity(ray);
+        g.found++;
+        if (g.count >= cap) return false;  // farther than the N-th of a full buffer
+        SORT_STEP(g.simd);  // the insertion itself, as insert_hit_anywhere counts it
+        store_hit(slot_of(ray, g.count), h);
+        g.count++;
+        g.last_t = h.t;
+        return g.count == cap;
+    }
+#endif
+    bool nth = insert_hit_anywhere(ray, g, h);
+    g.last_t = g.count > 0u ? load_t(slot_of(ray, g.count - 1u)) : -1.0 / 0.0;
+    return nth;
 }
 
 // t of the farthest stored hit (slots are sorted).
@@ -195,7 +221,7 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
 #endif
 
 // Per ray, before traversal.
-GatherState gather_begin() { return GatherState(0u, 0u, 0u, 0u, 1.0 / 0.0, NO_SIMD); }
+GatherState gather_begin() { return GatherState(0u, 0u, 0u, 0u, 1.0 / 0.0, NO_SIMD, -1.0 / 0.0); }
 
 // One triangle candidate; true when it should be accepted (culling).
 bool on_candidate(uint ray, inout GatherState g, Hit h) {
@@ -235,7 +261,7 @@ void gather_end(uint ray, GatherState g) {
 // + 2 slack (merges may chain once past the N-th).
 bool probe_begin(uint ray, Ray r, out GatherState g, out float lo, out float hi) {
     RayStats s = load_stats(ray);
-    g = GatherState(s.count, s.found, s.swaps, s.candidates, s.committed, s.simd);
+    g = GatherState(s.count, s.found, s.swaps, s.candidates, s.committed, s.simd, -1.0 / 0.0);
     if ((s.flags & RAY_TIED) == 0u) return false;
     float t = s.committed;
     lo = max(r.tmin, t - tie_slack(t));

@@ -81,6 +81,7 @@ struct GatherState {
     uint candidates;
     float committed;  // culling: t of the last accepted candidate (own BVH: of the N-th stored hit), else +inf
     SortSimd simd;
+    float last_t;  // progressive sort: t of the farthest stored hit (slot count - 1); -inf when none or not known
 };
 
 
