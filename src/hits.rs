@@ -112,9 +112,11 @@ impl HitList {
     /// `parts` (all-hit lists of consecutive rays, in ray order) joined
     /// into one, the rays at `over` (ascending indices into the joined
     /// rays) taking their hits and statistics from `redo` (its k-th ray
-    /// for `over[k]`). The first part's buffers are kept: the others are
-    /// appended to them and the redone rays' hits moved in place, so a
-    /// tile traced again costs no new allocation.
+    /// for `over[k]`). One part keeps its buffers (the redone rays' hits
+    /// moved in place where none has fewer than before); several are
+    /// copied once, run by run between redone rays, into buffers sized
+    /// once (appending them and then moving the hits after each redone
+    /// ray copied most hits twice).
     pub(crate) fn spliced(
         mut parts: Vec<HitList>,
         redo: &HitList,
@@ -122,14 +124,13 @@ impl HitList {
         capacity: u32,
     ) -> Self {
         debug_assert_eq!(redo.len(), over.len());
-        let mut rest = parts.drain(..);
-        let mut out = rest.next().unwrap_or_else(|| HitList {
+        if parts.len() > 1 {
+            return Self::joined(parts, redo, over, capacity);
+        }
+        let mut out = parts.pop().unwrap_or_else(|| HitList {
             offsets: vec![0],
             ..HitList::default()
         });
-        for p in rest {
-            out.append(p);
-        }
         out.capacity = capacity;
         out.max_hits = Some(MaxHits::All);
         let grows = over
@@ -142,6 +143,50 @@ impl HitList {
         } else {
             out.splice_copied(redo, over)
         }
+    }
+
+    /// `spliced` of several parts: each part's runs of rays between redone
+    /// ones, and the redone rays from `redo`, copied in ray order; each
+    /// part freed once copied.
+    fn joined(parts: Vec<HitList>, redo: &HitList, over: &[usize], capacity: u32) -> Self {
+        let rays: usize = parts.iter().map(HitList::len).sum();
+        let room = parts.iter().map(|p| p.hits.len()).sum::<usize>() + redo.hits.len();
+        let mut out = HitList {
+            offsets: Vec::with_capacity(rays + 1),
+            hits: Vec::with_capacity(room),
+            stats: Vec::with_capacity(rays),
+            capacity,
+            max_hits: Some(MaxHits::All),
+        };
+        out.offsets.push(0);
+        let (mut k, mut base) = (0, 0);
+        for p in parts {
+            let n = p.len();
+            let mut r = 0;
+            while r < n {
+                // Rays r..stop as they are, then the redone ray at stop.
+                let stop = match over.get(k) {
+                    Some(&o) if o < base + n => o - base,
+                    _ => n,
+                };
+                let (a, b) = (p.offsets[r], p.offsets[stop]);
+                let at = out.hits.len() as u64;
+                out.offsets
+                    .extend(p.offsets[r + 1..=stop].iter().map(|&o| o - a + at));
+                out.hits.extend_from_slice(&p.hits[a as usize..b as usize]);
+                out.stats.extend_from_slice(&p.stats[r..stop]);
+                if stop < n {
+                    out.hits.extend_from_slice(redo.ray(k));
+                    out.stats.push(redo.stats[k]);
+                    out.offsets.push(out.hits.len() as u64);
+                    k += 1;
+                }
+                r = stop + 1;
+            }
+            base += n;
+        }
+        debug_assert_eq!(k, over.len());
+        out
     }
 
     /// `spliced`'s work where every redone ray has at least the hits it

@@ -79,6 +79,7 @@ impl KeyTable {
     }
 
     /// (instance, geometry, primitive) of `key`.
+    #[inline]
     pub fn decode(&self, key: u32) -> (u32, u32, u32) {
         // The last instance starting at or before the key (instances
         // without triangles share their successor's first key): at or
@@ -89,10 +90,21 @@ impl KeyTable {
             self.block_instance[b] as usize,
             self.block_instance[b + 1] as usize,
         );
-        let i = lo + last_at_or_before(&self.instance_first[lo..=hi], key);
+        // Most blocks lie within one instance, most meshes have one
+        // geometry: no search (a hit's decode was 11 ns on shells, one
+        // instance of one geometry, a tenth of its Python call's host time).
+        let i = if lo == hi {
+            lo
+        } else {
+            lo + last_at_or_before(&self.instance_first[lo..=hi], key)
+        };
         let rest = key - self.instance_first[i];
         let firsts = &self.geometry_first[self.instance_mesh[i] as usize];
-        let g = last_at_or_before(firsts, rest);
+        let g = if firsts.len() == 1 {
+            0
+        } else {
+            last_at_or_before(firsts, rest)
+        };
         (i as u32, g as u32, rest - firsts[g])
     }
 }
