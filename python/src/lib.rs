@@ -606,11 +606,29 @@ fn to_dict<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let n = hits.hits.len();
     let splits: Vec<i64> = hits.offsets.iter().map(|&o| o as i64).collect();
-    let t: Vec<f32> = hits.hits.iter().map(|h| h.t).collect();
-    let inst: Vec<u32> = hits.hits.iter().map(|h| h.inst).collect();
-    let geom: Vec<u32> = hits.hits.iter().map(|h| h.geom).collect();
-    let prim: Vec<u32> = hits.hits.iter().map(|h| h.prim).collect();
-    let counts: Vec<u32> = (0..hits.len()).map(|i| hits.ray(i).len() as u32).collect();
+    // The hits' fields in one pass over them (five passes took 10 ms of a
+    // 250 ms call on shells at 512x512).
+    let (mut t, mut inst, mut geom, mut prim) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+    );
+    let mut uv: Vec<f32> = Vec::with_capacity(if barycentrics { 2 * n } else { 0 });
+    for h in &hits.hits {
+        t.push(h.t);
+        inst.push(h.inst);
+        geom.push(h.geom);
+        prim.push(h.prim);
+        if barycentrics {
+            uv.extend_from_slice(&h.bary);
+        }
+    }
+    let counts: Vec<u32> = hits
+        .offsets
+        .windows(2)
+        .map(|w| (w[1] - w[0]) as u32)
+        .collect();
     let overflowed: Vec<bool> = (0..hits.len()).map(|i| hits.overflowed(i)).collect();
     let d = PyDict::new(py);
     d.set_item("ray_splits", splits.into_pyarray(py))?;
@@ -621,7 +639,6 @@ fn to_dict<'py>(
     d.set_item("counts", counts.into_pyarray(py))?;
     d.set_item("overflowed", overflowed.into_pyarray(py))?;
     if barycentrics {
-        let uv: Vec<f32> = hits.hits.iter().flat_map(|h| h.bary).collect();
         d.set_item("primitive_uvs", uv.into_pyarray(py))?;
     }
     if normals {
