@@ -65,15 +65,20 @@ bool hit_triangle(vec3 org, vec3 dir, uvec3 k, vec3 s, vec3 v0, vec3 v1, vec3 v2
 }
 
 // The candidate record of a hit at t on the triangle with `ids` (instance
-// or BVH_CURRENT_INSTANCE, geometry, primitive); `inst`: the instance the
-// traversal is in.
-Hit bvh_hit(uvec3 ids, float t, vec2 bary, uint inst) {
+// or BVH_CURRENT_INSTANCE, geometry, primitive, and its stored key: the
+// rank within the mesh for BVH_CURRENT_INSTANCE); `inst`: the instance the
+// traversal is in and its first key (bvh_enter; (0, 0) in a one-level
+// BVH). A stored key saves key_of's five dependent loads per candidate
+// (each a loop over the lanes on lavapipe): packets, all hits, 512x512,
+// shells 185 -> 171 ms, soup 335 -> 312, m35 60 -> 54 (medians of five
+// interleaved runs).
+Hit bvh_hit(uvec4 ids, float t, vec2 bary, uvec2 inst) {
     Hit h;
     h.t = t;
-    h.inst = ids.x == BVH_CURRENT_INSTANCE ? inst : ids.x;
+    h.inst = ids.x == BVH_CURRENT_INSTANCE ? inst.x : ids.x;
     h.geom = ids.y;
     h.prim = ids.z;
-    h.key = key_of(h.inst, h.geom, h.prim);
+    h.key = ids.w + inst.y;
 #ifdef BARY_ON
     h.bary = bary;
 #endif
@@ -130,10 +135,11 @@ struct BvhRef {
 };
 BvhRef bvh_ref(BvhNode n) { return BvhRef(n.first, n.count); }
 
-// A triangle's vertices and ids as traversal loads them.
+// A triangle's vertices and ids (instance, geometry, primitive, key) as
+// traversal loads them.
 struct BvhTriLoad {
     vec3 v0, v1, v2;
-    uvec3 ids;
+    uvec4 ids;
 };
 
 #ifdef BVH_PACKET
@@ -168,11 +174,11 @@ BvhNode bvh_node_at(uint i) {
 BvhTriLoad bvh_tri_at(uint i) {
     uint64_t a = pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i);
     uint w = bvh_lane_word(a, 7u);         // v0, inst, v1, geom
-    uint x = bvh_lane_word(a + 32ul, 3u);  // v2, prim (not past the record)
+    uint x = bvh_lane_word(a + 32ul, 7u);  // v2, prim, key, pad
     return BvhTriLoad(vec3(BVH_F(w, 0u), BVH_F(w, 1u), BVH_F(w, 2u)),
                       vec3(BVH_F(w, 4u), BVH_F(w, 5u), BVH_F(w, 6u)),
                       vec3(BVH_F(x, 0u), BVH_F(x, 1u), BVH_F(x, 2u)),
-                      uvec3(BVH_W(w, 3u), BVH_W(w, 7u), BVH_W(x, 3u)));
+                      uvec4(BVH_W(w, 3u), BVH_W(w, 7u), BVH_W(x, 3u), BVH_W(x, 4u)));
 }
 #else
 #define BVH_ANY_LANE(b) (b)
@@ -180,16 +186,17 @@ BvhNode bvh_node_at(uint i) { return BvhNodeRef(pc.bvh_nodes + BVH_NODE_SIZE * u
 // The vertices alone: the ids are loaded for hits only (bvh_tri_ids).
 BvhTriLoad bvh_tri_at(uint i) {
     uint64_t a = pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i);
-    return BvhTriLoad(BvhTriRef(a).v.v0, BvhTriRef(a).v.v1, BvhTriRef(a).v.v2, uvec3(0u));
+    return BvhTriLoad(BvhTriRef(a).v.v0, BvhTriRef(a).v.v1, BvhTriRef(a).v.v2, uvec4(0u));
 }
 #endif
 // The ids of triangle i, where bvh_tri_at has not loaded them.
-uvec3 bvh_tri_ids(uint i, BvhTriLoad t) {
+uvec4 bvh_tri_ids(uint i, BvhTriLoad t) {
 #ifdef BVH_PACKET
     return t.ids;
 #else
     uint64_t a = pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i);
-    return uvec3(BvhTriRef(a).v.inst, BvhTriRef(a).v.geom, BvhTriRef(a).v.prim);
+    return uvec4(BvhTriRef(a).v.inst, BvhTriRef(a).v.geom, BvhTriRef(a).v.prim,
+                 BvhTriRef(a).v.key);
 #endif
 }
 // Where only the index is known (a popped node, an instance's root); the
@@ -216,7 +223,7 @@ vec2 bvh_child_entries(BvhRef n, RaySetup rs, float lo, float limit, out BvhRef 
 }
 
 // Every triangle of leaf n against the ray, hits to bvh_candidate.
-void bvh_leaf(uint ray, Ray r, RaySetup rs, BvhRef n, uint inst, inout BVH_STATE st, float lo,
+void bvh_leaf(uint ray, Ray r, RaySetup rs, BvhRef n, uvec2 inst, inout BVH_STATE st, float lo,
               inout float limit) {
     for (uint i = 0u; i < n.count; i++) {
         BvhTriLoad tri = bvh_tri_at(n.first + i);
@@ -241,11 +248,13 @@ Ray bvh_to_object(BvhInstance b, Ray w) {
 
 // Into instance `i` of a two-level BVH: the ray in its mesh's space (the
 // caller pushes BVH_WORLD to come back); returns the mesh's root node.
-BvhRef bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uint inst) {
+// `inst`: the scene instance and its first key (the id table's K), which
+// its mesh tree's keys are ranks from.
+BvhRef bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uvec2 inst) {
     BvhInstance b = BvhInstanceRef(pc.bvh_instances + BVH_INSTANCE_SIZE * uint64_t(i)).v;
     r = bvh_to_object(b, world);
     rs = ray_setup(r);
-    inst = b.inst;
+    inst = uvec2(b.inst, id_word(uint64_t(id_word(2ul)) + uint64_t(b.inst)));
     return bvh_ref_at(b.root);
 }
 
@@ -274,7 +283,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     Ray r = world;
     RaySetup world_rs = ray_setup(r);
     RaySetup rs = world_rs;
-    uint inst = 0u;
+    uvec2 inst = uvec2(0u);
     uint stack[BVH_STACK];
     float stack_t[BVH_STACK];
     uint sp = 0u;
@@ -348,7 +357,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
 // record (first: its group, count 0) like any inner child.
 
 // Every triangle of leaf n, one per lane, hits to bvh_candidate nearest first.
-void bvh_wide_leaf(uint ray, Ray r, RaySetup rs, BvhRef n, uint inst, inout BVH_STATE st,
+void bvh_wide_leaf(uint ray, Ray r, RaySetup rs, BvhRef n, uvec2 inst, inout BVH_STATE st,
                    float lo, inout float limit) {
     uint lane = gl_SubgroupInvocationID;
     for (uint base = 0u; base < n.count; base += 8u) {
@@ -389,7 +398,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     Ray r = world;
     RaySetup world_rs = ray_setup(r);
     RaySetup rs = world_rs;
-    uint inst = 0u;
+    uvec2 inst = uvec2(0u);
     uint sp = 0u;
     float limit = hi;
     BvhRef n = BvhRef(0u, 0u);
@@ -465,7 +474,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     Ray r = world;
     RaySetup world_rs = ray_setup(r);
     RaySetup rs = world_rs;
-    uint inst = 0u;
+    uvec2 inst = uvec2(0u);
     // Pushed nodes with the ray's entry distance into each: a pop tests it
     // against the limit as it is then, with no load.
     uint stack[BVH_STACK];

@@ -242,8 +242,9 @@ pub(super) fn flatten(root: Subtree) -> (Vec<BvhNode>, Vec<u32>) {
 }
 
 /// A BVH over triangles `verts` (f32 values held in f64) with their
-/// (instance, geometry, primitive) `ids`: nodes from 0, the triangles in
-/// leaf order. No triangles: one empty leaf.
+/// (instance, geometry, primitive) `ids`, given in that order (so a
+/// triangle's index is its record key, or its rank within the mesh): nodes
+/// from 0, the triangles in leaf order. No triangles: one empty leaf.
 pub(super) fn triangle_bvh(
     verts: &[[DVec3; 3]],
     ids: &[[u32; 3]],
@@ -287,6 +288,10 @@ pub(super) fn triangle_bvh(
                 geom: id[1],
                 v2: f(v[2]),
                 prim: id[2],
+                // Triangles come in (instance, geometry, primitive) order:
+                // the rank, a record's key (within the mesh for a mesh tree).
+                key: t,
+                pad: [0; 3],
             }
         })
         .collect();

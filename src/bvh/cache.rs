@@ -253,9 +253,14 @@ pub fn check(bvh: &Bvh, scene: &Scene) -> Result<(), String> {
         .flat_map(|m| m.geometries.iter().map(|g| g.triangles.len()))
         .max();
     let (most_geoms, most_prims) = (most_geoms.unwrap_or(0), most_prims.unwrap_or(0));
+    let keys = scene.instance_triangle_count() as u64;
     for (k, t) in bvh.tris.iter().enumerate() {
         let inst_ok = t.inst == CURRENT_INSTANCE || (t.inst as usize) < scene.instances.len();
-        if !inst_ok || t.geom as usize >= most_geoms || t.prim as usize >= most_prims {
+        if !inst_ok
+            || t.geom as usize >= most_geoms
+            || t.prim as usize >= most_prims
+            || t.key as u64 >= keys
+        {
             return Err(format!("triangle {k}: ids out of range"));
         }
     }
@@ -383,6 +388,10 @@ mod tests {
         let mut ids = bvh.clone();
         ids.tris[0].prim = u32::MAX - 1;
         assert!(check(&ids, &scene).is_err());
+        // A key past the scene's triangles would decode to no triangle.
+        let mut key = bvh.clone();
+        key.tris[0].key = scene.instance_triangle_count() as u32;
+        assert!(check(&key, &scene).is_err());
         let mut big = bvh.clone();
         big.nodes[leaf].count = MAX_LEAF as u32 + 1;
         assert!(

@@ -195,8 +195,8 @@ pub const STRUCTS: &[Struct] = &[
     },
     Struct {
         name: "BvhTri",
-        doc: "One triangle of the own BVH with the caller's ids, 48 bytes (inst: \
-              BVH_CURRENT_INSTANCE in a two-level BVH's mesh trees).",
+        doc: "One triangle of the own BVH with the caller's ids and its record key, 64 \
+              bytes (inst: BVH_CURRENT_INSTANCE in a two-level BVH's mesh trees).",
         derives: "",
         used: Use::Glsl,
         fields: &[
@@ -206,6 +206,13 @@ pub const STRUCTS: &[Struct] = &[
             f("geom", U32, ""),
             f("v2", Vec3, ""),
             f("prim", U32, ""),
+            f(
+                "key",
+                U32,
+                "the hit record's key (src/layout/record.rs); in a mesh tree the rank \
+                 within the mesh, the instance's first key added by the kernel",
+            ),
+            f("pad", Array(&U32, 3), "a record per 64-byte cache line"),
         ],
     },
     Struct {
@@ -263,7 +270,7 @@ pub const SIZES: &[(&str, u32)] = &[
     ("GeometryEntry", 16),
     ("InstanceEntry", 64),
     ("BvhNode", 32),
-    ("BvhTri", 48),
+    ("BvhTri", 64),
     ("BvhInstance", 64),
     ("BvhStatus", 8),
     ("WgslParams", 32),
