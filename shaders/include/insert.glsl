@@ -262,6 +262,9 @@ void gather_end(uint ray, GatherState g) {
 bool probe_begin(uint ray, Ray r, out GatherState g, out float lo, out float hi) {
     RayStats s = load_stats(ray);
     g = GatherState(s.count, s.found, s.swaps, s.candidates, s.committed, s.simd, -1.0 / 0.0);
+#ifdef SORT_PROGRESSIVE
+    if (s.count > 0u) g.last_t = load_t(slot_of(ray, s.count - 1u));
+#endif
     if ((s.flags & RAY_TIED) == 0u) return false;
     float t = s.committed;
     lo = max(r.tmin, t - tie_slack(t));

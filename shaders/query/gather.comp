@@ -36,7 +36,11 @@ void bvh_candidate(uint ray, inout GatherState g, Hit h, inout float limit) {
     if (g.count > 0u && g.count == ray_capacity(ray)) {
         // on_candidate committed h if it is the N-th; a closer one moves
         // the N-th hit nearer.
+#ifdef SORT_PROGRESSIVE
+        g.committed = g.last_t;  // the farthest of the sorted slots, kept by insert_hit
+#else
         g.committed = farthest_t(ray, g.count);
+#endif
         limit = min(limit, g.committed + OWN_CULL_SLACK * tie_slack(g.committed));
     }
 #endif
