@@ -7,6 +7,19 @@ impl GpuHits {
     /// Copies the hits and statistics back and unpacks them into CSR; call
     /// once the recorded work has finished.
     pub fn read(&self) -> Result<HitList> {
+        let mut list = HitList {
+            offsets: vec![0],
+            ..HitList::default()
+        };
+        self.read_into(&mut list)?;
+        Ok(list)
+    }
+
+    /// `read`, appending these rays to `list` (the rays before them, of
+    /// launches of the same query): a trace in tiles decodes each straight
+    /// into the call's one list, with no copy to join them (14 ms of a
+    /// 245 ms Python call on shells at 512x512, in 10 tiles).
+    pub fn read_into(&self, list: &mut HitList) -> Result<()> {
         if let Some(s) = &self.bvh_status {
             let status: BvhStatus = bytemuck::pod_read_unaligned(&s.read(0, 8)?);
             if status.aborted > 0 {
@@ -36,15 +49,18 @@ impl GpuHits {
                     self.slots,
                     offsets.as_deref(),
                     &self.keys,
+                    list,
                 )
             })
         })?
     }
 }
 
-/// Reads the hit slots (AoS or SoA) into CSR, decoding each record's key
-/// into the caller's ids; `csr`: each ray's first slot and slot count in an
-/// exact-size buffer, else `cap` slots per ray.
+/// Reads the hit slots (AoS or SoA) into CSR after the rays already in
+/// `out`, decoding each record's key into the caller's ids; `csr`: each
+/// ray's first slot and slot count in an exact-size buffer, else `cap`
+/// slots per ray.
+#[allow(clippy::too_many_arguments)]
 fn unpack_hits(
     raw: &[u8],
     stats_raw: &[u8],
@@ -53,7 +69,8 @@ fn unpack_hits(
     slots: u64,
     csr: Option<&[u32]>,
     keys: &KeyTable,
-) -> HitList {
+    out: &mut HitList,
+) {
     let word = |i: u64| {
         let i = i as usize * 4;
         u32::from_le_bytes([raw[i], raw[i + 1], raw[i + 2], raw[i + 3]])
@@ -113,11 +130,13 @@ fn unpack_hits(
     };
     // Chunks of rays on all cores: first each chunk's running sums of its
     // rays' hits, then (once the chunks' bases are known) its statistics
-    // and hits written straight into their parts of one allocation each
-    // (no zeroing, no join copy, page faults shared out) and its sums
-    // moved by its base.
-    let mut offsets = vec![0u64; n_rays + 1];
-    let totals: Vec<u64> = offsets[1..]
+    // and hits written straight into their parts of `out`'s buffers (no
+    // zeroing, no join copy, page faults shared out) and its sums moved by
+    // its base.
+    let (ray0, hit0) = (out.stats.len(), out.hits.len() as u64);
+    debug_assert_eq!(out.offsets.len(), ray0 + 1);
+    out.offsets.resize(ray0 + 1 + n_rays, 0);
+    let totals: Vec<u64> = out.offsets[ray0 + 1..]
         .par_chunks_mut(CHUNK)
         .enumerate()
         .map(|(k, sums)| {
@@ -130,14 +149,14 @@ fn unpack_hits(
         })
         .collect();
     let total: u64 = totals.iter().sum();
-    let mut hits: Vec<Hit> = Vec::with_capacity(total as usize);
-    let mut stats: Vec<RayStats> = Vec::with_capacity(n_rays);
+    out.hits.reserve(total as usize);
+    out.stats.reserve(n_rays);
     let mut parts = Vec::with_capacity(totals.len());
-    let mut hits_left = &mut hits.spare_capacity_mut()[..total as usize];
-    let mut base = 0;
-    for (k, (ray_stats, sums)) in stats.spare_capacity_mut()[..n_rays]
+    let mut hits_left = &mut out.hits.spare_capacity_mut()[..total as usize];
+    let mut base = hit0;
+    for (k, (ray_stats, sums)) in out.stats.spare_capacity_mut()[..n_rays]
         .chunks_mut(CHUNK)
-        .zip(offsets[1..].chunks_mut(CHUNK))
+        .zip(out.offsets[ray0 + 1..].chunks_mut(CHUNK))
         .enumerate()
     {
         let (part, rest) = hits_left.split_at_mut(totals[k] as usize);
@@ -159,19 +178,14 @@ fn unpack_hits(
                 *sum += base;
             }
         });
-    // SAFETY: the parts cover the first `total` hits and `n_rays`
-    // statistics exactly, and every element of every part was written
-    // above (decode_ray writes each slot of the slice it is given).
+    // SAFETY: the parts cover the `total` hits and `n_rays` statistics
+    // after the old lengths exactly, and every element of every part was
+    // written above (decode_ray writes each slot of the slice it is given).
     unsafe {
-        hits.set_len(total as usize);
-        stats.set_len(n_rays);
+        out.hits.set_len(hit0 as usize + total as usize);
+        out.stats.set_len(ray0 + n_rays);
     }
-    HitList {
-        offsets,
-        hits,
-        stats,
-        // Exact-size rays overflow only by the RAY_OVERFLOWED flag.
-        capacity: if csr.is_some() { u32::MAX } else { cap },
-        max_hits: Some(q.max_hits),
-    }
+    // Exact-size rays overflow only by the RAY_OVERFLOWED flag.
+    out.capacity = if csr.is_some() { u32::MAX } else { cap };
+    out.max_hits = Some(q.max_hits);
 }

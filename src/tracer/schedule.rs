@@ -136,7 +136,7 @@ impl Tracer {
         mut each: impl FnMut(usize, HitList, usize, &PassTimes) -> Result<()>,
     ) -> Result<()> {
         let query = &self.complete_query(rays, query)?;
-        self.tiles_timed(rays, query, tile_rays, |start, hits, times| {
+        self.tiles_timed(rays, query, tile_rays, None, |start, hits, times| {
             let n = hits.len();
             let (hits, redone, again) = self.complete(&rays.rays[start..start + n], hits, query)?;
             let mut t = *times;
@@ -197,14 +197,14 @@ impl Tracer {
         tile_rays: usize,
     ) -> Result<(HitList, usize, PassTimes)> {
         let query = &self.complete_query(rays, query)?;
-        let mut parts = Vec::new();
+        // Every tile read straight into one list (no copy to join them).
+        let mut all = empty_list(query);
         let mut gpu = PassTimes::default();
-        self.tiles_timed(rays, query, tile_rays, |_, hits, t| {
+        self.tiles_timed(rays, query, tile_rays, Some(&mut all), |_, _, t| {
             gpu.add(t);
-            parts.push(hits);
             Ok(())
         })?;
-        let (all, redone, again) = self.complete_parts(&rays.rays, parts, query)?;
+        let (all, redone, again) = self.complete_parts(&rays.rays, vec![all], query)?;
         gpu.add(&again);
         Ok((all, redone, gpu))
     }
@@ -321,15 +321,10 @@ impl Tracer {
         if self.tile_rays(rays, query)? >= rays.len() {
             return self.run_tile(rays.span(), query, warmup, frames);
         }
-        let mut all = HitList {
-            offsets: vec![0],
-            capacity: query.slots_per_ray(),
-            max_hits: Some(query.max_hits),
-            ..Default::default()
-        };
+        let mut all = empty_list(query);
         let mut times: Vec<PassTimes> = Vec::new();
-        self.run_tiles(rays, query, warmup, frames, usize::MAX, |_, hits, t| {
-            all.append(hits);
+        let into = Some(&mut all);
+        self.run_tiles(rays, query, warmup, frames, usize::MAX, into, |_, _, t| {
             if times.is_empty() {
                 times = t;
             } else {
@@ -358,7 +353,7 @@ impl Tracer {
     ) -> Result<()> {
         query.validate()?;
         rays.validate()?;
-        self.run_tiles(rays, query, 0, 1, usize::MAX, |start, hits, _| {
+        self.run_tiles(rays, query, 0, 1, usize::MAX, None, |start, hits, _| {
             each(start, hits)
         })
     }
@@ -370,20 +365,22 @@ impl Tracer {
         query: &Query,
         each: impl FnMut(usize, HitList, &PassTimes) -> Result<()>,
     ) -> Result<()> {
-        self.tiles_timed(rays, query, usize::MAX, each)
+        self.tiles_timed(rays, query, usize::MAX, None, each)
     }
 
-    /// `trace_tiles_timed` in launches of at most `most` rays.
+    /// `trace_tiles_timed` in launches of at most `most` rays; with `into`,
+    /// each tile's hits are appended there and `each` gets an empty list.
     fn tiles_timed(
         &self,
         rays: &Rays,
         query: &Query,
         most: usize,
+        into: Option<&mut HitList>,
         mut each: impl FnMut(usize, HitList, &PassTimes) -> Result<()>,
     ) -> Result<()> {
         query.validate()?;
         rays.validate()?;
-        self.run_tiles(rays, query, 0, 1, most, |start, hits, t| {
+        self.run_tiles(rays, query, 0, 1, most, into, |start, hits, t| {
             let mut sum = PassTimes::default();
             for x in &t {
                 sum.add(x);
@@ -399,9 +396,21 @@ impl Tracer {
         warmup: u32,
         frames: u32,
         most: usize,
+        mut into: Option<&mut HitList>,
         mut each: impl FnMut(usize, HitList, Vec<PassTimes>) -> Result<()>,
     ) -> Result<()> {
         let budget = self.tile_rays(rays, query)?.max(1);
+        // A tile's hits: into `into` (each then gets an empty list), or a
+        // list of its own.
+        let mut read =
+            |f: &mut dyn FnMut(&mut HitList) -> Result<Vec<PassTimes>>| match into.as_deref_mut() {
+                Some(list) => Ok((HitList::default(), f(list)?)),
+                None => {
+                    let mut list = empty_list(query);
+                    let t = f(&mut list)?;
+                    Ok::<_, Error>((list, t))
+                }
+            };
         let tile = if most < budget {
             whole_rows(rays, most).min(budget)
         } else {
@@ -421,19 +430,22 @@ impl Tracer {
             for start in (0..rays.len()).step_by(tile) {
                 let next = self.launch(part(start), query)?;
                 if let Some((s, f)) = pending.take() {
-                    let (hits, t) = self.finish(f)?;
+                    let mut f = Some(f);
+                    let (hits, t) = read(&mut |l| self.finish_into(f.take().expect("once"), l))?;
                     each(s, hits, t)?;
                 }
                 pending = Some((start, next));
             }
             if let Some((s, f)) = pending {
-                let (hits, t) = self.finish(f)?;
+                let mut f = Some(f);
+                let (hits, t) = read(&mut |l| self.finish_into(f.take().expect("once"), l))?;
                 each(s, hits, t)?;
             }
             return Ok(());
         }
         for start in (0..rays.len()).step_by(tile) {
-            let (hits, t) = self.run_tile(part(start), query, warmup, frames)?;
+            let (hits, t) =
+                read(&mut |l| self.run_tile_into(part(start), query, warmup, frames, l))?;
             each(start, hits, t)?;
         }
         Ok(())
@@ -479,22 +491,28 @@ impl Tracer {
         warmup: u32,
         frames: u32,
     ) -> Result<(HitList, Vec<PassTimes>)> {
+        let mut list = empty_list(query);
+        let times = self.run_tile_into(rays, query, warmup, frames, &mut list)?;
+        Ok((list, times))
+    }
+
+    /// `run_tile`, its hits appended to `list`.
+    fn run_tile_into(
+        &self,
+        rays: RaySpan,
+        query: &Query,
+        warmup: u32,
+        frames: u32,
+        list: &mut HitList,
+    ) -> Result<Vec<PassTimes>> {
         if rays.is_empty() {
-            return Ok((
-                HitList {
-                    offsets: vec![0],
-                    capacity: query.slots_per_ray(),
-                    max_hits: Some(query.max_hits),
-                    ..Default::default()
-                },
-                vec![],
-            ));
+            return Ok(vec![]);
         }
         // Validated by the public entry points; the spread only where the
         // kernel is still to be chosen by it.
         let gpu_rays = GpuRays::upload_validated(&self.ctx, rays, needs_spread(query))?;
         if query.output == Output::Exact {
-            return self.run_exact(&gpu_rays, query, warmup, frames);
+            return self.run_exact(&gpu_rays, query, warmup, frames, list);
         }
         let out = GpuHits::new(self, &gpu_rays, query)?;
         let timestamps = Timestamps::new(&self.ctx, 4)?;
@@ -504,11 +522,11 @@ impl Tracer {
             times.extend(self.timed_frame(&gpu_rays, &out, query, &timestamps, timed, 0.0)?);
         }
         let started = std::time::Instant::now();
-        let list = out.read()?;
+        out.read_into(list)?;
         if let Some(last) = times.last_mut() {
             last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
         }
-        Ok((list, times))
+        Ok(times)
     }
 
     /// Exact-size output: a count pass (the gather with one slot per ray,
@@ -522,7 +540,8 @@ impl Tracer {
         query: &Query,
         warmup: u32,
         frames: u32,
-    ) -> Result<(HitList, Vec<PassTimes>)> {
+        list: &mut HitList,
+    ) -> Result<Vec<PassTimes>> {
         let count_q = Query {
             method: Method::Gather,
             sort: SortMode::None,
@@ -583,11 +602,11 @@ impl Tracer {
             times.extend(self.timed_frame(rays, &out, query, &timestamps, timed, count_ms)?);
         }
         let started = std::time::Instant::now();
-        let list = out.read()?;
+        out.read_into(list)?;
         if let Some(last) = times.last_mut() {
             last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
         }
-        Ok((list, times))
+        Ok(times)
     }
 
     /// Uploads `rays` and submits their fixed-capacity trace without
@@ -609,8 +628,9 @@ impl Tracer {
         })
     }
 
-    /// Waits for a launch and reads its hits and GPU times back.
-    fn finish(&self, f: InFlight) -> Result<(HitList, Vec<PassTimes>)> {
+    /// Waits for a launch and reads its hits (appended to `list`) and GPU
+    /// times back.
+    fn finish_into(&self, f: InFlight, list: &mut HitList) -> Result<Vec<PassTimes>> {
         let InFlight {
             submitted,
             _rays,
@@ -623,11 +643,11 @@ impl Tracer {
             times.push(pass_times(&timestamps.read_ns()?, 0.0));
         }
         let started = std::time::Instant::now();
-        let list = out.read()?;
+        out.read_into(list)?;
         if let Some(last) = times.last_mut() {
             last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
         }
-        Ok((list, times))
+        Ok(times)
     }
 
     /// Traces one frame of `out`'s passes and, when `timed` (not a warm-up)
@@ -661,6 +681,16 @@ impl Tracer {
         self.timed_pipeline(started);
         *m = Some(p.clone());
         Ok(p)
+    }
+}
+
+/// A list of no rays for `query`'s hits.
+fn empty_list(query: &Query) -> HitList {
+    HitList {
+        offsets: vec![0],
+        capacity: query.slots_per_ray(),
+        max_hits: Some(query.max_hits),
+        ..Default::default()
     }
 }
 
