@@ -389,6 +389,7 @@ impl Tracer {
         })
     }
 
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn run_tiles(
         &self,
         rays: &Rays,
