@@ -197,8 +197,11 @@ impl Tracer {
         tile_rays: usize,
     ) -> Result<(HitList, usize, PassTimes)> {
         let query = &self.complete_query(rays, query)?;
-        // Every tile read straight into one list (no copy to join them).
+        // Every tile read straight into one list (no copy to join them),
+        // its per-ray buffers sized once.
         let mut all = empty_list(query);
+        all.offsets.reserve_exact(rays.len());
+        all.stats.reserve_exact(rays.len());
         let mut gpu = PassTimes::default();
         self.tiles_timed(rays, query, tile_rays, Some(&mut all), |_, _, t| {
             gpu.add(t);
