@@ -77,9 +77,14 @@ impl Tracer {
             capacity: most.max(query.capacity).next_power_of_two(),
             ..query.clone()
         };
+        // Eight of them (neighbours in ray order) to a row, so a packet's
+        // 4x2 block is eight of them: as one row (a ray list's launch)
+        // every packet had a row without rays (m35 512x512, 759 rays:
+        // 7.0 -> 6.4 ms). Past 2^22 rays a list's rows (grid limits).
+        let n = over.len() as u32;
         let subset = Rays {
             rays: over.iter().map(|&i| rays[i]).collect(),
-            image: None,
+            image: (n <= 1 << 22).then(|| (8, n.div_ceil(8))),
         };
         let (redo, times) = self.trace_frames(&subset, &again, 0, 1)?;
         let mut redo_times = PassTimes::default();
