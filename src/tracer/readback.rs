@@ -123,26 +123,29 @@ fn unpack_hits(
     const CHUNK: usize = 1 << 15;
     use rayon::prelude::*;
     let n_rays = stats_raw.len() / STATS;
-    // A ray's hits kept: RayStats::count (its first field) within its room.
-    let kept = |ray: usize| {
-        let count: u32 = bytemuck::pod_read_unaligned(&stats_raw[ray * STATS..ray * STATS + 4]);
-        count.min(room(ray).1) as u64
-    };
-    // Chunks of rays on all cores: first each chunk's running sums of its
-    // rays' hits, then (once the chunks' bases are known) its statistics
-    // and hits written straight into their parts of `out`'s buffers (no
-    // zeroing, no join copy, page faults shared out) and its sums moved by
-    // its base.
+    // Chunks of rays on all cores, written straight into their parts of
+    // `out`'s buffers (no zeroing, no join copy, page faults shared out):
+    // first each chunk's statistics and the running sums of its rays'
+    // hits, then (once the chunks' bases are known) its hits, and its sums
+    // moved by its base.
     let (ray0, hit0) = (out.stats.len(), out.hits.len() as u64);
     debug_assert_eq!(out.offsets.len(), ray0 + 1);
     out.offsets.resize(ray0 + 1 + n_rays, 0);
-    let totals: Vec<u64> = out.offsets[ray0 + 1..]
+    out.stats.reserve(n_rays);
+    // The statistics are read once: at 40 bytes a ray they outweigh the
+    // hits on scenes with few hits per ray.
+    let totals: Vec<u64> = out.stats.spare_capacity_mut()[..n_rays]
         .par_chunks_mut(CHUNK)
+        .zip(out.offsets[ray0 + 1..].par_chunks_mut(CHUNK))
         .enumerate()
-        .map(|(k, sums)| {
+        .map(|(k, (ray_stats, sums))| {
             let mut at = 0;
-            for (j, sum) in sums.iter_mut().enumerate() {
-                at += kept(k * CHUNK + j);
+            for (j, (s, sum)) in ray_stats.iter_mut().zip(sums.iter_mut()).enumerate() {
+                let ray = k * CHUNK + j;
+                let st: RayStats =
+                    bytemuck::pod_read_unaligned(&stats_raw[ray * STATS..(ray + 1) * STATS]);
+                at += st.count.min(room(ray).1) as u64;
+                s.write(st);
                 *sum = at;
             }
             at
@@ -150,37 +153,27 @@ fn unpack_hits(
         .collect();
     let total: u64 = totals.iter().sum();
     out.hits.reserve(total as usize);
-    out.stats.reserve(n_rays);
     let mut parts = Vec::with_capacity(totals.len());
     let mut hits_left = &mut out.hits.spare_capacity_mut()[..total as usize];
     let mut base = hit0;
-    for (k, (ray_stats, sums)) in out.stats.spare_capacity_mut()[..n_rays]
-        .chunks_mut(CHUNK)
-        .zip(out.offsets[ray0 + 1..].chunks_mut(CHUNK))
-        .enumerate()
-    {
+    for (k, sums) in out.offsets[ray0 + 1..].chunks_mut(CHUNK).enumerate() {
         let (part, rest) = hits_left.split_at_mut(totals[k] as usize);
         hits_left = rest;
-        parts.push((k * CHUNK, part, ray_stats, sums, base));
+        parts.push((k * CHUNK, part, sums, base));
         base += totals[k];
     }
-    parts
-        .into_par_iter()
-        .for_each(|(first, part, ray_stats, sums, base)| {
-            for (j, s) in ray_stats.iter_mut().enumerate() {
-                let at = (first + j) * STATS;
-                s.write(bytemuck::pod_read_unaligned(&stats_raw[at..at + STATS]));
-            }
-            let mut start = 0;
-            for (j, sum) in sums.iter_mut().enumerate() {
-                decode_ray(first + j, &mut part[start as usize..*sum as usize]);
-                start = *sum;
-                *sum += base;
-            }
-        });
-    // SAFETY: the parts cover the `total` hits and `n_rays` statistics
-    // after the old lengths exactly, and every element of every part was
-    // written above (decode_ray writes each slot of the slice it is given).
+    parts.into_par_iter().for_each(|(first, part, sums, base)| {
+        let mut start = 0;
+        for (j, sum) in sums.iter_mut().enumerate() {
+            decode_ray(first + j, &mut part[start as usize..*sum as usize]);
+            start = *sum;
+            *sum += base;
+        }
+    });
+    // SAFETY: the chunks cover the `n_rays` statistics and the parts the
+    // `total` hits after the old lengths exactly, and every element of
+    // each was written above (decode_ray writes each slot of the slice it
+    // is given).
     unsafe {
         out.hits.set_len(hit0 as usize + total as usize);
         out.stats.set_len(ray0 + n_rays);
