@@ -109,84 +109,24 @@ impl HitList {
         self.stats.extend(other.stats);
     }
 
-    /// `parts` (all-hit lists of consecutive rays, in ray order) joined
-    /// into one, the rays at `over` (ascending indices into the joined
-    /// rays) taking their hits and statistics from `redo` (its k-th ray
-    /// for `over[k]`). One part keeps its buffers (the redone rays' hits
-    /// moved in place where none has fewer than before); several are
-    /// copied once, run by run between redone rays, into buffers sized
-    /// once (appending them and then moving the hits after each redone
-    /// ray copied most hits twice).
-    pub(crate) fn spliced(
-        mut parts: Vec<HitList>,
-        redo: &HitList,
-        over: &[usize],
-        capacity: u32,
-    ) -> Self {
+    /// `self` (an all-hit list) with the rays at `over` (ascending indices)
+    /// taking their hits and statistics from `redo` (its k-th ray for
+    /// `over[k]`). The buffers are kept and the redone rays' hits moved in
+    /// place where none has fewer than before; otherwise a new list.
+    pub(crate) fn spliced(mut self, redo: &HitList, over: &[usize], capacity: u32) -> Self {
         debug_assert_eq!(redo.len(), over.len());
-        if parts.len() > 1 {
-            return Self::joined(parts, redo, over, capacity);
-        }
-        let mut out = parts.pop().unwrap_or_else(|| HitList {
-            offsets: vec![0],
-            ..HitList::default()
-        });
-        out.capacity = capacity;
-        out.max_hits = Some(MaxHits::All);
+        self.capacity = capacity;
+        self.max_hits = Some(MaxHits::All);
         let grows = over
             .iter()
             .enumerate()
-            .all(|(k, &r)| redo.ray(k).len() >= out.ray(r).len());
+            .all(|(k, &r)| redo.ray(k).len() >= self.ray(r).len());
         if grows {
-            out.splice_in_place(redo, over);
-            out
+            self.splice_in_place(redo, over);
+            self
         } else {
-            out.splice_copied(redo, over)
+            self.splice_copied(redo, over)
         }
-    }
-
-    /// `spliced` of several parts: each part's runs of rays between redone
-    /// ones, and the redone rays from `redo`, copied in ray order; each
-    /// part freed once copied.
-    fn joined(parts: Vec<HitList>, redo: &HitList, over: &[usize], capacity: u32) -> Self {
-        let rays: usize = parts.iter().map(HitList::len).sum();
-        let room = parts.iter().map(|p| p.hits.len()).sum::<usize>() + redo.hits.len();
-        let mut out = HitList {
-            offsets: Vec::with_capacity(rays + 1),
-            hits: Vec::with_capacity(room),
-            stats: Vec::with_capacity(rays),
-            capacity,
-            max_hits: Some(MaxHits::All),
-        };
-        out.offsets.push(0);
-        let (mut k, mut base) = (0, 0);
-        for p in parts {
-            let n = p.len();
-            let mut r = 0;
-            while r < n {
-                // Rays r..stop as they are, then the redone ray at stop.
-                let stop = match over.get(k) {
-                    Some(&o) if o < base + n => o - base,
-                    _ => n,
-                };
-                let (a, b) = (p.offsets[r], p.offsets[stop]);
-                let at = out.hits.len() as u64;
-                out.offsets
-                    .extend(p.offsets[r + 1..=stop].iter().map(|&o| o - a + at));
-                out.hits.extend_from_slice(&p.hits[a as usize..b as usize]);
-                out.stats.extend_from_slice(&p.stats[r..stop]);
-                if stop < n {
-                    out.hits.extend_from_slice(redo.ray(k));
-                    out.stats.push(redo.stats[k]);
-                    out.offsets.push(out.hits.len() as u64);
-                    k += 1;
-                }
-                r = stop + 1;
-            }
-            base += n;
-        }
-        debug_assert_eq!(k, over.len());
-        out
     }
 
     /// `spliced`'s work where every redone ray has at least the hits it
@@ -334,7 +274,15 @@ mod tests {
             16,
             Some(MaxHits::All),
         );
-        let got = HitList::spliced(parts, &redo, &over, 16);
+        // Tiles arrive in one list (GpuHits::read_into), as appended here.
+        let mut joined = HitList {
+            offsets: vec![0],
+            ..HitList::default()
+        };
+        for p in parts {
+            joined.append(p);
+        }
+        let got = joined.spliced(&redo, &over, 16);
         assert_eq!(got.len(), counts.len());
         assert_eq!(got.capacity, 16);
         for (r, &n) in counts.iter().enumerate() {
@@ -359,11 +307,13 @@ mod tests {
     #[test]
     fn one_part_with_nothing_redone_is_returned_as_it_is() {
         let one = list(0, &[3, 0, 2], false);
-        let got = HitList::spliced(vec![one.clone()], &HitList::default(), &[], 8);
+        let got = one.clone().spliced(&HitList::default(), &[], 8);
         assert_eq!(got.hits, one.hits);
         assert_eq!(got.offsets, one.offsets);
         assert_eq!(got.capacity, 8);
-        let two = HitList::spliced(vec![one.clone(), one.clone()], &HitList::default(), &[], 8);
+        let mut two = one.clone();
+        two.append(one.clone());
+        let two = two.spliced(&HitList::default(), &[], 8);
         assert_eq!(two.len(), 6);
         assert_eq!(two.ray(5), one.ray(2));
     }

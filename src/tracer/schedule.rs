@@ -42,37 +42,16 @@ impl Tracer {
         hits: HitList,
         query: &Query,
     ) -> Result<(HitList, usize, PassTimes)> {
-        self.complete_parts(rays, vec![hits], query)
-    }
-
-    /// `complete` of `parts`, lists of consecutive rays of `rays` in ray
-    /// order: every overflowed ray of all of them traced again in one
-    /// launch, and the parts joined with their hits spliced in (one copy
-    /// of the hits; none for one part that needed no second trace).
-    fn complete_parts(
-        &self,
-        rays: &[crate::Ray],
-        parts: Vec<HitList>,
-        query: &Query,
-    ) -> Result<(HitList, usize, PassTimes)> {
-        let mut over = Vec::new();
-        let mut most = 0;
-        let mut base = 0;
-        for p in &parts {
-            for i in (0..p.len()).filter(|&i| p.overflowed(i)) {
-                over.push(base + i);
-                most = most.max(p.stats[i].found);
-            }
-            base += p.len();
-        }
+        let over: Vec<usize> = (0..hits.len()).filter(|&i| hits.overflowed(i)).collect();
         if over.is_empty() {
-            let capacity = parts.first().map_or(query.slots_per_ray(), |p| p.capacity);
+            let capacity = hits.capacity;
             return Ok((
-                HitList::spliced(parts, &HitList::default(), &[], capacity),
+                HitList::spliced(hits, &HitList::default(), &[], capacity),
                 0,
                 PassTimes::default(),
             ));
         }
+        let most = over.iter().map(|&i| hits.stats[i].found).max().unwrap_or(0);
         let again = Query {
             capacity: most.max(query.capacity).next_power_of_two(),
             ..query.clone()
@@ -91,7 +70,7 @@ impl Tracer {
         for t in &times {
             redo_times.add(t);
         }
-        let out = HitList::spliced(parts, &redo, &over, again.capacity);
+        let out = HitList::spliced(hits, &redo, &over, again.capacity);
         Ok((out, over.len(), redo_times))
     }
 
@@ -212,7 +191,7 @@ impl Tracer {
             gpu.add(t);
             Ok(())
         })?;
-        let (all, redone, again) = self.complete_parts(&rays.rays, vec![all], query)?;
+        let (all, redone, again) = self.complete(&rays.rays, all, query)?;
         gpu.add(&again);
         Ok((all, redone, gpu))
     }
@@ -409,17 +388,6 @@ impl Tracer {
         mut each: impl FnMut(usize, HitList, Vec<PassTimes>) -> Result<()>,
     ) -> Result<()> {
         let budget = self.tile_rays(rays, query)?.max(1);
-        // A tile's hits: into `into` (each then gets an empty list), or a
-        // list of its own.
-        let mut read =
-            |f: &mut dyn FnMut(&mut HitList) -> Result<Vec<PassTimes>>| match into.as_deref_mut() {
-                Some(list) => Ok((HitList::default(), f(list)?)),
-                None => {
-                    let mut list = empty_list(query);
-                    let t = f(&mut list)?;
-                    Ok::<_, Error>((list, t))
-                }
-            };
         let tile = if most < budget {
             whole_rows(rays, most).min(budget)
         } else {
@@ -439,22 +407,21 @@ impl Tracer {
             for start in (0..rays.len()).step_by(tile) {
                 let next = self.launch(part(start), query)?;
                 if let Some((s, f)) = pending.take() {
-                    let mut f = Some(f);
-                    let (hits, t) = read(&mut |l| self.finish_into(f.take().expect("once"), l))?;
+                    let (hits, t) = read_tile(&mut into, query, |l| self.finish_into(f, l))?;
                     each(s, hits, t)?;
                 }
                 pending = Some((start, next));
             }
             if let Some((s, f)) = pending {
-                let mut f = Some(f);
-                let (hits, t) = read(&mut |l| self.finish_into(f.take().expect("once"), l))?;
+                let (hits, t) = read_tile(&mut into, query, |l| self.finish_into(f, l))?;
                 each(s, hits, t)?;
             }
             return Ok(());
         }
         for start in (0..rays.len()).step_by(tile) {
-            let (hits, t) =
-                read(&mut |l| self.run_tile_into(part(start), query, warmup, frames, l))?;
+            let (hits, t) = read_tile(&mut into, query, |l| {
+                self.run_tile_into(part(start), query, warmup, frames, l)
+            })?;
             each(start, hits, t)?;
         }
         Ok(())
@@ -690,6 +657,23 @@ impl Tracer {
         self.timed_pipeline(started);
         *m = Some(p.clone());
         Ok(p)
+    }
+}
+
+/// A tile's hits read by `read`: into `into` (then an empty list is
+/// returned with the times), or into a list of its own.
+fn read_tile(
+    into: &mut Option<&mut HitList>,
+    query: &Query,
+    read: impl FnOnce(&mut HitList) -> Result<Vec<PassTimes>>,
+) -> Result<(HitList, Vec<PassTimes>)> {
+    match into.as_deref_mut() {
+        Some(list) => Ok((HitList::default(), read(list)?)),
+        None => {
+            let mut list = empty_list(query);
+            let times = read(&mut list)?;
+            Ok((list, times))
+        }
     }
 }
 
