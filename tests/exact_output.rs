@@ -263,11 +263,13 @@ fn uncapped_hit_slots_stay_within_twice_the_hits() {
             peak <= 2 * bytes,
             "{res}x{res}, overlap {overlap}: {peak} bytes of hit slots for {bytes} bytes of hits"
         );
+        // Room for every ray's hits (shells has at most a few dozen), so
+        // one buffer holds them all (checked).
         let big = tracer
             .trace(
                 &rays,
                 &Query {
-                    capacity: 1024,
+                    capacity: 64,
                     ..base.clone()
                 },
             )

@@ -223,7 +223,7 @@ impl Tracer {
             return Ok(HitSample {
                 capacity: query.capacity,
                 mean: query.capacity as f64,
-                min_tile: self.min_tile_rays(),
+                min_tile: self.min_tile_rays(query.capacity, query),
                 in_flight: self.in_flight(),
             });
         }
@@ -248,21 +248,25 @@ impl Tracer {
         Ok(HitSample {
             capacity,
             mean: kept as f64 / found.len().max(1) as f64,
-            min_tile: self.min_tile_rays(),
+            min_tile: self.min_tile_rays(capacity, query),
             in_flight: self.in_flight(),
         })
     }
 
-    /// Fewest rays per launch `HitSample::tile_rays` gives: a GPU needs
-    /// tens of thousands of rays in flight; a CPU device's few cores are
-    /// busy with far fewer, and more launches cost it little (m35 at
-    /// 1024x1024: 16 launches as fast as one).
-    fn min_tile_rays(&self) -> usize {
-        if self.ctx.info().is_cpu() {
-            8192
-        } else {
-            65536
+    /// Fewest rays per launch `HitSample::tile_rays` gives, for rays of
+    /// `capacity` slots under `query`: a GPU needs tens of thousands of
+    /// rays in flight. A CPU device's cores are busy with far fewer, but
+    /// each launch still costs its setup, submit, wait and readback: there
+    /// launches hold up to 65536 rays while their slots stay within
+    /// `LAUNCH_FLOOR_BYTES`, and never fewer than 8192 rays. A warm
+    /// Python call on m35 at 512x512 (16 slots a ray): 14 launches of
+    /// 18,880 rays 104 ms, 4 of 65,536 rays 95 ms.
+    fn min_tile_rays(&self, capacity: u32, query: &Query) -> usize {
+        if !self.ctx.info().is_cpu() {
+            return 65536;
         }
+        let per_ray = (capacity.max(1) as u64 * query.record_size()).max(1);
+        ((LAUNCH_FLOOR_BYTES / per_ray) as usize).clamp(8192, 65536)
     }
 
     /// Launches in flight at once in a trace of several (`set_overlap`).
@@ -754,6 +758,12 @@ impl HitSample {
         fit.max(self.min_tile).min(rays.max(1))
     }
 }
+
+/// Hit-slot bytes a launch on a CPU device may take before its rays are
+/// fewer than 65536 (`Tracer::min_tile_rays`): beside the 72 bytes of ray
+/// and statistics each of those rays already takes, 32 MiB of slots is
+/// the scale of the call's own buffers, not a fixed worst-case guess.
+const LAUNCH_FLOOR_BYTES: u64 = 32 << 20;
 
 /// At most `fit` of `rays` per launch, rounded down to whole image rows
 /// for camera rays (so launches keep the 2D shape); all of them if they fit.
