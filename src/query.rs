@@ -229,6 +229,19 @@ pub struct Query {
     /// The compute backend's traversal kernel.
     #[serde(default)]
     pub traversal: Traversal,
+    /// Every field of each ray's `RayStats` (the sort's swaps and SIMD
+    /// use, candidates, committed t); false: count, found and flags only,
+    /// the rest read back as zero (passes 1, committed +inf). What a caller
+    /// that wants the hits needs: 3 of the record's 10 words stored per ray
+    /// (m35 512x512, all hits, compute: 52 -> 47 ms of GPU). The tie
+    /// probe of culling through the driver reads the full record, so
+    /// that method keeps it whatever this says, as does the WGSL kernel.
+    #[serde(default = "yes")]
+    pub full_stats: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Hit buffer sizing.
@@ -260,6 +273,7 @@ impl Default for Query {
             retrace_eps: None,
             output: Output::Fixed,
             traversal: Traversal::Auto,
+            full_stats: true,
         }
     }
 }
@@ -298,6 +312,19 @@ impl Query {
     /// Bytes per hit record.
     pub fn record_size(&self) -> u64 {
         crate::layout::record::record_bytes(self.barycentrics) as u64
+    }
+
+    /// Whether the kernels store this query's statistics lean
+    /// (`full_stats` false, where the method's kernel can): gathering, and
+    /// culling on the compute backend, whose ends are `gather_end`'s.
+    pub fn counts_only(&self) -> bool {
+        !self.full_stats
+            && self.backend != Backend::Wgsl
+            && match self.method {
+                Method::Gather => true,
+                Method::Cull => self.backend == Backend::Compute,
+                _ => false,
+            }
     }
 
     pub fn validate(&self) -> Result<()> {

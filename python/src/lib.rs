@@ -397,6 +397,8 @@ impl Tracer {
             max_hits: max_hits.map_or(MaxHits::All, MaxHits::N),
             barycentrics,
             capacity: capacity.unwrap_or(Query::default().capacity),
+            // The arrays returned hold no sort or traversal statistics.
+            full_stats: false,
             ..Query::default()
         };
         if query.method == Method::FirstHit {

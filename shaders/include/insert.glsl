@@ -252,6 +252,18 @@ void gather_end(uint ray, GatherState g) {
     if (g.count == cap && !isinf(g.committed)) {
         if (g.committed - farthest_t(ray, g.count) <= tie_slack(g.committed)) flags |= RAY_TIED;
     }
+#else
+    // Three words, not the record's ten: each store is a loop over the
+    // lanes on a CPU device (m35 512x512, all hits: 52 -> 47 ms). The tie
+    // probe above reads the full record, so culling through the driver
+    // always stores it.
+    if ((pc.flags & FLAG_COUNTS_ONLY) != 0u) {
+        uint64_t at = pc.stats + RAY_STATS_SIZE * uint64_t(ray);
+        StatsRef(at).v.count = g.count;
+        StatsRef(at).v.found = g.found;
+        StatsRef(at).v.flags = flags;
+        return;
+    }
 #endif
     store_stats(ray, RayStats(g.count, g.found, g.swaps, g.candidates, flags, 1u, g.committed, g.simd));
 }

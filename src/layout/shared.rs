@@ -328,6 +328,13 @@ pub const CONSTS: &[Const] = &[
         "own BVH with spatial splits: a triangle may be met twice",
     ),
     c(
+        "FLAG_COUNTS_ONLY",
+        32,
+        false,
+        "statistics of count, found and flags only: RayStats' other words are not written \
+         (Query::full_stats false)",
+    ),
+    c(
         "RAY_TIED",
         1,
         true,

@@ -3,8 +3,8 @@
 //! hit record's mirrors from `src/layout/record.rs`.
 
 pub use crate::layout::{
-    BvhStatus, GeometryEntry, InstanceEntry, PushConstants, FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE,
-    FLAG_REPEATS, FLAG_SPREAD,
+    BvhStatus, GeometryEntry, InstanceEntry, PushConstants, FLAG_ALL_HITS, FLAG_COUNTS_ONLY,
+    FLAG_CSR, FLAG_MERGE, FLAG_REPEATS, FLAG_SPREAD,
 };
 
 /// Bytes of [`PushConstants`]: the least maxPushConstantsSize a device

@@ -152,6 +152,9 @@ impl GpuHits {
         if ctx.info().is_cpu() {
             flags |= FLAG_SPREAD;
         }
+        if query.counts_only() {
+            flags |= FLAG_COUNTS_ONLY;
+        }
         if query.backend == Backend::Compute && tracer.own_bvh.as_ref().is_some_and(|b| b.repeats) {
             flags |= FLAG_REPEATS;
         }

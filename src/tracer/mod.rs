@@ -24,7 +24,8 @@ use crate::error::{Error, Result};
 use crate::hits::{Hit, HitList, RayStats};
 use crate::passes::layout::{
     BvhStatus, GeometryEntry, HitRecord, HitRecordBary, InstanceEntry, PushConstants,
-    FLAG_ALL_HITS, FLAG_CSR, FLAG_MERGE, FLAG_REPEATS, FLAG_SPREAD, PUSH_CONSTANT_SIZE,
+    FLAG_ALL_HITS, FLAG_COUNTS_ONLY, FLAG_CSR, FLAG_MERGE, FLAG_REPEATS, FLAG_SPREAD,
+    PUSH_CONSTANT_SIZE,
 };
 use crate::passes::{
     traversal_stages, Ballots, GatherMode, Launch, ScanBuffers, ScanPass, SortPass, WgslParams,

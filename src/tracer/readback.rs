@@ -120,6 +120,7 @@ fn unpack_hits(
         }
     };
     const STATS: usize = std::mem::size_of::<RayStats>();
+    let counts_only = q.counts_only();
     const CHUNK: usize = 1 << 15;
     use rayon::prelude::*;
     let n_rays = stats_raw.len() / STATS;
@@ -142,8 +143,19 @@ fn unpack_hits(
             let mut at = 0;
             for (j, (s, sum)) in ray_stats.iter_mut().zip(sums.iter_mut()).enumerate() {
                 let ray = k * CHUNK + j;
-                let st: RayStats =
+                let mut st: RayStats =
                     bytemuck::pod_read_unaligned(&stats_raw[ray * STATS..(ray + 1) * STATS]);
+                if counts_only {
+                    // The words the kernel left unwritten (FLAG_COUNTS_ONLY).
+                    st = RayStats {
+                        count: st.count,
+                        found: st.found,
+                        flags: st.flags,
+                        passes: 1,
+                        committed: f32::INFINITY,
+                        ..bytemuck::Zeroable::zeroed()
+                    };
+                }
                 at += st.count.min(room(ray).1) as u64;
                 s.write(st);
                 *sum = at;

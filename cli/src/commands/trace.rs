@@ -295,6 +295,8 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
             Some(e) if e.eq_ignore_ascii_case("bin") => Format::Bin,
             _ => Format::Csv,
         });
+    // Only json writes the rays' statistics; csv and bin need their counts.
+    query.full_stats = format == Format::Json;
     if format == Format::Bin {
         if let Some(f) = writer.fields.iter().find(|f| f.bytes().is_none()) {
             bail!("--fields {f:?} (a name) goes to csv or json output, not bin");
