@@ -258,13 +258,18 @@ BvhRef bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uvec2 inst) 
     return bvh_ref_at(b.root);
 }
 
-// Pushes a node and the ray's entry distance into it (bvh_trace's stack,
-// stack_t and sp; a full stack drops the node).
-#define BVH_PUSH(node, t)              \
-    if (sp < BVH_STACK) {              \
-        stack[sp] = node;              \
-        stack_t[sp] = t;               \
-        sp++;                          \
+// Pushes node reference `ref` and the ray's entry distance into it onto
+// bvh_trace's stack (stack, stack_count, stack_t and sp; a full stack drops
+// it). The reference is what traversal needs to enter the node (its first
+// child or triangle and count), so a pop loads nothing: soup 512x512, all
+// hits, packets: 302 -> 294 ms (shells and m35 within the noise).
+#define BVH_PUSH_REF(ref, t)            \
+    if (sp < BVH_STACK) {               \
+        BvhRef pushed = ref;            \
+        stack[sp] = pushed.first;       \
+        stack_count[sp] = pushed.count; \
+        stack_t[sp] = t;                \
+        sp++;                           \
     }
 
 #ifdef BVH_PACKET
@@ -275,8 +280,8 @@ BvhRef bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uvec2 inst) 
 // every branch is taken by all lanes, so a node's words are loaded once
 // for the subgroup (cooperative loads, bvh_node_at). Lanes
 // without a ray take part with an empty interval (lo > hi). Each lane keeps
-// the (uniform) stack of nodes and its own entry distance into each, so a
-// pop needs no load when culling has moved every lane's limit past it.
+// the (uniform) stack of node references and its own entry distance into
+// each, so a pop loads nothing.
 
 void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool live) {
     // The ray in the space being traversed: world, or an instance's.
@@ -285,6 +290,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     RaySetup rs = world_rs;
     uvec2 inst = uvec2(0u);
     uint stack[BVH_STACK];
+    uint stack_count[BVH_STACK];
     float stack_t[BVH_STACK];
     uint sp = 0u;
     float limit = live ? hi : -1.0;
@@ -301,7 +307,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
         bool descend = false;
         if (n.count == BVH_INSTANCE_LEAF) {
             // Into the instance: its mesh's BVH with the ray in its space.
-            BVH_PUSH(BVH_WORLD, -1.0 / 0.0);
+            BVH_PUSH_REF(BvhRef(0u, BVH_WORLD), -1.0 / 0.0);
             n = bvh_enter(n.first, world, r, rs, inst);
             descend = true;
         } else if (n.count > 0u) {
@@ -317,7 +323,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
                 uint votes_r = subgroupBallotBitCount(subgroupBallot(hr && er < el));
                 bool left_first = anyl && (!anyr || votes_l >= votes_r);
                 if (anyl && anyr) {
-                    BVH_PUSH(left_first ? n.first + 1u : n.first, left_first ? er : el);
+                    BVH_PUSH_REF(left_first ? cr : cl, left_first ? er : el);
                 }
                 n = left_first ? cl : cr;
                 descend = true;
@@ -328,14 +334,14 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
             go = false;
             while (sp > 0u) {
                 sp--;
-                if (stack[sp] == BVH_WORLD) {
+                if (stack_count[sp] == BVH_WORLD) {
                     r = world;
                     rs = world_rs;
                     continue;
                 }
                 // box_entry's test against the limit as it is now.
                 if (subgroupAny(stack_t[sp] <= limit * 1.0000004)) {
-                    n = bvh_ref_at(subgroupBroadcastFirst(stack[sp]));
+                    n = BvhRef(stack[sp], stack_count[sp]);
                     go = true;
                     break;
                 }
@@ -478,6 +484,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     // Pushed nodes with the ray's entry distance into each: a pop tests it
     // against the limit as it is then, with no load.
     uint stack[BVH_STACK];
+    uint stack_count[BVH_STACK];
     float stack_t[BVH_STACK];
     uint sp = 0u;
     float limit = hi;
@@ -492,7 +499,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
         }
         if (n.count == BVH_INSTANCE_LEAF) {
             // Into the instance: its mesh's BVH with the ray in its space.
-            BVH_PUSH(BVH_WORLD, -1.0 / 0.0);
+            BVH_PUSH_REF(BvhRef(0u, BVH_WORLD), -1.0 / 0.0);
             n = bvh_enter(n.first, world, r, rs, inst);
             continue;
         } else if (n.count > 0u) {
@@ -505,7 +512,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
             float en = min(el, er), ef = max(el, er);
             if (!isinf(en)) {
                 if (!isinf(ef)) {
-                    BVH_PUSH(left_first ? n.first + 1u : n.first, ef);
+                    BVH_PUSH_REF(left_first ? cr : cl, ef);
                 }
                 n = left_first ? cl : cr;
                 continue;
@@ -516,13 +523,13 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
         bool found = false;
         while (sp > 0u) {
             sp--;
-            if (stack[sp] == BVH_WORLD) {
+            if (stack_count[sp] == BVH_WORLD) {
                 r = world;
                 rs = world_rs;
                 continue;
             }
             if (stack_t[sp] <= limit * 1.0000004) {
-                n = bvh_ref_at(stack[sp]);
+                n = BvhRef(stack[sp], stack_count[sp]);
                 found = true;
                 break;
             }
