@@ -83,7 +83,12 @@ bool is_repeat(uint64_t base, GatherState g, Hit h) {
 }
 
 #ifdef SORT_PROGRESSIVE
-// Insertion sort (paper's progressive variant); state in g.
+// Insertion sort (paper's progressive variant); state in g, g.last_t kept.
+// The entries met by the search for the insertion position (the one just
+// before it, `below`, and just after, `above`) are kept for the repeat and
+// merge checks, and the farthest t is known without a load unless a full
+// buffer drops its last entry or a merge moves entries (on lavapipe each
+// load is a loop over the lanes).
 bool insert_hit_anywhere(uint ray, inout GatherState g, Hit h) {
     uint64_t base = slot_of(ray, 0u);
     uint cap = ray_capacity(ray);
@@ -91,22 +96,35 @@ bool insert_hit_anywhere(uint ray, inout GatherState g, Hit h) {
     if (cap == 0u) { g.found++; return false; }
     // Insertion position: after every entry not greater than h.
     uint j = g.count;
-    while (j > 0u && hit_less(h, load_hit(base + uint64_t(j - 1u)))) { SORT_STEP(g.simd); j--; }
+    Hit below, above;
+    while (j > 0u) {
+        Hit e = load_hit(base + uint64_t(j - 1u));
+        if (!hit_less(h, e)) {
+            below = e;
+            break;
+        }
+        above = e;
+        SORT_STEP(g.simd);
+        j--;
+    }
     // A triangle met again in another leaf (spatial splits) has the same t
     // and key as its first report, which then sits just before j.
-    if ((pc.flags & FLAG_REPEATS) != 0u && j > 0u && same_report(load_hit(base + uint64_t(j - 1u)), h)) return false;
+    if ((pc.flags & FLAG_REPEATS) != 0u && j > 0u && same_report(below, h)) return false;
+    bool moved = false;  // entries moved by a merge: reload the farthest t
     // A duplicate of an existing crossing lies within merge_eps in t, so it
     // is next to j in the sorted slots.
     if ((pc.flags & FLAG_MERGE) != 0u) {
         int m = -1;
         for (int i = int(j) - 1; i >= 0; i--) {
-            Hit e = load_hit(base + uint64_t(i));
+            Hit e;
+            if (uint(i) + 1u == j) e = below; else e = load_hit(base + uint64_t(i));
             if (e.t < h.t - pc.merge_eps) break;
             if (same_crossing(ray, e, h)) { m = i; break; }
         }
         if (m < 0) {
             for (uint i = j; i < g.count; i++) {
-                Hit e = load_hit(base + uint64_t(i));
+                Hit e;
+                if (i == j) e = above; else e = load_hit(base + uint64_t(i));
                 if (e.t > h.t + pc.merge_eps) break;
                 if (same_crossing(ray, e, h)) { m = int(i); break; }
             }
@@ -117,12 +135,18 @@ bool insert_hit_anywhere(uint ray, inout GatherState g, Hit h) {
             for (uint i = uint(m); i + 1u < g.count; i++) store_hit(base + uint64_t(i), load_hit(base + uint64_t(i + 1u)));
             g.count--;
             g.found--;
+            moved = true;
             j = g.count;
             while (j > 0u && hit_less(h, load_hit(base + uint64_t(j - 1u)))) { SORT_STEP(g.simd); j--; }
         }
     }
     g.found++;
-    if (j >= cap) return false;  // farther than the N-th of a full buffer
+    if (j >= cap) {
+        // Farther than the N-th of a full buffer: the slots as they were,
+        // unless a merge moved them.
+        if (moved) g.last_t = g.count > 0u ? load_t(slot_of(ray, g.count - 1u)) : -1.0 / 0.0;
+        return false;
+    }
     uint last = min(g.count, cap - 1u);
     for (uint i = last; i > j; i--) {
         SORT_STEP(g.simd);
@@ -131,7 +155,16 @@ bool insert_hit_anywhere(uint ray, inout GatherState g, Hit h) {
     }
     SORT_STEP(g.simd);  // the insertion itself: hits in order still sort
     store_hit(base + uint64_t(j), h);
+    // The farthest stored hit: h where it went last; else the old farthest
+    // moved up one slot, unless the buffer was full (dropped) or a merge
+    // moved entries.
+    bool full = g.count == cap;
     g.count = min(g.count + 1u, cap);
+    if (j + 1u == g.count) {
+        g.last_t = h.t;
+    } else if (full || moved) {
+        g.last_t = load_t(slot_of(ray, g.count - 1u));
+    }
     return g.count == cap && j == cap - 1u;
 }
 
@@ -156,9 +189,7 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
         return g.count == cap;
     }
 #endif
-    bool nth = insert_hit_anywhere(ray, g, h);
-    g.last_t = g.count > 0u ? load_t(slot_of(ray, g.count - 1u)) : -1.0 / 0.0;
-    return nth;
+    return insert_hit_anywhere(ray, g, h);
 }
 
 // t of the farthest stored hit (slots are sorted).
