@@ -231,7 +231,8 @@ pub struct Query {
     pub traversal: Traversal,
     /// Every field of each ray's `RayStats` (the sort's swaps and SIMD
     /// use, candidates, committed t); false: count, found and flags only,
-    /// the rest read back as zero (passes 1, committed +inf). What a caller
+    /// the rest read back as zero (passes 1, committed +inf) by
+    /// `GpuHits::read` and left unwritten on the device. What a caller
     /// that wants the hits needs: 3 of the record's 10 words stored per ray
     /// (m35 512x512, all hits, compute: 52 -> 47 ms of GPU). The tie
     /// probe of culling through the driver reads the full record, so

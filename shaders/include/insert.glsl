@@ -83,6 +83,16 @@ bool is_repeat(uint64_t base, GatherState g, Hit h) {
 }
 
 #ifdef SORT_PROGRESSIVE
+// g's farthest stored hit, loaded from the slots.
+void keep_farthest(uint ray, inout GatherState g) {
+    g.last_t = -1.0 / 0.0;
+    if (g.count > 0u) {
+        Hit e = load_hit(slot_of(ray, g.count - 1u));
+        g.last_t = e.t;
+        g.last_key = e.key;
+    }
+}
+
 // Insertion sort (paper's progressive variant); state in g, g.last_t kept.
 // The entries met by the search for the insertion position (the one just
 // before it, `below`, and just after, `above`) are kept for the repeat and
@@ -144,7 +154,7 @@ bool insert_hit_anywhere(uint ray, inout GatherState g, Hit h) {
     if (j >= cap) {
         // Farther than the N-th of a full buffer: the slots as they were,
         // unless a merge moved them.
-        if (moved) g.last_t = g.count > 0u ? load_t(slot_of(ray, g.count - 1u)) : -1.0 / 0.0;
+        if (moved) keep_farthest(ray, g);
         return false;
     }
     uint last = min(g.count, cap - 1u);
@@ -162,8 +172,9 @@ bool insert_hit_anywhere(uint ray, inout GatherState g, Hit h) {
     g.count = min(g.count + 1u, cap);
     if (j + 1u == g.count) {
         g.last_t = h.t;
+        g.last_key = h.key;
     } else if (full || moved) {
-        g.last_t = load_t(slot_of(ray, g.count - 1u));
+        keep_farthest(ray, g);
     }
     return g.count == cap && j == cap - 1u;
 }
@@ -177,6 +188,10 @@ bool insert_hit_anywhere(uint ray, inout GatherState g, Hit h) {
 // shells 210 -> 186 ms, soup 365 -> 330, m35 63 -> 58 (44 with no
 // insertion at all).
 bool insert_hit(uint ray, inout GatherState g, Hit h) {
+    // The farthest stored hit reported again (a triangle split over two
+    // leaves): what the general path finds after loading that slot.
+    // 35k of m35's 369k candidates at 512x512.
+    if ((pc.flags & FLAG_REPEATS) != 0u && g.count > 0u && h.t == g.last_t && h.key == g.last_key) return false;
 #ifndef MODE_PROBE
     if (g.count == 0u || g.last_t < h.t - pc.merge_eps) {
         uint cap = ray_capacity(ray);
@@ -186,6 +201,7 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
         store_hit(slot_of(ray, g.count), h);
         g.count++;
         g.last_t = h.t;
+        g.last_key = h.key;
         return g.count == cap;
     }
 #endif
@@ -252,7 +268,7 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
 #endif
 
 // Per ray, before traversal.
-GatherState gather_begin() { return GatherState(0u, 0u, 0u, 0u, 1.0 / 0.0, NO_SIMD, -1.0 / 0.0); }
+GatherState gather_begin() { return GatherState(0u, 0u, 0u, 0u, 1.0 / 0.0, NO_SIMD, -1.0 / 0.0, 0u); }
 
 // One triangle candidate; true when it should be accepted (culling).
 bool on_candidate(uint ray, inout GatherState g, Hit h) {
@@ -304,9 +320,9 @@ void gather_end(uint ray, GatherState g) {
 // + 2 slack (merges may chain once past the N-th).
 bool probe_begin(uint ray, Ray r, out GatherState g, out float lo, out float hi) {
     RayStats s = load_stats(ray);
-    g = GatherState(s.count, s.found, s.swaps, s.candidates, s.committed, s.simd, -1.0 / 0.0);
+    g = GatherState(s.count, s.found, s.swaps, s.candidates, s.committed, s.simd, -1.0 / 0.0, 0u);
 #ifdef SORT_PROGRESSIVE
-    if (s.count > 0u) g.last_t = load_t(slot_of(ray, s.count - 1u));
+    keep_farthest(ray, g);
 #endif
     if ((s.flags & RAY_TIED) == 0u) return false;
     float t = s.committed;

@@ -82,6 +82,7 @@ struct GatherState {
     float committed;  // culling: t of the last accepted candidate (own BVH: of the N-th stored hit), else +inf
     SortSimd simd;
     float last_t;  // progressive sort: t of the farthest stored hit (slot count - 1); -inf when none or not known
+    uint last_key;  // and its key (with last_t, where count > 0)
 };
 
 
