@@ -234,7 +234,8 @@ pub struct Query {
     /// the rest read back as zero (passes 1, committed +inf) by
     /// `GpuHits::read` and left unwritten on the device. What a caller
     /// that wants the hits needs: 3 of the record's 10 words stored per ray
-    /// (m35 512x512, all hits, compute: 52 -> 47 ms of GPU). The tie
+    /// (m35 512x512, all hits, compute, one launch of 32 slots a ray: 68.9
+    /// -> 58.8 ms of GPU, median of 3). The tie
     /// probe of culling through the driver reads the full record, so
     /// that method keeps it whatever this says, as does the WGSL kernel.
     #[serde(default = "yes")]

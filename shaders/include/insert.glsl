@@ -151,12 +151,9 @@ bool insert_hit_anywhere(uint ray, inout GatherState g, Hit h) {
         }
     }
     g.found++;
-    if (j >= cap) {
-        // Farther than the N-th of a full buffer: the slots as they were,
-        // unless a merge moved them.
-        if (moved) keep_farthest(ray, g);
-        return false;
-    }
+    // Farther than the N-th of a full buffer: the slots as they were (a
+    // merge leaves one free, so j < cap after it).
+    if (j >= cap) return false;
     uint last = min(g.count, cap - 1u);
     for (uint i = last; i > j; i--) {
         SORT_STEP(g.simd);
@@ -301,7 +298,8 @@ void gather_end(uint ray, GatherState g) {
     }
 #else
     // Three words, not the record's ten: each store is a loop over the
-    // lanes on a CPU device (m35 512x512, all hits: 52 -> 47 ms). The tie
+    // lanes on a CPU device (m35 512x512, all hits, one launch of 32 slots
+    // a ray: 68.9 -> 58.8 ms of GPU, `trace --timings`). The tie
     // probe above reads the full record, so culling through the driver
     // always stores it.
     if ((pc.flags & FLAG_COUNTS_ONLY) != 0u) {
