@@ -171,14 +171,24 @@ BvhNode bvh_node_at(uint i) {
     return BvhNode(vec3(BVH_F(w, 0u), BVH_F(w, 1u), BVH_F(w, 2u)), BVH_W(w, 3u),
                    vec3(BVH_F(w, 4u), BVH_F(w, 5u), BVH_F(w, 6u)), BVH_W(w, 7u));
 }
+layout(buffer_reference, scalar, buffer_reference_align = 8) readonly buffer BvhPairRef { uint64_t v; };
+// Words 2k and 2k + 1 of the 64-byte block at a, in lane k (of each 8).
+uvec2 bvh_lane_pair(uint64_t a) {
+    return unpackUint2x32(BvhPairRef(a + 8ul * uint64_t(gl_SubgroupInvocationID & 7u)).v);
+}
+#define BVH_PW(p, k) subgroupBroadcast(p[(k) & 1u], (k) >> 1u)
+#define BVH_PF(p, k) uintBitsToFloat(BVH_PW(p, k))
+BvhNode bvh_pair_node(uvec2 p, uint o) {
+    return BvhNode(vec3(BVH_PF(p, o), BVH_PF(p, o + 1u), BVH_PF(p, o + 2u)), BVH_PW(p, o + 3u),
+                   vec3(BVH_PF(p, o + 4u), BVH_PF(p, o + 5u), BVH_PF(p, o + 6u)), BVH_PW(p, o + 7u));
+}
 BvhTriLoad bvh_tri_at(uint i) {
-    uint64_t a = pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i);
-    uint w = bvh_lane_word(a, 7u);         // v0, inst, v1, geom
-    uint x = bvh_lane_word(a + 32ul, 7u);  // v2, prim, key, pad
-    return BvhTriLoad(vec3(BVH_F(w, 0u), BVH_F(w, 1u), BVH_F(w, 2u)),
-                      vec3(BVH_F(w, 4u), BVH_F(w, 5u), BVH_F(w, 6u)),
-                      vec3(BVH_F(x, 0u), BVH_F(x, 1u), BVH_F(x, 2u)),
-                      uvec4(BVH_W(w, 3u), BVH_W(w, 7u), BVH_W(x, 3u), BVH_W(x, 4u)));
+    // v0, inst, v1, geom, v2, prim, key, pad
+    uvec2 p = bvh_lane_pair(pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i));
+    return BvhTriLoad(vec3(BVH_PF(p, 0u), BVH_PF(p, 1u), BVH_PF(p, 2u)),
+                      vec3(BVH_PF(p, 4u), BVH_PF(p, 5u), BVH_PF(p, 6u)),
+                      vec3(BVH_PF(p, 8u), BVH_PF(p, 9u), BVH_PF(p, 10u)),
+                      uvec4(BVH_PW(p, 3u), BVH_PW(p, 7u), BVH_PW(p, 11u), BVH_PW(p, 12u)));
 }
 #else
 #define BVH_ANY_LANE(b) (b)
@@ -214,8 +224,14 @@ BvhRef bvh_ref_at(uint i) {
 // missed), and the children: the one entered next needs no second load.
 vec2 bvh_child_entries(BvhRef n, RaySetup rs, float lo, float limit, out BvhRef cl,
                        out BvhRef cr) {
+#ifdef BVH_PACKET
+    uvec2 p = bvh_lane_pair(pc.bvh_nodes + BVH_NODE_SIZE * uint64_t(n.first));
+    BvhNode l = bvh_pair_node(p, 0u);
+    BvhNode r = bvh_pair_node(p, 8u);
+#else
     BvhNode l = bvh_node_at(n.first);
     BvhNode r = bvh_node_at(n.first + 1u);
+#endif
     cl = bvh_ref(l);
     cr = bvh_ref(r);
     return vec2(box_entry(rs.olo, rs.ohi, rs.inv, l.lo, l.hi, lo, limit),

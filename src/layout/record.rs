@@ -132,14 +132,81 @@ pub fn glsl() -> String {
     }
     s.push_str(
         "}\nfloat load_t(uint64_t s) { return FloatRef(pc.hits + 4ul * s).v; }\n\
-         #else\n\
-         // Array of structures: HitRecord[slots].\n\
-         HitRecord load_record(uint64_t s) { return RecordRef(pc.hits + HIT_SIZE * s).v; }\n\
-         void store_record(uint64_t s, HitRecord r) { RecordRef(pc.hits + HIT_SIZE * s).v = r; }\n\
-         float load_t(uint64_t s) { return FloatRef(pc.hits + HIT_SIZE * s).v; }\n\
-         #endif\n",
+         #else\n",
     );
+    s.push_str(&aos_glsl());
+    s.push_str("#endif\n");
     s
+}
+
+/// AoS access (`HitRecord[slots]`) as 64-bit words, two fields' words in
+/// one: on a CPU device every per-lane load or store is a loop over the
+/// lanes, whatever its width, so a record of 8 bytes is one loop, not two.
+/// Records are 8 or 16 bytes and the slots 8-byte aligned (buffers are),
+/// so every pair is aligned; each pair lies within one define's fields.
+fn aos_glsl() -> String {
+    // Every 32-bit word of the record: (define, its value as a uint, the
+    // assignment from a uint `@`).
+    let mut words: Vec<(Option<&str>, String, String)> = Vec::new();
+    for f in &FIELDS {
+        for c in 0..f.words {
+            let (field, comp) = if f.words == 1 {
+                (f.name.to_string(), String::new())
+            } else {
+                (f.name.to_string(), format!(".{}", ["x", "y", "z", "w"][c as usize]))
+            };
+            let (get, set) = match f.glsl {
+                "uint" => (format!("r.{field}{comp}"), format!("r.{field}{comp} = @;")),
+                _ => (
+                    format!("floatBitsToUint(r.{field}{comp})"),
+                    format!("r.{field}{comp} = uintBitsToFloat(@);"),
+                ),
+            };
+            words.push((f.define, get, set));
+        }
+    }
+    assert!(words.len() % 2 == 0, "the record is a whole number of 64-bit words");
+    let mut load = String::from(
+        "// Array of structures: HitRecord[slots], read and written as 64-bit words.\n\
+         layout(buffer_reference, scalar, buffer_reference_align = 8) HIT_MEMORY buffer Word64Ref { uint64_t v; };\n\
+         HitRecord load_record(uint64_t s) {\n    uint64_t a = pc.hits + HIT_SIZE * s;\n    HitRecord r;\n    uvec2 w;\n",
+    );
+    let mut store = String::from(
+        "void store_record(uint64_t s, HitRecord r) {\n    uint64_t a = pc.hits + HIT_SIZE * s;\n",
+    );
+    for (k, pair) in words.chunks(2).enumerate() {
+        let (define, lo, hi) = (pair[0].0, &pair[0], &pair[1]);
+        assert_eq!(define, pair[1].0, "a 64-bit word within one define");
+        let open = |s: &mut String| {
+            if let Some(d) = define {
+                s.push_str(&format!("#ifdef {d}\n"));
+            }
+        };
+        let close = |s: &mut String| {
+            if define.is_some() {
+                s.push_str("#endif\n");
+            }
+        };
+        open(&mut load);
+        load.push_str(&format!(
+            "    w = unpackUint2x32(Word64Ref(a + {}ul).v);\n    {}\n    {}\n",
+            8 * k,
+            lo.2.replace('@', "w.x"),
+            hi.2.replace('@', "w.y")
+        ));
+        close(&mut load);
+        open(&mut store);
+        store.push_str(&format!(
+            "    Word64Ref(a + {}ul).v = packUint2x32(uvec2({}, {}));\n",
+            8 * k,
+            lo.1,
+            hi.1
+        ));
+        close(&mut store);
+    }
+    load.push_str("    return r;\n}\n");
+    store.push_str("}\n");
+    load + &store + "float load_t(uint64_t s) { return FloatRef(pc.hits + HIT_SIZE * s).v; }\n"
 }
 
 fn ref_name(f: &Field) -> &'static str {
