@@ -142,6 +142,12 @@ struct BvhTriLoad {
     uvec4 ids;
 };
 
+// Records as 64-bit words (nodes and triangles are 32 and 64 bytes, so
+// aligned): on a CPU device every per-lane load is a loop over the lanes
+// whatever its width, so a node is four loops, not eight.
+layout(buffer_reference, scalar, buffer_reference_align = 8) readonly buffer BvhPairRef { uint64_t v; };
+uvec2 bvh_pair(uint64_t a, uint k) { return unpackUint2x32(BvhPairRef(a + 8ul * uint64_t(k)).v); }
+
 #ifdef BVH_PACKET
 // A packet kernel's ray: the 8 lanes of a subgroup are a 4x2 block of the
 // workgroup's 8x8 tile. Packet kernels keep every lane in the traversal
@@ -171,7 +177,6 @@ BvhNode bvh_node_at(uint i) {
     return BvhNode(vec3(BVH_F(w, 0u), BVH_F(w, 1u), BVH_F(w, 2u)), BVH_W(w, 3u),
                    vec3(BVH_F(w, 4u), BVH_F(w, 5u), BVH_F(w, 6u)), BVH_W(w, 7u));
 }
-layout(buffer_reference, scalar, buffer_reference_align = 8) readonly buffer BvhPairRef { uint64_t v; };
 // Words 2k and 2k + 1 of the 64-byte block at a, in lane k (of each 8).
 uvec2 bvh_lane_pair(uint64_t a) {
     return unpackUint2x32(BvhPairRef(a + 8ul * uint64_t(gl_SubgroupInvocationID & 7u)).v);
@@ -192,11 +197,19 @@ BvhTriLoad bvh_tri_at(uint i) {
 }
 #else
 #define BVH_ANY_LANE(b) (b)
-BvhNode bvh_node_at(uint i) { return BvhNodeRef(pc.bvh_nodes + BVH_NODE_SIZE * uint64_t(i)).v; }
-// The vertices alone: the ids are loaded for hits only (bvh_tri_ids).
+BvhNode bvh_node_at(uint i) {
+    uint64_t a = pc.bvh_nodes + BVH_NODE_SIZE * uint64_t(i);
+    uvec2 p0 = bvh_pair(a, 0u), p1 = bvh_pair(a, 1u), p2 = bvh_pair(a, 2u), p3 = bvh_pair(a, 3u);
+    return BvhNode(uintBitsToFloat(uvec3(p0, p1.x)), p1.y, uintBitsToFloat(uvec3(p2, p3.x)), p3.y);
+}
+// The vertices, with inst, geom and prim, which share their words; the
+// key is loaded for hits only (bvh_tri_ids).
 BvhTriLoad bvh_tri_at(uint i) {
     uint64_t a = pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i);
-    return BvhTriLoad(BvhTriRef(a).v.v0, BvhTriRef(a).v.v1, BvhTriRef(a).v.v2, uvec4(0u));
+    uvec2 p0 = bvh_pair(a, 0u), p1 = bvh_pair(a, 1u), p2 = bvh_pair(a, 2u);
+    uvec2 p3 = bvh_pair(a, 3u), p4 = bvh_pair(a, 4u), p5 = bvh_pair(a, 5u);
+    return BvhTriLoad(uintBitsToFloat(uvec3(p0, p1.x)), uintBitsToFloat(uvec3(p2, p3.x)),
+                      uintBitsToFloat(uvec3(p4, p5.x)), uvec4(p1.y, p3.y, p5.y, 0u));
 }
 #endif
 // The ids of triangle i, where bvh_tri_at has not loaded them.
@@ -204,9 +217,7 @@ uvec4 bvh_tri_ids(uint i, BvhTriLoad t) {
 #ifdef BVH_PACKET
     return t.ids;
 #else
-    uint64_t a = pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i);
-    return uvec4(BvhTriRef(a).v.inst, BvhTriRef(a).v.geom, BvhTriRef(a).v.prim,
-                 BvhTriRef(a).v.key);
+    return uvec4(t.ids.xyz, BvhTriRef(pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i)).v.key);
 #endif
 }
 // Where only the index is known (a popped node, an instance's root); the
@@ -387,8 +398,10 @@ void bvh_wide_leaf(uint ray, Ray r, RaySetup rs, BvhRef n, uvec2 inst, inout BVH
         float t = 1.0 / 0.0;
         vec2 bary = vec2(0.0);
         bool hit = false;
+        BvhTriLoad tri;
+        tri.ids = uvec4(0u);
         if (lane < 8u && i < n.count) {
-            BvhTriLoad tri = bvh_tri_at(n.first + i);
+            tri = bvh_tri_at(n.first + i);
             hit = hit_triangle(r.origin, r.dir, rs.k, rs.s, tri.v0, tri.v1, tri.v2, lo, limit, t,
                                bary);
         }
@@ -398,7 +411,11 @@ void bvh_wide_leaf(uint ray, Ray r, RaySetup rs, BvhRef n, uvec2 inst, inout BVH
             vec2 bj = vec2(subgroupShuffle(bary.x, j), subgroupShuffle(bary.y, j));
             if (lane == j) hit = false;
             uint k = n.first + base + j;
-            bvh_candidate(ray, st, bvh_hit(bvh_tri_ids(k, bvh_tri_at(k)), tm, bj, inst), limit);
+            // Lane j loaded the ids with the vertices: no reload but the key.
+            BvhTriLoad tj;
+            tj.ids = uvec4(subgroupShuffle(tri.ids.x, j), subgroupShuffle(tri.ids.y, j),
+                           subgroupShuffle(tri.ids.z, j), 0u);
+            bvh_candidate(ray, st, bvh_hit(bvh_tri_ids(k, tj), tm, bj, inst), limit);
             // Culling may have lowered the limit past the rest.
             hit = hit && t <= limit;
         }
