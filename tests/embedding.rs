@@ -158,7 +158,11 @@ fn rays_from_a_device_address_trace_like_uploaded_ones() {
     let rays = Rays::camera(&scene.camera, 20, 16).unwrap();
     let owner = GpuRays::upload(&ctx, &rays).unwrap();
     // SAFETY: `owner` holds 320 valid rays and outlives the trace below.
-    let borrowed = unsafe { GpuRays::from_address(owner.address(), 320, Some(20)) };
+    let borrowed = unsafe { GpuRays::from_address(owner.address(), 320, Some(20)) }.unwrap();
+    // Misaligned or empty: an error, not a trace reading across records.
+    // SAFETY: both fail before anything is recorded.
+    assert!(unsafe { GpuRays::from_address(owner.address() + 4, 319, None) }.is_err());
+    assert!(unsafe { GpuRays::from_address(owner.address(), 0, None) }.is_err());
     let q = Query::closest(3);
     let run = |r: &GpuRays| {
         let out = GpuHits::new(&tracer, r, &q).unwrap();

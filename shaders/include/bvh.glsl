@@ -181,35 +181,32 @@ BvhNode bvh_node_at(uint i) {
 uvec2 bvh_lane_pair(uint64_t a) {
     return unpackUint2x32(BvhPairRef(a + 8ul * uint64_t(gl_SubgroupInvocationID & 7u)).v);
 }
-#define BVH_PW(p, k) subgroupBroadcast(p[(k) & 1u], (k) >> 1u)
-#define BVH_PF(p, k) uintBitsToFloat(BVH_PW(p, k))
-BvhNode bvh_pair_node(uvec2 p, uint o) {
-    return BvhNode(vec3(BVH_PF(p, o), BVH_PF(p, o + 1u), BVH_PF(p, o + 2u)), BVH_PW(p, o + 3u),
-                   vec3(BVH_PF(p, o + 4u), BVH_PF(p, o + 5u), BVH_PF(p, o + 6u)), BVH_PW(p, o + 7u));
-}
+// Word k of the block, in every lane (BVH_NODE_FROM_WORDS and
+// BVH_TRI_FROM_WORDS, layout.glsl, name the words); the second node of a
+// pair starts at word 8.
+#define BVH_PW(k) subgroupBroadcast(p[(k) & 1u], (k) >> 1u)
+#define BVH_PW8(k) BVH_PW((k) + 8u)
 BvhTriLoad bvh_tri_at(uint i) {
-    // v0, inst, v1, geom, v2, prim, key, pad
     uvec2 p = bvh_lane_pair(pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i));
-    return BvhTriLoad(vec3(BVH_PF(p, 0u), BVH_PF(p, 1u), BVH_PF(p, 2u)),
-                      vec3(BVH_PF(p, 4u), BVH_PF(p, 5u), BVH_PF(p, 6u)),
-                      vec3(BVH_PF(p, 8u), BVH_PF(p, 9u), BVH_PF(p, 10u)),
-                      uvec4(BVH_PW(p, 3u), BVH_PW(p, 7u), BVH_PW(p, 11u), BVH_PW(p, 12u)));
+    BvhTri t = BVH_TRI_FROM_WORDS(BVH_PW);
+    return BvhTriLoad(t.v0, t.v1, t.v2, uvec4(t.inst, t.geom, t.prim, t.key));
 }
 #else
 #define BVH_ANY_LANE(b) (b)
 BvhNode bvh_node_at(uint i) {
     uint64_t a = pc.bvh_nodes + BVH_NODE_SIZE * uint64_t(i);
-    uvec2 p0 = bvh_pair(a, 0u), p1 = bvh_pair(a, 1u), p2 = bvh_pair(a, 2u), p3 = bvh_pair(a, 3u);
-    return BvhNode(uintBitsToFloat(uvec3(p0, p1.x)), p1.y, uintBitsToFloat(uvec3(p2, p3.x)), p3.y);
+    uvec2 p[BVH_NODE_WORDS64];
+    for (uint k = 0u; k < BVH_NODE_WORDS64; k++) p[k] = bvh_pair(a, k);
+    return BVH_NODE_FROM_WORDS(MH_WORD);
 }
-// The vertices, with inst, geom and prim, which share their words; the
-// key is loaded for hits only (bvh_tri_ids).
+// The vertices, with inst, geom and prim, which share their 64-bit words
+// (the first 6); the key is loaded for hits only (bvh_tri_ids).
 BvhTriLoad bvh_tri_at(uint i) {
     uint64_t a = pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i);
-    uvec2 p0 = bvh_pair(a, 0u), p1 = bvh_pair(a, 1u), p2 = bvh_pair(a, 2u);
-    uvec2 p3 = bvh_pair(a, 3u), p4 = bvh_pair(a, 4u), p5 = bvh_pair(a, 5u);
-    return BvhTriLoad(uintBitsToFloat(uvec3(p0, p1.x)), uintBitsToFloat(uvec3(p2, p3.x)),
-                      uintBitsToFloat(uvec3(p4, p5.x)), uvec4(p1.y, p3.y, p5.y, 0u));
+    uvec2 p[BVH_TRI_WORDS64];
+    for (uint k = 0u; k < BVH_TRI_WORDS64; k++) p[k] = k < 6u ? bvh_pair(a, k) : uvec2(0u);
+    BvhTri t = BVH_TRI_FROM_WORDS(MH_WORD);
+    return BvhTriLoad(t.v0, t.v1, t.v2, uvec4(t.inst, t.geom, t.prim, 0u));
 }
 #endif
 // The ids of triangle i, where bvh_tri_at has not loaded them.
@@ -237,8 +234,8 @@ vec2 bvh_child_entries(BvhRef n, RaySetup rs, float lo, float limit, out BvhRef 
                        out BvhRef cr) {
 #ifdef BVH_PACKET
     uvec2 p = bvh_lane_pair(pc.bvh_nodes + BVH_NODE_SIZE * uint64_t(n.first));
-    BvhNode l = bvh_pair_node(p, 0u);
-    BvhNode r = bvh_pair_node(p, 8u);
+    BvhNode l = BVH_NODE_FROM_WORDS(BVH_PW);
+    BvhNode r = BVH_NODE_FROM_WORDS(BVH_PW8);
 #else
     BvhNode l = bvh_node_at(n.first);
     BvhNode r = bvh_node_at(n.first + 1u);

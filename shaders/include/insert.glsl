@@ -304,8 +304,7 @@ void gather_end(uint ray, GatherState g) {
     // always stores it.
     if ((pc.flags & FLAG_COUNTS_ONLY) != 0u) {
         uint64_t at = pc.stats + RAY_STATS_SIZE * uint64_t(ray);
-        StatsRef(at).v.count = g.count;
-        StatsRef(at).v.found = g.found;
+        StatsWordRef(at).v = packUint2x32(uvec2(g.count, g.found));
         StatsRef(at).v.flags = flags;
         return;
     }

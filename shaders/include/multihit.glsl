@@ -162,7 +162,18 @@ uint spread_launch_row(uint y, uint rows) {
 #define LAUNCH_RAY() \
     (spread_launch_row(gl_LaunchIDEXT.y, gl_LaunchSizeEXT.y) * pc.launch_width + gl_LaunchIDEXT.x)
 
-Ray load_ray(uint ray) { return RayRef(pc.rays + RAY_SIZE * uint64_t(ray)).v; }
+// Rays and statistics as 64-bit words (RAY_FROM_WORDS, RAY_STATS_PAIRS:
+// layout.glsl): on a CPU device each per-lane load or store is a loop over
+// the lanes whatever its width. Both records are 8-byte aligned.
+layout(buffer_reference, scalar, buffer_reference_align = 8) readonly buffer RayWordRef { uint64_t v; };
+layout(buffer_reference, scalar, buffer_reference_align = 8) HIT_MEMORY buffer StatsWordRef { uint64_t v; };
+#define MH_WORD(k) p[(k) >> 1u][(k) & 1u]
+Ray load_ray(uint ray) {
+    uint64_t a = pc.rays + RAY_SIZE * uint64_t(ray);
+    uvec2 p[RAY_WORDS64];
+    for (uint k = 0u; k < RAY_WORDS64; k++) p[k] = unpackUint2x32(RayWordRef(a + 8ul * k).v);
+    return RAY_FROM_WORDS(MH_WORD);
+}
 // Packet kernels keep lanes without a ray in the loop: they get an empty
 // ray (tmin = tmax = 0) instead of a load past the ray buffer.
 Ray load_ray_or_none(uint ray, bool live) {
@@ -170,8 +181,17 @@ Ray load_ray_or_none(uint ray, bool live) {
     return Ray(vec3(0.0), 0.0, vec3(0.0, 0.0, 1.0), 0.0);
 }
 
-void store_stats(uint ray, RayStats s) { StatsRef(pc.stats + RAY_STATS_SIZE * uint64_t(ray)).v = s; }
-RayStats load_stats(uint ray) { return StatsRef(pc.stats + RAY_STATS_SIZE * uint64_t(ray)).v; }
+#define MH_STORE_STATS(k, lo, hi) StatsWordRef(a + 8ul * (k)).v = packUint2x32(uvec2(lo, hi));
+void store_stats(uint ray, RayStats s) {
+    uint64_t a = pc.stats + RAY_STATS_SIZE * uint64_t(ray);
+    RAY_STATS_PAIRS(s, MH_STORE_STATS)
+}
+RayStats load_stats(uint ray) {
+    uint64_t a = pc.stats + RAY_STATS_SIZE * uint64_t(ray);
+    uvec2 p[RAY_STATS_WORDS64];
+    for (uint k = 0u; k < RAY_STATS_WORDS64; k++) p[k] = unpackUint2x32(StatsWordRef(a + 8ul * k).v);
+    return RAY_STATS_FROM_WORDS(MH_WORD);
+}
 
 // The stored record (generated from src/layout/record.rs): HitRecord,
 // HIT_SIZE, load_record / store_record / load_t for AoS and SoA.

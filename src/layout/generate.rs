@@ -155,8 +155,118 @@ pub fn glsl() -> String {
         }
         let (size, _) = scalar_layout(&Struct(s.name));
         out += &format!("#define {}_SIZE {size}ul\n", upper(s.name));
+        out += &word_macros(s);
     }
     out
+}
+
+/// The 32-bit words of a value `v` of type `ty`, in storage order, each
+/// as a uint expression; None where a field is not 32-bit words.
+fn words_of(ty: &Ty, v: &str) -> Option<Vec<String>> {
+    let comps = |n: usize, f: &dyn Fn(String) -> String| {
+        (0..n)
+            .map(|c| f(format!("{v}.{}", ["x", "y", "z", "w"][c])))
+            .collect()
+    };
+    let float = |e: String| format!("floatBitsToUint({e})");
+    Some(match ty {
+        U32 => vec![v.to_string()],
+        F32 => vec![float(v.to_string())],
+        Vec2 => comps(2, &float),
+        Vec3 => comps(3, &float),
+        Vec4 => comps(4, &float),
+        UVec3 => comps(3, &|e| e),
+        Array(t, n) => {
+            let mut w = Vec::new();
+            for i in 0..*n {
+                w.extend(words_of(t, &format!("{v}[{i}]"))?);
+            }
+            w
+        }
+        Struct(n) => {
+            let mut w = Vec::new();
+            for fl in find(n).fields {
+                w.extend(words_of(&fl.ty, &format!("{v}.{}", fl.name))?);
+            }
+            w
+        }
+        U64 => return None,
+    })
+}
+
+/// A constructor of `ty` from the words `W(k)` from `*next` on (the macro
+/// argument of `_FROM_WORDS`).
+fn from_words(ty: &Ty, next: &mut u32) -> String {
+    let mut word = || {
+        *next += 1;
+        format!("W({}u)", *next - 1)
+    };
+    let mut vector = |name: &str, n: usize, float: bool| {
+        let w: Vec<String> = (0..n).map(|_| word()).collect();
+        let u = format!("{name}({})", w.join(", "));
+        if float {
+            format!("uintBitsToFloat({u})")
+        } else {
+            u
+        }
+    };
+    match ty {
+        U32 => word(),
+        F32 => format!("uintBitsToFloat({})", word()),
+        Vec2 => vector("uvec2", 2, true),
+        Vec3 => vector("uvec3", 3, true),
+        Vec4 => vector("uvec4", 4, true),
+        UVec3 => vector("uvec3", 3, false),
+        Array(t, n) => {
+            let items: Vec<String> = (0..*n).map(|_| from_words(t, next)).collect();
+            format!("{}[{n}]({})", glsl_ty(t).0, items.join(", "))
+        }
+        Struct(n) => {
+            let items: Vec<String> = find(n)
+                .fields
+                .iter()
+                .map(|fl| from_words(&fl.ty, next))
+                .collect();
+            format!("{n}({})", items.join(", "))
+        }
+        U64 => unreachable!("words_of rejects 64-bit fields"),
+    }
+}
+
+/// For a struct of 32-bit words, an even number of them: the macros that
+/// read and write it as 64-bit words (on a CPU device each per-lane load
+/// or store is a loop over the lanes whatever its width, so 64-bit words
+/// halve them): `NAME_FROM_WORDS(W)` builds it from its words `W(0u)` ..,
+/// `NAME_PAIRS(v, P)` expands to `P(k, lo, hi)` for each 64-bit word k
+/// of value v, and `NAME_WORDS64` counts them. Every word sits where the scalar layout puts it: asserted.
+fn word_macros(s: &Struct) -> String {
+    let Some(words) = words_of(&Struct(s.name), "v") else {
+        return String::new();
+    };
+    let (size, _) = scalar_layout(&Struct(s.name));
+    if words.len() % 2 != 0 {
+        return String::new();
+    }
+    assert_eq!(
+        4 * words.len() as u32,
+        size,
+        "layout: {} has padding",
+        s.name
+    );
+    let mut next = 0;
+    let ctor = from_words(&Struct(s.name), &mut next);
+    assert_eq!(next as usize, words.len());
+    let pairs: Vec<String> = words
+        .chunks(2)
+        .enumerate()
+        .map(|(k, w)| format!("P({k}u, {}, {})", w[0], w[1]))
+        .collect();
+    let up = upper(s.name);
+    format!(
+        "#define {up}_WORDS64 {}u\n#define {up}_FROM_WORDS(W) {ctor}\n#define {up}_PAIRS(v, P) {}\n",
+        pairs.len(),
+        pairs.join(" ")
+    )
 }
 
 /// The WGSL kernel's structs and constants.

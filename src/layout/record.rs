@@ -153,7 +153,10 @@ fn aos_glsl() -> String {
             let (field, comp) = if f.words == 1 {
                 (f.name.to_string(), String::new())
             } else {
-                (f.name.to_string(), format!(".{}", ["x", "y", "z", "w"][c as usize]))
+                (
+                    f.name.to_string(),
+                    format!(".{}", ["x", "y", "z", "w"][c as usize]),
+                )
             };
             let (get, set) = match f.glsl {
                 "uint" => (format!("r.{field}{comp}"), format!("r.{field}{comp} = @;")),
@@ -165,7 +168,10 @@ fn aos_glsl() -> String {
             words.push((f.define, get, set));
         }
     }
-    assert!(words.len() % 2 == 0, "the record is a whole number of 64-bit words");
+    assert!(
+        words.len() % 2 == 0,
+        "the record is a whole number of 64-bit words"
+    );
     let mut load = String::from(
         "// Array of structures: HitRecord[slots], read and written as 64-bit words.\n\
          layout(buffer_reference, scalar, buffer_reference_align = 8) HIT_MEMORY buffer Word64Ref { uint64_t v; };\n\

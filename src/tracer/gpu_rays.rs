@@ -36,18 +36,29 @@ impl GpuRays {
     /// `image_width`: launch them as rows of an image this wide (so 8x8
     /// ray tiles are pixel blocks), else as rows of 4096.
     ///
+    /// Fails on an address not 8-byte aligned (the kernels read rays as
+    /// 64-bit words) or no rays.
+    ///
     /// # Safety
     /// The buffer must hold `count` valid records (finite origins and
     /// directions, 0 <= tmin <= tmax; the library cannot check rays it does
     /// not see) and outlive every command buffer recorded with them.
-    pub unsafe fn from_address(address: u64, count: u32, image_width: Option<u32>) -> Self {
-        Self {
+    pub unsafe fn from_address(address: u64, count: u32, image_width: Option<u32>) -> Result<Self> {
+        if address % 8 != 0 {
+            return Err(Error::Rays(format!(
+                "ray buffer address {address:#x} is not 8-byte aligned"
+            )));
+        }
+        if count == 0 {
+            return Err(Error::Rays("no rays at the given address".into()));
+        }
+        Ok(Self {
             address,
             count,
             launch_width: launch_width(count as usize, image_width),
             spread: None,
             buffer: None,
-        }
+        })
     }
 
     pub fn len(&self) -> usize {
