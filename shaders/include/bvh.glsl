@@ -283,18 +283,24 @@ BvhRef bvh_enter(uint i, Ray world, out Ray r, out RaySetup rs, out uvec2 inst) 
 }
 
 // Pushes node reference `ref` and the ray's entry distance into it onto
-// bvh_trace's stack (stack, stack_count, stack_t and sp; a full stack drops
+// bvh_trace's stack (stack, stack_t and sp; a full stack drops
 // it). The reference is what traversal needs to enter the node (its first
 // child or triangle and count), so a pop loads nothing: soup 512x512, all
 // hits, packets: 302 -> 294 ms (shells and m35 within the noise).
-#define BVH_PUSH_REF(ref, t)            \
-    if (sp < BVH_STACK) {               \
-        BvhRef pushed = ref;            \
-        stack[sp] = pushed.first;       \
-        stack_count[sp] = pushed.count; \
-        stack_t[sp] = t;                \
-        sp++;                           \
+// The reference is one 64-bit entry (first, count): on a CPU device each
+// access to a private array at a varying index is a loop over the lanes,
+// whatever its width.
+#define BVH_PUSH_REF(ref, t)                                         \
+    if (sp < BVH_STACK) {                                            \
+        BvhRef pushed = ref;                                         \
+        stack[sp] = packUint2x32(uvec2(pushed.first, pushed.count)); \
+        stack_t[sp] = t;                                             \
+        sp++;                                                        \
     }
+BvhRef bvh_popped(uint64_t e) {
+    uvec2 w = unpackUint2x32(e);
+    return BvhRef(w.x, w.y);
+}
 
 #ifdef BVH_PACKET
 // Packet traversal: the lanes of a subgroup (neighbouring rays) walk the
@@ -313,8 +319,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     RaySetup world_rs = ray_setup(r);
     RaySetup rs = world_rs;
     uvec2 inst = uvec2(0u);
-    uint stack[BVH_STACK];
-    uint stack_count[BVH_STACK];
+    uint64_t stack[BVH_STACK];
     float stack_t[BVH_STACK];
     uint sp = 0u;
     float limit = live ? hi : -1.0;
@@ -358,14 +363,15 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
             go = false;
             while (sp > 0u) {
                 sp--;
-                if (stack_count[sp] == BVH_WORLD) {
+                BvhRef e = bvh_popped(stack[sp]);
+                if (e.count == BVH_WORLD) {
                     r = world;
                     rs = world_rs;
                     continue;
                 }
                 // box_entry's test against the limit as it is now.
                 if (subgroupAny(stack_t[sp] <= limit * 1.0000004)) {
-                    n = BvhRef(stack[sp], stack_count[sp]);
+                    n = e;
                     go = true;
                     break;
                 }
@@ -513,8 +519,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     uvec2 inst = uvec2(0u);
     // Pushed nodes with the ray's entry distance into each: a pop tests it
     // against the limit as it is then, with no load.
-    uint stack[BVH_STACK];
-    uint stack_count[BVH_STACK];
+    uint64_t stack[BVH_STACK];
     float stack_t[BVH_STACK];
     uint sp = 0u;
     float limit = hi;
@@ -553,13 +558,14 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
         bool found = false;
         while (sp > 0u) {
             sp--;
-            if (stack_count[sp] == BVH_WORLD) {
+            BvhRef e = bvh_popped(stack[sp]);
+            if (e.count == BVH_WORLD) {
                 r = world;
                 rs = world_rs;
                 continue;
             }
             if (stack_t[sp] <= limit * 1.0000004) {
-                n = BvhRef(stack[sp], stack_count[sp]);
+                n = e;
                 found = true;
                 break;
             }
