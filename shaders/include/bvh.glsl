@@ -200,11 +200,14 @@ BvhNode bvh_node_at(uint i) {
     return BVH_NODE_FROM_WORDS(MH_WORD);
 }
 // The vertices, with inst, geom and prim, which share their 64-bit words
-// (the first 6); the key is loaded for hits only (bvh_tri_ids).
+// (those before the key's); the key is loaded for hits only (bvh_tri_ids).
+#if BVH_TRI_KEY_WORD % 2 != 0 || BVH_TRI_V0_WORD > BVH_TRI_KEY_WORD || BVH_TRI_V1_WORD > BVH_TRI_KEY_WORD || BVH_TRI_V2_WORD > BVH_TRI_KEY_WORD || BVH_TRI_INST_WORD > BVH_TRI_KEY_WORD || BVH_TRI_GEOM_WORD > BVH_TRI_KEY_WORD || BVH_TRI_PRIM_WORD > BVH_TRI_KEY_WORD
+#error "bvh_tri_at: BvhTri's vertices and ids must precede its key, which starts a 64-bit word"
+#endif
 BvhTriLoad bvh_tri_at(uint i) {
     uint64_t a = pc.bvh_tris + BVH_TRI_SIZE * uint64_t(i);
     uvec2 p[BVH_TRI_WORDS64];
-    for (uint k = 0u; k < BVH_TRI_WORDS64; k++) p[k] = k < 6u ? bvh_pair(a, k) : uvec2(0u);
+    for (uint k = 0u; k < BVH_TRI_WORDS64; k++) p[k] = k < BVH_TRI_KEY_WORD / 2u ? bvh_pair(a, k) : uvec2(0u);
     BvhTri t = BVH_TRI_FROM_WORDS(MH_WORD);
     return BvhTriLoad(t.v0, t.v1, t.v2, uvec4(t.inst, t.geom, t.prim, 0u));
 }

@@ -303,8 +303,11 @@ void gather_end(uint ray, GatherState g) {
     // probe above reads the full record, so culling through the driver
     // always stores it.
     if ((pc.flags & FLAG_COUNTS_ONLY) != 0u) {
+#if RAY_STATS_FOUND_WORD != RAY_STATS_COUNT_WORD + 1 || RAY_STATS_COUNT_WORD % 2 != 0
+#error "gather_end: RayStats' count and found must share a 64-bit word"
+#endif
         uint64_t at = pc.stats + RAY_STATS_SIZE * uint64_t(ray);
-        StatsWordRef(at).v = packUint2x32(uvec2(g.count, g.found));
+        StatsWordRef(at + 4ul * RAY_STATS_COUNT_WORD).v = packUint2x32(uvec2(g.count, g.found));
         StatsRef(at).v.flags = flags;
         return;
     }

@@ -238,7 +238,9 @@ fn from_words(ty: &Ty, next: &mut u32) -> String {
 /// or store is a loop over the lanes whatever its width, so 64-bit words
 /// halve them): `NAME_FROM_WORDS(W)` builds it from its words `W(0u)` ..,
 /// `NAME_PAIRS(v, P)` expands to `P(k, lo, hi)` for each 64-bit word k
-/// of value v, and `NAME_WORDS64` counts them. Every word sits where the scalar layout puts it: asserted.
+/// of value v, `NAME_WORDS64` counts them and `NAME_FIELD_WORD` is a
+/// field's first word. Every word sits where the scalar layout puts it
+/// (asserted).
 fn word_macros(s: &Struct) -> String {
     let Some(words) = words_of(&Struct(s.name), "v") else {
         return String::new();
@@ -262,8 +264,18 @@ fn word_macros(s: &Struct) -> String {
         .map(|(k, w)| format!("P({k}u, {}, {})", w[0], w[1]))
         .collect();
     let up = upper(s.name);
+    // Each field's first word, for shaders that read some of the words
+    // (plain integers, so `#if` can check them).
+    let mut at = String::new();
+    for (fl, off) in s.fields.iter().zip(offsets(s, scalar_layout)) {
+        at += &format!(
+            "#define {up}_{}_WORD {}\n",
+            fl.name.to_ascii_uppercase(),
+            off / 4
+        );
+    }
     format!(
-        "#define {up}_WORDS64 {}u\n#define {up}_FROM_WORDS(W) {ctor}\n#define {up}_PAIRS(v, P) {}\n",
+        "#define {up}_WORDS64 {}u\n{at}#define {up}_FROM_WORDS(W) {ctor}\n#define {up}_PAIRS(v, P) {}\n",
         pairs.len(),
         pairs.join(" ")
     )
