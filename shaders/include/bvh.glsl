@@ -145,8 +145,7 @@ struct BvhTriLoad {
 // Records as 64-bit words (nodes and triangles are 32 and 64 bytes, so
 // aligned): on a CPU device every per-lane load is a loop over the lanes
 // whatever its width, so a node is four loops, not eight.
-layout(buffer_reference, scalar, buffer_reference_align = 8) readonly buffer BvhPairRef { uint64_t v; };
-uvec2 bvh_pair(uint64_t a, uint k) { return unpackUint2x32(BvhPairRef(a + 8ul * uint64_t(k)).v); }
+uvec2 bvh_pair(uint64_t a, uint k) { return load_word64(a + 8ul * uint64_t(k)); }
 
 #ifdef BVH_PACKET
 // A packet kernel's ray: the 8 lanes of a subgroup are a 4x2 block of the
@@ -179,7 +178,7 @@ BvhNode bvh_node_at(uint i) {
 }
 // Words 2k and 2k + 1 of the 64-byte block at a, in lane k (of each 8).
 uvec2 bvh_lane_pair(uint64_t a) {
-    return unpackUint2x32(BvhPairRef(a + 8ul * uint64_t(gl_SubgroupInvocationID & 7u)).v);
+    return bvh_pair(a, gl_SubgroupInvocationID & 7u);
 }
 // Word k of the block, in every lane (BVH_NODE_FROM_WORDS and
 // BVH_TRI_FROM_WORDS, layout.glsl, name the words); the second node of a

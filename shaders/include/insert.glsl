@@ -307,7 +307,7 @@ void gather_end(uint ray, GatherState g) {
 #error "gather_end: RayStats' count and found must share a 64-bit word"
 #endif
         uint64_t at = pc.stats + RAY_STATS_SIZE * uint64_t(ray);
-        StatsWordRef(at + 4ul * RAY_STATS_COUNT_WORD).v = packUint2x32(uvec2(g.count, g.found));
+        HitWordRef(at + 4ul * RAY_STATS_COUNT_WORD).v = packUint2x32(uvec2(g.count, g.found));
         StatsRef(at).v.flags = flags;
         return;
     }

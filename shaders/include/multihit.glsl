@@ -165,13 +165,16 @@ uint spread_launch_row(uint y, uint rows) {
 // Rays and statistics as 64-bit words (RAY_FROM_WORDS, RAY_STATS_PAIRS:
 // layout.glsl): on a CPU device each per-lane load or store is a loop over
 // the lanes whatever its width. Both records are 8-byte aligned.
-layout(buffer_reference, scalar, buffer_reference_align = 8) readonly buffer RayWordRef { uint64_t v; };
-layout(buffer_reference, scalar, buffer_reference_align = 8) HIT_MEMORY buffer StatsWordRef { uint64_t v; };
+// The one pair of 64-bit word types: read-only inputs (rays, the own BVH)
+// and the hit memory (statistics, hit records: record.glsl).
+layout(buffer_reference, scalar, buffer_reference_align = 8) readonly buffer WordRef { uint64_t v; };
+layout(buffer_reference, scalar, buffer_reference_align = 8) HIT_MEMORY buffer HitWordRef { uint64_t v; };
+uvec2 load_word64(uint64_t a) { return unpackUint2x32(WordRef(a).v); }
 #define MH_WORD(k) p[(k) >> 1u][(k) & 1u]
 Ray load_ray(uint ray) {
     uint64_t a = pc.rays + RAY_SIZE * uint64_t(ray);
     uvec2 p[RAY_WORDS64];
-    for (uint k = 0u; k < RAY_WORDS64; k++) p[k] = unpackUint2x32(RayWordRef(a + 8ul * k).v);
+    for (uint k = 0u; k < RAY_WORDS64; k++) p[k] = load_word64(a + 8ul * k);
     return RAY_FROM_WORDS(MH_WORD);
 }
 // Packet kernels keep lanes without a ray in the loop: they get an empty
@@ -181,7 +184,7 @@ Ray load_ray_or_none(uint ray, bool live) {
     return Ray(vec3(0.0), 0.0, vec3(0.0, 0.0, 1.0), 0.0);
 }
 
-#define MH_STORE_STATS(k, lo, hi) StatsWordRef(a + 8ul * (k)).v = packUint2x32(uvec2(lo, hi));
+#define MH_STORE_STATS(k, lo, hi) HitWordRef(a + 8ul * (k)).v = packUint2x32(uvec2(lo, hi));
 void store_stats(uint ray, RayStats s) {
     uint64_t a = pc.stats + RAY_STATS_SIZE * uint64_t(ray);
     RAY_STATS_PAIRS(s, MH_STORE_STATS)
@@ -189,7 +192,7 @@ void store_stats(uint ray, RayStats s) {
 RayStats load_stats(uint ray) {
     uint64_t a = pc.stats + RAY_STATS_SIZE * uint64_t(ray);
     uvec2 p[RAY_STATS_WORDS64];
-    for (uint k = 0u; k < RAY_STATS_WORDS64; k++) p[k] = unpackUint2x32(StatsWordRef(a + 8ul * k).v);
+    for (uint k = 0u; k < RAY_STATS_WORDS64; k++) p[k] = unpackUint2x32(HitWordRef(a + 8ul * k).v);
     return RAY_STATS_FROM_WORDS(MH_WORD);
 }
 

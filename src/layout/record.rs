@@ -174,7 +174,6 @@ fn aos_glsl() -> String {
     );
     let mut load = String::from(
         "// Array of structures: HitRecord[slots], read and written as 64-bit words.\n\
-         layout(buffer_reference, scalar, buffer_reference_align = 8) HIT_MEMORY buffer Word64Ref { uint64_t v; };\n\
          HitRecord load_record(uint64_t s) {\n    uint64_t a = pc.hits + HIT_SIZE * s;\n    HitRecord r;\n    uvec2 w;\n",
     );
     let mut store = String::from(
@@ -195,7 +194,7 @@ fn aos_glsl() -> String {
         };
         open(&mut load);
         load.push_str(&format!(
-            "    w = unpackUint2x32(Word64Ref(a + {}ul).v);\n    {}\n    {}\n",
+            "    w = unpackUint2x32(HitWordRef(a + {}ul).v);\n    {}\n    {}\n",
             8 * k,
             lo.2.replace('@', "w.x"),
             hi.2.replace('@', "w.y")
@@ -203,7 +202,7 @@ fn aos_glsl() -> String {
         close(&mut load);
         open(&mut store);
         store.push_str(&format!(
-            "    Word64Ref(a + {}ul).v = packUint2x32(uvec2({}, {}));\n",
+            "    HitWordRef(a + {}ul).v = packUint2x32(uvec2({}, {}));\n",
             8 * k,
             lo.1,
             hi.1
