@@ -21,6 +21,9 @@ use std::collections::HashMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{Arc, Mutex, Weak};
 
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// The library's error as the Python exception a caller expects.
 fn py_err(e: Error) -> PyErr {
     let msg = e.to_string();
