@@ -228,36 +228,44 @@ impl RaySpan<'_> {
         let rows = n.div_ceil(w);
         let blocks = (w.div_ceil(4) * rows.div_ceil(2)).max(1);
         let step = blocks.div_ceil(4096).max(1);
-        let (mut angles, mut dists) = (Vec::new(), Vec::new());
+        let (mut angles, mut dists) = (Vec::with_capacity(4096), Vec::with_capacity(4096));
+        let dir = |r: &Ray| DVec3::from(r.dir.map(f64::from)).normalize_or_zero();
+        let org = |r: &Ray| DVec3::from(r.origin.map(f64::from));
         for b in (0..blocks).step_by(step) {
             let (bx, by) = (b % w.div_ceil(4) * 4, b / w.div_ceil(4) * 2);
-            let members: Vec<&Ray> = (0..8)
-                .map(|l| (bx + l % 4, by + l / 4))
-                .filter(|&(x, y)| x < w && y * w + x < n)
-                .map(|(x, y)| &self.rays[y * w + x])
-                .collect();
-            if members.is_empty() {
+            // The block's rays on the stack (this runs on every trace that
+            // picks its kernel: 2 ms of a 70 ms Python call on m35 with a
+            // Vec per block and an acos per ray).
+            let mut members = [(DVec3::ZERO, DVec3::ZERO); 8];
+            let mut k = 0;
+            for l in 0..8 {
+                let (x, y) = (bx + l % 4, by + l / 4);
+                if x < w && y * w + x < n {
+                    let r = &self.rays[y * w + x];
+                    members[k] = (dir(r), org(r));
+                    k += 1;
+                }
+            }
+            if k == 0 {
                 continue;
             }
-            let dir = |r: &Ray| DVec3::from(r.dir.map(f64::from)).normalize_or_zero();
-            let org = |r: &Ray| DVec3::from(r.origin.map(f64::from));
-            let k = members.len() as f64;
+            let members = &members[..k];
             let mean_dir = members
                 .iter()
-                .map(|r| dir(r))
+                .map(|m| m.0)
                 .sum::<DVec3>()
                 .normalize_or_zero();
-            let mean_org = members.iter().map(|r| org(r)).sum::<DVec3>() / k;
-            angles.push(
-                members
-                    .iter()
-                    .map(|r| dir(r).dot(mean_dir).clamp(-1.0, 1.0).acos())
-                    .fold(0.0, f64::max),
-            );
+            let mean_org = members.iter().map(|m| m.1).sum::<DVec3>() / k as f64;
+            // The largest angle is the acos of the smallest cosine.
+            let cos = members
+                .iter()
+                .map(|m| m.0.dot(mean_dir).clamp(-1.0, 1.0))
+                .fold(1.0, f64::min);
+            angles.push(cos.acos());
             dists.push(
                 members
                     .iter()
-                    .map(|r| org(r).distance(mean_org))
+                    .map(|m| m.1.distance(mean_org))
                     .fold(0.0, f64::max),
             );
         }
