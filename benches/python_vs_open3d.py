@@ -2,7 +2,8 @@
 triangles and rays: the BRL-CAD scenes, 512x512 camera rays (``make
 bench-python``; ``--res`` and ``--scene`` to change them).
 
-Per scene, wall-clock ms per call, median of ``--repeat`` warm calls:
+Per scene, wall-clock ms per call, median of ``--repeat`` warm calls (and
+the minor page faults and CPU time per warm call, in the JSON rows):
 multihit ``Tracer.list_intersections`` (hits sorted per ray) and Open3D
 ``RaycastingScene.list_intersections`` as it comes (unsorted) and followed by
 the per-ray sort a user needs (numpy ``lexsort`` by ray, then t); and each
@@ -16,6 +17,11 @@ import json
 import statistics
 import sys
 import time
+
+try:
+    import resource
+except ImportError:  # pragma: no cover - not on Windows
+    resource = None
 
 import numpy as np
 
@@ -44,13 +50,32 @@ def open3d_sorted(rc, rays_t):
     }
 
 
+def fmt(v):
+    return "-" if v is None else f"{v:.0f}"
+
+
+def usage():
+    if resource is None:
+        return None
+    u = resource.getrusage(resource.RUSAGE_SELF)
+    return u.ru_minflt, (u.ru_utime + u.ru_stime) * 1e3
+
+
 def timed(f, repeat):
-    out = []
+    """Median wall ms of ``repeat`` calls, the last result, and the median
+    minor page faults and CPU ms (all threads) per call."""
+    out, faults, cpu = [], [], []
     for _ in range(repeat):
+        u0 = usage()
         t0 = time.perf_counter()
         r = f()
         out.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(out), r
+        u1 = usage()
+        if u0 is not None:
+            faults.append(u1[0] - u0[0])
+            cpu.append(u1[1] - u0[1])
+    med = statistics.median
+    return med(out), r, (med(faults) if faults else None), (med(cpu) if cpu else None)
 
 
 def main():
@@ -65,9 +90,10 @@ def main():
     a = ap.parse_args()
     specs = a.scene or [f"builtin:{n}" for n in ["m35", "ktank", "truck", "tank_car", "havoc"]]
     rows = []
-    print(f"{a.res}x{a.res} camera rays, wall-clock ms per call (median of {a.repeat} warm calls)")
+    print(f"{a.res}x{a.res} camera rays, wall-clock ms per call (median of {a.repeat} warm calls; "
+          "faults: minor page faults per warm call)")
     print(f"{'scene':<10} {'hits':>8} {'multihit':>9} {'open3d':>8} {'ratio':>6} {'open3d+sort':>12} "
-          f"{'ratio':>6} {'mh first':>9} {'o3d first':>10}")
+          f"{'ratio':>6} {'mh first':>9} {'o3d first':>10} {'mh faults':>9} {'o3d faults':>10}")
     for spec in specs:
         scene = multihit.Scene.load(spec)
         rays = scene.camera_rays(a.res, a.res)  # (height, width, 6), as Open3D's pinhole rays
@@ -75,17 +101,17 @@ def main():
         tracer = multihit.Tracer(scene, backend=a.backend, bvh_cache=a.bvh_cache)
         first = tracer.list_intersections(rays)
         mh_first = (time.perf_counter() - t0) * 1e3
-        mh_warm, li = timed(lambda: tracer.list_intersections(rays), a.repeat)
+        mh_warm, li, mh_faults, mh_cpu = timed(lambda: tracer.list_intersections(rays), a.repeat)
         rays_t = o3d.core.Tensor(rays)
         t0 = time.perf_counter()
         rc = open3d_scene(scene)
         open3d_sorted(rc, rays_t)
         o3d_first = (time.perf_counter() - t0) * 1e3
-        o3d_warm, oli = timed(lambda: open3d_sorted(rc, rays_t), a.repeat)
-        o3d_unsorted, _ = timed(lambda: rc.list_intersections(rays_t), a.repeat)
+        o3d_warm, oli, _, _ = timed(lambda: open3d_sorted(rc, rays_t), a.repeat)
+        o3d_unsorted, _, o3d_faults, o3d_cpu = timed(lambda: rc.list_intersections(rays_t), a.repeat)
         row = {
             "scene": spec,
-            "rays": len(rays),
+            "rays": int(np.prod(rays.shape[:-1])),
             "hits": int(len(li["t_hit"])),
             "open3d_hits": int(len(oli["t_hit"])),
             "multihit_ms": mh_warm,
@@ -94,6 +120,11 @@ def main():
             "open3d_over_multihit": o3d_warm / mh_warm,
             "multihit_first_ms": mh_first,
             "open3d_first_ms": o3d_first,
+            # Per warm call (median): minor page faults, CPU ms of all threads.
+            "multihit_faults": mh_faults,
+            "multihit_cpu_ms": mh_cpu,
+            "open3d_faults": o3d_faults,
+            "open3d_cpu_ms": o3d_cpu,
             "device": tracer.device,
             "backend": tracer.backend,
         }
@@ -101,7 +132,7 @@ def main():
         assert len(first["t_hit"]) == row["hits"]
         print(f"{spec.split(':')[-1]:<10} {row['hits']:>8} {mh_warm:>9.1f} {o3d_unsorted:>8.1f} "
               f"{o3d_unsorted / mh_warm:>5.2f}x {o3d_warm:>12.1f} {o3d_warm / mh_warm:>5.2f}x "
-              f"{mh_first:>9.1f} {o3d_first:>10.1f}")
+              f"{mh_first:>9.1f} {o3d_first:>10.1f} {fmt(mh_faults):>9} {fmt(o3d_faults):>10}")
     print(f"device: {rows[0]['device']}, backend {rows[0]['backend']}; ratio > 1: multihit is faster")
     if a.json:
         with open(a.json, "w") as f:
