@@ -2,8 +2,8 @@
 triangles and rays: the BRL-CAD scenes, 512x512 camera rays (``make
 bench-python``; ``--res`` and ``--scene`` to change them).
 
-Per scene, wall-clock ms per call, median of ``--repeat`` warm calls (and
-the minor page faults and CPU time per warm call, in the JSON rows):
+Per scene, wall-clock ms per call, median of ``--repeat`` warm calls (with
+the minor page faults per warm call; the JSON rows add CPU ms per call):
 multihit ``Tracer.list_intersections`` (hits sorted per ray) and Open3D
 ``RaycastingScene.list_intersections`` as it comes (unsorted) and followed by
 the per-ray sort a user needs (numpy ``lexsort`` by ray, then t); and each
