@@ -1,6 +1,7 @@
 """multihit's list_intersections against Open3D's, from Python, on the same
 triangles and rays: the BRL-CAD scenes, 512x512 camera rays (``make
-bench-python``; ``--res`` and ``--scene`` to change them).
+bench-python``; ``--res`` and ``--scene`` to change them; ``--no-open3d``
+times multihit alone).
 
 Per scene, wall-clock ms per call, median of ``--repeat`` warm calls (with
 the minor page faults per warm call; the JSON rows add CPU ms per call):
@@ -27,10 +28,7 @@ import numpy as np
 
 import multihit
 
-try:
-    import open3d as o3d
-except ImportError:  # pragma: no cover - the benchmark needs its peer
-    sys.exit("bench: Open3D is not installed (pip install open3d)")
+o3d = None  # Open3D, imported in main unless --no-open3d
 
 
 def open3d_scene(scene):
@@ -61,11 +59,17 @@ def usage():
     return u.ru_minflt, (u.ru_utime + u.ru_stime) * 1e3
 
 
-def timed(f, repeat):
+def timed(f, repeat, drop=False):
     """Median wall ms of ``repeat`` calls, the last result, and the median
-    minor page faults and CPU ms (all threads) per call."""
+    minor page faults and CPU ms (all threads) per call. ``drop``: each
+    result is freed before the next call (a loop that uses a result and
+    lets it go), else when the next one has returned (``r = f()`` in a
+    loop): the allocator sees different heaps."""
     out, faults, cpu = [], [], []
+    r = None
     for _ in range(repeat):
+        if drop:
+            r = None
         u0 = usage()
         t0 = time.perf_counter()
         r = f()
@@ -87,7 +91,19 @@ def main():
     ap.add_argument("--json", help="also write the rows here")
     ap.add_argument("--bvh-cache", action="store_true",
                     help="Tracer(bvh_cache=True): the first call loads a cached BVH where one is")
+    ap.add_argument("--no-open3d", action="store_true",
+                    help="time multihit alone (a process without Open3D, whose own "
+                         "allocations change the allocator's state)")
+    ap.add_argument("--drop-results", action="store_true",
+                    help="free each warm call's result before the next call (default: when the "
+                         "next has returned, as `r = f()` in a loop)")
     a = ap.parse_args()
+    if not a.no_open3d:
+        global o3d
+        try:
+            import open3d as o3d
+        except ImportError:  # pragma: no cover - the benchmark needs its peer
+            sys.exit("bench: Open3D is not installed (pip install open3d), or pass --no-open3d")
     specs = a.scene or [f"builtin:{n}" for n in ["m35", "ktank", "truck", "tank_car", "havoc"]]
     rows = []
     print(f"{a.res}x{a.res} camera rays, wall-clock ms per call (median of {a.repeat} warm calls; "
@@ -101,14 +117,32 @@ def main():
         tracer = multihit.Tracer(scene, backend=a.backend, bvh_cache=a.bvh_cache)
         first = tracer.list_intersections(rays)
         mh_first = (time.perf_counter() - t0) * 1e3
-        mh_warm, li, mh_faults, mh_cpu = timed(lambda: tracer.list_intersections(rays), a.repeat)
+        mh_warm, li, mh_faults, mh_cpu = timed(lambda: tracer.list_intersections(rays), a.repeat,
+                                               a.drop_results)
+        assert len(first["t_hit"]) == len(li["t_hit"])
+        if a.no_open3d:
+            rows.append({
+                "scene": spec,
+                "rays": int(np.prod(rays.shape[:-1])),
+                "hits": int(len(li["t_hit"])),
+                "multihit_ms": mh_warm,
+                "multihit_first_ms": mh_first,
+                "multihit_faults": mh_faults,
+                "multihit_cpu_ms": mh_cpu,
+                "device": tracer.device,
+                "backend": tracer.backend,
+            })
+            print(f"{spec.split(':')[-1]:<10} {len(li['t_hit']):>8} {mh_warm:>9.1f} {'-':>8} {'-':>6} "
+                  f"{'-':>12} {'-':>6} {mh_first:>9.1f} {'-':>10} {fmt(mh_faults):>9} {'-':>10}")
+            continue
         rays_t = o3d.core.Tensor(rays)
         t0 = time.perf_counter()
         rc = open3d_scene(scene)
         open3d_sorted(rc, rays_t)
         o3d_first = (time.perf_counter() - t0) * 1e3
         o3d_warm, oli, _, _ = timed(lambda: open3d_sorted(rc, rays_t), a.repeat)
-        o3d_unsorted, _, o3d_faults, o3d_cpu = timed(lambda: rc.list_intersections(rays_t), a.repeat)
+        o3d_unsorted, _, o3d_faults, o3d_cpu = timed(lambda: rc.list_intersections(rays_t), a.repeat,
+                                                     a.drop_results)
         row = {
             "scene": spec,
             "rays": int(np.prod(rays.shape[:-1])),
@@ -129,7 +163,6 @@ def main():
             "backend": tracer.backend,
         }
         rows.append(row)
-        assert len(first["t_hit"]) == row["hits"]
         print(f"{spec.split(':')[-1]:<10} {row['hits']:>8} {mh_warm:>9.1f} {o3d_unsorted:>8.1f} "
               f"{o3d_unsorted / mh_warm:>5.2f}x {o3d_warm:>12.1f} {o3d_warm / mh_warm:>5.2f}x "
               f"{mh_first:>9.1f} {o3d_first:>10.1f} {fmt(mh_faults):>9} {fmt(o3d_faults):>10}")

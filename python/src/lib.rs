@@ -23,9 +23,11 @@ use std::sync::{Arc, Mutex, Weak};
 
 /// The extension's allocations (the hit lists, the numpy arrays' buffers)
 /// come from mimalloc, which keeps freed pages for the next call: with
-/// glibc's allocator a warm `list_intersections` on m35 at 512x512 took
-/// 6,158 minor page faults (9-31 ms of system time) to touch fresh result
-/// vectors every call, with mimalloc none (docs/python.md, "Speed").
+/// glibc's allocator a warm `list_intersections` on m35 at 512x512, each
+/// result freed before the next call, took 6,926 minor page faults to
+/// touch fresh result vectors every call, with mimalloc none
+/// (`benches/python_vs_open3d.py --no-open3d --drop-results`;
+/// docs/python.md, "Speed").
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
