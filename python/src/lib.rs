@@ -27,7 +27,8 @@ use std::sync::{Arc, Mutex, Weak};
 /// result freed before the next call, took 6,926 minor page faults to
 /// touch fresh result vectors every call, with mimalloc none
 /// (`benches/python_vs_open3d.py --no-open3d --drop-results`;
-/// docs/python.md, "Speed").
+/// docs/python.md, "Speed"). The price: what it keeps raises the
+/// process's peak RSS by 40-75 MB.
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
