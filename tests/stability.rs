@@ -7,8 +7,8 @@ use multihit::scene::{stress_case, stress_names};
 use multihit::verify::stress::{run_case, stress_queries};
 use multihit::verify::ReferenceSample;
 use multihit::{
-    Context, ContextOptions, HitLayout, HitList, MaxHits, Method, Query, Rays, Scene, SortMode,
-    Tracer,
+    Backend, Context, ContextOptions, HitLayout, HitList, MaxHits, Method, Query, Rays, Scene,
+    SortMode, Tracer,
 };
 
 /// Every exact method is exact on the stress scenes that run quickly here
@@ -289,4 +289,71 @@ fn the_oracle_finds_the_closed_meshes_the_scenes_declare() {
             }
         }
     }
+}
+
+/// Buffers kept between launches (`Tracer::set_buffer_reuse`) come back
+/// holding the last launch's records and statistics: deep records with
+/// barycentrics under shallow ones without, SoA over AoS, full statistics
+/// under counts only. No result may depend on what they held: every hit
+/// (barycentrics too) and every ray's statistics equal a tracer's that
+/// keeps none.
+#[test]
+fn kept_buffers_change_no_result() {
+    let ctx = ctx();
+    let scene = Scene::load("builtin:shells").unwrap();
+    let kept = Tracer::new(&ctx, &scene).unwrap();
+    let fresh = Tracer::new(&ctx, &scene).unwrap();
+    fresh.set_buffer_reuse(0);
+    let rays = Rays::camera(&scene.camera, 40, 32).unwrap();
+    // The WGSL kernel's buffers are never kept (bound whole, they must
+    // stay within maxStorageBufferRange).
+    let backends = common::backends(&ctx, true);
+    for backend in backends.into_iter().filter(|b| *b != Backend::Wgsl) {
+        let base = Query {
+            backend,
+            ..Query::default()
+        };
+        let queries = [
+            Query {
+                capacity: 64,
+                barycentrics: true,
+                ..base.clone()
+            },
+            Query {
+                max_hits: MaxHits::N(1),
+                ..base.clone()
+            },
+            Query {
+                layout: HitLayout::Soa,
+                capacity: 16,
+                ..base.clone()
+            },
+            Query {
+                method: Method::Cull,
+                max_hits: MaxHits::N(3),
+                barycentrics: true,
+                ..base.clone()
+            },
+            Query {
+                sort: SortMode::PostPass,
+                full_stats: false,
+                ..base.clone()
+            },
+            Query {
+                method: Method::NextHit,
+                max_hits: MaxHits::N(4),
+                ..base.clone()
+            },
+        ];
+        for q in &queries {
+            let a = kept.trace(&rays, q).unwrap();
+            let b = fresh.trace(&rays, q).unwrap();
+            assert_eq!(a.offsets, b.offsets, "{}", q.label());
+            assert!(a.hits == b.hits, "{}: hits differ", q.label());
+            assert!(a.stats == b.stats, "{}: statistics differ", q.label());
+            assert_eq!(fresh.kept_buffer_bytes(), 0);
+        }
+    }
+    assert!(kept.kept_buffer_bytes() > 0, "nothing was kept");
+    assert_validation_silent(&ctx);
 }

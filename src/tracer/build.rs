@@ -408,6 +408,7 @@ impl Tracer {
             generation: 0,
             memory_budget: DEFAULT_MEMORY_BUDGET,
             slot_meter: Default::default(),
+            buffers: BufferPool::new(DEFAULT_BUFFER_REUSE),
             share_tiles: ctx.info().shares_tiles(),
             overlap: !ctx.info().is_cpu(),
             build,

@@ -125,14 +125,23 @@ impl GpuHits {
         tracer.check_backend(query.backend)?;
         let ctx = &tracer.ctx;
         let hit_bytes = slots * query.record_size();
+        // Kept between launches (`Tracer::set_buffer_reuse`), except the
+        // WGSL kernel's, bound whole as storage buffers (a larger kept one
+        // could pass maxStorageBufferRange).
         let gpu = |what, bytes| {
-            Buffer::new(
-                ctx,
-                what,
-                bytes,
-                vk::BufferUsageFlags::empty(),
-                MemoryLocation::GpuOnly,
-            )
+            if query.backend == Backend::Wgsl {
+                let b = Buffer::new(
+                    ctx,
+                    what,
+                    bytes,
+                    vk::BufferUsageFlags::empty(),
+                    MemoryLocation::GpuOnly,
+                )?;
+                return Ok::<_, Error>(Pooled::owned(b, MemoryLocation::GpuOnly));
+            }
+            tracer
+                .buffers
+                .take(ctx, what, bytes, MemoryLocation::GpuOnly)
         };
         let hits = gpu("hit slots", hit_bytes)?;
         let stats = gpu(

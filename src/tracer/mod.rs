@@ -35,7 +35,8 @@ use crate::rays::{PacketSpread, RaySpan, Rays};
 use crate::scene::{BlasLimits, BuildOptions, BuildPlan, KeyTable, PlannedGeometry, Scene};
 use crate::vk::{
     build_blases, build_tlas, shader_barrier, AccelStats, AccelStruct, BlasGeometry, Buffer,
-    Context, DescriptorSet, MemoryLocation, Submitted, Timestamps, TlasInstance,
+    BufferPool, Context, DescriptorSet, MemoryLocation, Pooled, Submitted, Timestamps,
+    TlasInstance,
 };
 use ash::vk;
 use std::collections::HashMap;
@@ -46,6 +47,10 @@ const LAUNCH_WIDTH: u32 = 4096;
 
 /// Hit-slot bytes per launch unless [`Tracer::set_memory_budget`] says otherwise.
 pub const DEFAULT_MEMORY_BUDGET: u64 = 1 << 30;
+
+/// Bytes of hit and statistics buffers a tracer keeps between launches by
+/// default ([`Tracer::set_buffer_reuse`]).
+pub const DEFAULT_BUFFER_REUSE: u64 = 256 << 20;
 
 /// GPU time of one trace, from timestamp queries.
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
@@ -169,6 +174,9 @@ pub struct Tracer {
     /// Hit-slot bytes on the device now, and their peak since the last
     /// [`Tracer::take_hit_slot_peak`].
     slot_meter: Arc<SlotMeter>,
+    /// Hit and statistics buffers kept for the next launches
+    /// ([`Tracer::set_buffer_reuse`]).
+    buffers: Arc<BufferPool>,
 }
 
 /// Bytes of hit slots alive on the device (every `GpuHits` adds its slots
@@ -237,8 +245,8 @@ pub struct GpuRays {
 /// traced unsorted. An application's shaders can include multihit.glsl and
 /// use its `load_hit`/`load_stats` with these addresses.
 pub struct GpuHits {
-    hits: Buffer,
-    stats: Buffer,
+    hits: Pooled,
+    stats: Pooled,
     query: Query,
     ray_count: u32,
     capacity: u32,
@@ -298,6 +306,23 @@ impl Tracer {
     /// s). The same launches and hits either way.
     pub fn set_overlap(&mut self, on: bool) {
         self.overlap = on;
+    }
+
+    /// Bytes of hit-slot and statistics buffers kept after a launch for
+    /// the next ones (default [`DEFAULT_BUFFER_REUSE`], 256 MiB; 0: every
+    /// launch allocates its own and frees it). A trace in launches, or
+    /// calls one after another, then reuse them instead of allocating:
+    /// on lavapipe fresh device memory is fresh host memory, each page
+    /// faulted in by the kernel's first write. The kept memory stays
+    /// allocated until reused, trimmed by this call or the tracer dropped;
+    /// [`Tracer::kept_buffer_bytes`] says how much it is.
+    pub fn set_buffer_reuse(&self, bytes: u64) {
+        self.buffers.set_keep_bytes(bytes);
+    }
+
+    /// Bytes of buffers kept for reuse now ([`Tracer::set_buffer_reuse`]).
+    pub fn kept_buffer_bytes(&self) -> u64 {
+        self.buffers.kept_bytes()
     }
 
     /// The compute backend's traversal guard: a traversal taking more

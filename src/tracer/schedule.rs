@@ -144,7 +144,7 @@ impl Tracer {
     }
 
     /// Every hit without a cap, as `multihit trace --max-hits all` does by
-    /// default: per-ray slots from `sample_hits` (99.5 %), in launches
+    /// default: per-ray slots from `sample_for_trace`, in launches
     /// that `HitSample::tile_rays` sizes to the hits, then
     /// `trace_tiles_complete`. Returns the hits, the query with the
     /// capacity the sample chose, how many rays were traced again, and the
@@ -159,7 +159,7 @@ impl Tracer {
             traversal: self.traversal_for(rays, query)?,
             ..query.clone()
         };
-        let sample = self.sample_hits(rays, query, 0.995)?;
+        let sample = self.sample_for_trace(rays, query)?;
         let q = Query {
             capacity: sample.capacity,
             ..query.clone()
@@ -203,10 +203,9 @@ impl Tracer {
     /// 8x8 pixel tiles of an image, laid side by side, or runs of 64 rays,
     /// so the sample is as coherent as the whole set and its packets as
     /// cheap (single rays spread over an image made packets diverge: 24 ms
-    /// of a 290 ms call on shells at 512x512). What the first trace of `trace_complete` should
-    /// reserve per ray: memory follows the scene's depth, not a fixed
-    /// guess. Up to 4096 rays no sample is taken (it would cost a trace of
-    /// its own): the query's capacity is returned.
+    /// of a 290 ms call on shells at 512x512). Memory follows the scene's
+    /// depth, not a fixed guess. Up to 4096 rays no sample is taken (it
+    /// would cost a trace of its own): the query's capacity is returned.
     pub fn sample_capacity(&self, rays: &Rays, query: &Query, share: f64) -> Result<u32> {
         Ok(self.sample_hits(rays, query, share)?.capacity)
     }
@@ -214,6 +213,28 @@ impl Tracer {
     /// `sample_capacity`'s sample, with the mean hits per ray it found (no
     /// sample up to 4096 rays: the query's capacity, and a mean of that).
     pub fn sample_hits(&self, rays: &Rays, query: &Query, share: f64) -> Result<HitSample> {
+        self.sample_with(rays, query, |found| quantile(found, share))
+    }
+
+    /// The sample every-hit traces take (`trace_uncapped`, `multihit
+    /// trace`): the 99.5 % quantile's capacity raised towards the most
+    /// hits a sampled ray found, to at most twice the quantile
+    /// (`headroom_capacity`). The rays past a launch's capacity are
+    /// traced again, and they are the deepest, so each costs many times an
+    /// average ray: on m35 at 512x512 the 759 rays past 22 slots took 7 ms
+    /// of GPU again (of 55); 40 slots left none.
+    pub fn sample_for_trace(&self, rays: &Rays, query: &Query) -> Result<HitSample> {
+        self.sample_with(rays, query, |found| headroom_capacity(found, 0.995, 2.0))
+    }
+
+    /// A sample's `HitSample`, its capacity chosen by `pick` from the
+    /// sorted hits its rays found.
+    fn sample_with(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        pick: impl FnOnce(&[u32]) -> u32,
+    ) -> Result<HitSample> {
         if query.max_hits != MaxHits::All {
             return Err(Error::Query(
                 "sample_capacity is for all hits (MaxHits::All)".into(),
@@ -238,10 +259,7 @@ impl Tracer {
         let hits = self.trace(&sample, &probe)?;
         let mut found: Vec<u32> = hits.stats.iter().map(|s| s.found).collect();
         found.sort_unstable();
-        let k = ((found.len() as f64 * share.clamp(0.0, 1.0)).ceil() as usize)
-            .clamp(1, found.len())
-            - 1;
-        let capacity = found[k].clamp(1, crate::query::MAX_SLOTS_PER_RAY);
+        let capacity = pick(&found).clamp(1, crate::query::MAX_SLOTS_PER_RAY);
         // Past the capacity `found` overcounts; those rays are traced
         // again at their own size, so count them at the capacity.
         let kept: u64 = found.iter().map(|&f| f.min(capacity) as u64).sum();
@@ -722,6 +740,28 @@ fn pass_times(t: &[f64], count_ms: f64) -> PassTimes {
     }
 }
 
+/// The `share` quantile of the ascending `found` (at least 1; 1 when
+/// empty).
+fn quantile(found: &[u32], share: f64) -> u32 {
+    if found.is_empty() {
+        return 1;
+    }
+    let k =
+        ((found.len() as f64 * share.clamp(0.0, 1.0)).ceil() as usize).clamp(1, found.len()) - 1;
+    found[k].max(1)
+}
+
+/// The `share` quantile of the ascending `found`, raised to their largest
+/// where that is at most `stretch` times the quantile, else to `stretch`
+/// times it: slots for the deep rays a sample shows, within a bound on the
+/// memory they add.
+pub(crate) fn headroom_capacity(found: &[u32], share: f64, stretch: f64) -> u32 {
+    let q = quantile(found, share);
+    let most = found.last().copied().unwrap_or(1);
+    let bound = (q as f64 * stretch.max(1.0)).floor() as u32;
+    most.min(bound).max(q)
+}
+
 /// A launch submitted and not yet read back (`Tracer::launch`). The
 /// submission is the first field, so an unfinished launch waits for the
 /// device before its buffers go.
@@ -827,6 +867,21 @@ pub(crate) fn sample_blocks(rays: &Rays, want: usize) -> Rays {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn headroom_reaches_the_deepest_sampled_ray_within_its_bound() {
+        // 200 rays: the 99.5 % quantile is the 199th.
+        let mut found: Vec<u32> = (0..200).map(|i| i / 10).collect();
+        assert_eq!(quantile(&found, 0.995), 19);
+        assert_eq!(headroom_capacity(&found, 0.995, 2.0), 19);
+        found[199] = 30;
+        assert_eq!(headroom_capacity(&found, 0.995, 2.0), 30);
+        found[199] = 500;
+        assert_eq!(headroom_capacity(&found, 0.995, 2.0), 38);
+        assert_eq!(headroom_capacity(&found, 0.995, 1.0), 19);
+        assert_eq!(headroom_capacity(&[], 0.995, 2.0), 1);
+        assert_eq!(headroom_capacity(&[0, 0], 0.995, 2.0), 1);
+    }
 
     /// Rays numbered by their index (origin x), in a w x h image or none.
     fn numbered(w: u32, h: u32, image: bool) -> Rays {

@@ -7,6 +7,7 @@ mod context;
 mod device;
 mod pipeline;
 mod pipeline_cache;
+mod pool;
 
 pub use accel::{build_blases, build_tlas, AccelStats, AccelStruct, BlasGeometry, TlasInstance};
 pub use buffer::Buffer;
@@ -16,3 +17,4 @@ pub use gpu_allocator::MemoryLocation;
 pub use pipeline::{
     shader_barrier, ComputePipeline, DescriptorSet, RayTracingPipeline, RtShaders, Timestamps,
 };
+pub use pool::{BufferPool, Pooled};

@@ -274,7 +274,7 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     // Launches sized so that their hit slots hold about the call's hits.
     let mut tile_rays = usize::MAX;
     if complete {
-        let sample = tracer.sample_hits(&rays, &query, 0.995)?;
+        let sample = tracer.sample_for_trace(&rays, &query)?;
         query.capacity = sample.capacity;
         tile_rays = sample.tile_rays(rays.len());
     }

@@ -1,0 +1,184 @@
+//! Buffers kept after use for the next request of about their size.
+//!
+//! A trace allocates its hit slots and statistics per launch and frees
+//! them when read back. gpu-allocator keeps only one empty memory block
+//! per memory type, so a launch whose buffers do not fit the free space of
+//! the blocks kept gets a block of its own, freed again after it: on a CPU
+//! device (lavapipe) that is fresh host memory each call, every page of
+//! it faulted in by the kernel's first write (havoc at 512x512, 40 slots a
+//! ray: 6,800 faults a call). Kept buffers are written over as they are:
+//! every pass writes what it reads later (the statistics of each ray, the
+//! first `count` slots), as on a GPU, where new memory is not zeroed either.
+
+use super::{Buffer, Context};
+use crate::error::Result;
+use ash::vk;
+use gpu_allocator::MemoryLocation;
+use std::sync::{Arc, Mutex};
+
+/// Buffers returned by [`Pooled`] on drop, at most `keep_bytes` of them
+/// (the oldest go first); all are freed when the pool is.
+pub struct BufferPool {
+    keep_bytes: Mutex<u64>,
+    free: Mutex<Vec<Kept>>,
+}
+
+struct Kept {
+    buffer: Buffer,
+    location: MemoryLocation,
+}
+
+/// A buffer from a [`BufferPool`], handed back to it when dropped (or a
+/// plain buffer, freed on drop, from [`Pooled::owned`]).
+pub struct Pooled {
+    buffer: Option<Buffer>,
+    location: MemoryLocation,
+    pool: Option<Arc<BufferPool>>,
+}
+
+impl BufferPool {
+    /// A pool keeping at most `keep_bytes` of buffers between uses.
+    pub fn new(keep_bytes: u64) -> Arc<Self> {
+        Arc::new(Self {
+            keep_bytes: Mutex::new(keep_bytes),
+            free: Mutex::new(Vec::new()),
+        })
+    }
+
+    /// Changes the bytes kept (0: none), freeing the oldest past it now.
+    pub fn set_keep_bytes(&self, bytes: u64) {
+        *self.keep_bytes.lock().expect("buffer pool poisoned") = bytes;
+        self.trim(&mut self.free.lock().expect("buffer pool poisoned"));
+    }
+
+    /// Bytes of buffers kept now.
+    pub fn kept_bytes(&self) -> u64 {
+        let free = self.free.lock().expect("buffer pool poisoned");
+        free.iter().map(|k| k.buffer.size()).sum()
+    }
+
+    /// A buffer of at least `size` bytes: the smallest kept one of
+    /// `location` that is not more than twice as large (plus 1 MiB), else
+    /// a new one. The usage flags are `Buffer::new`'s with none added.
+    pub fn take(
+        self: &Arc<Self>,
+        ctx: &Arc<Context>,
+        name: &str,
+        size: u64,
+        location: MemoryLocation,
+    ) -> Result<Pooled> {
+        let most = size.saturating_mul(2).saturating_add(1 << 20);
+        let reused = {
+            let mut free = self.free.lock().expect("buffer pool poisoned");
+            let best = free
+                .iter()
+                .enumerate()
+                .filter(|(_, k)| {
+                    k.location == location && k.buffer.size() >= size && k.buffer.size() <= most
+                })
+                .min_by_key(|(_, k)| k.buffer.size())
+                .map(|(i, _)| i);
+            best.map(|i| free.remove(i).buffer)
+        };
+        let buffer = match reused {
+            Some(b) => b,
+            None => Buffer::new(ctx, name, size, vk::BufferUsageFlags::empty(), location)?,
+        };
+        Ok(Pooled {
+            buffer: Some(buffer),
+            location,
+            pool: Some(self.clone()),
+        })
+    }
+
+    fn give(&self, buffer: Buffer, location: MemoryLocation) {
+        let mut free = self.free.lock().expect("buffer pool poisoned");
+        free.push(Kept { buffer, location });
+        self.trim(&mut free);
+    }
+
+    /// Frees the oldest kept buffers until at most `keep_bytes` remain.
+    fn trim(&self, free: &mut Vec<Kept>) {
+        let keep = *self.keep_bytes.lock().expect("buffer pool poisoned");
+        let mut total: u64 = free.iter().map(|k| k.buffer.size()).sum();
+        while total > keep {
+            let oldest = free.remove(0);
+            total -= oldest.buffer.size();
+        }
+    }
+}
+
+impl Pooled {
+    /// A buffer of no pool: freed on drop.
+    pub fn owned(buffer: Buffer, location: MemoryLocation) -> Self {
+        Self {
+            buffer: Some(buffer),
+            location,
+            pool: None,
+        }
+    }
+}
+
+impl std::ops::Deref for Pooled {
+    type Target = Buffer;
+    fn deref(&self) -> &Buffer {
+        self.buffer.as_ref().expect("a pooled buffer until dropped")
+    }
+}
+
+impl Drop for Pooled {
+    fn drop(&mut self) {
+        // Callers wait for the GPU work using a buffer before dropping it,
+        // so it is free for the next user as it would be for the allocator.
+        if let (Some(b), Some(p)) = (self.buffer.take(), &self.pool) {
+            p.give(b, self.location);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ctx() -> Arc<Context> {
+        Context::new(&crate::ContextOptions {
+            validation: Some(true),
+            ..Default::default()
+        })
+        .expect("a Vulkan device (run scripts/setup.sh)")
+    }
+
+    #[test]
+    fn buffers_come_back_for_requests_of_about_their_size() {
+        let ctx = ctx();
+        let pool = BufferPool::new(64 << 20);
+        let a = pool
+            .take(&ctx, "a", 4 << 20, MemoryLocation::GpuOnly)
+            .unwrap();
+        let addr = a.address();
+        drop(a);
+        assert_eq!(pool.kept_bytes(), 4 << 20);
+        // Larger than kept: a new buffer; within twice its size: the kept one.
+        let big = pool
+            .take(&ctx, "b", 8 << 20, MemoryLocation::GpuOnly)
+            .unwrap();
+        assert_ne!(big.address(), addr);
+        let again = pool
+            .take(&ctx, "c", 3 << 20, MemoryLocation::GpuOnly)
+            .unwrap();
+        assert_eq!(again.address(), addr);
+        assert_eq!(pool.kept_bytes(), 0);
+        // Far smaller than kept: not handed a buffer many times its size.
+        drop(big);
+        let small = pool.take(&ctx, "d", 4096, MemoryLocation::GpuOnly).unwrap();
+        assert!(small.size() < 1 << 20);
+        drop((again, small));
+        // Past the limit the oldest go.
+        pool.set_keep_bytes(5 << 20);
+        assert!(pool.kept_bytes() <= 5 << 20);
+        pool.set_keep_bytes(0);
+        assert_eq!(pool.kept_bytes(), 0);
+        let msgs = ctx.take_validation_messages();
+        assert!(msgs.is_empty(), "validation messages:\n{}", msgs.join("\n"));
+    }
+}
