@@ -17,6 +17,7 @@ use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2, PyUntyped
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use rayon::prelude::*;
 use std::collections::HashMap;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::{Arc, Mutex, Weak};
@@ -294,7 +295,7 @@ fn rays_of(
 ) -> PyResult<Rays> {
     let v = rows(a, 6, "rays")?;
     let list: Vec<Ray> = v
-        .chunks_exact(6)
+        .par_chunks_exact(6)
         .map(|c| Ray {
             origin: [c[0], c[1], c[2]],
             tmin,
@@ -620,22 +621,33 @@ fn to_dict<'py>(
     let n = hits.hits.len();
     let splits: Vec<i64> = hits.offsets.iter().map(|&o| o as i64).collect();
     // The hits' fields in one pass over them (five passes took 10 ms of a
-    // 250 ms call on shells at 512x512).
-    let (mut t, mut inst, mut geom, mut prim) = (
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-    );
-    let mut uv: Vec<f32> = Vec::with_capacity(if barycentrics { 2 * n } else { 0 });
-    for h in &hits.hits {
-        t.push(h.t);
-        inst.push(h.inst);
-        geom.push(h.geom);
-        prim.push(h.prim);
-        if barycentrics {
-            uv.extend_from_slice(&h.bary);
-        }
+    // 250 ms call on shells at 512x512), on every core: the device is
+    // idle by now.
+    const RUN: usize = 1 << 14;
+    let (mut t, mut inst, mut geom, mut prim) =
+        (vec![0f32; n], vec![0u32; n], vec![0u32; n], vec![0u32; n]);
+    let mut uv: Vec<f32> = vec![0.0; if barycentrics { 2 * n } else { 0 }];
+    t.par_chunks_mut(RUN)
+        .zip(inst.par_chunks_mut(RUN))
+        .zip(geom.par_chunks_mut(RUN))
+        .zip(prim.par_chunks_mut(RUN))
+        .zip(hits.hits.par_chunks(RUN))
+        .for_each(|((((t, inst), geom), prim), hs)| {
+            for (k, h) in hs.iter().enumerate() {
+                t[k] = h.t;
+                inst[k] = h.inst;
+                geom[k] = h.geom;
+                prim[k] = h.prim;
+            }
+        });
+    if barycentrics {
+        uv.par_chunks_mut(2 * RUN)
+            .zip(hits.hits.par_chunks(RUN))
+            .for_each(|(uv, hs)| {
+                for (k, h) in hs.iter().enumerate() {
+                    uv[2 * k..2 * k + 2].copy_from_slice(&h.bary);
+                }
+            });
     }
     let counts: Vec<u32> = hits
         .offsets

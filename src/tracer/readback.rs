@@ -56,6 +56,25 @@ impl GpuHits {
     }
 }
 
+/// Rays whose slots the decode fetches ahead of the one it is on.
+const AHEAD: usize = 8;
+
+/// Asks the CPU to start loading the cache line of `bytes[at]` (nothing
+/// past the end; a hint, never a fault).
+#[inline]
+fn prefetch(bytes: &[u8], at: usize) {
+    if at >= bytes.len() {
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: the address lies within `bytes`; a prefetch reads nothing
+    // into the program and cannot fault.
+    unsafe {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        _mm_prefetch::<_MM_HINT_T0>(bytes.as_ptr().add(at) as *const i8);
+    }
+}
+
 /// Reads the hit slots (AoS or SoA) into CSR after the rays already in
 /// `out`, decoding each record's key into the caller's ids; `csr`: each
 /// ray's first slot and slot count in an exact-size buffer, else `cap`
@@ -121,7 +140,10 @@ fn unpack_hits(
     };
     const STATS: usize = std::mem::size_of::<RayStats>();
     let counts_only = q.counts_only();
-    const CHUNK: usize = 1 << 15;
+    // Runs of rays per task: small enough that the cores share out a
+    // launch whose hits crowd into a few rows (an image's model in its
+    // middle): 32,768-ray runs left one core with most of them.
+    const CHUNK: usize = 1 << 13;
     use rayon::prelude::*;
     let n_rays = stats_raw.len() / STATS;
     // Chunks of rays on all cores, written straight into their parts of
@@ -176,10 +198,33 @@ fn unpack_hits(
     }
     parts.into_par_iter().for_each(|(first, part, sums, base)| {
         let mut start = 0;
-        for (j, sum) in sums.iter_mut().enumerate() {
-            decode_ray(first + j, &mut part[start as usize..*sum as usize]);
-            start = *sum;
-            *sum += base;
+        for j in 0..sums.len() {
+            // The slots of a ray AHEAD rays on, fetched while this one is
+            // decoded: each ray's slots lie `capacity` records apart, past
+            // what the hardware prefetcher follows, so each ray was a wait
+            // for memory.
+            let next = j + AHEAD;
+            if next < sums.len() && sums[next] > sums[next - 1] {
+                let slot = room(first + next).0 as usize;
+                match q.layout {
+                    HitLayout::Aos => {
+                        let hits = (sums[next] - sums[next - 1]) as usize;
+                        prefetch(raw, slot * size);
+                        if hits * size > 64 {
+                            prefetch(raw, slot * size + 64);
+                        }
+                    }
+                    // t and key, one array each.
+                    HitLayout::Soa => {
+                        prefetch(raw, 4 * slot);
+                        prefetch(raw, 4 * (slots as usize + slot));
+                    }
+                }
+            }
+            let sum = sums[j];
+            decode_ray(first + j, &mut part[start as usize..sum as usize]);
+            start = sum;
+            sums[j] = sum + base;
         }
     });
     // SAFETY: the chunks cover the `n_rays` statistics and the parts the
