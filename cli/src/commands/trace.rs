@@ -244,8 +244,9 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     let tracer_ms = t.elapsed().as_secs_f64() * 1e3;
     timings.tracer(&tracer, tracer_ms);
     // All hits and no --capacity: every hit of every ray, with per-ray
-    // slots for what 99.5 % of a sample of the rays need, and the rays
-    // that overflow them traced again (Tracer::trace_tiles_complete).
+    // slots for what a sample of the rays needs (Tracer::sample_for_trace),
+    // and the rays that overflow them traced again
+    // (Tracer::trace_tiles_complete).
     let complete = query.max_hits == multihit::MaxHits::All
         && a.query.capacity.is_none()
         && query.output == multihit::Output::Fixed;

@@ -266,7 +266,8 @@ class Tracer:
         """The hits of ``(..., 6)`` rays (origin, direction), sorted per ray.
 
         ``max_hits``: the N closest, or None for every hit: each ray gets
-        ``capacity`` slots (None: what 99.5 % of a sample of the rays need)
+        ``capacity`` slots (None: what the deepest of a sample of the rays
+        needs, at most twice what 99.5 % of them need)
         and rays with more are traced again with room for all of theirs. Rays shaped
         ``(height, width, 6)`` are traced as an image: 8x8 blocks of
         neighbours together, which the compute backend's packets exploit.
