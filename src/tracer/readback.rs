@@ -56,8 +56,11 @@ impl GpuHits {
     }
 }
 
-/// Rays whose slots the decode fetches ahead of the one it is on.
+/// Rays whose slots the decode fetches ahead of the one it is on (at
+/// least 2: the running sums it reads there, at `j + AHEAD - 1` and
+/// `j + AHEAD`, are not yet moved by the chunk's base).
 const AHEAD: usize = 8;
+const _: () = assert!(AHEAD >= 2);
 
 /// Asks the CPU to start loading the cache line of `bytes[at]` (nothing
 /// past the end; a hint, never a fault).

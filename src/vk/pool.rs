@@ -14,12 +14,13 @@ use super::{Buffer, Context};
 use crate::error::Result;
 use ash::vk;
 use gpu_allocator::MemoryLocation;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// Buffers returned by [`Pooled`] on drop, at most `keep_bytes` of them
 /// (the oldest go first); all are freed when the pool is.
 pub struct BufferPool {
-    keep_bytes: Mutex<u64>,
+    keep_bytes: AtomicU64,
     free: Mutex<Vec<Kept>>,
 }
 
@@ -40,14 +41,14 @@ impl BufferPool {
     /// A pool keeping at most `keep_bytes` of buffers between uses.
     pub fn new(keep_bytes: u64) -> Arc<Self> {
         Arc::new(Self {
-            keep_bytes: Mutex::new(keep_bytes),
+            keep_bytes: AtomicU64::new(keep_bytes),
             free: Mutex::new(Vec::new()),
         })
     }
 
     /// Changes the bytes kept (0: none), freeing the oldest past it now.
     pub fn set_keep_bytes(&self, bytes: u64) {
-        *self.keep_bytes.lock().expect("buffer pool poisoned") = bytes;
+        self.keep_bytes.store(bytes, Ordering::Relaxed);
         self.trim(&mut self.free.lock().expect("buffer pool poisoned"));
     }
 
@@ -99,7 +100,7 @@ impl BufferPool {
 
     /// Frees the oldest kept buffers until at most `keep_bytes` remain.
     fn trim(&self, free: &mut Vec<Kept>) {
-        let keep = *self.keep_bytes.lock().expect("buffer pool poisoned");
+        let keep = self.keep_bytes.load(Ordering::Relaxed);
         let mut total: u64 = free.iter().map(|k| k.buffer.size()).sum();
         while total > keep {
             let oldest = free.remove(0);
