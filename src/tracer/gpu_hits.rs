@@ -137,7 +137,7 @@ impl GpuHits {
                     vk::BufferUsageFlags::empty(),
                     MemoryLocation::GpuOnly,
                 )?;
-                return Ok::<_, Error>(Pooled::owned(b, MemoryLocation::GpuOnly));
+                return Ok::<_, Error>(Pooled::owned(b));
             }
             tracer
                 .buffers

@@ -222,7 +222,7 @@ impl Tracer {
     /// (`headroom_capacity`). The rays past a launch's capacity are
     /// traced again, and they are the deepest, so each costs many times an
     /// average ray: on m35 at 512x512 the 759 rays past 22 slots took 7 ms
-    /// of GPU again (of 55); 40 slots left none.
+    /// of GPU again (of 55); the 38 slots this gives leave one.
     pub fn sample_for_trace(&self, rays: &Rays, query: &Query) -> Result<HitSample> {
         self.sample_with(rays, query, |found| headroom_capacity(found, 0.995, 2.0))
     }

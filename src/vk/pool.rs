@@ -29,12 +29,12 @@ struct Kept {
     location: MemoryLocation,
 }
 
-/// A buffer from a [`BufferPool`], handed back to it when dropped (or a
-/// plain buffer, freed on drop, from [`Pooled::owned`]).
+/// A buffer from a [`BufferPool`], handed back to it (as memory of its
+/// location) when dropped; or a plain buffer, freed on drop, from
+/// [`Pooled::owned`].
 pub struct Pooled {
     buffer: Option<Buffer>,
-    location: MemoryLocation,
-    pool: Option<Arc<BufferPool>>,
+    pool: Option<(Arc<BufferPool>, MemoryLocation)>,
 }
 
 impl BufferPool {
@@ -87,8 +87,7 @@ impl BufferPool {
         };
         Ok(Pooled {
             buffer: Some(buffer),
-            location,
-            pool: Some(self.clone()),
+            pool: Some((self.clone(), location)),
         })
     }
 
@@ -111,10 +110,9 @@ impl BufferPool {
 
 impl Pooled {
     /// A buffer of no pool: freed on drop.
-    pub fn owned(buffer: Buffer, location: MemoryLocation) -> Self {
+    pub fn owned(buffer: Buffer) -> Self {
         Self {
             buffer: Some(buffer),
-            location,
             pool: None,
         }
     }
@@ -131,8 +129,8 @@ impl Drop for Pooled {
     fn drop(&mut self) {
         // Callers wait for the GPU work using a buffer before dropping it,
         // so it is free for the next user as it would be for the allocator.
-        if let (Some(b), Some(p)) = (self.buffer.take(), &self.pool) {
-            p.give(b, self.location);
+        if let (Some(b), Some((pool, location))) = (self.buffer.take(), &self.pool) {
+            pool.give(b, *location);
         }
     }
 }
