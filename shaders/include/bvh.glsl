@@ -156,7 +156,6 @@ uvec2 bvh_packet_pixel(uvec2 tile, uint li) {
     uint lane = li % 8u, blk = li / 8u;
     return tile * 8u + uvec2((blk % 2u) * 4u + lane % 4u, (blk / 2u) * 2u + lane / 4u);
 }
-#define BVH_ANY_LANE(b) subgroupAny(b)
 
 // Packet loads are cooperative: every lane wants the same record, so lane
 // k loads its word k % 8 (one 8-lane gather fetches 8 words) and each word
@@ -171,6 +170,27 @@ uint bvh_lane_word(uint64_t a, uint mask) {
 }
 #define BVH_W(w, k) subgroupBroadcast(w, k)
 #define BVH_F(w, k) uintBitsToFloat(subgroupBroadcast(w, k))
+// Per byte of v (four flags, each 0 or 1), how many of the subgroup's
+// lanes set it: the packet's votes. On lavapipe subgroupAny and
+// subgroupBallot are a scalar loop over the lanes with a branch each and a
+// broadcast from a constant lane is one extract, so a subgroup of 8 (AVX2)
+// adds eight broadcasts; other sizes count each flag's ballot. Needs all
+// lanes active, as the cooperative loads do. Packets, all hits, 512x512,
+// GPU ms (zz probe, four interleaved processes): m35 61 -> 50, shells
+// 212 -> 170.
+uint bvh_lane_counts(uint v) {
+    if (gl_SubgroupSize != 8u) {
+        uint c = 0u;
+        for (uint k = 0u; k < 4u; k++) {
+            c |= subgroupBallotBitCount(subgroupBallot(((v >> (8u * k)) & 1u) != 0u)) << (8u * k);
+        }
+        return c;
+    }
+    return (BVH_W(v, 0u) + BVH_W(v, 1u)) + (BVH_W(v, 2u) + BVH_W(v, 3u)) +
+           ((BVH_W(v, 4u) + BVH_W(v, 5u)) + (BVH_W(v, 6u) + BVH_W(v, 7u)));
+}
+bool bvh_any_lane(bool b) { return bvh_lane_counts(b ? 1u : 0u) != 0u; }
+#define BVH_ANY_LANE(b) bvh_any_lane(b)
 BvhNode bvh_node_at(uint i) {
     uint w = bvh_lane_word(pc.bvh_nodes + BVH_NODE_SIZE * uint64_t(i), 7u);
     return BvhNode(vec3(BVH_F(w, 0u), BVH_F(w, 1u), BVH_F(w, 2u)), BVH_W(w, 3u),
@@ -328,7 +348,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
     float lo_ = live ? lo : 1.0;
     BvhNode root = BvhNodeRef(pc.bvh_nodes).v;
     BvhRef n = bvh_ref(root);
-    bool go = subgroupAny(!isinf(box_entry(rs.olo, rs.ohi, rs.inv, root.lo, root.hi, lo_, limit)));
+    bool go = bvh_any_lane(!isinf(box_entry(rs.olo, rs.ohi, rs.inv, root.lo, root.hi, lo_, limit)));
     uint steps = bvh_max_steps();
     while (go) {
         if (steps-- == 0u) {
@@ -348,10 +368,14 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
             vec2 e = bvh_child_entries(n, rs, lo_, limit, cl, cr);
             float el = e.x, er = e.y;
             bool hl = !isinf(el), hr = !isinf(er);
-            bool anyl = subgroupAny(hl), anyr = subgroupAny(hr);
+            // Lanes entering each child, and voting for each first.
+            uint tally = bvh_lane_counts((hl ? 1u : 0u) | (hr ? 0x100u : 0u) |
+                                      (hl && el <= er ? 0x10000u : 0u) |
+                                      (hr && er < el ? 0x1000000u : 0u));
+            bool anyl = (tally & 0xffu) != 0u, anyr = (tally & 0xff00u) != 0u;
             if (anyl || anyr) {
-                uint votes_l = subgroupBallotBitCount(subgroupBallot(hl && el <= er));
-                uint votes_r = subgroupBallotBitCount(subgroupBallot(hr && er < el));
+                uint votes_l = (tally >> 16) & 0xffu;
+                uint votes_r = tally >> 24;
                 bool left_first = anyl && (!anyr || votes_l >= votes_r);
                 if (anyl && anyr) {
                     BVH_PUSH_REF(left_first ? cr : cl, left_first ? er : el);
@@ -372,7 +396,7 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
                     continue;
                 }
                 // box_entry's test against the limit as it is now.
-                if (subgroupAny(stack_t[sp] <= limit * 1.0000004)) {
+                if (bvh_any_lane(stack_t[sp] <= limit * 1.0000004)) {
                     n = e;
                     go = true;
                     break;

@@ -60,7 +60,16 @@ struct Hit {
 // active lanes per subgroup iteration of the sort. Without ballots in the
 // stage (SIMD_OFF) only steps are counted and groups stays 0.
 #ifdef SIMD_ON
-#define SORT_STEP(s) { s.steps++; s.groups += 1.0 / float(subgroupBallotBitCount(subgroupBallot(true))); s.full += 1.0 / float(gl_SubgroupSize); }
+// A trace that stores counts only (FLAG_COUNTS_ONLY) skips the ballot: on
+// lavapipe it is a loop over the lanes at every step of every insertion.
+#define SORT_STEP(s)                                                                            \
+    {                                                                                           \
+        s.steps++;                                                                              \
+        if ((pc.flags & FLAG_COUNTS_ONLY) == 0u) {                                              \
+            s.groups += 1.0 / float(subgroupBallotBitCount(subgroupBallot(true)));              \
+            s.full += 1.0 / float(gl_SubgroupSize);                                             \
+        }                                                                                       \
+    }
 #else
 #define SORT_STEP(s) { s.steps++; }
 #endif
