@@ -124,20 +124,33 @@ bool insert_hit_anywhere(uint ray, inout GatherState g, Hit h) {
     // A duplicate of an existing crossing lies within merge_eps in t, so it
     // is next to j in the sorted slots.
     if ((pc.flags & FLAG_MERGE) != 0u) {
+        // Down from j - 1, then up from j, to the first entry past
+        // merge_eps each way: one loop, so one copy of same_crossing (each
+        // call is inlined, and a kernel twice its size spills more).
         int m = -1;
-        for (int i = int(j) - 1; i >= 0; i--) {
-            Hit e;
-            if (uint(i) + 1u == j) e = below; else e = load_hit(base + uint64_t(i));
-            if (e.t < h.t - pc.merge_eps) break;
-            if (same_crossing(ray, e, h)) { m = i; break; }
-        }
-        if (m < 0) {
-            for (uint i = j; i < g.count; i++) {
-                Hit e;
-                if (i == j) e = above; else e = load_hit(base + uint64_t(i));
-                if (e.t > h.t + pc.merge_eps) break;
-                if (same_crossing(ray, e, h)) { m = int(i); break; }
+        int i = int(j) - 1;
+        bool down = true;
+        while (true) {
+            if (down && i < 0) {
+                down = false;
+                i = int(j);
             }
+            if (!down && uint(i) >= g.count) break;
+            Hit e;
+            if (down && uint(i) + 1u == j) e = below;
+            else if (!down && uint(i) == j) e = above;
+            else e = load_hit(base + uint64_t(i));
+            if (down ? e.t < h.t - pc.merge_eps : e.t > h.t + pc.merge_eps) {
+                if (!down) break;
+                down = false;
+                i = int(j);
+                continue;
+            }
+            if (same_crossing(ray, e, h)) {
+                m = i;
+                break;
+            }
+            i += down ? -1 : 1;
         }
         if (m >= 0) {
             // Keep the lowest primitive id's record; order-independent.
