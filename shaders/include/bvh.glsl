@@ -418,6 +418,43 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
 // BVH_WIDE_EMPTY. The world tree's group is 0; an instance's root is a
 // record (first: its group, count 0) like any inner child.
 
+// Reductions over the subgroup for the wide kernel without gallivm's loop
+// over the lanes (subgroupAny, subgroupMin, ballots and a shuffle from a
+// varying lane are each a scalar loop with a branch per lane on lavapipe;
+// a broadcast from a constant lane is one extract): with subgroups of 8
+// the eight lanes' values are broadcast and combined; other sizes take
+// the built-ins. Every lane takes part, as the wide kernel's control flow
+// is subgroup-uniform.
+#define BVH_B8(v, f) f(f(f(subgroupBroadcast(v, 0u), subgroupBroadcast(v, 1u)), f(subgroupBroadcast(v, 2u), subgroupBroadcast(v, 3u))), f(f(subgroupBroadcast(v, 4u), subgroupBroadcast(v, 5u)), f(subgroupBroadcast(v, 6u), subgroupBroadcast(v, 7u))))
+uint bvh_add(uint a, uint b) { return a + b; }
+uint bvh_or(uint a, uint b) { return a | b; }
+// Lanes where b holds.
+uint bvh_wide_count(bool b) {
+    if (gl_SubgroupSize != 8u) return subgroupBallotBitCount(subgroupBallot(b));
+    uint v = b ? 1u : 0u;
+    return BVH_B8(v, bvh_add);
+}
+float bvh_wide_min(float x) {
+    if (gl_SubgroupSize != 8u) return subgroupMin(x);
+    return BVH_B8(x, min);
+}
+// The lowest lane where b holds (the subgroup size where none does).
+uint bvh_wide_first(bool b) {
+    if (gl_SubgroupSize != 8u) {
+        uvec4 m = subgroupBallot(b);
+        return subgroupBallotBitCount(m) == 0u ? gl_SubgroupSize : subgroupBallotFindLSB(m);
+    }
+    uint v = b ? gl_SubgroupInvocationID : 8u;
+    return BVH_B8(v, min);
+}
+// Lane j's v, bit for bit.
+uint bvh_wide_pick(uint v, uint j) {
+    if (gl_SubgroupSize != 8u) return subgroupShuffle(v, j);
+    uint mine = gl_SubgroupInvocationID == j ? v : 0u;
+    return BVH_B8(mine, bvh_or);
+}
+float bvh_wide_pickf(float v, uint j) { return uintBitsToFloat(bvh_wide_pick(floatBitsToUint(v), j)); }
+
 // Every triangle of leaf n, one per lane, hits to bvh_candidate nearest first.
 void bvh_wide_leaf(uint ray, Ray r, RaySetup rs, BvhRef n, uvec2 inst, inout BVH_STATE st,
                    float lo, inout float limit) {
@@ -434,16 +471,16 @@ void bvh_wide_leaf(uint ray, Ray r, RaySetup rs, BvhRef n, uvec2 inst, inout BVH
             hit = hit_triangle(r.origin, r.dir, rs.k, rs.s, tri.v0, tri.v1, tri.v2, lo, limit, t,
                                bary);
         }
-        while (subgroupAny(hit)) {
-            float tm = subgroupMin(hit ? t : 1.0 / 0.0);
-            uint j = subgroupBallotFindLSB(subgroupBallot(hit && t == tm));
-            vec2 bj = vec2(subgroupShuffle(bary.x, j), subgroupShuffle(bary.y, j));
+        while (bvh_wide_count(hit) > 0u) {
+            float tm = bvh_wide_min(hit ? t : 1.0 / 0.0);
+            uint j = bvh_wide_first(hit && t == tm);
+            vec2 bj = vec2(bvh_wide_pickf(bary.x, j), bvh_wide_pickf(bary.y, j));
             if (lane == j) hit = false;
             uint k = n.first + base + j;
             // Lane j loaded the ids with the vertices: no reload but the key.
             BvhTriLoad tj;
-            tj.ids = uvec4(subgroupShuffle(tri.ids.x, j), subgroupShuffle(tri.ids.y, j),
-                           subgroupShuffle(tri.ids.z, j), 0u);
+            tj.ids = uvec4(bvh_wide_pick(tri.ids.x, j), bvh_wide_pick(tri.ids.y, j),
+                           bvh_wide_pick(tri.ids.z, j), 0u);
             bvh_candidate(ray, st, bvh_hit(bvh_tri_ids(k, tj), tm, bj, inst), limit);
             // Culling may have lowered the limit past the rest.
             hit = hit && t <= limit;
@@ -494,24 +531,29 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
                 if (c.count != BVH_WIDE_EMPTY) e = box_entry(rs.olo, rs.ohi, rs.inv, c.lo, c.hi, lo, limit);
             }
             bool h = !isinf(e);
-            uint nh = subgroupBallotBitCount(subgroupBallot(h));
+            uint nh = bvh_wide_count(h);
             if (nh > 0u) {
                 // Rank among the hit children, far to near (ties by slot):
                 // all but the nearest go onto the stack at once, the
-                // nearest (rank nh - 1) is entered.
+                // nearest (rank nh - 1) is entered. Slot k's entry by a
+                // broadcast from lane k (a constant: one extract).
                 uint rank = 0u;
-                for (uint k = 0u; k < 8u; k++) {
-                    float ek = subgroupShuffle(e, k);
-                    if (!isinf(ek) && (ek > e || (ek == e && k < lane))) rank++;
-                }
+#define BVH_RANK(k)                                                            \
+    {                                                                          \
+        float ek = subgroupBroadcast(e, k);                                    \
+        if (!isinf(ek) && (ek > e || (ek == e && k < lane))) rank++;           \
+    }
+                BVH_RANK(0u) BVH_RANK(1u) BVH_RANK(2u) BVH_RANK(3u)
+                BVH_RANK(4u) BVH_RANK(5u) BVH_RANK(6u) BVH_RANK(7u)
+#undef BVH_RANK
                 if (h && rank + 1u < nh && sp + rank < BVH_STACK) {
                     bvh_wide_stack[base + sp + rank] = n.first * 8u + lane;
                     bvh_wide_stack_t[base + sp + rank] = e;
                 }
                 subgroupMemoryBarrierShared();
                 sp = min(sp + nh - 1u, BVH_STACK);
-                uint j = subgroupBallotFindLSB(subgroupBallot(h && rank + 1u == nh));
-                n = BvhRef(subgroupShuffle(c.first, j), subgroupShuffle(c.count, j));
+                uint j = bvh_wide_first(h && rank + 1u == nh);
+                n = BvhRef(bvh_wide_pick(c.first, j), bvh_wide_pick(c.count, j));
                 continue;
             }
         }
