@@ -147,6 +147,20 @@ struct BvhTriLoad {
 // whatever its width, so a node is four loops, not eight.
 uvec2 bvh_pair(uint64_t a, uint k) { return load_word64(a + 8ul * uint64_t(k)); }
 
+#if defined(BVH_PACKET) || defined(BVH_WIDE)
+// f over the values of a subgroup of 8's lanes, as a tree of broadcasts.
+// On lavapipe subgroupAny, subgroupBallot, subgroupMin and a shuffle from
+// a varying lane are each a scalar loop over the lanes with a branch per
+// lane; a broadcast from a constant lane is one extract.
+#define BVH_B8(v, f)                                                                 \
+    f(f(f(subgroupBroadcast(v, 0u), subgroupBroadcast(v, 1u)),                       \
+        f(subgroupBroadcast(v, 2u), subgroupBroadcast(v, 3u))),                      \
+      f(f(subgroupBroadcast(v, 4u), subgroupBroadcast(v, 5u)),                       \
+        f(subgroupBroadcast(v, 6u), subgroupBroadcast(v, 7u))))
+uint bvh_add(uint a, uint b) { return a + b; }
+uint bvh_or(uint a, uint b) { return a | b; }
+#endif
+
 #ifdef BVH_PACKET
 // A packet kernel's ray: the 8 lanes of a subgroup are a 4x2 block of the
 // workgroup's 8x8 tile. Packet kernels keep every lane in the traversal
@@ -171,13 +185,11 @@ uint bvh_lane_word(uint64_t a, uint mask) {
 #define BVH_W(w, k) subgroupBroadcast(w, k)
 #define BVH_F(w, k) uintBitsToFloat(subgroupBroadcast(w, k))
 // Per byte of v (four flags, each 0 or 1), how many of the subgroup's
-// lanes set it: the packet's votes. On lavapipe subgroupAny and
-// subgroupBallot are a scalar loop over the lanes with a branch each and a
-// broadcast from a constant lane is one extract, so a subgroup of 8 (AVX2)
-// adds eight broadcasts; other sizes count each flag's ballot. Needs all
-// lanes active, as the cooperative loads do. Packets, all hits, 512x512,
-// GPU ms (zz probe, four interleaved processes): m35 61 -> 50, shells
-// 212 -> 170.
+// lanes set it: the packet's votes, by BVH_B8 on subgroups of 8; other
+// sizes count each flag's ballot. Needs all lanes active, as the
+// cooperative loads do. `bench` all hits at 512x512, GPU ms, three
+// interleaved rounds: m35 65.7-72.1 -> 55.3-56.9, shells 198-207 ->
+// 175-185 (docs/backends.md, "Last on 2026-12-24").
 uint bvh_lane_counts(uint v) {
     if (gl_SubgroupSize != 8u) {
         uint c = 0u;
@@ -186,8 +198,7 @@ uint bvh_lane_counts(uint v) {
         }
         return c;
     }
-    return (BVH_W(v, 0u) + BVH_W(v, 1u)) + (BVH_W(v, 2u) + BVH_W(v, 3u)) +
-           ((BVH_W(v, 4u) + BVH_W(v, 5u)) + (BVH_W(v, 6u) + BVH_W(v, 7u)));
+    return BVH_B8(v, bvh_add);
 }
 bool bvh_any_lane(bool b) { return bvh_lane_counts(b ? 1u : 0u) != 0u; }
 #define BVH_ANY_LANE(b) bvh_any_lane(b)
@@ -418,16 +429,10 @@ void bvh_trace(uint ray, Ray world, inout BVH_STATE st, float lo, float hi, bool
 // BVH_WIDE_EMPTY. The world tree's group is 0; an instance's root is a
 // record (first: its group, count 0) like any inner child.
 
-// Reductions over the subgroup for the wide kernel without gallivm's loop
-// over the lanes (subgroupAny, subgroupMin, ballots and a shuffle from a
-// varying lane are each a scalar loop with a branch per lane on lavapipe;
-// a broadcast from a constant lane is one extract): with subgroups of 8
-// the eight lanes' values are broadcast and combined; other sizes take
-// the built-ins. Every lane takes part, as the wide kernel's control flow
-// is subgroup-uniform.
-#define BVH_B8(v, f) f(f(f(subgroupBroadcast(v, 0u), subgroupBroadcast(v, 1u)), f(subgroupBroadcast(v, 2u), subgroupBroadcast(v, 3u))), f(f(subgroupBroadcast(v, 4u), subgroupBroadcast(v, 5u)), f(subgroupBroadcast(v, 6u), subgroupBroadcast(v, 7u))))
-uint bvh_add(uint a, uint b) { return a + b; }
-uint bvh_or(uint a, uint b) { return a | b; }
+// The wide kernel's reductions over the subgroup, by BVH_B8 on subgroups
+// of 8 (subgroupMin, ballots and a shuffle from a varying lane are each a
+// loop over the lanes on lavapipe); other sizes take the built-ins. Every
+// lane takes part, as the wide kernel's control flow is subgroup-uniform.
 // Lanes where b holds.
 uint bvh_wide_count(bool b) {
     if (gl_SubgroupSize != 8u) return subgroupBallotBitCount(subgroupBallot(b));
