@@ -175,8 +175,8 @@ impl Rays {
     }
 
     /// How far apart the rays are that packet traversal walks together (the
-    /// 4x2 blocks of a launch `launch_width` rays wide): over up to 4096
-    /// blocks spread through the launch, the median of (largest angle between
+    /// 4x2 blocks of a launch `launch_width` rays wide): over up to
+    /// `SPREAD_BLOCKS` blocks spread through the launch, the median of (largest angle between
     /// a ray's direction and the block's mean, in radians) and (largest
     /// distance of an origin from the block's mean origin). Camera rays at
     /// 128x128 spread 0.0086 rad, at 512x512 0.0021; random directions 2.2.
@@ -204,6 +204,11 @@ impl Rays {
     }
 }
 
+/// Blocks `packet_spread` samples: a median needs no more, and each block
+/// far from the last is a few cache misses (4096 of them were 1 ms of a
+/// 60 ms Python call on truck at 512x512, on one core).
+const SPREAD_BLOCKS: usize = 1024;
+
 /// Consecutive rays of a [`Rays`], borrowed: one launch's tile, uploaded
 /// without a copy of its own (m35 at 1024x1024: 32 MB copied less).
 #[derive(Debug, Clone, Copy)]
@@ -227,7 +232,7 @@ impl RaySpan<'_> {
         let n = self.rays.len();
         let rows = n.div_ceil(w);
         let blocks = (w.div_ceil(4) * rows.div_ceil(2)).max(1);
-        let step = blocks.div_ceil(4096).max(1);
+        let step = blocks.div_ceil(SPREAD_BLOCKS).max(1);
         let sampled = blocks.div_ceil(step);
         let (mut angles, mut dists) = (Vec::with_capacity(sampled), Vec::with_capacity(sampled));
         let dir = |r: &Ray| DVec3::from(r.dir.map(f64::from)).normalize_or_zero();

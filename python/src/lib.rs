@@ -286,7 +286,10 @@ fn method_of(name: &str) -> PyResult<Method> {
 
 /// (R, 6) float32 rays with one interval; `image`: (width, height) where
 /// they came as a (height, width, 6) grid, so 8x8 blocks of neighbouring
-/// rays are traced together (the compute backend's packets need it).
+/// rays are traced together (the compute backend's packets need it). Not
+/// yet validated: every `multihit::Tracer` entry point validates its rays
+/// (a second pass over them was 1-2 ms of a 60 ms call on truck); callers
+/// that trace no other way use `valid_rays_of`.
 fn rays_of(
     a: &PyReadonlyArray2<'_, f32>,
     tmin: f32,
@@ -303,12 +306,27 @@ fn rays_of(
             tmax,
         })
         .collect();
-    let mut rays = Rays::from_list(list).map_err(py_err)?;
+    let mut rays = Rays {
+        rays: list,
+        image: None,
+    };
     if let Some((w, h)) = image {
         if w as u64 * h as u64 == rays.len() as u64 {
             rays.image = Some((w, h));
         }
     }
+    Ok(rays)
+}
+
+/// `rays_of`, validated (NaN, zero directions, bad intervals).
+fn valid_rays_of(
+    a: &PyReadonlyArray2<'_, f32>,
+    tmin: f32,
+    tmax: f32,
+    image: Option<(u32, u32)>,
+) -> PyResult<Rays> {
+    let rays = rays_of(a, tmin, tmax, image)?;
+    rays.validate().map_err(py_err)?;
     Ok(rays)
 }
 
@@ -448,7 +466,7 @@ impl Tracer {
         sorted: bool,
         merged: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let rays = rays_of(&rays, 0.0, f32::INFINITY, None)?;
+        let rays = valid_rays_of(&rays, 0.0, f32::INFINITY, None)?;
         let (s, t, i, g, p) = (
             ray_splits.as_slice()?,
             t_hit.as_slice()?,
@@ -619,7 +637,6 @@ fn to_dict<'py>(
     normals: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let n = hits.hits.len();
-    let splits: Vec<i64> = hits.offsets.iter().map(|&o| o as i64).collect();
     // The hits' fields in one pass over them (five passes took 10 ms of a
     // 250 ms call on shells at 512x512), on every core: the device is
     // idle by now.
@@ -651,12 +668,14 @@ fn to_dict<'py>(
     }
     let counts: Vec<u32> = hits
         .offsets
-        .windows(2)
+        .par_windows(2)
         .map(|w| (w[1] - w[0]) as u32)
         .collect();
-    let overflowed: Vec<bool> = (0..hits.len()).map(|i| hits.overflowed(i)).collect();
+    let overflowed: Vec<bool> = (0..hits.len())
+        .into_par_iter()
+        .map(|i| hits.overflowed(i))
+        .collect();
     let d = PyDict::new(py);
-    d.set_item("ray_splits", splits.into_pyarray(py))?;
     d.set_item("t_hit", t.into_pyarray(py))?;
     d.set_item("instance_ids", inst.into_pyarray(py))?;
     d.set_item("geometry_ids", geom.into_pyarray(py))?;
@@ -682,6 +701,10 @@ fn to_dict<'py>(
         d.set_item("normals", nrm.into_pyarray(py))?;
         d.set_item("entering", entering.into_pyarray(py))?;
     }
+    // The offsets' own buffer as int64 (no copy; none reaches 2^63).
+    let HitList { offsets, .. } = hits;
+    let splits: Vec<i64> = bytemuck::allocation::cast_vec(offsets);
+    d.set_item("ray_splits", splits.into_pyarray(py))?;
     Ok(d)
 }
 

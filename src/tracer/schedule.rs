@@ -42,7 +42,13 @@ impl Tracer {
         hits: HitList,
         query: &Query,
     ) -> Result<(HitList, usize, PassTimes)> {
-        let over: Vec<usize> = (0..hits.len()).filter(|&i| hits.overflowed(i)).collect();
+        // On all cores: a pass over every ray's 40-byte statistics (1 ms
+        // of a 60 ms call on truck at 512x512, on one).
+        use rayon::prelude::*;
+        let over: Vec<usize> = (0..hits.len())
+            .into_par_iter()
+            .filter(|&i| hits.overflowed(i))
+            .collect();
         if over.is_empty() {
             let capacity = hits.capacity;
             return Ok((
@@ -154,6 +160,10 @@ impl Tracer {
         rays: &Rays,
         query: &Query,
     ) -> Result<(HitList, Query, usize, PassTimes)> {
+        // Checked once, before the sample (whose error would name a ray by
+        // its index in the sample).
+        query.validate()?;
+        rays.validate()?;
         // One kernel for the sample and the trace, chosen once.
         let query = &Query {
             traversal: self.traversal_for(rays, query)?,
@@ -164,8 +174,7 @@ impl Tracer {
             capacity: sample.capacity,
             ..query.clone()
         };
-        let (all, redone, gpu) =
-            self.trace_tiles_complete_joined(rays, &q, sample.tile_rays(rays.len()))?;
+        let (all, redone, gpu) = self.joined(rays, &q, sample.tile_rays(rays.len()))?;
         Ok((all, q, redone, gpu))
     }
 
@@ -180,6 +189,19 @@ impl Tracer {
         query: &Query,
         tile_rays: usize,
     ) -> Result<(HitList, usize, PassTimes)> {
+        query.validate()?;
+        rays.validate()?;
+        self.joined(rays, query, tile_rays)
+    }
+
+    /// `trace_tiles_complete_joined` of rays and a query already validated
+    /// (each check is a pass over the rays).
+    fn joined(
+        &self,
+        rays: &Rays,
+        query: &Query,
+        tile_rays: usize,
+    ) -> Result<(HitList, usize, PassTimes)> {
         let query = &self.complete_query(rays, query)?;
         // Every tile read straight into one list (no copy to join them),
         // its per-ray buffers sized once.
@@ -187,8 +209,10 @@ impl Tracer {
         all.offsets.reserve_exact(rays.len());
         all.stats.reserve_exact(rays.len());
         let mut gpu = PassTimes::default();
-        self.tiles_timed(rays, query, tile_rays, Some(&mut all), |_, _, t| {
-            gpu.add(t);
+        self.run_tiles(rays, query, 0, 1, tile_rays, Some(&mut all), |_, _, t| {
+            for x in &t {
+                gpu.add(x);
+            }
             Ok(())
         })?;
         let (all, redone, again) = self.complete(&rays.rays, all, query)?;
