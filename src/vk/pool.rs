@@ -11,7 +11,7 @@
 //! first `count` slots), as on a GPU, where new memory is not zeroed either.
 
 use super::{Buffer, Context};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use ash::vk;
 use gpu_allocator::MemoryLocation;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -83,12 +83,30 @@ impl BufferPool {
         };
         let buffer = match reused {
             Some(b) => b,
-            None => Buffer::new(ctx, name, size, vk::BufferUsageFlags::empty(), location)?,
+            None => self.allocate_or_release(|| {
+                Buffer::new(ctx, name, size, vk::BufferUsageFlags::empty(), location)
+            })?,
         };
         Ok(Pooled {
             buffer: Some(buffer),
             pool: Some((self.clone(), location)),
         })
+    }
+
+    /// `alloc`, and where it fails for want of memory, `alloc` again once
+    /// every kept buffer is freed: memory held for later must not fail a
+    /// request that fits without it (a scene traced after a larger one).
+    fn allocate_or_release(&self, mut alloc: impl FnMut() -> Result<Buffer>) -> Result<Buffer> {
+        match alloc() {
+            Err(e) if out_of_memory(&e) && self.release_all() > 0 => alloc(),
+            r => r,
+        }
+    }
+
+    /// Frees every kept buffer now; the bytes they held.
+    fn release_all(&self) -> u64 {
+        let kept = std::mem::take(&mut *self.free.lock().expect("buffer pool poisoned"));
+        kept.iter().map(|k| k.buffer.size()).sum()
     }
 
     fn give(&self, buffer: Buffer, location: MemoryLocation) {
@@ -106,6 +124,21 @@ impl BufferPool {
             total -= oldest.buffer.size();
         }
     }
+}
+
+/// Whether `e` is a request the device had no memory for (the allocator's
+/// or the driver's word for it).
+fn out_of_memory(e: &Error) -> bool {
+    matches!(
+        e,
+        Error::Alloc {
+            source: gpu_allocator::AllocationError::OutOfMemory,
+            ..
+        } | Error::Vulkan {
+            result: vk::Result::ERROR_OUT_OF_DEVICE_MEMORY | vk::Result::ERROR_OUT_OF_HOST_MEMORY,
+            ..
+        }
+    )
 }
 
 impl Pooled {
@@ -177,6 +210,60 @@ mod tests {
         assert!(pool.kept_bytes() <= 5 << 20);
         pool.set_keep_bytes(0);
         assert_eq!(pool.kept_bytes(), 0);
+        let msgs = ctx.take_validation_messages();
+        assert!(msgs.is_empty(), "validation messages:\n{}", msgs.join("\n"));
+    }
+
+    #[test]
+    fn an_allocation_short_of_memory_is_retried_with_the_kept_buffers_freed() {
+        let ctx = ctx();
+        let pool = BufferPool::new(64 << 20);
+        let new = || {
+            Buffer::new(
+                &ctx,
+                "t",
+                4096,
+                vk::BufferUsageFlags::empty(),
+                MemoryLocation::GpuOnly,
+            )
+        };
+        let oom = || Error::Alloc {
+            what: "t".into(),
+            source: gpu_allocator::AllocationError::OutOfMemory,
+        };
+        drop(
+            pool.take(&ctx, "kept", 1 << 20, MemoryLocation::GpuOnly)
+                .unwrap(),
+        );
+        assert_eq!(pool.kept_bytes(), 1 << 20);
+        // Out of memory: the kept buffer goes, then the second try runs.
+        let mut tries = Vec::new();
+        let got = pool.allocate_or_release(|| {
+            tries.push(pool.kept_bytes());
+            if tries.len() == 1 {
+                Err(oom())
+            } else {
+                new()
+            }
+        });
+        assert!(got.is_ok());
+        assert_eq!(tries, [1 << 20, 0]);
+        // Still out of memory with nothing kept: that error, after one try.
+        let mut n = 0;
+        let err = pool.allocate_or_release(|| {
+            n += 1;
+            Err(oom())
+        });
+        assert!(matches!(err, Err(Error::Alloc { .. })) && n == 1);
+        // Another failure keeps what is kept.
+        drop(
+            pool.take(&ctx, "kept", 1 << 20, MemoryLocation::GpuOnly)
+                .unwrap(),
+        );
+        let err = pool.allocate_or_release(|| Err(Error::Limit("too big".into())));
+        assert!(matches!(err, Err(Error::Limit(_))));
+        assert_eq!(pool.kept_bytes(), 1 << 20);
+        drop(got);
         let msgs = ctx.take_validation_messages();
         assert!(msgs.is_empty(), "validation messages:\n{}", msgs.join("\n"));
     }
