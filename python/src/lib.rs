@@ -318,14 +318,9 @@ fn rays_of(
     Ok(rays)
 }
 
-/// `rays_of`, validated (NaN, zero directions, bad intervals).
-fn valid_rays_of(
-    a: &PyReadonlyArray2<'_, f32>,
-    tmin: f32,
-    tmax: f32,
-    image: Option<(u32, u32)>,
-) -> PyResult<Rays> {
-    let rays = rays_of(a, tmin, tmax, image)?;
+/// `rays_of` over [0, inf), validated (NaN, zero directions).
+fn valid_rays_of(a: &PyReadonlyArray2<'_, f32>) -> PyResult<Rays> {
+    let rays = rays_of(a, 0.0, f32::INFINITY, None)?;
     rays.validate().map_err(py_err)?;
     Ok(rays)
 }
@@ -466,7 +461,7 @@ impl Tracer {
         sorted: bool,
         merged: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let rays = valid_rays_of(&rays, 0.0, f32::INFINITY, None)?;
+        let rays = valid_rays_of(&rays)?;
         let (s, t, i, g, p) = (
             ray_splits.as_slice()?,
             t_hit.as_slice()?,
