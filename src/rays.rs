@@ -176,10 +176,11 @@ impl Rays {
 
     /// How far apart the rays are that packet traversal walks together (the
     /// 4x2 blocks of a launch `launch_width` rays wide): over up to
-    /// `SPREAD_BLOCKS` blocks spread through the launch, the median of (largest angle between
-    /// a ray's direction and the block's mean, in radians) and (largest
-    /// distance of an origin from the block's mean origin). Camera rays at
-    /// 128x128 spread 0.0086 rad, at 512x512 0.0021; random directions 2.2.
+    /// `SPREAD_BLOCKS` blocks spread through the launch, the median of
+    /// (largest angle between a ray's direction and the block's mean, in
+    /// radians) and (largest distance of an origin from the block's mean
+    /// origin). Camera rays at 128x128 spread 0.0086 rad, at 512x512
+    /// 0.0021; random directions 2.2.
     pub fn packet_spread(&self, launch_width: u32) -> PacketSpread {
         self.span().packet_spread(launch_width)
     }

@@ -125,6 +125,8 @@ impl Tracer {
         tile_rays: usize,
         mut each: impl FnMut(usize, HitList, usize, &PassTimes) -> Result<()>,
     ) -> Result<()> {
+        query.validate()?;
+        rays.validate()?;
         let query = &self.complete_query(rays, query)?;
         self.tiles_timed(rays, query, tile_rays, None, |start, hits, times| {
             let n = hits.len();
@@ -209,10 +211,8 @@ impl Tracer {
         all.offsets.reserve_exact(rays.len());
         all.stats.reserve_exact(rays.len());
         let mut gpu = PassTimes::default();
-        self.run_tiles(rays, query, 0, 1, tile_rays, Some(&mut all), |_, _, t| {
-            for x in &t {
-                gpu.add(x);
-            }
+        self.tiles_timed(rays, query, tile_rays, Some(&mut all), |_, _, t| {
+            gpu.add(t);
             Ok(())
         })?;
         let (all, redone, again) = self.complete(&rays.rays, all, query)?;
@@ -398,11 +398,14 @@ impl Tracer {
         query: &Query,
         each: impl FnMut(usize, HitList, &PassTimes) -> Result<()>,
     ) -> Result<()> {
+        query.validate()?;
+        rays.validate()?;
         self.tiles_timed(rays, query, usize::MAX, None, each)
     }
 
-    /// `trace_tiles_timed` in launches of at most `most` rays; with `into`,
-    /// each tile's hits are appended there and `each` gets an empty list.
+    /// `trace_tiles_timed` of rays and a query already validated, in
+    /// launches of at most `most` rays; with `into`, each tile's hits are
+    /// appended there and `each` gets an empty list.
     fn tiles_timed(
         &self,
         rays: &Rays,
@@ -411,8 +414,6 @@ impl Tracer {
         into: Option<&mut HitList>,
         mut each: impl FnMut(usize, HitList, &PassTimes) -> Result<()>,
     ) -> Result<()> {
-        query.validate()?;
-        rays.validate()?;
         self.run_tiles(rays, query, 0, 1, most, into, |start, hits, t| {
             let mut sum = PassTimes::default();
             for x in &t {
