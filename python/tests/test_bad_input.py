@@ -33,6 +33,13 @@ def test_bad_rays():
         t.trace([[0, 0, 5, 0, 0, -1]], method="fastest")
     with pytest.raises(ValueError, match="tmax"):
         t.trace([[0, 0, 5, 0, 0, -1]], tmin=2, tmax=1)
+    # Past 4096 rays an all-hit trace samples 8x8 tiles of them first (at
+    # 128x128 the one at pixels 16..23 x 16..23 among them): the error
+    # still names the bad ray by its index in the caller's rays.
+    rays = t.scene.camera_rays(128, 128).copy()
+    rays[17, 18, 2] = np.nan
+    with pytest.raises(ValueError, match=r"ray 2194 is not finite"):
+        t.trace(rays)
 
 
 def test_bad_scenes():
