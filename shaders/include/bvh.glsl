@@ -32,13 +32,20 @@ void bvh_abort(bool live) {
 // [lo, hi]. The far distance is widened by 2 ulps x 3 (Ize 2013) so
 // rounding cannot cull a box the ray touches. olo and ohi are the ray's
 // origin as the low and the high planes see it (RaySetup).
+// min and max by comparison: the slab distances are never NaN (finite
+// boxes and origins, inverse directions clamped to +-1e30), and GLSL's
+// min/max cost lavapipe a NaN check each (min, compare unordered, blend:
+// three instructions where a compare and a blend are two).
+float box_min(float a, float b) { return b < a ? b : a; }
+float box_max(float a, float b) { return b > a ? b : a; }
 float box_entry(vec3 olo, vec3 ohi, vec3 inv, vec3 blo, vec3 bhi, float lo, float hi) {
     vec3 t0 = (blo - olo) * inv;
     vec3 t1 = (bhi - ohi) * inv;
-    vec3 tn = min(t0, t1);
-    vec3 tf = max(t0, t1);
-    float tnear = max(max(tn.x, tn.y), max(tn.z, lo));
-    float tfar = min(min(tf.x, tf.y), min(tf.z, hi)) * 1.0000004;
+    bvec3 swap = lessThan(t1, t0);
+    vec3 tn = mix(t0, t1, swap);
+    vec3 tf = mix(t1, t0, swap);
+    float tnear = box_max(box_max(tn.x, tn.y), box_max(tn.z, lo));
+    float tfar = box_min(box_min(tf.x, tf.y), box_min(tf.z, hi)) * 1.0000004;
     return tnear <= tfar ? tnear : 1.0 / 0.0;
 }
 

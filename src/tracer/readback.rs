@@ -143,6 +143,7 @@ fn unpack_hits(
     };
     const STATS: usize = std::mem::size_of::<RayStats>();
     let counts_only = q.counts_only();
+    let retraced = q.max_hits == MaxHits::All && csr.is_none();
     // Runs of rays per task: small enough that the cores share out a
     // launch whose hits crowd into a few rows (an image's model in its
     // middle): 32,768-ray runs left one core with most of them.
@@ -160,12 +161,12 @@ fn unpack_hits(
     out.stats.reserve(n_rays);
     // The statistics are read once: at 40 bytes a ray they outweigh the
     // hits on scenes with few hits per ray.
-    let totals: Vec<u64> = out.stats.spare_capacity_mut()[..n_rays]
+    let (totals, past): (Vec<u64>, Vec<u64>) = out.stats.spare_capacity_mut()[..n_rays]
         .par_chunks_mut(CHUNK)
         .zip(out.offsets[ray0 + 1..].par_chunks_mut(CHUNK))
         .enumerate()
         .map(|(k, (ray_stats, sums))| {
-            let mut at = 0;
+            let (mut at, mut past) = (0, 0);
             for (j, (s, sum)) in ray_stats.iter_mut().zip(sums.iter_mut()).enumerate() {
                 let ray = k * CHUNK + j;
                 let mut st: RayStats =
@@ -181,15 +182,26 @@ fn unpack_hits(
                         ..bytemuck::Zeroable::zeroed()
                     };
                 }
-                at += st.count.min(room(ray).1) as u64;
+                let kept = st.count.min(room(ray).1);
+                at += kept as u64;
+                // Past its slots `found` bounds what the ray's trace again
+                // will add (Tracer::complete): all hits in fixed slots.
+                if retraced {
+                    past += st.found.saturating_sub(kept) as u64;
+                }
                 s.write(st);
                 *sum = at;
             }
-            at
+            (at, past)
         })
-        .collect();
+        .unzip();
     let total: u64 = totals.iter().sum();
-    out.hits.reserve(total as usize);
+    // With room for the overflowed rays' hits when they are traced again,
+    // so splicing them in moves the hits after them but copies nothing
+    // else (the list grown then was a copy of every hit: 0.8 ms of 1.4 on
+    // truck at 512x512).
+    out.hits
+        .reserve((total + past.iter().sum::<u64>()) as usize);
     let mut parts = Vec::with_capacity(totals.len());
     let mut hits_left = &mut out.hits.spare_capacity_mut()[..total as usize];
     let mut base = hit0;

@@ -176,7 +176,15 @@ impl Tracer {
             capacity: sample.capacity,
             ..query.clone()
         };
-        let (all, redone, gpu) = self.joined(rays, &q, sample.tile_rays(rays.len()))?;
+        // The hits the launches will keep, with a margin for the sample's
+        // error, reserved once: growing the list tile by tile copied it
+        // at each doubling (a sample is taken past 4096 rays only).
+        let expect = if rays.len() > 4096 {
+            (sample.mean * rays.len() as f64 * 1.05).ceil() as usize
+        } else {
+            0
+        };
+        let (all, redone, gpu) = self.joined(rays, &q, sample.tile_rays(rays.len()), expect)?;
         Ok((all, q, redone, gpu))
     }
 
@@ -193,16 +201,18 @@ impl Tracer {
     ) -> Result<(HitList, usize, PassTimes)> {
         query.validate()?;
         rays.validate()?;
-        self.joined(rays, query, tile_rays)
+        self.joined(rays, query, tile_rays, 0)
     }
 
     /// `trace_tiles_complete_joined` of rays and a query already validated
-    /// (each check is a pass over the rays).
+    /// (each check is a pass over the rays); `expect_hits`: room for the
+    /// hits reserved up front (0: none).
     fn joined(
         &self,
         rays: &Rays,
         query: &Query,
         tile_rays: usize,
+        expect_hits: usize,
     ) -> Result<(HitList, usize, PassTimes)> {
         let query = &self.complete_query(rays, query)?;
         // Every tile read straight into one list (no copy to join them),
@@ -210,6 +220,7 @@ impl Tracer {
         let mut all = empty_list(query);
         all.offsets.reserve_exact(rays.len());
         all.stats.reserve_exact(rays.len());
+        all.hits.reserve_exact(expect_hits);
         let mut gpu = PassTimes::default();
         self.tiles_timed(rays, query, tile_rays, Some(&mut all), |_, _, t| {
             gpu.add(t);
