@@ -196,12 +196,15 @@ fn unpack_hits(
         })
         .unzip();
     let total: u64 = totals.iter().sum();
-    // With room for the overflowed rays' hits when they are traced again,
-    // so splicing them in moves the hits after them but copies nothing
-    // else (the list grown then was a copy of every hit: 0.8 ms of 1.4 on
-    // truck at 512x512).
-    out.hits
-        .reserve((total + past.iter().sum::<u64>()) as usize);
+    out.hits.reserve(total as usize);
+    // Room for the overflowed rays' hits when they are traced again, so
+    // splicing them in moves the hits after them but copies nothing else
+    // (the list grown then was a copy of every hit: 0.8 ms of 1.4 on truck
+    // at 512x512). A bound, not a need: where it cannot be had, the
+    // splice grows the list.
+    let _ = out
+        .hits
+        .try_reserve((total + past.iter().sum::<u64>()) as usize);
     let mut parts = Vec::with_capacity(totals.len());
     let mut hits_left = &mut out.hits.spare_capacity_mut()[..total as usize];
     let mut base = hit0;

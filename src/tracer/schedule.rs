@@ -220,7 +220,8 @@ impl Tracer {
         let mut all = empty_list(query);
         all.offsets.reserve_exact(rays.len());
         all.stats.reserve_exact(rays.len());
-        all.hits.reserve_exact(expect_hits);
+        // An estimate: where it cannot be had, the tiles grow the list.
+        let _ = all.hits.try_reserve_exact(expect_hits);
         let mut gpu = PassTimes::default();
         self.tiles_timed(rays, query, tile_rays, Some(&mut all), |_, _, t| {
             gpu.add(t);
