@@ -297,6 +297,27 @@ mod tests {
     }
 
     #[test]
+    fn splicing_into_reserved_room_keeps_the_list_s_buffer() {
+        // The readback reserves the redone rays' room (their `found`), so
+        // the splice moves hits within the list and copies it nowhere.
+        let mut one = list(0, &[2, 1, 3], false);
+        one.hits.reserve_exact(5);
+        let at = one.hits.as_ptr();
+        let redo = HitList::from_rays(vec![(0..6).map(|k| hit(1, k, true)).collect()], 16, None);
+        let got = one.spliced(&redo, &[1], 16);
+        assert_eq!(got.hits.as_ptr(), at, "the splice grew the list by a copy");
+        assert_eq!(got.ray(0), &[hit(0, 0, false), hit(0, 1, false)][..]);
+        assert_eq!(
+            got.ray(1),
+            &(0..6).map(|k| hit(1, k, true)).collect::<Vec<_>>()[..]
+        );
+        assert_eq!(
+            got.ray(2),
+            &(0..3).map(|k| hit(2, k, false)).collect::<Vec<_>>()[..]
+        );
+    }
+
+    #[test]
     fn spliced_parts_equal_the_rays_joined_one_by_one() {
         // Every redone ray with at least its hits (moved in place), then
         // one with fewer (a new list).
