@@ -178,8 +178,8 @@ impl Tracer {
         };
         // The hits the launches will keep, with a margin for the sample's
         // error, reserved once: growing the list tile by tile copied it
-        // at each doubling (a sample is taken past 4096 rays only).
-        let expect = if rays.len() > 4096 {
+        // at each doubling (only a sampled set has a mean to go by).
+        let expect = if rays.len() > UNSAMPLED_RAYS {
             (sample.mean * rays.len() as f64 * 1.05).ceil() as usize
         } else {
             0
@@ -276,7 +276,7 @@ impl Tracer {
                 "sample_capacity is for all hits (MaxHits::All)".into(),
             ));
         }
-        if rays.len() <= 4096 {
+        if rays.len() <= UNSAMPLED_RAYS {
             return Ok(HitSample {
                 capacity: query.capacity,
                 mean: query.capacity as f64,
@@ -735,6 +735,10 @@ fn read_tile(
         }
     }
 }
+
+/// Ray sets up to this size are traced at the query's capacity without a
+/// capacity sample (which would cost a trace of its own).
+const UNSAMPLED_RAYS: usize = 4096;
 
 /// A list of no rays for `query`'s hits.
 fn empty_list(query: &Query) -> HitList {
