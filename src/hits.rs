@@ -43,6 +43,15 @@ impl SortSimd {
     }
 }
 
+/// Rays' statistics per task in the passes over all of them.
+const STATS_RUN: usize = 1 << 13;
+
+/// Whether a ray with statistics `s` had more crossings than `capacity`
+/// slots (an all-hit trace; N-limited ones never overflow).
+fn stats_overflowed(s: &RayStats, capacity: u32) -> bool {
+    s.found > capacity || s.flags & RAY_OVERFLOWED != 0
+}
+
 /// The hits of every ray, in CSR form.
 #[derive(Debug, Clone, Default)]
 pub struct HitList {
@@ -72,12 +81,47 @@ impl HitList {
 
     /// Whether ray i had more crossings than its capacity in an all-hit trace.
     pub fn overflowed(&self, i: usize) -> bool {
-        self.max_hits == Some(MaxHits::All)
-            && (self.stats[i].found > self.capacity || self.stats[i].flags & RAY_OVERFLOWED != 0)
+        self.max_hits == Some(MaxHits::All) && stats_overflowed(&self.stats[i], self.capacity)
     }
 
     pub fn overflowed_rays(&self) -> usize {
-        (0..self.len()).filter(|&i| self.overflowed(i)).count()
+        self.overflowed_indices().len()
+    }
+
+    /// The rays that [`overflowed`](Self::overflowed), ascending: on all
+    /// cores, in runs of statistics (a parallel filter over ray indices
+    /// split the work ray by ray: 0.8 ms on truck's 262,144 rays at
+    /// 512x512 where runs take 0.2).
+    pub fn overflowed_indices(&self) -> Vec<usize> {
+        if self.max_hits != Some(MaxHits::All) {
+            return Vec::new();
+        }
+        use rayon::prelude::*;
+        let cap = self.capacity;
+        self.stats[..self.len()]
+            .par_chunks(STATS_RUN)
+            .enumerate()
+            .flat_map_iter(|(k, run)| {
+                run.iter()
+                    .enumerate()
+                    .filter(move |(_, s)| stats_overflowed(s, cap))
+                    .map(move |(j, _)| k * STATS_RUN + j)
+            })
+            .collect()
+    }
+
+    /// [`overflowed`](Self::overflowed) for every ray, on all cores.
+    pub fn overflowed_flags(&self) -> Vec<bool> {
+        if self.max_hits != Some(MaxHits::All) {
+            return vec![false; self.len()];
+        }
+        use rayon::prelude::*;
+        let cap = self.capacity;
+        self.stats[..self.len()]
+            .par_iter()
+            .with_min_len(STATS_RUN)
+            .map(|s| stats_overflowed(s, cap))
+            .collect()
     }
 
     /// The rays at `indices`, in that order (reference checks on a sample).
@@ -337,5 +381,33 @@ mod tests {
         let two = two.spliced(&HitList::default(), &[], 8);
         assert_eq!(two.len(), 6);
         assert_eq!(two.ray(5), one.ray(2));
+    }
+
+    /// The parallel scans find the rays `overflowed` names, ray by ray, in
+    /// a list of several runs: past the capacity by `found`, by the flag,
+    /// and neither; none in an N-limited list.
+    #[test]
+    fn overflow_scans_agree_with_the_per_ray_test() {
+        let n = 3 * STATS_RUN + 17;
+        let mut l = list(0, &vec![1; n], false);
+        let mut want = Vec::new();
+        for i in (0..n).step_by(977) {
+            if i % 2 == 0 {
+                l.stats[i].found = l.capacity + 1;
+            } else {
+                l.stats[i].flags |= RAY_OVERFLOWED;
+            }
+            want.push(i);
+        }
+        // At the capacity is not past it.
+        l.stats[5].found = l.capacity;
+        let flags = l.overflowed_flags();
+        assert_eq!(l.overflowed_indices(), want);
+        assert_eq!(flags.len(), n);
+        assert!((0..n).all(|i| flags[i] == l.overflowed(i)));
+        assert_eq!(l.overflowed_rays(), want.len());
+        l.max_hits = Some(MaxHits::N(4));
+        assert!(l.overflowed_indices().is_empty());
+        assert_eq!(l.overflowed_flags(), vec![false; n]);
     }
 }

@@ -622,6 +622,72 @@ impl Tracer {
     }
 }
 
+/// The hits' fields as arrays (`uv`: two per hit, or none).
+struct Columns {
+    t: Vec<f32>,
+    inst: Vec<u32>,
+    geom: Vec<u32>,
+    prim: Vec<u32>,
+    uv: Vec<f32>,
+}
+
+/// The hits' fields in one pass over them (five passes took 10 ms of a
+/// 250 ms call on shells at 512x512), on every core (the device is idle
+/// by now), written straight into the arrays' uninitialised room: zeroing
+/// them first was a memset of 24 bytes a hit on one core.
+fn columns(hits: &[multihit::Hit], barycentrics: bool) -> Columns {
+    const RUN: usize = 1 << 14;
+    let n = hits.len();
+    let uv_n = if barycentrics { 2 * n } else { 0 };
+    let (mut t, mut inst, mut geom, mut prim, mut uv) = (
+        Vec::<f32>::with_capacity(n),
+        Vec::<u32>::with_capacity(n),
+        Vec::<u32>::with_capacity(n),
+        Vec::<u32>::with_capacity(n),
+        Vec::<f32>::with_capacity(uv_n),
+    );
+    t.spare_capacity_mut()[..n]
+        .par_chunks_mut(RUN)
+        .zip(inst.spare_capacity_mut()[..n].par_chunks_mut(RUN))
+        .zip(geom.spare_capacity_mut()[..n].par_chunks_mut(RUN))
+        .zip(prim.spare_capacity_mut()[..n].par_chunks_mut(RUN))
+        .zip(hits.par_chunks(RUN))
+        .for_each(|((((t, inst), geom), prim), hs)| {
+            for (k, h) in hs.iter().enumerate() {
+                t[k].write(h.t);
+                inst[k].write(h.inst);
+                geom[k].write(h.geom);
+                prim[k].write(h.prim);
+            }
+        });
+    uv.spare_capacity_mut()[..uv_n]
+        .par_chunks_mut(2 * RUN)
+        .zip(hits.par_chunks(RUN))
+        .for_each(|(uv, hs)| {
+            for (k, h) in hs.iter().enumerate() {
+                uv[2 * k].write(h.bary[0]);
+                uv[2 * k + 1].write(h.bary[1]);
+            }
+        });
+    // SAFETY: the chunks of each array's first n (uv: 2n, or none without
+    // barycentrics) uninitialised elements go in step with the hits'
+    // chunks, so every element of each was written above.
+    unsafe {
+        t.set_len(n);
+        inst.set_len(n);
+        geom.set_len(n);
+        prim.set_len(n);
+        uv.set_len(uv_n);
+    }
+    Columns {
+        t,
+        inst,
+        geom,
+        prim,
+        uv,
+    }
+}
+
 /// A trace as numpy arrays, each owning a `Vec` built here.
 fn to_dict<'py>(
     py: Python<'py>,
@@ -631,45 +697,20 @@ fn to_dict<'py>(
     barycentrics: bool,
     normals: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let Columns {
+        t,
+        inst,
+        geom,
+        prim,
+        uv,
+    } = columns(&hits.hits, barycentrics);
     let n = hits.hits.len();
-    // The hits' fields in one pass over them (five passes took 10 ms of a
-    // 250 ms call on shells at 512x512), on every core: the device is
-    // idle by now.
-    const RUN: usize = 1 << 14;
-    let (mut t, mut inst, mut geom, mut prim) =
-        (vec![0f32; n], vec![0u32; n], vec![0u32; n], vec![0u32; n]);
-    let mut uv: Vec<f32> = vec![0.0; if barycentrics { 2 * n } else { 0 }];
-    t.par_chunks_mut(RUN)
-        .zip(inst.par_chunks_mut(RUN))
-        .zip(geom.par_chunks_mut(RUN))
-        .zip(prim.par_chunks_mut(RUN))
-        .zip(hits.hits.par_chunks(RUN))
-        .for_each(|((((t, inst), geom), prim), hs)| {
-            for (k, h) in hs.iter().enumerate() {
-                t[k] = h.t;
-                inst[k] = h.inst;
-                geom[k] = h.geom;
-                prim[k] = h.prim;
-            }
-        });
-    if barycentrics {
-        uv.par_chunks_mut(2 * RUN)
-            .zip(hits.hits.par_chunks(RUN))
-            .for_each(|(uv, hs)| {
-                for (k, h) in hs.iter().enumerate() {
-                    uv[2 * k..2 * k + 2].copy_from_slice(&h.bary);
-                }
-            });
-    }
     let counts: Vec<u32> = hits
         .offsets
         .par_windows(2)
         .map(|w| (w[1] - w[0]) as u32)
         .collect();
-    let overflowed: Vec<bool> = (0..hits.len())
-        .into_par_iter()
-        .map(|i| hits.overflowed(i))
-        .collect();
+    let overflowed = hits.overflowed_flags();
     let d = PyDict::new(py);
     d.set_item("t_hit", t.into_pyarray(py))?;
     d.set_item("instance_ids", inst.into_pyarray(py))?;
@@ -703,9 +744,85 @@ fn to_dict<'py>(
     Ok(d)
 }
 
+/// The ray of each hit from CSR offsets (`Hits.ray_ids`): (H,) uint32,
+/// ray r repeated `splits[r + 1] - splits[r]` times, on all cores (numpy's
+/// `repeat` was 0.8 ms of a 35 ms `list_intersections` on truck at
+/// 512x512, on one).
+#[pyfunction]
+fn ray_ids<'py>(
+    py: Python<'py>,
+    splits: PyReadonlyArray1<'py, i64>,
+) -> PyResult<Bound<'py, PyArray1<u32>>> {
+    let splits = splits
+        .as_slice()
+        .map_err(|_| PyValueError::new_err("ray_splits must be C-contiguous"))?;
+    let ids = ids_of_splits(splits).map_err(PyValueError::new_err)?;
+    Ok(ids.into_pyarray(py))
+}
+
+/// `ray_ids`' work: offsets from 0, never decreasing, at most 2^32 rays.
+fn ids_of_splits(splits: &[i64]) -> Result<Vec<u32>, String> {
+    if splits.first().is_some_and(|&s| s != 0) {
+        return Err(format!("ray_splits must start at 0, not {}", splits[0]));
+    }
+    if let Some(w) = splits.windows(2).position(|w| w[1] < w[0]) {
+        return Err(format!(
+            "ray_splits must not decrease: {} then {} at {w}",
+            splits[w],
+            splits[w + 1]
+        ));
+    }
+    if splits.len() > 1 << 32 {
+        return Err(format!("{} rays: at most 2^32", splits.len() - 1));
+    }
+    let n = splits.last().map_or(0, |&s| s as usize);
+    const RUN: usize = 1 << 14;
+    let mut ids = vec![0u32; n];
+    ids.par_chunks_mut(RUN).enumerate().for_each(|(c, out)| {
+        let first = (c * RUN) as i64;
+        // The ray holding this run's first hit: the last that starts at
+        // or before it (empty rays before it start there too).
+        let mut r = splits.partition_point(|&s| s <= first) - 1;
+        for (k, id) in out.iter_mut().enumerate() {
+            while splits[r + 1] <= first + k as i64 {
+                r += 1;
+            }
+            *id = r as u32;
+        }
+    });
+    Ok(ids)
+}
+
 #[pymodule]
 fn _multihit(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Scene>()?;
     m.add_class::<Tracer>()?;
+    m.add_function(wrap_pyfunction!(ray_ids, m)?)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ids_of_splits;
+
+    /// Each hit's ray, with empty rays first, between and last, across
+    /// the runs' boundaries; bad offsets are refused.
+    #[test]
+    fn ray_ids_repeat_each_ray_by_its_hits() {
+        let counts = [0usize, 3, 0, 0, 20_000, 1, 0, 17_000, 0];
+        let mut splits = vec![0i64];
+        for c in counts {
+            splits.push(splits.last().unwrap() + c as i64);
+        }
+        let want: Vec<u32> = counts
+            .iter()
+            .enumerate()
+            .flat_map(|(r, &c)| std::iter::repeat_n(r as u32, c))
+            .collect();
+        assert_eq!(ids_of_splits(&splits).unwrap(), want);
+        assert_eq!(ids_of_splits(&[0]).unwrap(), Vec::<u32>::new());
+        assert_eq!(ids_of_splits(&[]).unwrap(), Vec::<u32>::new());
+        assert!(ids_of_splits(&[1, 2]).is_err());
+        assert!(ids_of_splits(&[0, 2, 1]).is_err());
+    }
 }

@@ -99,6 +99,12 @@ def test_open3d_shaped_drop_ins():
     li = t.list_intersections(rays)
     assert set(li) == {"ray_splits", "ray_ids", "geometry_ids", "primitive_ids", "primitive_uvs", "t_hit"}
     assert li["ray_splits"].dtype == np.int32 and li["primitive_uvs"].shape == (len(li["t_hit"]), 2)
+    # Each hit's ray, as numpy's repeat of the rays by their counts makes it.
+    splits = li["ray_splits"]
+    assert li["ray_ids"].dtype == np.uint32
+    assert np.array_equal(li["ray_ids"], np.repeat(np.arange(len(splits) - 1), np.diff(splits)))
+    with pytest.raises(ValueError, match="must not decrease"):
+        multihit._multihit.ray_ids(np.array([0, 3, 2], np.int64))
     c = t.count_intersections(rays)
     assert c.shape == (10, 10) and c.dtype == np.int32 and c.sum() == len(li["t_hit"])
     first = t.cast_rays(rays)

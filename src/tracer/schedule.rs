@@ -44,11 +44,7 @@ impl Tracer {
     ) -> Result<(HitList, usize, PassTimes)> {
         // On all cores: a pass over every ray's 40-byte statistics (1 ms
         // of a 60 ms call on truck at 512x512, on one).
-        use rayon::prelude::*;
-        let over: Vec<usize> = (0..hits.len())
-            .into_par_iter()
-            .filter(|&i| hits.overflowed(i))
-            .collect();
+        let over = hits.overflowed_indices();
         if over.is_empty() {
             let capacity = hits.capacity;
             return Ok((

@@ -204,9 +204,7 @@ class Hits:
     @property
     def ray_ids(self) -> np.ndarray:
         """``(H,)`` uint32: the ray of each hit."""
-        return np.repeat(
-            np.arange(len(self.ray_splits) - 1, dtype=np.uint32), np.diff(self.ray_splits)
-        )
+        return _multihit.ray_ids(self.ray_splits)
 
     def locations(self, rays: Any) -> np.ndarray:
         """``(H, 3)`` float32 hit points ``origin + t * dir`` of these rays."""
