@@ -12,13 +12,31 @@ pub struct KeyTable {
     instance_mesh: Vec<u32>,
     /// Per mesh, per geometry: its first triangle within the mesh.
     pub(super) geometry_first: Vec<Vec<u32>>,
+    /// Every (instance, geometry) with triangles, in key order: its first
+    /// key, and its ids.
+    segment_first: Vec<u32>,
+    segment_ids: Vec<(u32, u32)>,
     /// Per block of `1 << block_shift` keys (and one past the last): the
-    /// instance holding its first key, so `decode` searches only the
-    /// instances between a key's block and the next (a binary search over
-    /// all 885 of m35's took 40-50 ns a hit, a fifth of its readback).
-    block_instance: Vec<u32>,
+    /// segment holding its first key, so `decode` looks only at the
+    /// segments between a key's block and the next. A binary search over
+    /// all 885 of m35's instances took 40-50 ns a hit, a fifth of its
+    /// readback; one over the instances of a block and then the
+    /// geometries of its mesh (two blocks per instance) cost truck's
+    /// Python call at 512x512 1.6 ms of its host work, on all cores.
+    block_segment: Vec<u32>,
     block_shift: u32,
 }
+
+/// Blocks per segment, enough that most blocks lie within one (a million
+/// random keys of m35's triangles, 885 instances, by a throwaway probe:
+/// 10.3 ns a decode with two blocks per instance, 11.6 with one block per
+/// segment, 3.7 with 16, 2.6 with 64), and at most MOST_BLOCKS blocks
+/// (4 MiB of table) however many segments.
+const BLOCKS_PER_SEGMENT: u64 = 64;
+const MOST_BLOCKS: u64 = 1 << 20;
+
+/// Segments in a block past which `decode` searches them by halves.
+const SCAN_SEGMENTS: usize = 8;
 
 impl KeyTable {
     /// `None` when the scene has 2^32 instanced triangles or more.
@@ -39,27 +57,30 @@ impl KeyTable {
             })
             .collect();
         let mut instance_first = Vec::with_capacity(scene.instances.len());
+        let (mut segment_first, mut segment_ids) = (Vec::new(), Vec::new());
         let mut at = 0u64;
-        for i in &scene.instances {
+        for (i, inst) in scene.instances.iter().enumerate() {
             instance_first.push(u32::try_from(at).ok()?);
-            at += scene.meshes[i.mesh]
-                .geometries
-                .iter()
-                .map(|g| g.triangles.len() as u64)
-                .sum::<u64>();
+            for (g, geom) in scene.meshes[inst.mesh].geometries.iter().enumerate() {
+                if !geom.triangles.is_empty() {
+                    segment_first.push(u32::try_from(at).ok()?);
+                    segment_ids.push((i as u32, g as u32));
+                }
+                at += geom.triangles.len() as u64;
+            }
         }
         // Every key and one past the last fit 32 bits.
         u32::try_from(at).ok()?;
-        // About two blocks per instance: most blocks lie within one.
-        let blocks_wanted = 2 * instance_first.len().max(1) as u64;
+        let blocks_wanted =
+            (BLOCKS_PER_SEGMENT * segment_first.len().max(1) as u64).min(MOST_BLOCKS);
         let mut block_shift = 0;
         while at >> block_shift > blocks_wanted {
             block_shift += 1;
         }
-        let block_instance = (0..=(at >> block_shift) + 1)
+        let block_segment = (0..=(at >> block_shift) + 1)
             .map(|b| {
                 last_at_or_before(
-                    &instance_first,
+                    &segment_first,
                     (b << block_shift).min(u32::MAX as u64) as u32,
                 ) as u32
             })
@@ -68,7 +89,9 @@ impl KeyTable {
             instance_first,
             instance_mesh: scene.instances.iter().map(|i| i.mesh as u32).collect(),
             geometry_first,
-            block_instance,
+            segment_first,
+            segment_ids,
+            block_segment,
             block_shift,
         })
     }
@@ -78,34 +101,29 @@ impl KeyTable {
         self.instance_first[inst as usize] + self.geometry_first[m][geom as usize] + prim
     }
 
-    /// (instance, geometry, primitive) of `key`.
+    /// (instance, geometry, primitive) of `key`, a key of this scene.
     #[inline]
     pub fn decode(&self, key: u32) -> (u32, u32, u32) {
-        // The last instance starting at or before the key (instances
-        // without triangles share their successor's first key): at or
-        // after the one holding the key's block's first key, at or before
-        // the one holding the next block's.
+        // The segment holding the key: at or after the one holding its
+        // block's first key, at or before the one holding the next
+        // block's; most blocks lie within one, and the rest span a few
+        // (searched in turn) unless small segments crowd them.
         let b = (key >> self.block_shift) as usize;
         let (lo, hi) = (
-            self.block_instance[b] as usize,
-            self.block_instance[b + 1] as usize,
+            self.block_segment[b] as usize,
+            self.block_segment[b + 1] as usize,
         );
-        // Most blocks lie within one instance, most meshes have one
-        // geometry: no search (a hit's decode was 11 ns on shells, one
-        // instance of one geometry, a tenth of its Python call's host time).
-        let i = if lo == hi {
-            lo
+        let s = if hi - lo <= SCAN_SEGMENTS {
+            let mut s = lo;
+            while s < hi && self.segment_first[s + 1] <= key {
+                s += 1;
+            }
+            s
         } else {
-            lo + last_at_or_before(&self.instance_first[lo..=hi], key)
+            lo + last_at_or_before(&self.segment_first[lo..=hi], key)
         };
-        let rest = key - self.instance_first[i];
-        let firsts = &self.geometry_first[self.instance_mesh[i] as usize];
-        let g = if firsts.len() == 1 {
-            0
-        } else {
-            last_at_or_before(firsts, rest)
-        };
-        (i as u32, g as u32, rest - firsts[g])
+        let (i, g) = self.segment_ids[s];
+        (i, g, key - self.segment_first[s])
     }
 }
 
@@ -166,6 +184,51 @@ mod tests {
                 }
             }
         }
-        assert!(keys.block_shift > 0 && keys.block_instance.len() > 4);
+        assert!(keys.block_shift > 0 && keys.block_segment.len() > 4);
+    }
+
+    /// Many one-triangle instances after a large one share a block (the
+    /// search by halves), and every key still decodes.
+    #[test]
+    fn crowded_blocks_decode_by_search() {
+        let tri = |n: usize| {
+            let vertices: Vec<[f32; 3]> = (0..n + 2)
+                .map(|i| [i as f32, (i % 2) as f32, 0.0])
+                .collect();
+            let triangles: Vec<[u32; 3]> = (0..n as u32).map(|i| [i, i + 1, i + 2]).collect();
+            Geometry::new(&vertices, &triangles).unwrap()
+        };
+        let meshes = vec![
+            Mesh {
+                name: "big".into(),
+                geometries: vec![tri(100_000)],
+            },
+            Mesh {
+                name: "one".into(),
+                geometries: vec![tri(1)],
+            },
+        ];
+        let instances = (0..51)
+            .map(|k| Instance {
+                name: format!("i{k}"),
+                mesh: (k > 0) as usize,
+                transform: glam::DAffine3::IDENTITY,
+            })
+            .collect();
+        let scene = Scene::new("crowded", meshes, instances).unwrap();
+        let keys = KeyTable::new(&scene).unwrap();
+        let crowded = keys
+            .block_segment
+            .windows(2)
+            .any(|w| (w[1] - w[0]) as usize > SCAN_SEGMENTS);
+        assert!(crowded, "no block holds more than {SCAN_SEGMENTS} segments");
+        for k in 0..100_050u32 {
+            let want = if k < 100_000 {
+                (0, 0, k)
+            } else {
+                (k - 99_999, 0, 0)
+            };
+            assert_eq!(keys.decode(k), want, "key {k}");
+        }
     }
 }
