@@ -138,18 +138,20 @@ mod tests {
     use super::*;
     use crate::scene::{Geometry, Instance, Mesh};
 
+    /// A strip of `n` triangles.
+    fn tri(n: usize) -> Geometry {
+        let vertices: Vec<[f32; 3]> = (0..n + 2)
+            .map(|i| [i as f32, (i % 2) as f32, 0.0])
+            .collect();
+        let triangles: Vec<[u32; 3]> = (0..n as u32).map(|i| [i, i + 1, i + 2]).collect();
+        Geometry::new(&vertices, &triangles).unwrap()
+    }
+
     /// Every key of a scene with instances of every size (none, one
     /// triangle, many; one mesh shared) decodes to the ids it was made
     /// from, and keys are dense and in order.
     #[test]
     fn every_key_decodes_to_its_ids() {
-        let tri = |n: usize| {
-            let vertices: Vec<[f32; 3]> = (0..n + 2)
-                .map(|i| [i as f32, (i % 2) as f32, 0.0])
-                .collect();
-            let triangles: Vec<[u32; 3]> = (0..n as u32).map(|i| [i, i + 1, i + 2]).collect();
-            Geometry::new(&vertices, &triangles).unwrap()
-        };
         let mesh = |name: &str, geometries| Mesh {
             name: name.into(),
             geometries,
@@ -191,13 +193,6 @@ mod tests {
     /// search by halves), and every key still decodes.
     #[test]
     fn crowded_blocks_decode_by_search() {
-        let tri = |n: usize| {
-            let vertices: Vec<[f32; 3]> = (0..n + 2)
-                .map(|i| [i as f32, (i % 2) as f32, 0.0])
-                .collect();
-            let triangles: Vec<[u32; 3]> = (0..n as u32).map(|i| [i, i + 1, i + 2]).collect();
-            Geometry::new(&vertices, &triangles).unwrap()
-        };
         let meshes = vec![
             Mesh {
                 name: "big".into(),
