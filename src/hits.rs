@@ -43,6 +43,55 @@ impl SortSimd {
     }
 }
 
+/// The ray of each hit of CSR `offsets` (ray r owns hits `offsets[r]..
+/// offsets[r + 1]`): r repeated by its hits, on all cores (numpy's `repeat`
+/// of the same took 0.8-0.9 ms of a Python call on truck at 512x512, on
+/// one). The offsets must start at 0 and never decrease; at most 2^32 rays.
+pub fn ray_ids(offsets: &[u64]) -> crate::Result<Vec<u32>> {
+    use crate::Error;
+    if offsets.first().is_some_and(|&s| s != 0) {
+        return Err(Error::Query(format!(
+            "ray offsets must start at 0, not {}",
+            offsets[0]
+        )));
+    }
+    if let Some(w) = offsets.windows(2).position(|w| w[1] < w[0]) {
+        return Err(Error::Query(format!(
+            "ray offsets must not decrease: {} then {} at {w}",
+            offsets[w],
+            offsets[w + 1]
+        )));
+    }
+    if offsets.len() > 1 << 32 {
+        return Err(Error::Limit(format!(
+            "{} rays: ray ids are 32-bit",
+            offsets.len() - 1
+        )));
+    }
+    let n = offsets.last().map_or(0, |&s| s);
+    let mut ids = Vec::new();
+    usize::try_from(n)
+        .ok()
+        .and_then(|n| ids.try_reserve_exact(n).ok().map(|_| n))
+        .map(|n| ids.resize(n, 0u32))
+        .ok_or_else(|| Error::Limit(format!("{n} hits: no room for their ray ids")))?;
+    use rayon::prelude::*;
+    const RUN: usize = 1 << 14;
+    ids.par_chunks_mut(RUN).enumerate().for_each(|(c, out)| {
+        let first = (c * RUN) as u64;
+        // The ray holding this run's first hit: the last that starts at
+        // or before it (empty rays before it start there too).
+        let mut r = offsets.partition_point(|&s| s <= first) - 1;
+        for (k, id) in out.iter_mut().enumerate() {
+            while offsets[r + 1] <= first + k as u64 {
+                r += 1;
+            }
+            *id = r as u32;
+        }
+    });
+    Ok(ids)
+}
+
 /// Rays' statistics per task in the passes over all of them.
 const STATS_RUN: usize = 1 << 13;
 
@@ -409,5 +458,27 @@ mod tests {
         l.max_hits = Some(MaxHits::N(4));
         assert!(l.overflowed_indices().is_empty());
         assert_eq!(l.overflowed_flags(), vec![false; n]);
+    }
+
+    /// Each hit's ray, with empty rays first, between and last, across
+    /// the parallel runs' boundaries; bad offsets are refused.
+    #[test]
+    fn ray_ids_repeat_each_ray_by_its_hits() {
+        let counts = [0u64, 3, 0, 0, 20_000, 1, 0, 17_000, 0];
+        let mut offsets = vec![0u64];
+        for c in counts {
+            offsets.push(offsets.last().unwrap() + c);
+        }
+        let want: Vec<u32> = counts
+            .iter()
+            .enumerate()
+            .flat_map(|(r, &c)| std::iter::repeat_n(r as u32, c as usize))
+            .collect();
+        assert_eq!(ray_ids(&offsets).unwrap(), want);
+        assert_eq!(ray_ids(&[0]).unwrap(), Vec::<u32>::new());
+        assert_eq!(ray_ids(&[]).unwrap(), Vec::<u32>::new());
+        assert!(ray_ids(&[1, 2]).is_err());
+        assert!(ray_ids(&[0, 2, 1]).is_err());
+        assert!(ray_ids(&[0, u64::MAX]).is_err());
     }
 }

@@ -745,9 +745,7 @@ fn to_dict<'py>(
 }
 
 /// The ray of each hit from CSR offsets (`Hits.ray_ids`): (H,) uint32,
-/// ray r repeated `splits[r + 1] - splits[r]` times, on all cores (numpy's
-/// `repeat` was 0.8 ms of a 35 ms `list_intersections` on truck at
-/// 512x512, on one).
+/// on all cores ([`multihit::hits::ray_ids`]).
 #[pyfunction]
 fn ray_ids<'py>(
     py: Python<'py>,
@@ -756,41 +754,16 @@ fn ray_ids<'py>(
     let splits = splits
         .as_slice()
         .map_err(|_| PyValueError::new_err("ray_splits must be C-contiguous"))?;
-    let ids = ids_of_splits(splits).map_err(PyValueError::new_err)?;
+    if let Some(at) = splits.iter().position(|&s| s < 0) {
+        return Err(PyValueError::new_err(format!(
+            "ray_splits must not be negative: {} at {at}",
+            splits[at]
+        )));
+    }
+    let offsets: &[u64] = bytemuck::cast_slice(splits);
+    // With the interpreter held: the array stays as it is meanwhile.
+    let ids = multihit::hits::ray_ids(offsets).map_err(py_err)?;
     Ok(ids.into_pyarray(py))
-}
-
-/// `ray_ids`' work: offsets from 0, never decreasing, at most 2^32 rays.
-fn ids_of_splits(splits: &[i64]) -> Result<Vec<u32>, String> {
-    if splits.first().is_some_and(|&s| s != 0) {
-        return Err(format!("ray_splits must start at 0, not {}", splits[0]));
-    }
-    if let Some(w) = splits.windows(2).position(|w| w[1] < w[0]) {
-        return Err(format!(
-            "ray_splits must not decrease: {} then {} at {w}",
-            splits[w],
-            splits[w + 1]
-        ));
-    }
-    if splits.len() > 1 << 32 {
-        return Err(format!("{} rays: at most 2^32", splits.len() - 1));
-    }
-    let n = splits.last().map_or(0, |&s| s as usize);
-    const RUN: usize = 1 << 14;
-    let mut ids = vec![0u32; n];
-    ids.par_chunks_mut(RUN).enumerate().for_each(|(c, out)| {
-        let first = (c * RUN) as i64;
-        // The ray holding this run's first hit: the last that starts at
-        // or before it (empty rays before it start there too).
-        let mut r = splits.partition_point(|&s| s <= first) - 1;
-        for (k, id) in out.iter_mut().enumerate() {
-            while splits[r + 1] <= first + k as i64 {
-                r += 1;
-            }
-            *id = r as u32;
-        }
-    });
-    Ok(ids)
 }
 
 #[pymodule]
@@ -799,30 +772,4 @@ fn _multihit(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Tracer>()?;
     m.add_function(wrap_pyfunction!(ray_ids, m)?)?;
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::ids_of_splits;
-
-    /// Each hit's ray, with empty rays first, between and last, across
-    /// the runs' boundaries; bad offsets are refused.
-    #[test]
-    fn ray_ids_repeat_each_ray_by_its_hits() {
-        let counts = [0usize, 3, 0, 0, 20_000, 1, 0, 17_000, 0];
-        let mut splits = vec![0i64];
-        for c in counts {
-            splits.push(splits.last().unwrap() + c as i64);
-        }
-        let want: Vec<u32> = counts
-            .iter()
-            .enumerate()
-            .flat_map(|(r, &c)| std::iter::repeat_n(r as u32, c))
-            .collect();
-        assert_eq!(ids_of_splits(&splits).unwrap(), want);
-        assert_eq!(ids_of_splits(&[0]).unwrap(), Vec::<u32>::new());
-        assert_eq!(ids_of_splits(&[]).unwrap(), Vec::<u32>::new());
-        assert!(ids_of_splits(&[1, 2]).is_err());
-        assert!(ids_of_splits(&[0, 2, 1]).is_err());
-    }
 }

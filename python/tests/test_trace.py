@@ -105,6 +105,8 @@ def test_open3d_shaped_drop_ins():
     assert np.array_equal(li["ray_ids"], np.repeat(np.arange(len(splits) - 1), np.diff(splits)))
     with pytest.raises(ValueError, match="must not decrease"):
         multihit._multihit.ray_ids(np.array([0, 3, 2], np.int64))
+    with pytest.raises(ValueError, match="must not be negative"):
+        multihit._multihit.ray_ids(np.array([0, -1], np.int64))
     c = t.count_intersections(rays)
     assert c.shape == (10, 10) and c.dtype == np.int32 and c.sum() == len(li["t_hit"])
     first = t.cast_rays(rays)
