@@ -61,7 +61,13 @@ bool hit_triangle(vec3 org, vec3 dir, uvec3 k, vec3 s, vec3 v0, vec3 v1, vec3 v2
     float u = cx * by - cy * bx;
     float v = ax * cy - ay * cx;
     float w = bx * ay - by * ax;
-    if ((u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0)) return false;
+    // Signs differ: some edge function below zero and some above. Written
+    // as box_min/box_max, not `u < 0.0 || v < 0.0 || ...`, which NIR turns
+    // into NaN-safe fmin/fmax (three instructions each on lavapipe; a NaN
+    // here makes det and t NaN, a miss either way): `scripts/
+    // kernel-instructions.sh` m35 256x256 packets, all hits, 141.35 ->
+    // 139.47 M; truck -1.2 %, shells -1.9 %, lanes -0.5 %.
+    if (box_min(box_min(u, v), w) < 0.0 && box_max(box_max(u, v), w) > 0.0) return false;
     float det = u + v + w;
     if (det == 0.0) return false;
     float tt = (u * a[k.z] + v * b[k.z] + w * c[k.z]) * s.z;
