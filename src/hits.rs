@@ -68,13 +68,12 @@ pub fn ray_ids(offsets: &[u64]) -> crate::Result<Vec<u32>> {
             offsets.len() - 1
         )));
     }
-    let n = offsets.last().map_or(0, |&s| s);
+    let total = offsets.last().map_or(0, |&s| s);
+    let no_room = || Error::Limit(format!("{total} hits: no room for their ray ids"));
+    let n = usize::try_from(total).map_err(|_| no_room())?;
     let mut ids = Vec::new();
-    usize::try_from(n)
-        .ok()
-        .and_then(|n| ids.try_reserve_exact(n).ok().map(|_| n))
-        .map(|n| ids.resize(n, 0u32))
-        .ok_or_else(|| Error::Limit(format!("{n} hits: no room for their ray ids")))?;
+    ids.try_reserve_exact(n).map_err(|_| no_room())?;
+    ids.resize(n, 0u32);
     use rayon::prelude::*;
     const RUN: usize = 1 << 14;
     ids.par_chunks_mut(RUN).enumerate().for_each(|(c, out)| {
