@@ -103,7 +103,7 @@ def main():
         try:
             import open3d as o3d
         except ImportError:  # pragma: no cover - the benchmark needs its peer
-            sys.exit("bench: Open3D is not installed (pip install open3d), or pass --no-open3d")
+            sys.exit("bench: Open3D is not installed (pip install open3d, or open3d-cpu), or pass --no-open3d")
     specs = a.scene or [f"builtin:{n}" for n in ["m35", "ktank", "truck", "tank_car", "havoc"]]
     rows = []
     print(f"{a.res}x{a.res} camera rays, wall-clock ms per call (median of {a.repeat} warm calls; "
