@@ -297,15 +297,15 @@ fn rays_of(
     image: Option<(u32, u32)>,
 ) -> PyResult<Rays> {
     let v = rows(a, 6, "rays")?;
-    let list: Vec<Ray> = v
-        .par_chunks_exact(6)
-        .map(|c| Ray {
+    let list = par_fill(v.len() / 6, |i| {
+        let c = &v[6 * i..6 * i + 6];
+        Ray {
             origin: [c[0], c[1], c[2]],
             tmin,
             dir: [c[3], c[4], c[5]],
             tmax,
-        })
-        .collect();
+        }
+    });
     let mut rays = Rays {
         rays: list,
         image: None,
@@ -316,6 +316,27 @@ fn rays_of(
         }
     }
     Ok(rays)
+}
+
+/// `f(0), .., f(n - 1)` on all cores in runs, written straight into the
+/// vector's uninitialised room: rayon's `collect` of a per-element
+/// parallel iterator split the work element by element (512x512 rays
+/// from numpy: 1.7 ms that way, 0.46 in runs, 0.68 on one core).
+fn par_fill<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    const RUN: usize = 1 << 14;
+    let mut out = Vec::with_capacity(n);
+    out.spare_capacity_mut()[..n]
+        .par_chunks_mut(RUN)
+        .enumerate()
+        .for_each(|(k, run)| {
+            for (j, x) in run.iter_mut().enumerate() {
+                x.write(f(k * RUN + j));
+            }
+        });
+    // SAFETY: the runs cover the first n uninitialised elements, and each
+    // element of each run was written above.
+    unsafe { out.set_len(n) };
+    out
 }
 
 /// `rays_of` over [0, inf), validated (NaN, zero directions).
@@ -705,11 +726,8 @@ fn to_dict<'py>(
         uv,
     } = columns(&hits.hits, barycentrics);
     let n = hits.hits.len();
-    let counts: Vec<u32> = hits
-        .offsets
-        .par_windows(2)
-        .map(|w| (w[1] - w[0]) as u32)
-        .collect();
+    let o = &hits.offsets;
+    let counts = par_fill(hits.len(), |r| (o[r + 1] - o[r]) as u32);
     let overflowed = hits.overflowed_flags();
     let d = PyDict::new(py);
     d.set_item("t_hit", t.into_pyarray(py))?;
