@@ -96,7 +96,7 @@ const STATS_RUN: usize = 1 << 13;
 
 /// Whether a ray with statistics `s` had more crossings than `capacity`
 /// slots (an all-hit trace; N-limited ones never overflow).
-fn stats_overflowed(s: &RayStats, capacity: u32) -> bool {
+pub(crate) fn stats_overflowed(s: &RayStats, capacity: u32) -> bool {
     s.found > capacity || s.flags & RAY_OVERFLOWED != 0
 }
 
@@ -110,6 +110,13 @@ pub struct HitList {
     /// Slots per ray the trace had.
     pub capacity: u32,
     pub max_hits: Option<MaxHits>,
+    /// [`overflowed_indices`](Self::overflowed_indices) as a readback of
+    /// an all-hit trace found them in its pass over the statistics, so the
+    /// tracer's second trace of those rays needs no scan of every ray's 40
+    /// bytes of statistics again (0.5-0.6 ms of a 60 ms call on m35 at
+    /// 512x512); that trace takes it. None where not collected; appending,
+    /// selecting and splicing drop it.
+    pub overflow_list: Option<Vec<usize>>,
 }
 
 impl HitList {
@@ -189,11 +196,13 @@ impl HitList {
             stats,
             capacity: self.capacity,
             max_hits: self.max_hits,
+            overflow_list: None,
         }
     }
 
     /// Appends the rays of `other` (a later tile of the same trace).
     pub fn append(&mut self, other: HitList) {
+        self.overflow_list = None;
         let base = self.hits.len() as u64;
         self.offsets
             .extend(other.offsets.iter().skip(1).map(|o| o + base));
@@ -207,6 +216,7 @@ impl HitList {
     /// place where none has fewer than before; otherwise a new list.
     pub(crate) fn spliced(mut self, redo: &HitList, over: &[usize], capacity: u32) -> Self {
         debug_assert_eq!(redo.len(), over.len());
+        self.overflow_list = None;
         self.capacity = capacity;
         self.max_hits = Some(MaxHits::All);
         let grows = over
@@ -271,6 +281,7 @@ impl HitList {
             stats: self.stats.clone(),
             capacity: self.capacity,
             max_hits: self.max_hits,
+            overflow_list: None,
         };
         out.offsets.push(0);
         let mut r = 0;
@@ -316,6 +327,7 @@ impl HitList {
             stats,
             capacity,
             max_hits,
+            overflow_list: None,
         }
     }
 }

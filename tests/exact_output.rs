@@ -153,6 +153,34 @@ fn trace_complete_retraces_only_the_rays_that_overflowed() {
     assert_validation_silent(&ctx);
 }
 
+/// The overflowed rays a readback collects (`HitList::overflow_list`, what
+/// `trace_complete` traces again) are the ones a scan of every ray's
+/// statistics finds, in one launch and in launches read into one list.
+#[test]
+fn readbacks_list_the_rays_that_overflowed() {
+    let ctx = ctx();
+    let scene = Scene::load("builtin:sheets").unwrap();
+    let mut tracer = Tracer::new(&ctx, &scene).unwrap();
+    let rays = Rays::camera(&scene.camera, 16, 16).unwrap();
+    let q = Query {
+        capacity: 4,
+        ..Query::default()
+    };
+    let one = tracer.trace(&rays, &q).unwrap();
+    // Three image rows' slots a launch: six launches.
+    tracer.set_memory_budget(3 * 16 * q.slots_per_ray() as u64 * q.record_size());
+    let tiled = tracer.trace(&rays, &q).unwrap();
+    for list in [&one, &tiled] {
+        let scanned = list.overflowed_indices();
+        assert!(!scanned.is_empty());
+        assert_eq!(list.overflow_list.as_ref(), Some(&scanned));
+    }
+    // N-limited traces never overflow and collect nothing.
+    let closest = tracer.trace(&rays, &Query::closest(2)).unwrap();
+    assert_eq!(closest.overflow_list, None);
+    assert_validation_silent(&ctx);
+}
+
 /// `--max-hits all` without a cap (the CLI's default): per-ray slots from a
 /// sample of the rays, tiles each completed by tracing their overflowed
 /// rays again. Bit for bit what one buffer large enough for every ray

@@ -161,12 +161,20 @@ fn unpack_hits(
     out.stats.reserve(n_rays);
     // The statistics are read once: at 40 bytes a ray they outweigh the
     // hits on scenes with few hits per ray.
-    let (totals, past): (Vec<u64>, Vec<u64>) = out.stats.spare_capacity_mut()[..n_rays]
+    // The rays past their slots too, for the trace again (the list's
+    // `overflow_list`), where the rays before them were collected so at
+    // the same capacity.
+    let collect = retraced
+        && (ray0 == 0
+            || (out.overflow_list.is_some()
+                && out.capacity == cap
+                && out.max_hits == Some(q.max_hits)));
+    let chunks: Vec<(u64, u64, Vec<usize>)> = out.stats.spare_capacity_mut()[..n_rays]
         .par_chunks_mut(CHUNK)
         .zip(out.offsets[ray0 + 1..].par_chunks_mut(CHUNK))
         .enumerate()
         .map(|(k, (ray_stats, sums))| {
-            let (mut at, mut past) = (0, 0);
+            let (mut at, mut past, mut over) = (0, 0, Vec::new());
             for (j, (s, sum)) in ray_stats.iter_mut().zip(sums.iter_mut()).enumerate() {
                 let ray = k * CHUNK + j;
                 let mut st: RayStats =
@@ -189,12 +197,28 @@ fn unpack_hits(
                 if retraced {
                     past += st.found.saturating_sub(kept) as u64;
                 }
+                if collect && crate::hits::stats_overflowed(&st, cap) {
+                    over.push(ray0 + ray);
+                }
                 s.write(st);
                 *sum = at;
             }
-            (at, past)
+            (at, past, over)
         })
-        .unzip();
+        .collect();
+    let totals: Vec<u64> = chunks.iter().map(|c| c.0).collect();
+    let past: u64 = chunks.iter().map(|c| c.1).sum();
+    let mut hint = match (collect, ray0) {
+        (false, _) => None,
+        (true, 0) => Some(Vec::new()),
+        (true, _) => out.overflow_list.take(),
+    };
+    if let Some(h) = hint.as_mut() {
+        for (_, _, over) in &chunks {
+            h.extend_from_slice(over);
+        }
+    }
+    out.overflow_list = hint;
     let total: u64 = totals.iter().sum();
     out.hits.reserve(total as usize);
     // Room for the overflowed rays' hits when they are traced again, so
@@ -202,9 +226,7 @@ fn unpack_hits(
     // (the list grown then was a copy of every hit: 0.8 ms of 1.4 on truck
     // at 512x512). A bound, not a need: where it cannot be had, the
     // splice grows the list.
-    let _ = out
-        .hits
-        .try_reserve((total + past.iter().sum::<u64>()) as usize);
+    let _ = out.hits.try_reserve((total + past) as usize);
     let mut parts = Vec::with_capacity(totals.len());
     let mut hits_left = &mut out.hits.spare_capacity_mut()[..total as usize];
     let mut base = hit0;

@@ -39,12 +39,16 @@ impl Tracer {
     fn complete(
         &self,
         rays: &[crate::Ray],
-        hits: HitList,
+        mut hits: HitList,
         query: &Query,
     ) -> Result<(HitList, usize, PassTimes)> {
-        // On all cores: a pass over every ray's 40-byte statistics (1 ms
-        // of a 60 ms call on truck at 512x512, on one).
-        let over = hits.overflowed_indices();
+        // As the readback found them, else a pass over every ray's
+        // 40-byte statistics (on all cores).
+        let over = match hits.overflow_list.take() {
+            Some(over) => over,
+            None => hits.overflowed_indices(),
+        };
+        debug_assert_eq!(over, hits.overflowed_indices());
         if over.is_empty() {
             let capacity = hits.capacity;
             return Ok((
