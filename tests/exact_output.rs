@@ -155,7 +155,8 @@ fn trace_complete_retraces_only_the_rays_that_overflowed() {
 
 /// The overflowed rays a readback collects (`HitList::overflow_list`, what
 /// `trace_complete` traces again) are the ones a scan of every ray's
-/// statistics finds, in one launch and in launches read into one list.
+/// statistics finds, in one launch, in launches read into one list and
+/// after the second trace.
 #[test]
 fn readbacks_list_the_rays_that_overflowed() {
     let ctx = ctx();
@@ -175,6 +176,10 @@ fn readbacks_list_the_rays_that_overflowed() {
         assert!(!scanned.is_empty());
         assert_eq!(list.overflow_list.as_ref(), Some(&scanned));
     }
+    // After the second trace: the rays that still overflow (none).
+    let (complete, redone) = tracer.trace_complete(&rays, &q).unwrap();
+    assert!(redone > 0);
+    assert_eq!(complete.overflow_list, Some(complete.overflowed_indices()));
     // N-limited traces never overflow and collect nothing.
     let closest = tracer.trace(&rays, &Query::closest(2)).unwrap();
     assert_eq!(closest.overflow_list, None);

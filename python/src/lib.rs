@@ -728,7 +728,18 @@ fn to_dict<'py>(
     let n = hits.hits.len();
     let o = &hits.offsets;
     let counts = par_fill(hits.len(), |r| (o[r + 1] - o[r]) as u32);
-    let overflowed = hits.overflowed_flags();
+    // As the readback (and the second trace) found them, where it did:
+    // a scan of every ray's 40 bytes of statistics otherwise.
+    let overflowed = match &hits.overflow_list {
+        Some(over) if hits.max_hits == Some(MaxHits::All) => {
+            let mut flags = vec![false; hits.len()];
+            for &r in over {
+                flags[r] = true;
+            }
+            flags
+        }
+        _ => hits.overflowed_flags(),
+    };
     let d = PyDict::new(py);
     d.set_item("t_hit", t.into_pyarray(py))?;
     d.set_item("instance_ids", inst.into_pyarray(py))?;

@@ -51,11 +51,9 @@ impl Tracer {
         debug_assert_eq!(over, hits.overflowed_indices());
         if over.is_empty() {
             let capacity = hits.capacity;
-            return Ok((
-                HitList::spliced(hits, &HitList::default(), &[], capacity),
-                0,
-                PassTimes::default(),
-            ));
+            let mut out = HitList::spliced(hits, &HitList::default(), &[], capacity);
+            out.overflow_list = Some(Vec::new());
+            return Ok((out, 0, PassTimes::default()));
         }
         let most = over.iter().map(|&i| hits.stats[i].found).max().unwrap_or(0);
         let again = Query {
@@ -76,7 +74,12 @@ impl Tracer {
         for t in &times {
             redo_times.add(t);
         }
-        let out = HitList::spliced(hits, &redo, &over, again.capacity);
+        let mut out = HitList::spliced(hits, &redo, &over, again.capacity);
+        // The others fit the first trace's slots, so fit these too.
+        out.overflow_list = redo
+            .overflow_list
+            .as_ref()
+            .map(|l| l.iter().map(|&k| over[k]).collect());
         Ok((out, over.len(), redo_times))
     }
 
