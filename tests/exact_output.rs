@@ -315,3 +315,57 @@ fn uncapped_hit_slots_stay_within_twice_the_hits() {
     }
     assert_validation_silent(&ctx);
 }
+
+/// `trace_uncapped` checks each launch's rays as it uploads them (and the
+/// sample's): whichever holds a bad ray, the error names the first bad one
+/// by its index among all the rays.
+#[test]
+fn uncapped_traces_name_the_first_bad_ray() {
+    let ctx = ctx();
+    let scene = Scene::load("builtin:grid").unwrap();
+    let mut tracer = Tracer::new(&ctx, &scene).unwrap();
+    // 25,600 rays: a sample, then launches of about 4000 (the memory
+    // budget's), so that bad rays lie in several.
+    let good = Rays::camera(&scene.camera, 160, 160).unwrap();
+    let q = Query::default();
+    let slots = tracer.sample_for_trace(&good, &q).unwrap().capacity as u64;
+    tracer.set_memory_budget(4000 * slots * q.record_size());
+    let mut launches = 0;
+    tracer
+        .trace_tiles(
+            &good,
+            &Query {
+                capacity: slots as u32,
+                ..q.clone()
+            },
+            |_, _| {
+                launches += 1;
+                Ok(())
+            },
+        )
+        .unwrap();
+    assert!(launches >= 6, "{launches} launches");
+    assert!(tracer.trace_uncapped(&good, &q).is_ok());
+    for bad in [[300, 20_000], [9_000, 24_000], [20_000, 25_599]] {
+        let mut rays = good.clone();
+        for &b in &bad {
+            rays.rays[b].dir[1] = f32::NAN;
+        }
+        let err = tracer
+            .trace_uncapped(&rays, &Query::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains(&format!("ray {} is not finite", bad[0])),
+            "{bad:?}: {err}"
+        );
+    }
+    let mut rays = good.clone();
+    rays.rays[12_345].dir = [0.0; 3];
+    let err = tracer.trace_uncapped(&rays, &Query::default()).unwrap_err();
+    assert!(
+        err.to_string().contains("ray 12345 has a zero direction"),
+        "{err}"
+    );
+    assert_validation_silent(&ctx);
+}
