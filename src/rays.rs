@@ -209,8 +209,9 @@ impl Rays {
 
 /// Blocks `packet_spread` samples: a median needs no more, and each block
 /// far from the last is a few cache misses (4096 of them were 1 ms of a
-/// 60 ms Python call on truck at 512x512, on one core).
-const SPREAD_BLOCKS: usize = 1024;
+/// 60 ms Python call on truck at 512x512, on one core; 1024 were 0.26-0.43
+/// ms of one on m35).
+const SPREAD_BLOCKS: usize = 256;
 
 /// Consecutive rays of a [`Rays`], borrowed: one launch's tile, uploaded
 /// without a copy of its own (m35 at 1024x1024: 32 MB copied less).
