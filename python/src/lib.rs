@@ -667,27 +667,36 @@ fn columns(hits: &[multihit::Hit], barycentrics: bool) -> Columns {
         Vec::<u32>::with_capacity(n),
         Vec::<f32>::with_capacity(uv_n),
     );
+    // Each run's barycentrics right after its other fields, while its hits
+    // are in cache (a second pass over all the hits read them from memory
+    // again); without them, an empty run for each.
+    let runs = n.div_ceil(RUN);
+    let uv_runs: Vec<&mut [std::mem::MaybeUninit<f32>]> = if barycentrics {
+        uv.spare_capacity_mut()[..uv_n]
+            .chunks_mut(2 * RUN)
+            .collect()
+    } else {
+        (0..runs).map(|_| &mut [][..]).collect()
+    };
     t.spare_capacity_mut()[..n]
         .par_chunks_mut(RUN)
         .zip(inst.spare_capacity_mut()[..n].par_chunks_mut(RUN))
         .zip(geom.spare_capacity_mut()[..n].par_chunks_mut(RUN))
         .zip(prim.spare_capacity_mut()[..n].par_chunks_mut(RUN))
+        .zip(uv_runs)
         .zip(hits.par_chunks(RUN))
-        .for_each(|((((t, inst), geom), prim), hs)| {
+        .for_each(|(((((t, inst), geom), prim), uv), hs)| {
             for (k, h) in hs.iter().enumerate() {
                 t[k].write(h.t);
                 inst[k].write(h.inst);
                 geom[k].write(h.geom);
                 prim[k].write(h.prim);
             }
-        });
-    uv.spare_capacity_mut()[..uv_n]
-        .par_chunks_mut(2 * RUN)
-        .zip(hits.par_chunks(RUN))
-        .for_each(|(uv, hs)| {
-            for (k, h) in hs.iter().enumerate() {
-                uv[2 * k].write(h.bary[0]);
-                uv[2 * k + 1].write(h.bary[1]);
+            if !uv.is_empty() {
+                for (k, h) in hs.iter().enumerate() {
+                    uv[2 * k].write(h.bary[0]);
+                    uv[2 * k + 1].write(h.bary[1]);
+                }
             }
         });
     // SAFETY: the chunks of each array's first n (uv: 2n, or none without
