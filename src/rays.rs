@@ -190,7 +190,6 @@ impl Rays {
         RaySpan {
             rays: &self.rays,
             image: self.image,
-            first: 0,
         }
     }
 
@@ -202,7 +201,6 @@ impl Rays {
             image: self
                 .image
                 .map(|(w, _)| (w, ((end - start) as u32).div_ceil(w))),
-            first: start,
         }
     }
 }
@@ -219,8 +217,6 @@ const SPREAD_BLOCKS: usize = 256;
 pub(crate) struct RaySpan<'a> {
     pub rays: &'a [Ray],
     pub image: Option<(u32, u32)>,
-    /// The index of its first ray among all the rays, as errors name it.
-    pub first: usize,
 }
 
 impl RaySpan<'_> {
@@ -230,22 +226,6 @@ impl RaySpan<'_> {
 
     pub fn is_empty(&self) -> bool {
         self.rays.is_empty()
-    }
-
-    /// Copies the rays into `dst` (their bytes), checked as
-    /// [`Rays::validate`] checks them (and named by their index among all
-    /// the rays) run by run as they go: an upload that validates, where a
-    /// pass of its own over 512x512 rays was 0.5-0.7 ms of a 60 ms call.
-    pub fn copy_checked(&self, dst: &mut [u8]) -> Result<()> {
-        const RUN: usize = 1024;
-        const SIZE: usize = std::mem::size_of::<Ray>();
-        for (k, run) in self.rays.chunks(RUN).enumerate() {
-            if run.iter().any(|r| !plausible(r)) {
-                return first_problem(run, self.first + k * RUN);
-            }
-            dst[k * RUN * SIZE..][..run.len() * SIZE].copy_from_slice(bytemuck::cast_slice(run));
-        }
-        Ok(())
     }
 
     /// [`Rays::packet_spread`] of these rays.
@@ -326,7 +306,15 @@ impl Rays {
             .par_chunks(RUN)
             .position_first(|run| run.iter().any(|r| !plausible(r)));
         let Some(run) = bad else { return Ok(()) };
-        first_problem(&self.rays[run * RUN..], run * RUN)
+        let first = run * RUN;
+        match self.rays[first..]
+            .iter()
+            .enumerate()
+            .find_map(|(k, r)| problem(first + k, r))
+        {
+            Some(m) => Err(Error::Rays(m)),
+            None => Ok(()),
+        }
     }
 
     /// Reads a ray file: binary `RAY1` by magic, otherwise CSV.
@@ -436,19 +424,6 @@ fn plausible(r: &Ray) -> bool {
         && r.dir != [0.0; 3]
         && r.tmin >= 0.0
         && r.tmax >= r.tmin
-}
-
-/// The error naming the first of `rays` (the first at index `first`)
-/// that `validate` rejects; Ok where none is.
-fn first_problem(rays: &[Ray], first: usize) -> Result<()> {
-    match rays
-        .iter()
-        .enumerate()
-        .find_map(|(k, r)| problem(first + k, r))
-    {
-        Some(m) => Err(Error::Rays(m)),
-        None => Ok(()),
-    }
 }
 
 fn problem(i: usize, r: &Ray) -> Option<String> {

@@ -316,9 +316,9 @@ fn uncapped_hit_slots_stay_within_twice_the_hits() {
     assert_validation_silent(&ctx);
 }
 
-/// `trace_uncapped` checks each launch's rays as it uploads them (and the
-/// sample's): whichever holds a bad ray, the error names the first bad one
-/// by its index among all the rays.
+/// `trace_uncapped` samples the rays and traces them in several launches:
+/// wherever the bad rays lie (in the sample or not, in one launch or
+/// another), the error names the first by its index among all the rays.
 #[test]
 fn uncapped_traces_name_the_first_bad_ray() {
     let ctx = ctx();

@@ -3,25 +3,23 @@
 use super::*;
 
 impl GpuRays {
-    /// Uploads `rays` into a device buffer owned by the result; fails as
-    /// [`Rays::validate`] does on rays it rejects.
+    /// Uploads `rays` into a device buffer owned by the result.
     pub fn upload(ctx: &Arc<Context>, rays: &Rays) -> Result<Self> {
-        Self::upload_checked(ctx, rays.span(), true)
+        rays.validate()?;
+        Self::upload_validated(ctx, rays.span(), true)
     }
 
-    /// `upload` of a span of the rays, each checked on the way in (the
-    /// first it rejects named by its index among all of them); their
-    /// packet spread (what `Traversal::Auto` decides by) only when
-    /// `spread`.
-    pub(super) fn upload_checked(ctx: &Arc<Context>, rays: RaySpan, spread: bool) -> Result<Self> {
+    /// `upload` of rays the caller has validated; their packet spread
+    /// (what `Traversal::Auto` decides by) only when `spread`.
+    pub(super) fn upload_validated(
+        ctx: &Arc<Context>,
+        rays: RaySpan,
+        spread: bool,
+    ) -> Result<Self> {
         if rays.is_empty() {
             return Err(Error::Rays("no rays to upload".into()));
         }
-        let bytes = std::mem::size_of_val(rays.rays) as u64;
-        let buffer =
-            Buffer::upload_filled(ctx, "rays", bytes, vk::BufferUsageFlags::empty(), |m| {
-                rays.copy_checked(m)
-            })?;
+        let buffer = Buffer::upload(ctx, "rays", rays.rays, vk::BufferUsageFlags::empty())?;
         let launch_width = launch_width(rays.len(), rays.image.map(|i| i.0));
         Ok(Self {
             address: buffer.address(),

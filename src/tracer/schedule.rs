@@ -165,11 +165,10 @@ impl Tracer {
         rays: &Rays,
         query: &Query,
     ) -> Result<(HitList, Query, usize, PassTimes)> {
-        // The rays are checked as each launch uploads them, in ray order,
-        // so the first one rejected is the one named (a pass over them all
-        // first was 0.5-0.7 ms of a 60 ms call on m35 at 512x512); the
-        // sample names the rays it rejects by their index in the rays.
+        // Checked once, before the sample (whose error would name a ray by
+        // its index in the sample).
         query.validate()?;
+        rays.validate()?;
         // One kernel for the sample and the trace, chosen once.
         let query = &Query {
             traversal: self.traversal_for(rays, query)?,
@@ -296,12 +295,7 @@ impl Tracer {
             traversal: self.traversal_for(rays, query)?,
             ..query.clone()
         };
-        let hits = match self.trace(&sample, &probe) {
-            // Named by its index in the sample: the first of all the rays
-            // that is rejected instead (the sample's is one of them).
-            Err(e @ Error::Rays(_)) => return Err(rays.validate().err().unwrap_or(e)),
-            other => other?,
-        };
+        let hits = self.trace(&sample, &probe)?;
         let mut found: Vec<u32> = hits.stats.iter().map(|s| s.found).collect();
         found.sort_unstable();
         let capacity = pick(&found).clamp(1, crate::query::MAX_SLOTS_PER_RAY);
@@ -552,9 +546,9 @@ impl Tracer {
         if rays.is_empty() {
             return Ok(vec![]);
         }
-        // Checked on the way in (`trace_uncapped` checks its rays only so);
-        // the spread only where the kernel is still to be chosen by it.
-        let gpu_rays = GpuRays::upload_checked(&self.ctx, rays, needs_spread(query))?;
+        // Validated by the public entry points; the spread only where the
+        // kernel is still to be chosen by it.
+        let gpu_rays = GpuRays::upload_validated(&self.ctx, rays, needs_spread(query))?;
         if query.output == Output::Exact {
             return self.run_exact(&gpu_rays, query, warmup, frames, list);
         }
@@ -656,9 +650,9 @@ impl Tracer {
     /// Uploads `rays` and submits their fixed-capacity trace without
     /// waiting for it.
     fn launch(&self, rays: RaySpan, query: &Query) -> Result<InFlight<'_>> {
-        // Checked on the way in (`trace_uncapped` checks its rays only so);
-        // the spread only where the kernel is still to be chosen by it.
-        let gpu_rays = GpuRays::upload_checked(&self.ctx, rays, needs_spread(query))?;
+        // Validated by the public entry points; the spread only where the
+        // kernel is still to be chosen by it.
+        let gpu_rays = GpuRays::upload_validated(&self.ctx, rays, needs_spread(query))?;
         let out = GpuHits::new(self, &gpu_rays, query)?;
         let timestamps = Timestamps::new(&self.ctx, 4)?;
         let ((), submitted) = self.ctx.submit("tracing", |cmd| {

@@ -118,42 +118,24 @@ impl Buffer {
         usage: vk::BufferUsageFlags,
     ) -> Result<Self> {
         let bytes: &[u8] = bytemuck::cast_slice(data);
-        Self::upload_filled(ctx, name, bytes.len() as u64, usage, |m| {
-            m.copy_from_slice(bytes);
-            Ok(())
-        })
-    }
-
-    /// A device-local buffer of `size` bytes that `fill` writes (where it
-    /// lies when host-visible, else into a staging copy): data made or
-    /// checked on the way in takes no copy of its own. `fill`'s error is
-    /// returned as it is.
-    pub fn upload_filled(
-        ctx: &Arc<Context>,
-        name: &str,
-        size: u64,
-        usage: vk::BufferUsageFlags,
-        fill: impl FnOnce(&mut [u8]) -> Result<()>,
-    ) -> Result<Self> {
-        let mut b = Self::new(ctx, name, size, usage, MemoryLocation::GpuOnly)?;
-        let not_mapped = || Error::Query("staging buffer is not host-visible".into());
-        if let Some(m) = b.mapped_mut() {
-            fill(&mut m[..size as usize])?;
+        let mut b = Self::new(
+            ctx,
+            name,
+            bytes.len() as u64,
+            usage,
+            MemoryLocation::GpuOnly,
+        )?;
+        if b.mapped().is_some() {
+            b.write(0, bytes)?;
             return Ok(b);
         }
-        let mut staging = Self::new(
-            ctx,
-            "upload staging",
-            size,
-            vk::BufferUsageFlags::empty(),
-            MemoryLocation::CpuToGpu,
-        )?;
-        fill(&mut staging.mapped_mut().ok_or_else(not_mapped)?[..size as usize])?;
+        let staging =
+            Self::from_slice(ctx, "upload staging", bytes, vk::BufferUsageFlags::empty())?;
         ctx.submit_and_wait("uploading a buffer", |cmd| {
             let region = vk::BufferCopy {
                 src_offset: 0,
                 dst_offset: 0,
-                size: size.max(1),
+                size: bytes.len().max(1) as u64,
             };
             // SAFETY: both buffers are alive and large enough.
             unsafe {
@@ -178,14 +160,12 @@ impl Buffer {
         self.allocation.as_ref().and_then(|a| a.mapped_slice())
     }
 
-    fn mapped_mut(&mut self) -> Option<&mut [u8]> {
-        self.allocation.as_mut().and_then(|a| a.mapped_slice_mut())
-    }
-
     /// Writes bytes at `offset` into a host-visible buffer.
     pub fn write(&mut self, offset: usize, bytes: &[u8]) -> Result<()> {
         let slice = self
-            .mapped_mut()
+            .allocation
+            .as_mut()
+            .and_then(|a| a.mapped_slice_mut())
             .ok_or(Error::Query("buffer is not host-visible".into()))?;
         slice[offset..offset + bytes.len()].copy_from_slice(bytes);
         Ok(())
