@@ -4,7 +4,10 @@ bench-python``; ``--res`` and ``--scene`` to change them; ``--no-open3d``
 times multihit alone).
 
 Per scene, wall-clock ms per call, median of ``--repeat`` warm calls (with
-the minor page faults per warm call; the JSON rows add CPU ms per call):
+the minor page faults per warm call; the JSON rows add CPU ms per call).
+The warm calls of the two libraries alternate, one of each per round, so a
+machine whose speed drifts over seconds (a shared one) slows both alike;
+``ratio`` is the median of the rounds' own ratios:
 multihit ``Tracer.list_intersections`` (hits sorted per ray) and Open3D
 ``RaycastingScene.list_intersections`` as it comes (unsorted) and followed by
 the per-ray sort a user needs (numpy ``lexsort`` by ray, then t); and each
@@ -59,27 +62,38 @@ def usage():
     return u.ru_minflt, (u.ru_utime + u.ru_stime) * 1e3
 
 
+def rounds(fs, repeat, drop=False):
+    """Per function of ``fs``, what ``timed`` returns, the calls made in
+    rounds of one call of each in turn; and each function's wall ms per
+    round (for ratios within a round)."""
+    last = [None] * len(fs)
+    stats = [([], [], []) for _ in fs]
+    for _ in range(repeat):
+        for k, f in enumerate(fs):
+            if drop:
+                last[k] = None
+            u0 = usage()
+            t0 = time.perf_counter()
+            last[k] = f()
+            ms = (time.perf_counter() - t0) * 1e3
+            u1 = usage()
+            stats[k][0].append(ms)
+            if u0 is not None:
+                stats[k][1].append(u1[0] - u0[0])
+                stats[k][2].append(u1[1] - u0[1])
+    med = statistics.median
+    out = [(med(w), last[k], med(fl) if fl else None, med(c) if c else None)
+           for k, (w, fl, c) in enumerate(stats)]
+    return out, [w for w, _, _ in stats]
+
+
 def timed(f, repeat, drop=False):
     """Median wall ms of ``repeat`` calls, the last result, and the median
     minor page faults and CPU ms (all threads) per call. ``drop``: each
     result is freed before the next call (a loop that uses a result and
     lets it go), else when the next one has returned (``r = f()`` in a
     loop): the allocator sees different heaps."""
-    out, faults, cpu = [], [], []
-    r = None
-    for _ in range(repeat):
-        if drop:
-            r = None
-        u0 = usage()
-        t0 = time.perf_counter()
-        r = f()
-        out.append((time.perf_counter() - t0) * 1e3)
-        u1 = usage()
-        if u0 is not None:
-            faults.append(u1[0] - u0[0])
-            cpu.append(u1[1] - u0[1])
-    med = statistics.median
-    return med(out), r, (med(faults) if faults else None), (med(cpu) if cpu else None)
+    return rounds([f], repeat, drop)[0][0]
 
 
 def main():
@@ -117,10 +131,10 @@ def main():
         tracer = multihit.Tracer(scene, backend=a.backend, bvh_cache=a.bvh_cache)
         first = tracer.list_intersections(rays)
         mh_first = (time.perf_counter() - t0) * 1e3
-        mh_warm, li, mh_faults, mh_cpu = timed(lambda: tracer.list_intersections(rays), a.repeat,
-                                               a.drop_results)
-        assert len(first["t_hit"]) == len(li["t_hit"])
         if a.no_open3d:
+            mh_warm, li, mh_faults, mh_cpu = timed(lambda: tracer.list_intersections(rays),
+                                                   a.repeat, a.drop_results)
+            assert len(first["t_hit"]) == len(li["t_hit"])
             rows.append({
                 "scene": spec,
                 "rays": int(np.prod(rays.shape[:-1])),
@@ -140,9 +154,15 @@ def main():
         rc = open3d_scene(scene)
         open3d_sorted(rc, rays_t)
         o3d_first = (time.perf_counter() - t0) * 1e3
-        o3d_warm, oli, _, _ = timed(lambda: open3d_sorted(rc, rays_t), a.repeat)
-        o3d_unsorted, _, o3d_faults, o3d_cpu = timed(lambda: rc.list_intersections(rays_t), a.repeat,
-                                                     a.drop_results)
+        (mh, o3u, o3s), per_round = rounds(
+            [lambda: tracer.list_intersections(rays), lambda: rc.list_intersections(rays_t),
+             lambda: open3d_sorted(rc, rays_t)], a.repeat, a.drop_results)
+        mh_warm, li, mh_faults, mh_cpu = mh
+        o3d_unsorted, _, o3d_faults, o3d_cpu = o3u
+        o3d_warm, oli, _, _ = o3s
+        assert len(first["t_hit"]) == len(li["t_hit"])
+        ratio = statistics.median(o / m for m, o in zip(per_round[0], per_round[1]))
+        ratio_sort = statistics.median(o / m for m, o in zip(per_round[0], per_round[2]))
         row = {
             "scene": spec,
             "rays": int(np.prod(rays.shape[:-1])),
@@ -151,7 +171,9 @@ def main():
             "multihit_ms": mh_warm,
             "open3d_ms": o3d_unsorted,
             "open3d_sort_ms": o3d_warm,
-            "open3d_over_multihit": o3d_warm / mh_warm,
+            # Medians of each round's Open3D / multihit (> 1: multihit is faster).
+            "open3d_over_multihit": ratio,
+            "open3d_sort_over_multihit": ratio_sort,
             "multihit_first_ms": mh_first,
             "open3d_first_ms": o3d_first,
             # Per warm call (median): minor page faults, CPU ms of all threads.
@@ -164,7 +186,7 @@ def main():
         }
         rows.append(row)
         print(f"{spec.split(':')[-1]:<10} {row['hits']:>8} {mh_warm:>9.1f} {o3d_unsorted:>8.1f} "
-              f"{o3d_unsorted / mh_warm:>5.2f}x {o3d_warm:>12.1f} {o3d_warm / mh_warm:>5.2f}x "
+              f"{ratio:>5.2f}x {o3d_warm:>12.1f} {ratio_sort:>5.2f}x "
               f"{mh_first:>9.1f} {o3d_first:>10.1f} {fmt(mh_faults):>9} {fmt(o3d_faults):>10}")
     print(f"device: {rows[0]['device']}, backend {rows[0]['backend']}; ratio > 1: multihit is faster")
     if a.json:

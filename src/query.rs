@@ -21,6 +21,17 @@ pub enum SortMode {
     PostPass,
     /// Unsorted gathering, no sort: hits come back in traversal order.
     None,
+    /// Every candidate appended as it arrives, with no search, merge or
+    /// shift on the device; each ray's are put in ray order, repeats
+    /// dropped and duplicate crossings merged (the same rules as
+    /// `same_crossing` in insert.glsl) on the host as they are read back.
+    /// On a CPU device the insertion's searches and shifts are loops over
+    /// the lanes: this takes m35's all-hit kernel at 512x512 from 44-55 to
+    /// 31-33 ms (docs/backends.md). All hits with the compute backend's
+    /// gathering only (the host needs the scene and the rays, so not for
+    /// [`crate::GpuHits`] an application reads itself); a ray's
+    /// `RayStats::found` counts its candidates.
+    Host,
 }
 
 /// How many hits per ray.
@@ -385,6 +396,18 @@ impl Query {
                     .into(),
             ));
         }
+        if self.sort == SortMode::Host
+            && !(self.backend == Backend::Compute
+                && self.method == Method::Gather
+                && self.max_hits == MaxHits::All
+                && self.output == Output::Fixed)
+        {
+            return Err(Error::Query(
+                "host sorting is built for all hits gathered by the compute backend in fixed \
+                 slots; use the progressive or post-pass sort for the others"
+                    .into(),
+            ));
+        }
         if let Some(e) = self.merge_eps {
             if !(e.is_finite() && e >= 0.0) {
                 return Err(Error::Query(format!(
@@ -426,6 +449,7 @@ impl Query {
             SortMode::Progressive => "progressive",
             SortMode::PostPass => "post",
             SortMode::None => "unsorted",
+            SortMode::Host => "host",
         };
         let n = match self.max_hits {
             MaxHits::N(n) => format!("N={n}"),

@@ -68,6 +68,7 @@ fn compute_backend_matches_the_reference_on_the_builtin_scenes() {
                 (Method::Gather, SortMode::Progressive, MaxHits::All),
                 (Method::Gather, SortMode::PostPass, MaxHits::N(4)),
                 (Method::Gather, SortMode::None, MaxHits::All),
+                (Method::Gather, SortMode::Host, MaxHits::All),
                 (Method::Cull, SortMode::Progressive, MaxHits::N(1)),
                 (Method::Cull, SortMode::PostPass, MaxHits::N(4)),
             ] {
@@ -247,6 +248,7 @@ fn spatial_splits_give_the_hits_of_object_splits_and_no_repeats() {
             for (method, sort, max_hits) in [
                 (Method::Gather, SortMode::Progressive, MaxHits::All),
                 (Method::Gather, SortMode::None, MaxHits::All),
+                (Method::Gather, SortMode::Host, MaxHits::All),
                 (Method::Gather, SortMode::PostPass, MaxHits::N(3)),
                 (Method::Cull, SortMode::Progressive, MaxHits::N(2)),
                 (Method::Cull, SortMode::None, MaxHits::N(2)),
@@ -731,4 +733,156 @@ fn instances_of_a_mesh_without_triangles_are_left_out() {
         }
     }
     assert_validation_silent(&ctx());
+}
+
+/// Host sorting (candidates appended on the device, sorted and merged as
+/// they are read back) returns the progressive sort's hits record for
+/// record: t, ids and barycentrics, on one- and two-level BVHs, shared
+/// edges and vertices, coplanar copies, and split triangles met twice,
+/// with every traversal, both layouts, with and without merging. The slots
+/// are small, so rays overflow, and complete traces trace them again
+/// (packets can meet more candidates the second time: a split triangle's
+/// other leaf entered by a neighbour).
+#[test]
+fn host_sorting_returns_the_hits_of_the_progressive_sort() {
+    for name in [
+        "builtin:m35",
+        "builtin:sheets",
+        "builtin:grid",
+        "stress-edges",
+        "stress-coplanar",
+        "stress-layers",
+    ] {
+        let (scene, rays) = match name.strip_prefix("builtin:") {
+            Some(_) => {
+                let scene = Scene::load(name).unwrap();
+                let rays = Rays::camera(&scene.camera, 61, 47).unwrap();
+                (scene, rays)
+            }
+            None => {
+                let c = stress_case(name).unwrap();
+                (c.scene, c.rays)
+            }
+        };
+        let t = tracer(&scene);
+        let mut redone_total = 0;
+        for traversal in traversals() {
+            for layout in [HitLayout::Aos, HitLayout::Soa] {
+                for merge in [true, false] {
+                    let q = |sort| Query {
+                        backend: Backend::Compute,
+                        traversal,
+                        layout,
+                        sort,
+                        merge,
+                        capacity: 2,
+                        barycentrics: true,
+                        ..Query::default()
+                    };
+                    let what = format!("{name} {traversal:?} {layout:?} merge {merge}");
+                    let (want, _) = t.trace_complete(&rays, &q(SortMode::Progressive)).unwrap();
+                    let (got, redone) = t.trace_complete(&rays, &q(SortMode::Host)).unwrap();
+                    assert_eq!(got.overflowed_rays(), 0, "{what}");
+                    redone_total += redone;
+                    assert_eq!(got.len(), want.len(), "{what}");
+                    for i in 0..want.len() {
+                        assert_eq!(got.ray(i), want.ray(i), "{what}: ray {i}");
+                        assert_eq!(got.stats[i].count, want.stats[i].count, "{what}: ray {i}");
+                    }
+                    // A host-sorted ray counts its candidates.
+                    assert!((0..got.len()).all(|i| got.stats[i].found >= got.stats[i].count));
+                }
+            }
+        }
+        // stress-layers' rays cross at most two surfaces.
+        assert!(
+            redone_total > 0 || name == "stress-layers",
+            "{name}: no ray overflowed 2 slots"
+        );
+    }
+    assert_validation_silent(&ctx());
+}
+
+/// Overflow under host sorting: a trace without the second trace keeps
+/// each overflowed ray's closest candidates, so its hits are some of the
+/// ray's hits, in ray order, at most the capacity of them.
+#[test]
+fn host_sorted_rays_past_their_slots_keep_some_of_their_hits_in_order() {
+    let scene = Scene::load("builtin:shells").unwrap();
+    let rays = Rays::camera(&scene.camera, 32, 32).unwrap();
+    let t = tracer(&scene);
+    let q = |sort, capacity| Query {
+        backend: Backend::Compute,
+        sort,
+        capacity,
+        ..Query::default()
+    };
+    let all = t.trace(&rays, &q(SortMode::Progressive, 64)).unwrap();
+    assert_eq!(all.overflowed_rays(), 0);
+    let capped = t.trace(&rays, &q(SortMode::Host, 4)).unwrap();
+    assert!(
+        capped.overflowed_rays() > 100,
+        "{}",
+        capped.overflowed_rays()
+    );
+    for i in 0..rays.len() {
+        let (got, want) = (capped.ray(i), all.ray(i));
+        assert!(got.len() <= 4, "ray {i}");
+        assert!(
+            got.windows(2).all(|w| w[0].key() < w[1].key()),
+            "ray {i}: {got:?}"
+        );
+        assert!(
+            got.iter().all(|h| want.contains(h)),
+            "ray {i}: {got:?} of {want:?}"
+        );
+        if capped.stats[i].found <= 4 {
+            assert_eq!(got, want, "ray {i}");
+        }
+    }
+    assert_validation_silent(&ctx());
+}
+
+/// Host sorting needs the host's rays and the scene: only the compute
+/// backend's all-hit gather in fixed slots, and not for buffers an
+/// application records and reads itself.
+#[test]
+fn host_sorting_is_refused_where_it_cannot_run() {
+    let host = |q: Query| Query {
+        sort: SortMode::Host,
+        ..q
+    };
+    let compute = Query {
+        backend: Backend::Compute,
+        ..Query::default()
+    };
+    assert!(host(compute.clone()).validate().is_ok());
+    for q in [
+        Query::default(),
+        Query {
+            max_hits: MaxHits::N(4),
+            ..compute.clone()
+        },
+        Query {
+            method: Method::NextHit,
+            max_hits: MaxHits::N(4),
+            ..compute.clone()
+        },
+        Query {
+            output: multihit::query::Output::Exact,
+            ..compute.clone()
+        },
+    ] {
+        let e = host(q).validate().unwrap_err().to_string();
+        assert!(e.contains("host sorting"), "{e}");
+    }
+    let scene = Scene::load("builtin:shells").unwrap();
+    let t = tracer(&scene);
+    let rays =
+        multihit::GpuRays::upload(&ctx(), &Rays::camera(&scene.camera, 8, 8).unwrap()).unwrap();
+    let e = multihit::GpuHits::new(&t, &rays, &host(compute))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("host sorting"), "{e}");
 }

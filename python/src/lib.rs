@@ -11,7 +11,7 @@ use multihit::solid::xray::{beam, xray, Attenuation, View};
 use multihit::solid::{Pairer, Pairing};
 use multihit::{
     Backend, BuildOptions, Context, ContextOptions, Error, HitList, MaxHits, Method, Query, Ray,
-    Rays,
+    Rays, SortMode,
 };
 use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyRuntimeError, PyValueError};
@@ -449,6 +449,17 @@ impl Tracer {
         };
         if query.method == Method::FirstHit {
             query.max_hits = MaxHits::N(1);
+        }
+        // Every hit from the compute kernels, no capacity given: appended
+        // on the device, sorted and merged on the host as they are read
+        // back where trace_uncapped's sample says that pays (the same
+        // hits; m35's all-hit kernel 0.6-0.7x the time, docs/backends.md).
+        if query.backend == Backend::Compute
+            && query.method == Method::Gather
+            && query.max_hits == MaxHits::All
+            && capacity.is_none()
+        {
+            query.sort = SortMode::Host;
         }
         let tracer = &self.tracer;
         let hits = detached(py, || {

@@ -220,6 +220,39 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
 
 // t of the farthest stored hit (slots are sorted).
 float farthest_t(uint ray, uint count) { return load_t(slot_of(ray, count - 1u)); }
+#elif defined(SORT_HOST)
+// Host sorting: every candidate appended as it arrives, with no search,
+// merge check or shift (on a CPU device each is a loop over the lanes, and
+// a packet's lanes run the general path whenever one of them needs it);
+// the readback sorts each ray's candidates, drops repeats and merges
+// duplicate crossings by the rules above (src/tracer/host_sort.rs). Only
+// the farthest stored candidate's repeat is dropped here, as it needs no
+// load. A full buffer keeps its `capacity` closest candidates (the
+// farthest replaced when one arrives nearer: a scan, on overflowed rays
+// only). `found` counts candidates, so the capacity sample and the second
+// trace of overflowed rays size their slots for them.
+bool insert_hit(uint ray, inout GatherState g, Hit h) {
+    if ((pc.flags & FLAG_REPEATS) != 0u && g.count > 0u && h.t == g.last_t && h.key == g.last_key) return false;
+    uint cap = ray_capacity(ray);
+    g.found++;
+    g.last_t = h.t;
+    g.last_key = h.key;
+    if (g.count < cap) {
+        store_hit(slot_of(ray, g.count), h);
+        g.count++;
+        return false;
+    }
+    if (cap == 0u) return false;
+    uint64_t base = slot_of(ray, 0u);
+    uint far = 0u;
+    Hit fh = load_hit(base);
+    for (uint i = 1u; i < g.count; i++) {
+        Hit e = load_hit(base + uint64_t(i));
+        if (hit_less(fh, e)) { far = i; fh = e; }
+    }
+    if (hit_less(h, fh)) store_hit(base + uint64_t(far), h);
+    return false;
+}
 #else
 // Index of the farthest of the first `count` slots.
 uint farthest_slot(uint64_t base, uint count, out Hit fh) {

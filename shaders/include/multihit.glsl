@@ -4,7 +4,10 @@
 //
 // Variants (set by build.rs from src/passes/variants.rs):
 //   LAYOUT_AOS | LAYOUT_SOA        hit buffer layout (paper section 2.2)
-//   SORT_PROGRESSIVE | SORT_UNSORTED  insertion sort in any-hit, or gather unsorted
+//   SORT_PROGRESSIVE | SORT_UNSORTED | SORT_HOST
+//                                  insertion sort in any-hit, gather unsorted, or
+//                                  append every candidate for the host to sort
+//                                  and merge (the own BVH's all-hit gather)
 //   BARY_ON | BARY_OFF             record barycentrics
 //   MODE_KEEP | MODE_CULL | MODE_PROBE
 //                                  keep-N (ignore every candidate); N-closest

@@ -56,6 +56,7 @@ impl From<SortMode> for Order {
         match s {
             SortMode::Progressive => Order::Progressive,
             SortMode::PostPass | SortMode::None => Order::Unsorted,
+            SortMode::Host => Order::Host,
         }
     }
 }
@@ -287,7 +288,12 @@ mod tests {
                 Method::EpsRetrace,
             ] {
                 for layout in [HitLayout::Aos, HitLayout::Soa] {
-                    for sort in [SortMode::Progressive, SortMode::PostPass, SortMode::None] {
+                    for sort in [
+                        SortMode::Progressive,
+                        SortMode::PostPass,
+                        SortMode::None,
+                        SortMode::Host,
+                    ] {
                         for max_hits in [MaxHits::N(1), MaxHits::N(4), MaxHits::All] {
                             for barycentrics in [false, true] {
                                 for output in [Output::Fixed, Output::Exact] {

@@ -57,12 +57,15 @@ pub enum Layout {
     Soa,
 }
 
-/// The gather's order: progressive insertion sort as candidates arrive, or
-/// unsorted (sorted afterwards by the post pass, or not at all).
+/// The gather's order: progressive insertion sort as candidates arrive,
+/// unsorted (sorted afterwards by the post pass, or not at all), or every
+/// candidate appended for the host to sort and merge (the compute
+/// backend's all-hit gather only).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Order {
     Progressive,
     Unsorted,
+    Host,
 }
 
 /// What a gather does with candidates (`MODE_*` in multihit.glsl): keep-N
@@ -157,6 +160,7 @@ impl Variant {
             d.push(match o {
                 Order::Progressive => "SORT_PROGRESSIVE",
                 Order::Unsorted => "SORT_UNSORTED",
+                Order::Host => "SORT_HOST",
             });
         }
         if let Some(b) = self.bary {
@@ -256,6 +260,18 @@ pub fn shader_variants() -> Vec<Variant> {
                             v.push(g(GatherComp).simd(simd).own_bvh(walk));
                         }
                     }
+                }
+            }
+            // Host sorting: the own BVH's keep-all gather only.
+            for simd in BOOLS {
+                for &walk in walks(simd) {
+                    v.push(
+                        base(GatherComp)
+                            .order(Order::Host)
+                            .mode(Mode::Keep)
+                            .simd(simd)
+                            .own_bvh(walk),
+                    );
                 }
             }
         }

@@ -8,6 +8,20 @@ impl GpuHits {
     /// Allocates the slots and statistics for `rays` under `query` on
     /// `tracer`'s device, checking the device's limits.
     pub fn new(tracer: &Tracer, rays: &GpuRays, query: &Query) -> Result<Self> {
+        if query.sort == SortMode::Host {
+            return Err(Error::Query(
+                "host sorting leaves the device's slots unsorted and merges them on the host \
+                 with the host's rays: trace through Tracer::trace, or sort on the device \
+                 (progressive or post-pass)"
+                    .into(),
+            ));
+        }
+        Self::for_tracer(tracer, rays, query)
+    }
+
+    /// `new`, host sorting included: the tracer's own launches, which read
+    /// back with the rays and the scene (`read_merged`).
+    pub(super) fn for_tracer(tracer: &Tracer, rays: &GpuRays, query: &Query) -> Result<Self> {
         query.validate()?;
         if query.output == Output::Exact {
             return Err(Error::Query(

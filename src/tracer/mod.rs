@@ -12,6 +12,7 @@
 mod build;
 mod gpu_hits;
 mod gpu_rays;
+mod host_sort;
 mod readback;
 mod record;
 mod schedule;

@@ -1,6 +1,7 @@
 //! Hits back to the host: the slots (AoS or SoA) into CSR, each record's
 //! key decoded into the caller's ids.
 
+use super::host_sort::HostMerge;
 use super::*;
 
 impl GpuHits {
@@ -20,6 +21,20 @@ impl GpuHits {
     /// into the call's one list, with no copy to join them (14 ms of a
     /// 245 ms Python call on shells at 512x512, in 10 tiles).
     pub fn read_into(&self, list: &mut HitList) -> Result<()> {
+        if self.query.sort == SortMode::Host {
+            return Err(Error::Query(
+                "host sorting merges each ray's candidates with the host's copy of its ray and \
+                 the scene: trace through Tracer::trace, or sort on the device"
+                    .into(),
+            ));
+        }
+        self.read_merged(list, None)
+    }
+
+    /// `read_into`, a host-sorted query's candidates merged by `merge` (the
+    /// tracer's own launches, which hold the rays and the scene).
+    pub(super) fn read_merged(&self, list: &mut HitList, merge: Option<&HostMerge>) -> Result<()> {
+        debug_assert_eq!(merge.is_some(), self.query.sort == SortMode::Host);
         if let Some(s) = &self.bvh_status {
             let status: BvhStatus = bytemuck::pod_read_unaligned(&s.read(0, 8)?);
             if status.aborted > 0 {
@@ -49,6 +64,7 @@ impl GpuHits {
                     self.slots,
                     offsets.as_deref(),
                     &self.keys,
+                    merge,
                     list,
                 )
             })
@@ -91,6 +107,7 @@ fn unpack_hits(
     slots: u64,
     csr: Option<&[u32]>,
     keys: &KeyTable,
+    merge: Option<&HostMerge>,
     out: &mut HitList,
 ) {
     let word = |i: u64| {
@@ -147,7 +164,10 @@ fn unpack_hits(
     // Runs of rays per task: small enough that the cores share out a
     // launch whose hits crowd into a few rows (an image's model in its
     // middle): 32,768-ray runs left one core with most of them.
-    const CHUNK: usize = 1 << 13;
+    // Host sorting's merge of a deep ray is about as costly as decoding
+    // a hundred shallow ones, so its runs are shorter still: at 8,192 rays
+    // one core merged most of m35's heaviest launch at 512x512 alone.
+    let chunk: usize = if merge.is_some() { 1 << 10 } else { 1 << 13 };
     use rayon::prelude::*;
     let n_rays = stats_raw.len() / STATS;
     // Chunks of rays on all cores, written straight into their parts of
@@ -170,13 +190,13 @@ fn unpack_hits(
                 && out.capacity == cap
                 && out.max_hits == Some(q.max_hits)));
     let chunks: Vec<(u64, u64, Vec<usize>)> = out.stats.spare_capacity_mut()[..n_rays]
-        .par_chunks_mut(CHUNK)
-        .zip(out.offsets[ray0 + 1..].par_chunks_mut(CHUNK))
+        .par_chunks_mut(chunk)
+        .zip(out.offsets[ray0 + 1..].par_chunks_mut(chunk))
         .enumerate()
         .map(|(k, (ray_stats, sums))| {
             let (mut at, mut past, mut over) = (0, 0, Vec::new());
             for (j, (s, sum)) in ray_stats.iter_mut().zip(sums.iter_mut()).enumerate() {
-                let ray = k * CHUNK + j;
+                let ray = k * chunk + j;
                 let mut st: RayStats =
                     bytemuck::pod_read_unaligned(&stats_raw[ray * STATS..(ray + 1) * STATS]);
                 if counts_only {
@@ -230,43 +250,103 @@ fn unpack_hits(
     let mut parts = Vec::with_capacity(totals.len());
     let mut hits_left = &mut out.hits.spare_capacity_mut()[..total as usize];
     let mut base = hit0;
-    for (k, sums) in out.offsets[ray0 + 1..].chunks_mut(CHUNK).enumerate() {
+    let mut chunk_room = Vec::with_capacity(totals.len());
+    for (k, sums) in out.offsets[ray0 + 1..].chunks_mut(chunk).enumerate() {
         let (part, rest) = hits_left.split_at_mut(totals[k] as usize);
         hits_left = rest;
-        parts.push((k * CHUNK, part, sums, base));
+        parts.push((k * chunk, part, sums, base));
+        chunk_room.push(base);
         base += totals[k];
     }
-    parts.into_par_iter().for_each(|(first, part, sums, base)| {
-        let mut start = 0;
-        for j in 0..sums.len() {
-            // The slots of a ray AHEAD rays on, fetched while this one is
-            // decoded: each ray's slots lie `capacity` records apart, past
-            // what the hardware prefetcher follows, so each ray was a wait
-            // for memory.
-            let next = j + AHEAD;
-            if next < sums.len() && sums[next] > sums[next - 1] {
-                let slot = room(first + next).0 as usize;
-                match q.layout {
-                    HitLayout::Aos => {
-                        let hits = (sums[next] - sums[next - 1]) as usize;
-                        prefetch(raw, slot * size);
-                        if hits * size > 64 {
-                            prefetch(raw, slot * size + 64);
+    // Host sorting: each chunk's rays merged in its part (the candidates'
+    // room), their hits moved down to `kept`; the chunks are then moved
+    // together below.
+    let stats_parts: Vec<&mut [std::mem::MaybeUninit<RayStats>]> = out.stats.spare_capacity_mut()
+        [..n_rays]
+        .chunks_mut(chunk)
+        .collect();
+    let kept: Vec<u64> = parts
+        .into_par_iter()
+        .zip(stats_parts)
+        .map(|((first, part, sums, base), ray_stats)| {
+            let mut start = 0;
+            let mut kept = 0;
+            for j in 0..sums.len() {
+                // The slots of a ray AHEAD rays on, fetched while this one is
+                // decoded: each ray's slots lie `capacity` records apart, past
+                // what the hardware prefetcher follows, so each ray was a wait
+                // for memory.
+                let next = j + AHEAD;
+                if next < sums.len() && sums[next] > sums[next - 1] {
+                    let slot = room(first + next).0 as usize;
+                    match q.layout {
+                        HitLayout::Aos => {
+                            let hits = (sums[next] - sums[next - 1]) as usize;
+                            prefetch(raw, slot * size);
+                            if hits * size > 64 {
+                                prefetch(raw, slot * size + 64);
+                            }
+                        }
+                        // t and key, one array each.
+                        HitLayout::Soa => {
+                            prefetch(raw, 4 * slot);
+                            prefetch(raw, 4 * (slots as usize + slot));
                         }
                     }
-                    // t and key, one array each.
-                    HitLayout::Soa => {
-                        prefetch(raw, 4 * slot);
-                        prefetch(raw, 4 * (slots as usize + slot));
-                    }
+                }
+                let sum = sums[j];
+                decode_ray(first + j, &mut part[start as usize..sum as usize]);
+                start = sum;
+                if merge.is_none() {
+                    sums[j] = sum + base;
                 }
             }
-            let sum = sums[j];
-            decode_ray(first + j, &mut part[start as usize..sum as usize]);
-            start = sum;
-            sums[j] = sum + base;
+            let Some(m) = merge else {
+                return 0;
+            };
+            // Merged once the chunk is decoded, not ray by ray as it is: the
+            // merge's compares wait on the records' loads, which then could
+            // not overlap (2x the host time of a call on m35 at 512x512).
+            // SAFETY: decode_ray wrote every element of the chunk's part up to
+            // its last sum; Hit is Pod.
+            let decoded = start as usize;
+            let cands = unsafe {
+                &mut *(&mut part[..decoded] as *mut [std::mem::MaybeUninit<Hit>] as *mut [Hit])
+            };
+            let mut from = 0;
+            for j in 0..sums.len() {
+                let to = sums[j] as usize;
+                let (n, moves) = m.merge_ray(&m.rays[first + j], &mut cands[from..to]);
+                cands.copy_within(from..from + n, kept as usize);
+                from = to;
+                kept += n as u64;
+                sums[j] = kept;
+                // SAFETY: the statistics pass wrote every ray's.
+                let st = unsafe { ray_stats[j].assume_init_mut() };
+                st.count = n as u32;
+                st.swaps = moves;
+            }
+            kept
+        })
+        .collect();
+    let total = match merge {
+        None => total,
+        Some(_) => {
+            // Each chunk's hits from its room to just after the chunk
+            // before's (down, so in order), its sums moved by its base.
+            let mut at = hit0 as usize;
+            let spare = out.hits.spare_capacity_mut();
+            for (k, sums) in out.offsets[ray0 + 1..].chunks_mut(chunk).enumerate() {
+                let room = (chunk_room[k] - hit0) as usize;
+                spare.copy_within(room..room + kept[k] as usize, at - hit0 as usize);
+                for s in sums.iter_mut() {
+                    *s += at as u64;
+                }
+                at += kept[k] as usize;
+            }
+            at as u64 - hit0
         }
-    });
+    };
     // SAFETY: the chunks cover the `n_rays` statistics and the parts the
     // `total` hits after the old lengths exactly, and every element of
     // each was written above (decode_ray writes each slot of the slice it

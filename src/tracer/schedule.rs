@@ -2,6 +2,7 @@
 //! frames, and exact-size output (count, scan, then gather into the
 //! scanned slots).
 
+use super::host_sort::HostMerge;
 use super::*;
 
 impl Tracer {
@@ -74,7 +75,20 @@ impl Tracer {
         for t in &times {
             redo_times.add(t);
         }
-        let mut out = HitList::spliced(hits, &redo, &over, again.capacity);
+        // Host sorting counts candidates, and how many a ray meets depends
+        // on the rays it shares a packet with (a packet tests the leaves
+        // any of its rays enters, so a split triangle's other references
+        // too): a ray can overflow even the second trace's slots. Those
+        // go again, each time with more slots than they found.
+        let (redo, capacity) = if query.sort == SortMode::Host {
+            let (r, _, t) = self.complete(&subset.rays, redo, &again)?;
+            redo_times.add(&t);
+            let capacity = r.capacity;
+            (r, capacity)
+        } else {
+            (redo, again.capacity)
+        };
+        let mut out = HitList::spliced(hits, &redo, &over, capacity);
         // The others fit the first trace's slots, so fit these too.
         out.overflow_list = redo
             .overflow_list
@@ -177,6 +191,10 @@ impl Tracer {
         let sample = self.sample_for_trace(rays, query)?;
         let q = Query {
             capacity: sample.capacity,
+            sort: match query.sort {
+                SortMode::Host if !sample.host_sort_pays() => SortMode::Progressive,
+                s => s,
+            },
             ..query.clone()
         };
         // The hits the launches will keep, with a margin for the sample's
@@ -285,6 +303,7 @@ impl Tracer {
                 mean: query.capacity as f64,
                 min_tile: self.min_tile_rays(query.capacity, query),
                 in_flight: self.in_flight(),
+                disorder: None,
             });
         }
         let sample = sample_blocks(rays, (rays.len() / 16).min(4096));
@@ -296,17 +315,20 @@ impl Tracer {
             ..query.clone()
         };
         let hits = self.trace(&sample, &probe)?;
+        let moves: u64 = hits.stats.iter().map(|s| s.swaps as u64).sum();
         let mut found: Vec<u32> = hits.stats.iter().map(|s| s.found).collect();
         found.sort_unstable();
         let capacity = pick(&found).clamp(1, crate::query::MAX_SLOTS_PER_RAY);
         // Past the capacity `found` overcounts; those rays are traced
         // again at their own size, so count them at the capacity.
         let kept: u64 = found.iter().map(|&f| f.min(capacity) as u64).sum();
+        let all: u64 = found.iter().map(|&f| f as u64).sum();
         Ok(HitSample {
             capacity,
             mean: kept as f64 / found.len().max(1) as f64,
             min_tile: self.min_tile_rays(capacity, query),
             in_flight: self.in_flight(),
+            disorder: (query.sort == SortMode::Host).then(|| moves as f64 / all.max(1) as f64),
         })
     }
 
@@ -552,7 +574,7 @@ impl Tracer {
         if query.output == Output::Exact {
             return self.run_exact(&gpu_rays, query, warmup, frames, list);
         }
-        let out = GpuHits::new(self, &gpu_rays, query)?;
+        let out = GpuHits::for_tracer(self, &gpu_rays, query)?;
         let timestamps = Timestamps::new(&self.ctx, 4)?;
         let mut times = Vec::new();
         for frame in 0..warmup + frames.max(1) {
@@ -560,7 +582,7 @@ impl Tracer {
             times.extend(self.timed_frame(&gpu_rays, &out, query, &timestamps, timed, 0.0)?);
         }
         let started = std::time::Instant::now();
-        out.read_into(list)?;
+        self.read_launch(&out, rays, list)?;
         if let Some(last) = times.last_mut() {
             last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
         }
@@ -649,11 +671,11 @@ impl Tracer {
 
     /// Uploads `rays` and submits their fixed-capacity trace without
     /// waiting for it.
-    fn launch(&self, rays: RaySpan, query: &Query) -> Result<InFlight<'_>> {
+    fn launch<'a>(&'a self, rays: RaySpan<'a>, query: &Query) -> Result<InFlight<'a>> {
         // Validated by the public entry points; the spread only where the
         // kernel is still to be chosen by it.
         let gpu_rays = GpuRays::upload_validated(&self.ctx, rays, needs_spread(query))?;
-        let out = GpuHits::new(self, &gpu_rays, query)?;
+        let out = GpuHits::for_tracer(self, &gpu_rays, query)?;
         let timestamps = Timestamps::new(&self.ctx, 4)?;
         let ((), submitted) = self.ctx.submit("tracing", |cmd| {
             self.record_passes(cmd, &gpu_rays, &out, query, Some(&timestamps))
@@ -661,9 +683,31 @@ impl Tracer {
         Ok(InFlight {
             submitted,
             _rays: gpu_rays,
+            rays,
             out,
             timestamps,
         })
+    }
+
+    /// Reads launch `out` of `rays` into `list`; a host-sorted query's
+    /// candidates merged with the rays and the scene.
+    fn read_launch(&self, out: &GpuHits, rays: RaySpan, list: &mut HitList) -> Result<()> {
+        if out.query.sort != SortMode::Host {
+            return out.read_merged(list, None);
+        }
+        let scene = &self
+            .own_bvh
+            .as_ref()
+            .ok_or_else(|| Error::Internal("host sorting without the own BVH".into()))?
+            .scene;
+        let merge = HostMerge {
+            rays: rays.rays,
+            scene,
+            merge: out.push.flags & FLAG_MERGE != 0,
+            repeats: out.push.flags & FLAG_REPEATS != 0,
+            eps: out.push.merge_eps,
+        };
+        out.read_merged(list, Some(&merge))
     }
 
     /// Waits for a launch and reads its hits (appended to `list`) and GPU
@@ -672,6 +716,7 @@ impl Tracer {
         let InFlight {
             submitted,
             _rays,
+            rays,
             out,
             timestamps,
         } = f;
@@ -681,7 +726,7 @@ impl Tracer {
             times.push(pass_times(&timestamps.read_ns()?, 0.0));
         }
         let started = std::time::Instant::now();
-        out.read_into(list)?;
+        self.read_launch(&out, rays, list)?;
         if let Some(last) = times.last_mut() {
             last.readback_ms = started.elapsed().as_secs_f64() * 1e3;
         }
@@ -812,6 +857,8 @@ pub(crate) fn headroom_capacity(found: &[u32], share: f64, stretch: f64) -> u32 
 struct InFlight<'a> {
     submitted: Submitted<'a>,
     _rays: GpuRays,
+    /// The host's copy, for host sorting.
+    rays: RaySpan<'a>,
     out: GpuHits,
     timestamps: Timestamps,
 }
@@ -828,9 +875,27 @@ pub struct HitSample {
     pub min_tile: usize,
     /// Launches the tracer keeps in flight at once (`Tracer::set_overlap`).
     pub in_flight: usize,
+    /// A host-sorted sample's records moved by the host's sort per
+    /// candidate (`RayStats::swaps` over `found`): how far from near to
+    /// far traversal met them. `None` for other sorts, or rays too few to
+    /// sample.
+    pub disorder: Option<f64>,
 }
 
+/// The least [`HitSample::disorder`] at which host sorting pays, from
+/// the built-in scenes at 512x512 (lavapipe, 2 cores; Python's warm
+/// `list_intersections`): shells 0.13 (host sorting 15 % slower: its
+/// nested spheres are met near to far), soup 0.36 (5 % faster), the CAD
+/// models 0.54-1.68 (faster), sheets and grid 0.
+pub const HOST_SORT_DISORDER: f64 = 0.25;
+
 impl HitSample {
+    /// Whether host sorting is the faster for the sampled rays: where
+    /// their candidates arrive near to far the device's insertion takes
+    /// its cheap path and the host's merge is the cost.
+    pub fn host_sort_pays(&self) -> bool {
+        self.disorder.map_or(true, |d| d >= HOST_SORT_DISORDER)
+    }
     /// Rays per launch so that the hit slots of the launches in flight
     /// (capacity each) take about the bytes of all `rays`' hits (the
     /// sample's mean each), and never fewer than `min_tile` rays. On m35

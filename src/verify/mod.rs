@@ -46,7 +46,12 @@ impl Default for Configurations {
             backends: vec![Backend::Pipeline],
             methods: vec![Method::Gather],
             layouts: vec![HitLayout::Aos, HitLayout::Soa],
-            sorts: vec![SortMode::Progressive, SortMode::PostPass, SortMode::None],
+            sorts: vec![
+                SortMode::Progressive,
+                SortMode::PostPass,
+                SortMode::None,
+                SortMode::Host,
+            ],
             max_hits: vec![MaxHits::N(1), MaxHits::N(4), MaxHits::N(16), MaxHits::All],
             first_hit: true,
             capacity: Query::default().capacity,

@@ -58,6 +58,14 @@ pub fn stress_queries(backends: &[Backend], deepest: usize) -> Vec<Query> {
                 ..Query::default()
             });
         }
+        // Host sorting's slots hold candidates: every report of a crossing
+        // at a shared vertex, up to a fan's worth each.
+        push(Query {
+            backend,
+            sort: SortMode::Host,
+            capacity: room.saturating_mul(8).min(crate::query::MAX_SLOTS_PER_RAY),
+            ..Query::default()
+        });
         for q in n_closest_queries(backend, &[1, 16]) {
             push(q);
         }

@@ -125,9 +125,16 @@ pub fn warm_tracer(
     backend: Backend,
     calls: u32,
 ) -> multihit::error::Result<EndToEndRow> {
+    // What `trace` and Python run: host sorting on the compute backend
+    // where the capacity sample says it pays.
     let base = Query {
         backend,
         max_hits: MaxHits::All,
+        sort: if backend == Backend::Compute {
+            multihit::SortMode::Host
+        } else {
+            multihit::SortMode::Progressive
+        },
         ..Query::default()
     };
     let call = || -> multihit::error::Result<(HitList, PassTimes)> {

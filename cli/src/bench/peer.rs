@@ -63,7 +63,12 @@ fn peer_job(q: &Query) -> Option<(String, PeerQuery)> {
     }
     match (q.method, q.max_hits) {
         (Method::FirstHit, _) => Some(("first hit".into(), PeerQuery::FirstHit)),
-        (Method::Gather, MaxHits::All) if q.sort != SortMode::None && q.retrace_eps.is_none() => {
+        // Sorted on the device: host sorting's GPU time leaves its sort
+        // out (its whole calls are in the end-to-end table).
+        (Method::Gather, MaxHits::All)
+            if matches!(q.sort, SortMode::Progressive | SortMode::PostPass)
+                && q.retrace_eps.is_none() =>
+        {
             Some(("all hits (unsorted)".into(), PeerQuery::AllHits))
         }
         (Method::Cull, MaxHits::N(n)) => {

@@ -30,7 +30,7 @@ pub fn default_queries(backends: &[Backend]) -> Vec<Query> {
             ..Query::first_hit()
         });
         for layout in [HitLayout::Aos, HitLayout::Soa] {
-            for sort in [SortMode::Progressive, SortMode::PostPass] {
+            for sort in [SortMode::Progressive, SortMode::PostPass, SortMode::Host] {
                 for max_hits in [MaxHits::N(4), MaxHits::All] {
                     push(Query {
                         backend,

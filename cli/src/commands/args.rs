@@ -176,6 +176,10 @@ pub enum SortArg {
     Post,
     /// No sort: traversal order.
     None,
+    /// Candidates appended on the device, sorted and merged on the host as
+    /// they are read back (compute backend, all hits).
+    Host,
+    /// Every one of them (where the query allows it).
     All,
 }
 
@@ -251,7 +255,10 @@ pub struct QueryArgs {
     /// Hit buffer layout.
     #[arg(long, value_enum)]
     pub layout: Option<LayoutArg>,
-    /// When hits are sorted into ray order.
+    /// When hits are sorted into ray order [default: progressive; `trace`
+    /// of every hit on the compute backend without --capacity: host where
+    /// its capacity sample's candidates arrive out of order enough for it
+    /// to pay, else progressive (the same hits)].
     #[arg(long, value_enum)]
     pub sort: Option<SortArg>,
     /// How many closest hits per ray: a number, `all`, or a comma list (e.g. 1,4,16,all).
@@ -591,7 +598,13 @@ impl QueryArgs {
             SortArg::Progressive => vec![SortMode::Progressive],
             SortArg::Post => vec![SortMode::PostPass],
             SortArg::None => vec![SortMode::None],
-            SortArg::All => vec![SortMode::Progressive, SortMode::PostPass, SortMode::None],
+            SortArg::Host => vec![SortMode::Host],
+            SortArg::All => vec![
+                SortMode::Progressive,
+                SortMode::PostPass,
+                SortMode::None,
+                SortMode::Host,
+            ],
         }
     }
 

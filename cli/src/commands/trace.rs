@@ -225,6 +225,18 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     let started_run = std::time::Instant::now();
     let mut timings = Timings::default();
     let mut query = a.query.single()?;
+    // Every hit of the compute kernels, no --sort and no --capacity: host
+    // sorting where the capacity sample below says it pays
+    // (Tracer::trace_uncapped's rule; docs/backends.md, "Host sorting").
+    let auto_sort = a.query.sort.is_none()
+        && query.backend == multihit::Backend::Compute
+        && query.method == multihit::Method::Gather
+        && query.max_hits == multihit::MaxHits::All
+        && a.query.capacity.is_none()
+        && query.output == multihit::Output::Fixed;
+    if auto_sort {
+        query.sort = multihit::SortMode::Host;
+    }
     let fields = fields(&a);
     // Barycentrics are recorded on the device only when written.
     query.barycentrics = fields.contains(&FieldArg::Bary);
@@ -277,6 +289,9 @@ pub fn run(a: TraceArgs) -> Result<ExitCode> {
     if complete {
         let sample = tracer.sample_for_trace(&rays, &query)?;
         query.capacity = sample.capacity;
+        if auto_sort && !sample.host_sort_pays() {
+            query.sort = multihit::SortMode::Progressive;
+        }
         tile_rays = sample.tile_rays(rays.len());
     }
     let after_sample = tracer.pipeline_ms();
