@@ -29,8 +29,9 @@ fn before(a: &Hit, b: &Hit) -> bool {
 /// `hits` in the library's order: t, then (instance, geometry, primitive),
 /// the records' key order, by an insertion sort: traversal meets a ray's
 /// candidates roughly near to far (on m35 at 512x512, 331,108 inversions
-/// among 364,900 candidates of rays with two or more).
-/// Returns how many records it moved (the sort's swaps).
+/// among 364,900 candidates of rays with two or more). Returns how many
+/// records it moved (the sort's swaps). Sorting by t alone and then each
+/// run of equal t by ids took 1.3x the time.
 fn sort_hits(hits: &mut [Hit]) -> u32 {
     let mut moves = 0;
     for i in 1..hits.len() {
@@ -143,13 +144,19 @@ impl HostMerge<'_> {
             return (hits.len(), 0);
         }
         let moves = sort_hits(hits);
-        let mut n = 0;
-        let mut prev: Option<Hit> = None;
-        for i in 0..hits.len() {
+        let mut n = 1;
+        let mut prev = hits[0];
+        for i in 1..hits.len() {
             let h = hits[i];
-            let repeat = self.repeats && prev.is_some_and(|p| same_report(&p, &h));
-            prev = Some(h);
+            let repeat = self.repeats && same_report(&prev, &h);
+            prev = h;
             if repeat {
+                continue;
+            }
+            // Past every stored hit by more than eps: no crossing to join.
+            if h.t - hits[n - 1].t > self.eps {
+                hits[n] = h;
+                n += 1;
                 continue;
             }
             // The stored hit of h's crossing: within eps before it.
