@@ -56,7 +56,9 @@ fn max_abs(p: DVec3) -> f64 {
 }
 
 /// Distance from the line through `o` along the unit vector `dn` to the
-/// segment [p, q] (insert.glsl's `line_segment_distance`).
+/// segment [p, q] (insert.glsl's `line_segment_distance`). The reference
+/// has its own (src/reference/features.rs): the oracle shares no code with
+/// the path it checks.
 fn line_segment_distance(o: DVec3, dn: DVec3, p: DVec3, q: DVec3) -> f64 {
     let (w, u) = (p - o, q - p);
     let wp = w - w.dot(dn) * dn;
