@@ -250,12 +250,10 @@ fn unpack_hits(
     let mut parts = Vec::with_capacity(totals.len());
     let mut hits_left = &mut out.hits.spare_capacity_mut()[..total as usize];
     let mut base = hit0;
-    let mut chunk_room = Vec::with_capacity(totals.len());
     for (k, sums) in out.offsets[ray0 + 1..].chunks_mut(chunk).enumerate() {
         let (part, rest) = hits_left.split_at_mut(totals[k] as usize);
         hits_left = rest;
         parts.push((k * chunk, part, sums, base));
-        chunk_room.push(base);
         base += totals[k];
     }
     // Host sorting: each chunk's rays merged in its part (the candidates'
@@ -332,19 +330,20 @@ fn unpack_hits(
     let total = match merge {
         None => total,
         Some(_) => {
-            // Each chunk's hits from its room to just after the chunk
-            // before's (down, so in order), its sums moved by its base.
-            let mut at = hit0 as usize;
+            // Each chunk's hits from its room (its candidates') to just
+            // after the chunk before's (down, so in order), its sums moved
+            // by where they now start.
             let spare = out.hits.spare_capacity_mut();
+            let (mut room, mut to) = (0, 0);
             for (k, sums) in out.offsets[ray0 + 1..].chunks_mut(chunk).enumerate() {
-                let room = (chunk_room[k] - hit0) as usize;
-                spare.copy_within(room..room + kept[k] as usize, at - hit0 as usize);
+                spare.copy_within(room..room + kept[k] as usize, to);
                 for s in sums.iter_mut() {
-                    *s += at as u64;
+                    *s += hit0 + to as u64;
                 }
-                at += kept[k] as usize;
+                room += totals[k] as usize;
+                to += kept[k] as usize;
             }
-            at as u64 - hit0
+            to as u64
         }
     };
     // SAFETY: the chunks cover the `n_rays` statistics and the parts the
