@@ -314,15 +314,34 @@ fn unpack_hits(
             let mut from = 0;
             for j in 0..sums.len() {
                 let to = sums[j] as usize;
+                // No candidate or one (most rays): nothing to sort or
+                // merge, and its statistics stand as the kernel wrote them
+                // (host sorting counts no swaps there). A call per ray
+                // and a write to its statistics cost 1.6 ms of a 13 ms
+                // call of 512x512 rays that all miss m35.
+                if to - from <= 1 {
+                    if to > from && from != kept as usize {
+                        cands[kept as usize] = cands[from];
+                    }
+                    kept += (to - from) as u64;
+                    from = to;
+                    sums[j] = kept;
+                    continue;
+                }
                 let (n, moves) = m.merge_ray(&m.rays[first + j], &mut cands[from..to]);
-                cands.copy_within(from..from + n, kept as usize);
+                if from != kept as usize {
+                    cands.copy_within(from..from + n, kept as usize);
+                }
+                let merged = n != to - from || moves != 0;
                 from = to;
                 kept += n as u64;
                 sums[j] = kept;
-                // SAFETY: the statistics pass wrote every ray's.
-                let st = unsafe { ray_stats[j].assume_init_mut() };
-                st.count = n as u32;
-                st.swaps = moves;
+                if merged {
+                    // SAFETY: the statistics pass wrote every ray's.
+                    let st = unsafe { ray_stats[j].assume_init_mut() };
+                    st.count = n as u32;
+                    st.swaps = moves;
+                }
             }
             kept
         })
