@@ -886,3 +886,69 @@ fn host_sorting_is_refused_where_it_cannot_run() {
         .to_string();
     assert!(e.contains("host sorting"), "{e}");
 }
+
+/// On a CPU device the kernels skip the 8x8 tiles whose rays all miss the
+/// scene's box (the host's test, src/tracer/live_tiles.rs) and the
+/// readback writes those rays' statistics: every hit and every statistic
+/// is the trace's that takes every tile, in every kernel, method, sort and
+/// layout, with rays traced again past small slots.
+#[test]
+fn skipping_the_tiles_that_miss_the_scene_changes_no_hit_or_statistic() {
+    let scene = Scene::load("builtin:m35").unwrap();
+    let mut t = tracer(&scene);
+    // An odd size (tiles cut by the image's edges); about half the tiles
+    // miss the model's box.
+    let rays = Rays::camera(&scene.camera, 77, 61).unwrap();
+    let shares = ctx().info().shares_tiles();
+    let mut skipped_any = 0;
+    for traversal in traversals() {
+        for (method, sort, max_hits, full_stats) in [
+            (Method::Gather, SortMode::Progressive, MaxHits::All, true),
+            (Method::Gather, SortMode::Host, MaxHits::All, false),
+            (Method::Gather, SortMode::None, MaxHits::All, true),
+            (Method::Gather, SortMode::Progressive, MaxHits::N(1), false),
+            (Method::Cull, SortMode::Progressive, MaxHits::N(4), true),
+        ] {
+            for layout in [HitLayout::Aos, HitLayout::Soa] {
+                let q = Query {
+                    backend: Backend::Compute,
+                    traversal,
+                    method,
+                    sort,
+                    max_hits,
+                    layout,
+                    full_stats,
+                    barycentrics: layout == HitLayout::Soa,
+                    capacity: 4,
+                    ..Query::default()
+                };
+                let run = |t: &Tracer| match max_hits {
+                    MaxHits::All => t.trace_complete(&rays, &q).unwrap().0,
+                    MaxHits::N(_) => t.trace(&rays, &q).unwrap(),
+                };
+                t.set_tile_skipping(false);
+                let want = run(&t);
+                assert_eq!(t.take_skipped_tiles(), 0);
+                t.set_tile_skipping(true);
+                let got = run(&t);
+                let skipped = t.take_skipped_tiles();
+                skipped_any += skipped;
+                let what = format!("{traversal:?} {method:?} {sort:?} {max_hits:?} {layout:?}");
+                assert_eq!(skipped > 0, shares, "{what}: {skipped} tiles skipped");
+                assert!(want.hits.len() > rays.len() / 10, "{what}: few hits");
+                assert_eq!(got.offsets, want.offsets, "{what}");
+                assert!(got.hits == want.hits, "{what}: hits differ");
+                for (r, (a, b)) in got.stats.iter().zip(&want.stats).enumerate() {
+                    assert_eq!(
+                        bytemuck::bytes_of(a),
+                        bytemuck::bytes_of(b),
+                        "{what}: ray {r}'s statistics {a:?} / {b:?}"
+                    );
+                }
+                assert_eq!(got.stats.len(), want.stats.len());
+            }
+        }
+    }
+    assert_eq!(skipped_any > 0, shares);
+    assert_validation_silent(&ctx());
+}

@@ -18,6 +18,7 @@
 
 #ifdef SIMD_ON
 layout(buffer_reference, scalar, buffer_reference_align = 4) buffer TileCounterRef { uint v; };
+layout(buffer_reference, scalar, buffer_reference_align = 4) readonly buffer TileListRef { uint v; };
 
 // Subgroup-uniform: the next tile of the shared counter.
 uint take_tile() {
@@ -35,8 +36,15 @@ void main() {
                          uint64_t(pc.launch_width));
         uint across = (pc.launch_width + 7u) / 8u;
         uint tiles = across * ((rows + 7u) / 8u);
+        // FLAG_LIVE_TILES: only the tiles listed after the two counters
+        // (their count, then their indices, in row order); the host found
+        // every ray of the others misses the scene's box, and writes their
+        // statistics itself (src/tracer/live_tiles.rs).
+        bool listed = (pc.flags & FLAG_LIVE_TILES) != 0u;
+        if (listed) tiles = TileListRef(pc.tiles + 8ul).v;
         for (uint t = take_tile(); t < tiles; t = take_tile()) {
-            uvec2 tile = uvec2(t % across, t / across);
+            uint at = listed ? TileListRef(pc.tiles + 12ul + 4ul * uint64_t(t)).v : t;
+            uvec2 tile = uvec2(at % across, at / across);
 #ifdef BVH_WIDE
             // One ray at a time, every lane on it (bvh.glsl's wide traversal).
             for (uint li = 0u; li < 64u; li++) trace_at(tile, li);

@@ -335,6 +335,13 @@ pub const CONSTS: &[Const] = &[
          (Query::full_stats false)",
     ),
     c(
+        "FLAG_LIVE_TILES",
+        64,
+        false,
+        "shared tiles: only those listed after the two tile counters (their count, then their \
+         indices); the host writes the statistics of the others' rays",
+    ),
+    c(
         "RAY_TIED",
         1,
         true,

@@ -107,6 +107,10 @@ impl OwnBvh {
             max_steps: bvh.max_visits().min(u32::MAX as u64) as u32,
             max_visits: bvh.max_visits().min(u32::MAX as u64) as u32,
             repeats: bvh.repeats(),
+            root: bvh
+                .nodes
+                .first()
+                .map_or(([0.0; 3], [0.0; 3]), |n| (n.lo, n.hi)),
             scene: host.scene,
             instancing: host.instancing,
             splits: host.splits,
@@ -410,6 +414,8 @@ impl Tracer {
             slot_meter: Default::default(),
             buffers: BufferPool::new(DEFAULT_BUFFER_REUSE),
             share_tiles: ctx.info().shares_tiles(),
+            skip_tiles: true,
+            skipped_tiles: Default::default(),
             overlap: !ctx.info().is_cpu(),
             build,
             scale: scene.scale(),

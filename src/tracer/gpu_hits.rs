@@ -255,6 +255,7 @@ impl GpuHits {
             keys: tracer.keys.clone(),
             csr,
             tiles,
+            live: None,
             bvh_status,
             meter: tracer.slot_meter.clone(),
         })

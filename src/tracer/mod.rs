@@ -6,13 +6,16 @@
 //! moving instances), `schedule` (tiles within the memory budget, frames,
 //! exact-size output), `record` (the passes into a command buffer),
 //! `gpu_rays` and `gpu_hits` (device buffers an application can hold),
-//! `readback` (hits back to the host, keys decoded into ids). The types
+//! `readback` (hits back to the host, keys decoded into ids), `host_sort`
+//! (host sorting's merge), `live_tiles` (the ray tiles a CPU device skips:
+//! all their rays miss the scene's box). The types
 //! are defined here so each file sees their fields.
 
 mod build;
 mod gpu_hits;
 mod gpu_rays;
 mod host_sort;
+mod live_tiles;
 mod readback;
 mod record;
 mod schedule;
@@ -25,8 +28,8 @@ use crate::error::{Error, Result};
 use crate::hits::{Hit, HitList, RayStats};
 use crate::passes::layout::{
     BvhStatus, GeometryEntry, HitRecord, HitRecordBary, InstanceEntry, PushConstants,
-    FLAG_ALL_HITS, FLAG_COUNTS_ONLY, FLAG_CSR, FLAG_MERGE, FLAG_REPEATS, FLAG_SPREAD,
-    PUSH_CONSTANT_SIZE,
+    FLAG_ALL_HITS, FLAG_COUNTS_ONLY, FLAG_CSR, FLAG_LIVE_TILES, FLAG_MERGE, FLAG_REPEATS,
+    FLAG_SPREAD, PUSH_CONSTANT_SIZE,
 };
 use crate::passes::{
     traversal_stages, Ballots, GatherMode, Launch, ScanBuffers, ScanPass, SortPass, WgslParams,
@@ -114,6 +117,8 @@ struct OwnBvh {
     max_visits: u32,
     /// Whether a ray may meet a triangle twice (`FLAG_REPEATS`).
     repeats: bool,
+    /// The root node's box: every triangle (and instance) lies inside.
+    root: ([f32; 3], [f32; 3]),
     /// What it was built from, to build it again when instances move.
     scene: Scene,
     instancing: crate::bvh::Instancing,
@@ -163,6 +168,10 @@ pub struct Tracer {
     memory_budget: u64,
     /// Compute kernels share out tiles (`DeviceInfo::shares_tiles`).
     share_tiles: bool,
+    /// See [`Tracer::set_tile_skipping`].
+    skip_tiles: bool,
+    /// Tiles skipped since [`Tracer::take_skipped_tiles`] last read it.
+    skipped_tiles: std::sync::atomic::AtomicU64,
     /// See [`Tracer::set_overlap`].
     overlap: bool,
     build: BuildStats,
@@ -263,8 +272,13 @@ pub struct GpuHits {
     /// Exact-size output: the offsets (and the scan's buffers) the slots
     /// follow.
     csr: Option<ScanBuffers>,
-    /// CPU devices, ray-query and compute backends: the tile counters.
+    /// CPU devices, ray-query and compute backends: the tile counters
+    /// (and, after them, the tiles to trace where `live` is set).
     tiles: Option<Buffer>,
+    /// The tiles traced where the tracer skips those whose rays all miss
+    /// the scene (`Tracer::set_tile_skipping`); the others' rays get
+    /// `live_tiles::DEAD_STATS` on readback.
+    live: Option<live_tiles::LiveTiles>,
     /// The compute backend: its traversal guard (`BvhStatus`).
     bvh_status: Option<Buffer>,
     /// Where `hit_bytes` is counted while this lives.
@@ -289,6 +303,13 @@ impl Tracer {
         self.slot_meter.take_peak()
     }
 
+    /// How many 8x8 ray tiles launches skipped (`set_tile_skipping`) since
+    /// the last call, which starts the next count.
+    pub fn take_skipped_tiles(&self) -> u64 {
+        self.skipped_tiles
+            .swap(0, std::sync::atomic::Ordering::Relaxed)
+    }
+
     /// Whether compute kernels share out their 8x8 ray tiles from a
     /// counter (`shaders/include/tiles.glsl`): on by default where the
     /// device is a CPU (lavapipe hands each thread a fixed contiguous share
@@ -297,6 +318,17 @@ impl Tracer {
     /// hits made after the call; results are the same either way.
     pub fn set_tile_sharing(&mut self, on: bool) {
         self.share_tiles = on;
+    }
+
+    /// Whether the compute backend's gathering skips the 8x8 ray tiles
+    /// whose rays all miss the scene's box (found on the host, by a test
+    /// with a margin, so no hit is lost), writing those rays' statistics
+    /// itself: on by default where tiles are shared out (CPU devices; see
+    /// `set_tile_sharing`, which it needs), for fixed-slot gathering and
+    /// culling without the post-pass sort. The same hits and statistics
+    /// either way.
+    pub fn set_tile_skipping(&mut self, on: bool) {
+        self.skip_tiles = on;
     }
 
     /// Whether a trace in several launches keeps two in flight, reading

@@ -2,6 +2,7 @@
 //! key decoded into the caller's ids.
 
 use super::host_sort::HostMerge;
+use super::live_tiles::{LiveTiles, DEAD_STATS};
 use super::*;
 
 impl GpuHits {
@@ -65,6 +66,7 @@ impl GpuHits {
                     offsets.as_deref(),
                     &self.keys,
                     merge,
+                    self.live.as_ref(),
                     list,
                 )
             })
@@ -108,6 +110,7 @@ fn unpack_hits(
     csr: Option<&[u32]>,
     keys: &KeyTable,
     merge: Option<&HostMerge>,
+    live: Option<&LiveTiles>,
     out: &mut HitList,
 ) {
     let word = |i: u64| {
@@ -195,8 +198,16 @@ fn unpack_hits(
         .enumerate()
         .map(|(k, (ray_stats, sums))| {
             let (mut at, mut past, mut over) = (0, 0, Vec::new());
+            let mut walk = live.map(|l| l.walk(k * chunk));
             for (j, (s, sum)) in ray_stats.iter_mut().zip(sums.iter_mut()).enumerate() {
                 let ray = k * chunk + j;
+                // A skipped tile's ray: what the kernel would have written,
+                // and nothing read (its words were not written).
+                if walk.as_mut().is_some_and(|w| !w.next_traced()) {
+                    s.write(DEAD_STATS);
+                    *sum = at;
+                    continue;
+                }
                 let mut st: RayStats =
                     bytemuck::pod_read_unaligned(&stats_raw[ray * STATS..(ray + 1) * STATS]);
                 if counts_only {

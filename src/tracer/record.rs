@@ -62,9 +62,11 @@ impl Tracer {
             push.bvh_instances = b.wide_instances.as_ref().map_or(0, Buffer::address);
         }
         if let Some(c) = &out.tiles {
-            c.record_zero(cmd);
+            // The two counters only: a list of live tiles may follow.
+            c.record_zero_prefix(cmd, 8);
             push.tiles = c.address();
             probe_push.tiles = c.address() + 4;
+            probe_push.flags &= !FLAG_LIVE_TILES;
         }
         if let Some(s) = &out.bvh_status {
             s.record_zero_prefix(cmd, 4);

@@ -211,10 +211,6 @@ impl Buffer {
     }
 
     /// Fills the buffer with zero bytes on the device.
-    pub fn record_zero(&self, cmd: vk::CommandBuffer) {
-        self.record_zero_prefix(cmd, vk::WHOLE_SIZE);
-    }
-
     /// Fills the first `bytes` (a multiple of 4, or `WHOLE_SIZE`) with zeros.
     pub fn record_zero_prefix(&self, cmd: vk::CommandBuffer, bytes: u64) {
         // SAFETY: the buffer is alive; size is a multiple of 4 by construction.

@@ -1,0 +1,399 @@
+//! The 8x8 ray tiles of a launch that can meet the scene at all. A CPU
+//! device pays for every ray it is handed, even one that misses the root
+//! box: a 512x512 launch whose rays all miss m35 took 5 ms of lavapipe
+//! and 5 more of readback. Most of a camera image misses the model (m35
+//! 56 % of the 8x8 tiles, truck 74 %, tank_car 80 %), so the host finds,
+//! per tile, whether any of its rays can enter the BVH's root box; the
+//! kernel takes only the tiles listed (`FLAG_LIVE_TILES`,
+//! shaders/include/tiles.glsl) and the readback writes the statistics a
+//! ray that enters nothing gets (`DEAD_STATS`).
+//!
+//! The test is conservative: a tile is skipped only where no ray of it
+//! comes within a margin of the box (far more than the f32 rounding of
+//! the kernel's tests) over its whole interval, so no hit is lost; rays
+//! near the box's edge keep their tile.
+
+use crate::hits::{RayStats, SortSimd};
+use crate::Ray;
+use glam::DVec3;
+use rayon::prelude::*;
+
+/// What the gather kernel writes for a ray that enters no node: nothing
+/// found, one pass, nothing committed (`gather_end` of `gather_begin`'s
+/// state, shaders/include/insert.glsl).
+pub(super) const DEAD_STATS: RayStats = RayStats {
+    count: 0,
+    found: 0,
+    swaps: 0,
+    candidates: 0,
+    flags: 0,
+    passes: 1,
+    committed: f32::INFINITY,
+    simd: SortSimd {
+        steps: 0,
+        groups: 0.0,
+        full: 0.0,
+    },
+};
+
+/// Margin around the box, relative to the scale of the box's and the
+/// rays' coordinates: the kernel's f32 tests err by a few ulps (about
+/// 1e-7 of that scale).
+const MARGIN: f64 = 1e-5;
+
+/// A launch's tiles, and which of them are traced.
+pub(super) struct LiveTiles {
+    /// The traced tiles' indices (row by row, as the tile counter takes
+    /// them: `y * across + x` in tiles).
+    pub list: Vec<u32>,
+    /// Per tile, whether it is traced.
+    live: Vec<bool>,
+    /// Tiles per row of tiles, and rays per row of the launch grid.
+    across: usize,
+    width: usize,
+}
+
+impl LiveTiles {
+    /// The tiles of `rays` launched as rows of `width` (the kernel's grid)
+    /// that may meet the box `lo..hi`.
+    pub fn find(rays: &[Ray], width: u32, lo: [f32; 3], hi: [f32; 3]) -> Self {
+        let width = width.max(1) as usize;
+        let across = width.div_ceil(8);
+        let rows = rays.len().div_ceil(width);
+        let (lo, hi) = (
+            DVec3::from(lo.map(f64::from)),
+            DVec3::from(hi.map(f64::from)),
+        );
+        let scale = lo.abs().max(hi.abs()).max_element();
+        // One row of tiles (8 rows of rays) per task.
+        let live: Vec<bool> = (0..rows.div_ceil(8))
+            .into_par_iter()
+            .flat_map_iter(|ty| {
+                (0..across).map(move |tx| {
+                    let x = 8 * tx..(8 * tx + 8).min(width);
+                    let tile = (8 * ty..(8 * ty + 8).min(rows)).flat_map(|y| {
+                        let row = y * width;
+                        rays.get(row + x.start..(row + x.end).min(rays.len()))
+                            .unwrap_or(&[])
+                    });
+                    may_enter(tile, lo, hi, scale)
+                })
+            })
+            .collect();
+        let list = live
+            .iter()
+            .enumerate()
+            .filter(|(_, &l)| l)
+            .map(|(t, _)| t as u32)
+            .collect();
+        Self {
+            list,
+            live,
+            across,
+            width,
+        }
+    }
+
+    /// Tiles in the launch grid.
+    #[cfg(test)]
+    pub fn tiles(&self) -> usize {
+        self.live.len()
+    }
+
+    /// A walk over the launch's rays from `ray` on, saying of each whether
+    /// its tile is traced: one step each, no division per ray (the
+    /// readback asks for every ray).
+    pub fn walk(&self, ray: usize) -> TileWalk<'_> {
+        let (y, x) = (ray / self.width, ray % self.width);
+        TileWalk { tiles: self, x, y }
+    }
+}
+
+/// See [`LiveTiles::walk`].
+pub(super) struct TileWalk<'a> {
+    tiles: &'a LiveTiles,
+    x: usize,
+    y: usize,
+}
+
+impl TileWalk<'_> {
+    /// Whether the current ray's tile is traced; then on to the next ray.
+    #[inline]
+    pub fn next_traced(&mut self) -> bool {
+        let t = self.tiles;
+        let live = t.live[(self.y / 8) * t.across + self.x / 8];
+        self.x += 1;
+        if self.x == t.width {
+            self.x = 0;
+            self.y += 1;
+        }
+        live
+    }
+}
+
+/// Whether any of `rays` may pass within the margin of the box `lo..hi`
+/// over its interval. Over the rays' bounds (origins in a box O,
+/// directions in a box D, tmax at most T) the points o + t d with t >= 0
+/// span, per axis a, [O_lo + t D_lo, O_hi + t D_hi] (t >= 0 scales the
+/// direction bounds without swapping them); that meets [lo, hi] where
+/// O_lo + t D_lo <= hi and O_hi + t D_hi >= lo, each a half-line of t.
+/// Where no t in [0, T] satisfies all six, no ray of the set can enter
+/// the box. A superset of the rays' own t sets, so sound; tight for the
+/// narrow bundles of a camera tile.
+fn may_enter<'a>(rays: impl Iterator<Item = &'a Ray>, lo: DVec3, hi: DVec3, scale: f64) -> bool {
+    let (mut olo, mut ohi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    let (mut dlo, mut dhi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    let mut tmax = f32::NEG_INFINITY;
+    for r in rays {
+        for a in 0..3 {
+            olo[a] = olo[a].min(r.origin[a]);
+            ohi[a] = ohi[a].max(r.origin[a]);
+            dlo[a] = dlo[a].min(r.dir[a]);
+            dhi[a] = dhi[a].max(r.dir[a]);
+        }
+        tmax = tmax.max(r.tmax);
+    }
+    if tmax < 0.0 {
+        // No rays (or none with an interval).
+        return false;
+    }
+    let (olo, ohi) = (
+        DVec3::from(olo.map(f64::from)),
+        DVec3::from(ohi.map(f64::from)),
+    );
+    let (dlo, dhi) = (
+        DVec3::from(dlo.map(f64::from)),
+        DVec3::from(dhi.map(f64::from)),
+    );
+    let m = MARGIN * scale.max(olo.abs().max(ohi.abs()).max_element()) + f64::MIN_POSITIVE;
+    let (lo, hi) = (lo - DVec3::splat(m), hi + DVec3::splat(m));
+    let (mut t0, mut t1) = (0.0f64, f64::from(tmax) * (1.0 + MARGIN));
+    // a t <= b: a bound on t, or (a = 0) all t or none.
+    let mut clip = |a: f64, b: f64| {
+        if a > 0.0 {
+            t1 = t1.min(b / a);
+        } else if a < 0.0 {
+            t0 = t0.max(b / a);
+        } else if b < 0.0 {
+            t1 = f64::NEG_INFINITY;
+        }
+    };
+    for a in 0..3 {
+        clip(dlo[a], hi[a] - olo[a]);
+        clip(-dhi[a], ohi[a] - lo[a]);
+    }
+    t0 <= t1
+}
+
+impl super::Tracer {
+    /// Makes `out`, a launch of `rays` as `width`-wide rows, trace only the
+    /// tiles that may meet the scene, where this tracer skips tiles and
+    /// the query allows it (`set_tile_skipping`): the compute backend's
+    /// gather or cull into fixed slots, sorted in the kernel, on the host
+    /// or not at all (the post-pass sort and the exact-size count read
+    /// every ray's statistics on the device).
+    pub(super) fn skip_dead_tiles(
+        &self,
+        out: &mut super::GpuHits,
+        rays: &[Ray],
+        width: u32,
+    ) -> crate::Result<()> {
+        use crate::query::{Backend, Method, Output, SortMode};
+        let q = &out.query;
+        let (Some(own), true) = (&self.own_bvh, out.tiles.is_some()) else {
+            return Ok(());
+        };
+        if !self.skip_tiles
+            || q.backend != Backend::Compute
+            || !matches!(q.method, Method::Gather | Method::Cull)
+            || q.output != Output::Fixed
+            || q.sort == SortMode::PostPass
+            || out.csr.is_some()
+        {
+            return Ok(());
+        }
+        let live = LiveTiles::find(rays, width, own.root.0, own.root.1);
+        self.skipped_tiles.fetch_add(
+            (live.live.len() - live.list.len()) as u64,
+            std::sync::atomic::Ordering::Relaxed,
+        );
+        // The two counters, the count, the tiles (tiles.glsl).
+        let mut words = Vec::with_capacity(3 + live.list.len());
+        words.extend([0, 0, live.list.len() as u32]);
+        words.extend_from_slice(&live.list);
+        out.tiles = Some(crate::vk::Buffer::upload(
+            &self.ctx,
+            "tile counters and live tiles",
+            &words,
+            ash::vk::BufferUsageFlags::empty(),
+        )?);
+        out.push.flags |= super::FLAG_LIVE_TILES;
+        out.live = Some(live);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Whether ray `r` meets the box over its interval, by the slab test in
+    /// f64 with no margin: what no skipped tile may hold.
+    fn meets(r: &Ray, lo: [f32; 3], hi: [f32; 3]) -> bool {
+        let (mut t0, mut t1) = (f64::from(r.tmin), f64::from(r.tmax));
+        for a in 0..3 {
+            let (o, d) = (f64::from(r.origin[a]), f64::from(r.dir[a]));
+            let (l, h) = (f64::from(lo[a]), f64::from(hi[a]));
+            if d == 0.0 {
+                if o < l || o > h {
+                    return false;
+                }
+                continue;
+            }
+            let (u, v) = ((l - o) / d, (h - o) / d);
+            t0 = t0.max(u.min(v));
+            t1 = t1.min(u.max(v));
+        }
+        t0 <= t1
+    }
+
+    fn unit(seed: &mut u64) -> f32 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+    }
+
+    /// A pinhole camera's rays, `w` x `h`, from `eye` through a unit-wide
+    /// window at distance 1 along +z, scaled by `fov`.
+    fn camera(w: usize, h: usize, eye: [f32; 3], fov: f32) -> Vec<Ray> {
+        let mut rays = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let u = ((x as f32 + 0.5) / w as f32 - 0.5) * fov;
+                let v = ((y as f32 + 0.5) / h as f32 - 0.5) * fov;
+                rays.push(Ray::new(eye, [u, v, 1.0]));
+            }
+        }
+        rays
+    }
+
+    #[test]
+    fn tiles_of_rays_that_miss_the_box_are_skipped_and_the_others_kept() {
+        // A box in the middle of a wide view: its tiles and no others.
+        let (lo, hi) = ([-1.0, -1.0, 10.0], [1.0, 1.0, 12.0]);
+        let rays = camera(128, 64, [0.0, 0.0, 0.0], 2.0);
+        let t = LiveTiles::find(&rays, 128, lo, hi);
+        assert_eq!(t.tiles(), 16 * 8);
+        assert!(
+            !t.list.is_empty() && t.list.len() < t.tiles() / 4,
+            "{}",
+            t.list.len()
+        );
+        let mut walk = t.walk(0);
+        for r in &rays {
+            let traced = walk.next_traced();
+            assert!(
+                traced || !meets(r, lo, hi),
+                "a ray meeting the box was skipped: {r:?}"
+            );
+        }
+        // The walk started mid-grid agrees with one from the start.
+        let (mut a, mut b) = (t.walk(0), t.walk(1000));
+        let from_start: Vec<bool> = (0..rays.len()).map(|_| a.next_traced()).collect();
+        assert!((1000..rays.len()).all(|i| b.next_traced() == from_start[i]));
+    }
+
+    #[test]
+    fn no_ray_that_meets_the_box_is_in_a_skipped_tile() {
+        // Bundles of rays, one per tile of a 37-wide launch (partial tiles
+        // at its right edge): a random origin and direction per tile,
+        // each ray jittered from them; some axis-parallel, some along a
+        // face's plane, short and endless intervals. Every ray the exact
+        // slab test says meets the box lies in a traced tile.
+        let (lo, hi) = ([-1.0, -2.0, -0.5], [1.0, 2.0, 0.5]);
+        let width = 37;
+        let (mut met, mut skipped, mut tiles_skipped) = (0, 0, 0);
+        for round in 0..4u64 {
+            let mut seed = 7 + round;
+            let bundles: Vec<([f32; 3], [f32; 3])> = (0..5 * 40)
+                .map(|_| {
+                    let o = [
+                        3.0 * unit(&mut seed),
+                        4.0 * unit(&mut seed),
+                        2.0 * unit(&mut seed),
+                    ];
+                    (o, [unit(&mut seed), unit(&mut seed), unit(&mut seed)])
+                })
+                .collect();
+            let jitter = [0.0, 1e-3, 0.05, 0.3][round as usize];
+            let rays: Vec<Ray> = (0..width * 8 * 40)
+                .map(|i| {
+                    let (x, y) = (i % width, i / width);
+                    let (o, d) = bundles[(y / 8) * 5 + x / 8];
+                    let mut o = o.map(|c| c + jitter * unit(&mut seed));
+                    let mut d = d.map(|c| c + jitter * unit(&mut seed));
+                    match i % 7 {
+                        0 => d[i % 3] = 0.0,
+                        1 => {
+                            // Along the plane z = hi.
+                            o[2] = hi[2];
+                            d[2] = 0.0;
+                        }
+                        _ => {}
+                    }
+                    if d == [0.0; 3] {
+                        d = [0.0, 0.0, 1.0];
+                    }
+                    let mut r = Ray::new(o, d);
+                    if i % 3 == 0 {
+                        r.tmax = 2.0 * (unit(&mut seed) + 1.0);
+                    }
+                    r
+                })
+                .collect();
+            let t = LiveTiles::find(&rays, width as u32, lo, hi);
+            let mut walk = t.walk(0);
+            for r in &rays {
+                let traced = walk.next_traced();
+                if meets(r, lo, hi) {
+                    met += 1;
+                    assert!(traced, "a ray meeting the box was skipped: {r:?}");
+                }
+                skipped += usize::from(!traced);
+            }
+            tiles_skipped += t.tiles() - t.list.len();
+        }
+        // The test means something: rays of both kinds, tiles of both.
+        assert!(met > 1000, "{met} rays meet the box");
+        assert!(tiles_skipped > 100, "{tiles_skipped} tiles skipped");
+        assert!(skipped > 5000, "{skipped} rays skipped");
+    }
+
+    #[test]
+    fn a_tile_grazing_the_box_within_the_margin_is_kept() {
+        // Rays passing a face's plane 1e-7 of the scale outside it: the
+        // kernel's f32 test may still enter the box.
+        let (lo, hi) = ([0.0, 0.0, 0.0], [1.0, 1.0, 1.0]);
+        let eps = 1e-7;
+        let rays: Vec<Ray> = (0..64)
+            .map(|i| Ray::new([-1.0, 0.5, 1.0 + eps + i as f32 * 1e-9], [1.0, 0.0, 0.0]))
+            .collect();
+        assert_eq!(LiveTiles::find(&rays, 8, lo, hi).list, vec![0]);
+        // Far past the margin: skipped.
+        let far: Vec<Ray> = (0..64)
+            .map(|_| Ray::new([-1.0, 0.5, 1.01], [1.0, 0.0, 0.0]))
+            .collect();
+        assert!(LiveTiles::find(&far, 8, lo, hi).list.is_empty());
+        // Pointing away, or stopping short: skipped; from inside: kept.
+        let away = vec![Ray::new([-1.0, 0.5, 0.5], [-1.0, 0.0, 0.0]); 64];
+        assert!(LiveTiles::find(&away, 8, lo, hi).list.is_empty());
+        let mut short = vec![Ray::new([-1.0, 0.5, 0.5], [1.0, 0.0, 0.0]); 64];
+        for r in &mut short {
+            r.tmax = 0.9;
+        }
+        assert!(LiveTiles::find(&short, 8, lo, hi).list.is_empty());
+        let inside = vec![Ray::new([0.5, 0.5, 0.5], [-1.0, 0.0, 0.0]); 64];
+        assert_eq!(LiveTiles::find(&inside, 8, lo, hi).list, vec![0]);
+    }
+}
