@@ -890,8 +890,9 @@ fn host_sorting_is_refused_where_it_cannot_run() {
 /// On a CPU device the kernels skip the 8x8 tiles whose rays all miss the
 /// scene's box (the host's test, src/tracer/live_tiles.rs) and the
 /// readback writes those rays' statistics: every hit and every statistic
-/// is the trace's that takes every tile, in every kernel, method, sort and
-/// layout, with rays traced again past small slots.
+/// is the trace's that takes every tile, in every kernel, method (gather,
+/// culling, first hit, next-hit, epsilon re-trace), sort and layout, with
+/// rays traced again past small slots.
 #[test]
 fn skipping_the_tiles_that_miss_the_scene_changes_no_hit_or_statistic() {
     let scene = Scene::load("builtin:m35").unwrap();
@@ -908,6 +909,14 @@ fn skipping_the_tiles_that_miss_the_scene_changes_no_hit_or_statistic() {
             (Method::Gather, SortMode::None, MaxHits::All, true),
             (Method::Gather, SortMode::Progressive, MaxHits::N(1), false),
             (Method::Cull, SortMode::Progressive, MaxHits::N(4), true),
+            (Method::FirstHit, SortMode::Progressive, MaxHits::N(1), true),
+            (Method::NextHit, SortMode::Progressive, MaxHits::N(4), true),
+            (
+                Method::EpsRetrace,
+                SortMode::Progressive,
+                MaxHits::N(4),
+                true,
+            ),
         ] {
             for layout in [HitLayout::Aos, HitLayout::Soa] {
                 let q = Query {

@@ -18,9 +18,10 @@ use crate::Ray;
 use glam::DVec3;
 use rayon::prelude::*;
 
-/// What the gather kernel writes for a ray that enters no node: nothing
+/// What the compute kernels write for a ray that enters no node: nothing
 /// found, one pass, nothing committed (`gather_end` of `gather_begin`'s
-/// state, shaders/include/insert.glsl).
+/// state, shaders/include/insert.glsl; eps.comp's and nexthit.comp's
+/// one search that finds nothing).
 pub(super) const DEAD_STATS: RayStats = RayStats {
     count: 0,
     found: 0,
@@ -189,23 +190,23 @@ impl super::Tracer {
     /// Makes `out`, a launch of `rays` as `width`-wide rows, trace only the
     /// tiles that may meet the scene, where this tracer skips tiles and
     /// the query allows it (`set_tile_skipping`): the compute backend's
-    /// gather or cull into fixed slots, sorted in the kernel, on the host
-    /// or not at all (the post-pass sort and the exact-size count read
-    /// every ray's statistics on the device).
+    /// kernels (each writes `DEAD_STATS` for a ray that enters no node:
+    /// gather.comp, eps.comp, nexthit.comp) into fixed slots, sorted in
+    /// the kernel, on the host or not at all (the post-pass sort and the
+    /// exact-size count read every ray's statistics on the device).
     pub(super) fn skip_dead_tiles(
         &self,
         out: &mut super::GpuHits,
         rays: &[Ray],
         width: u32,
     ) -> crate::Result<()> {
-        use crate::query::{Backend, Method, Output, SortMode};
+        use crate::query::{Backend, Output, SortMode};
         let q = &out.query;
         let (Some(own), true) = (&self.own_bvh, out.tiles.is_some()) else {
             return Ok(());
         };
         if !self.skip_tiles
             || q.backend != Backend::Compute
-            || !matches!(q.method, Method::Gather | Method::Cull)
             || q.output != Output::Fixed
             || q.sort == SortMode::PostPass
             || out.csr.is_some()
