@@ -961,3 +961,41 @@ fn skipping_the_tiles_that_miss_the_scene_changes_no_hit_or_statistic() {
     assert_eq!(skipped_any > 0, shares);
     assert_validation_silent(&ctx());
 }
+
+/// A launch whose every tile misses the scene (the camera's rays turned
+/// around): no tile traced, and every ray's statistics those the kernels
+/// write for a ray that enters nothing.
+#[test]
+fn a_launch_whose_rays_all_miss_the_scene_traces_no_tile() {
+    let scene = Scene::load("builtin:m35").unwrap();
+    let mut t = tracer(&scene);
+    let mut rays = Rays::camera(&scene.camera, 40, 24).unwrap();
+    for r in &mut rays.rays {
+        r.dir = r.dir.map(|c| -c);
+    }
+    let shares = ctx().info().shares_tiles();
+    for traversal in traversals() {
+        let q = Query {
+            capacity: 4,
+            ..compute_all_hits(traversal)
+        };
+        t.set_tile_skipping(false);
+        let want = t.trace_complete(&rays, &q).unwrap().0;
+        assert_eq!(t.take_skipped_tiles(), 0);
+        t.set_tile_skipping(true);
+        let got = t.trace_complete(&rays, &q).unwrap().0;
+        // 5 x 3 tiles of 8x8.
+        assert_eq!(t.take_skipped_tiles(), if shares { 15 } else { 0 });
+        assert!(got.hits.is_empty() && want.hits.is_empty());
+        assert_eq!(got.offsets, want.offsets);
+        assert_eq!(got.stats.len(), rays.len());
+        for (a, b) in got.stats.iter().zip(&want.stats) {
+            assert_eq!(
+                bytemuck::bytes_of(a),
+                bytemuck::bytes_of(b),
+                "{a:?} / {b:?}"
+            );
+        }
+    }
+    assert_validation_silent(&ctx());
+}
