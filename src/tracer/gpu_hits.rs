@@ -16,12 +16,19 @@ impl GpuHits {
                     .into(),
             ));
         }
-        Self::for_tracer(tracer, rays, query)
+        Self::for_tracer(tracer, rays, query, None)
     }
 
     /// `new`, host sorting included: the tracer's own launches, which read
-    /// back with the rays and the scene (`read_merged`).
-    pub(super) fn for_tracer(tracer: &Tracer, rays: &GpuRays, query: &Query) -> Result<Self> {
+    /// back with the rays and the scene (`read_merged`). With the host's
+    /// copy of the rays, the tiles that miss the scene are skipped where
+    /// the tracer and query allow it (`Tracer::live_tiles`).
+    pub(super) fn for_tracer(
+        tracer: &Tracer,
+        rays: &GpuRays,
+        query: &Query,
+        host_rays: Option<&[crate::Ray]>,
+    ) -> Result<Self> {
         query.validate()?;
         if query.output == Output::Exact {
             return Err(Error::Query(
@@ -60,7 +67,7 @@ impl GpuHits {
                 query.record_size()
             )));
         }
-        let mut out = Self::allocate(tracer, rays, query, slots, None)?;
+        let mut out = Self::allocate(tracer, rays, query, slots, None, host_rays)?;
         // WGSL has no device addresses: its buffers are bound.
         let wgsl = if query.backend == Backend::Wgsl {
             if hit_bytes > info.max_storage_buffer_range as u64 || slots * 4 > u32::MAX as u64 {
@@ -123,18 +130,19 @@ impl GpuHits {
         scan: ScanBuffers,
         total: u64,
     ) -> Result<Self> {
-        Self::allocate(tracer, rays, query, total.max(1), Some(scan))
+        Self::allocate(tracer, rays, query, total.max(1), Some(scan), None)
     }
 
     /// The slot and statistics buffers and the push constants addressing
     /// them: `slots` records, laid out by `csr`'s offsets when given, else
-    /// `slots_per_ray` per ray.
+    /// `slots_per_ray` per ray; `host_rays` as in `for_tracer`.
     pub(super) fn allocate(
         tracer: &Tracer,
         rays: &GpuRays,
         query: &Query,
         slots: u64,
         csr: Option<ScanBuffers>,
+        host_rays: Option<&[crate::Ray]>,
     ) -> Result<Self> {
         tracer.check_backend(query.backend)?;
         let ctx = &tracer.ctx;
@@ -212,19 +220,30 @@ impl GpuHits {
         };
         // A CPU device's compute kernels share out their tiles
         // (shaders/include/tiles.glsl): a counter for the traversal and one
-        // for the tie probe, zeroed where the passes are recorded.
+        // for the tie probe, zeroed where the passes are recorded; after
+        // them the tiles to trace, where some are skipped.
+        let live = host_rays.and_then(|r| tracer.live_tiles(query, r, rays.launch_width));
         let tiles = (tracer.share_tiles
             && matches!(query.backend, Backend::RayQuery | Backend::Compute))
-        .then(|| {
-            Buffer::new(
+        .then(|| match &live {
+            Some(l) => Buffer::upload(
+                ctx,
+                "tile counters and live tiles",
+                &l.words(),
+                vk::BufferUsageFlags::empty(),
+            ),
+            None => Buffer::new(
                 ctx,
                 "tile counters",
                 8,
                 vk::BufferUsageFlags::empty(),
                 MemoryLocation::GpuOnly,
-            )
+            ),
         })
         .transpose()?;
+        if live.is_some() {
+            push.flags |= FLAG_LIVE_TILES;
+        }
         let bvh_status = tracer
             .own_bvh
             .as_ref()
@@ -255,7 +274,7 @@ impl GpuHits {
             keys: tracer.keys.clone(),
             csr,
             tiles,
-            live: None,
+            live,
             bvh_status,
             meter: tracer.slot_meter.clone(),
         })

@@ -14,6 +14,7 @@
 //! near the box's edge keep their tile.
 
 use crate::hits::{RayStats, SortSimd};
+use crate::query::{Backend, Output, Query, SortMode};
 use crate::Ray;
 use glam::DVec3;
 use rayon::prelude::*;
@@ -93,6 +94,15 @@ impl LiveTiles {
             across,
             width,
         }
+    }
+
+    /// The tile buffer's words (tiles.glsl): the two counters, the number
+    /// of tiles traced, their indices.
+    pub fn words(&self) -> Vec<u32> {
+        let mut words = Vec::with_capacity(3 + self.list.len());
+        words.extend([0, 0, self.list.len() as u32]);
+        words.extend_from_slice(&self.list);
+        words
     }
 
     /// Tiles in the launch grid.
@@ -187,50 +197,29 @@ fn may_enter<'a>(rays: impl Iterator<Item = &'a Ray>, lo: DVec3, hi: DVec3, scal
 }
 
 impl super::Tracer {
-    /// Makes `out`, a launch of `rays` as `width`-wide rows, trace only the
-    /// tiles that may meet the scene, where this tracer skips tiles and
-    /// the query allows it (`set_tile_skipping`): the compute backend's
+    /// The tiles of a launch of `rays` (as `width`-wide rows) that may meet
+    /// the scene, where this tracer skips tiles (`set_tile_skipping`, with
+    /// tiles shared out) and `query` allows it: the compute backend's
     /// kernels (each writes `DEAD_STATS` for a ray that enters no node:
-    /// gather.comp, eps.comp, nexthit.comp) into fixed slots, sorted in
-    /// the kernel, on the host or not at all (the post-pass sort and the
-    /// exact-size count read every ray's statistics on the device).
-    pub(super) fn skip_dead_tiles(
-        &self,
-        out: &mut super::GpuHits,
-        rays: &[Ray],
-        width: u32,
-    ) -> crate::Result<()> {
-        use crate::query::{Backend, Output, SortMode};
-        let q = &out.query;
-        let (Some(own), true) = (&self.own_bvh, out.tiles.is_some()) else {
-            return Ok(());
-        };
-        if !self.skip_tiles
-            || q.backend != Backend::Compute
-            || q.output != Output::Fixed
-            || q.sort == SortMode::PostPass
-            || out.csr.is_some()
+    /// gather.comp, eps.comp, nexthit.comp) into fixed slots, sorted in the
+    /// kernel, on the host or not at all (the post-pass sort and the
+    /// exact-size count read every ray's statistics on the device). None:
+    /// every tile is traced.
+    pub(super) fn live_tiles(&self, query: &Query, rays: &[Ray], width: u32) -> Option<LiveTiles> {
+        let own = self.own_bvh.as_ref()?;
+        if !(self.skip_tiles && self.share_tiles)
+            || query.backend != Backend::Compute
+            || query.output != Output::Fixed
+            || query.sort == SortMode::PostPass
         {
-            return Ok(());
+            return None;
         }
         let live = LiveTiles::find(rays, width, own.root.0, own.root.1);
         self.skipped_tiles.fetch_add(
             (live.live.len() - live.list.len()) as u64,
             std::sync::atomic::Ordering::Relaxed,
         );
-        // The two counters, the count, the tiles (tiles.glsl).
-        let mut words = Vec::with_capacity(3 + live.list.len());
-        words.extend([0, 0, live.list.len() as u32]);
-        words.extend_from_slice(&live.list);
-        out.tiles = Some(crate::vk::Buffer::upload(
-            &self.ctx,
-            "tile counters and live tiles",
-            &words,
-            ash::vk::BufferUsageFlags::empty(),
-        )?);
-        out.push.flags |= super::FLAG_LIVE_TILES;
-        out.live = Some(live);
-        Ok(())
+        Some(live)
     }
 }
 

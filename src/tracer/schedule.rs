@@ -574,8 +574,7 @@ impl Tracer {
         if query.output == Output::Exact {
             return self.run_exact(&gpu_rays, query, warmup, frames, list);
         }
-        let mut out = GpuHits::for_tracer(self, &gpu_rays, query)?;
-        self.skip_dead_tiles(&mut out, rays.rays, gpu_rays.launch_width)?;
+        let out = GpuHits::for_tracer(self, &gpu_rays, query, Some(rays.rays))?;
         let timestamps = Timestamps::new(&self.ctx, 4)?;
         let mut times = Vec::new();
         for frame in 0..warmup + frames.max(1) {
@@ -676,8 +675,7 @@ impl Tracer {
         // Validated by the public entry points; the spread only where the
         // kernel is still to be chosen by it.
         let gpu_rays = GpuRays::upload_validated(&self.ctx, rays, needs_spread(query))?;
-        let mut out = GpuHits::for_tracer(self, &gpu_rays, query)?;
-        self.skip_dead_tiles(&mut out, rays.rays, gpu_rays.launch_width)?;
+        let out = GpuHits::for_tracer(self, &gpu_rays, query, Some(rays.rays))?;
         let timestamps = Timestamps::new(&self.ctx, 4)?;
         let ((), submitted) = self.ctx.submit("tracing", |cmd| {
             self.record_passes(cmd, &gpu_rays, &out, query, Some(&timestamps))
