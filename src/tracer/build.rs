@@ -107,10 +107,7 @@ impl OwnBvh {
             max_steps: bvh.max_visits().min(u32::MAX as u64) as u32,
             max_visits: bvh.max_visits().min(u32::MAX as u64) as u32,
             repeats: bvh.repeats(),
-            root: bvh
-                .nodes
-                .first()
-                .map_or(([0.0; 3], [0.0; 3]), |n| (n.lo, n.hi)),
+            cut: super::live_tiles::TileCut::new(&bvh.nodes),
             scene: host.scene,
             instancing: host.instancing,
             splits: host.splits,

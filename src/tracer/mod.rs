@@ -117,8 +117,9 @@ struct OwnBvh {
     max_visits: u32,
     /// Whether a ray may meet a triangle twice (`FLAG_REPEATS`).
     repeats: bool,
-    /// The root node's box: every triangle (and instance) lies inside.
-    root: ([f32; 3], [f32; 3]),
+    /// The tree's top levels for the host's test of which ray tiles may
+    /// meet the scene (`live_tiles`).
+    cut: live_tiles::TileCut,
     /// What it was built from, to build it again when instances move.
     scene: Scene,
     instancing: crate::bvh::Instancing,
