@@ -107,7 +107,9 @@ pub struct HitList {
     pub offsets: Vec<u64>,
     pub hits: Vec<Hit>,
     pub stats: Vec<RayStats>,
-    /// Slots per ray the trace had.
+    /// Slots per ray the trace had (with a spill pool, raised to the
+    /// most candidates a ray kept past its slots there:
+    /// `Tracer::set_spill_pool`), so a ray that found more overflowed.
     pub capacity: u32,
     pub max_hits: Option<MaxHits>,
     /// [`overflowed_indices`](Self::overflowed_indices) as a readback of

@@ -962,6 +962,94 @@ fn skipping_the_tiles_that_miss_the_scene_changes_no_hit_or_statistic() {
     assert_validation_silent(&ctx());
 }
 
+/// Host-sorted every-hit launches keep the candidates past a ray's slots in
+/// a spill pool (`Tracer::set_spill_pool`) instead of tracing the ray
+/// again: the same hits as without the pool, as with a pool too small for
+/// them (its rays that find it full traced again), and as the device's
+/// progressive sort; in every layout; the statistics the same from run to
+/// run, whichever lanes claimed the pool's entries first.
+#[test]
+fn spilling_past_the_slots_gives_the_hits_of_tracing_again() {
+    let scene = Scene::load("builtin:m35").unwrap();
+    let mut t = tracer(&scene);
+    let rays = Rays::camera(&scene.camera, 77, 61).unwrap();
+    for traversal in traversals() {
+        for (layout, barycentrics, full_stats) in [
+            (HitLayout::Aos, false, false),
+            (HitLayout::Aos, true, true),
+            (HitLayout::Soa, true, false),
+        ] {
+            let q = Query {
+                backend: Backend::Compute,
+                traversal,
+                method: Method::Gather,
+                sort: SortMode::Host,
+                max_hits: MaxHits::All,
+                layout,
+                barycentrics,
+                full_stats,
+                capacity: 2,
+                ..Query::default()
+            };
+            let what = format!("{traversal:?} {layout:?} barycentrics {barycentrics}");
+            let run = |t: &Tracer, q: &Query| {
+                t.trace_tiles_complete_joined(&rays, q, usize::MAX).unwrap()
+            };
+            t.set_spill_pool(Some(0));
+            let (want, redone_without, _) = run(&t, &q);
+            t.set_spill_pool(Some(64));
+            let (small, redone_small, _) = run(&t, &q);
+            t.set_spill_pool(Some(1 << 16));
+            let (got, redone, _) = run(&t, &q);
+            let (again, _, _) = run(&t, &q);
+            t.set_spill_pool(None);
+            let (default, redone_default, _) = run(&t, &q);
+            let device = Query {
+                sort: SortMode::Progressive,
+                ..q.clone()
+            };
+            let (sorted, _, _) = run(&t, &device);
+            assert!(
+                redone_without > 100,
+                "{what}: {redone_without} rays past 2 slots"
+            );
+            assert_eq!(redone, 0, "{what}: a pool of 65536 holds them all");
+            assert!(
+                redone_default < redone_without,
+                "{what}: {redone_default} traced again"
+            );
+            assert!(
+                redone_small > 0 && redone_small < redone_without,
+                "{what}: {redone_small} of {redone_without} traced again past a pool of 64"
+            );
+            for (name, l) in [
+                ("a pool of 65536", &got),
+                ("the default pool", &default),
+                ("a pool of 64", &small),
+                ("progressive", &sorted),
+            ] {
+                assert_eq!(l.len(), want.len(), "{what}, {name}");
+                let differ = (0..want.len())
+                    .find(|&r| l.ray(r) != want.ray(r) || l.stats[r].count != want.stats[r].count);
+                assert_eq!(
+                    differ, None,
+                    "{what}, {name}: the first ray whose hits differ"
+                );
+                assert!(l.offsets == want.offsets, "{what}, {name}");
+                assert!(l.overflowed_indices().is_empty(), "{what}, {name}");
+            }
+            for (r, (a, b)) in got.stats.iter().zip(&again.stats).enumerate() {
+                assert_eq!(
+                    bytemuck::bytes_of(a),
+                    bytemuck::bytes_of(b),
+                    "{what}: ray {r}'s statistics {a:?} / {b:?} from run to run"
+                );
+            }
+        }
+    }
+    assert_validation_silent(&ctx());
+}
+
 /// A launch whose every tile misses the scene (the camera's rays turned
 /// around): no tile traced, and every ray's statistics those the kernels
 /// write for a ray that enters nothing.

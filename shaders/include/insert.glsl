@@ -231,6 +231,46 @@ float farthest_t(uint ray, uint count) { return load_t(slot_of(ray, count - 1u))
 // farthest replaced when one arrives nearer: a scan, on overflowed rays
 // only). `found` counts candidates, so the capacity sample and the second
 // trace of overflowed rays size their slots for them.
+//
+// Where the launch has a spill pool (the tracer's every-hit traces, whose
+// overflowed rays are traced again), a candidate past its ray's slots goes
+// there instead (`count` then counts both); once one finds the pool full
+// the ray keeps what it has and overflows (found > count), to be traced
+// again with room for all of its candidates.
+#ifdef OWN_BVH
+layout(buffer_reference, scalar, buffer_reference_align = 8) buffer SpillStatusRef { BvhStatus v; };
+bool spill_hit(uint ray, Hit h) {
+    SpillStatusRef s = SpillStatusRef(pc.bvh_status);
+    uint entries = s.v.spill_entries;
+    if (entries == 0u) return false;
+#ifdef BVH_WIDE
+    // Every lane of the subgroup holds the same ray and candidate (bvh.glsl's
+    // wide traversal): one entry, claimed and written by lane 0.
+    bool writer = gl_SubgroupInvocationID == 0u;
+    uint at = 0u;
+    if (writer) at = atomicAdd(s.v.spilled, 1u);
+    at = subgroupBroadcast(at, 0u);
+#else
+    bool writer = true;
+    uint at = atomicAdd(s.v.spilled, 1u);
+#endif
+    if (at >= entries) return false;
+    if (writer) {
+        uint64_t a = s.v.spill + (uint64_t(SPILL_HEADER_SIZE) + HIT_SIZE) * uint64_t(at);
+        HitWordRef(a).v = packUint2x32(uvec2(ray, 0u));
+        HitRecord r;
+        r.t = h.t;
+        r.key = h.key;
+#ifdef BARY_ON
+        r.bary = h.bary;
+#endif
+        store_record_at(a + uint64_t(SPILL_HEADER_SIZE), r);
+    }
+    return true;
+}
+#else
+bool spill_hit(uint ray, Hit h) { return false; }
+#endif
 bool insert_hit(uint ray, inout GatherState g, Hit h) {
     if ((pc.flags & FLAG_REPEATS) != 0u && g.count > 0u && h.t == g.last_t && h.key == g.last_key) return false;
     uint cap = ray_capacity(ray);
@@ -243,6 +283,11 @@ bool insert_hit(uint ray, inout GatherState g, Hit h) {
         return false;
     }
     if (cap == 0u) return false;
+    // Every hit: past the slots to the spill pool, while none was lost.
+    if ((pc.flags & FLAG_ALL_HITS) != 0u && pc.bvh_status != 0ul) {
+        if (g.count + 1u == g.found && spill_hit(ray, h)) g.count++;
+        if (g.count > cap) return false;
+    }
     uint64_t base = slot_of(ray, 0u);
     uint far = 0u;
     Hit fh = load_hit(base);
@@ -337,7 +382,14 @@ float tie_slack(float t) { return max(pc.merge_eps, 4.0 * abs(t) * 1.1920929e-7)
 void gather_end(uint ray, GatherState g) {
     uint flags = 0u;
     uint cap = ray_capacity(ray);
-    if ((pc.flags & FLAG_ALL_HITS) != 0u && g.found > cap) flags |= RAY_OVERFLOWED;
+#ifdef SORT_HOST
+    // Every candidate is kept (in the slots or the spill pool) but those
+    // past a full buffer or pool.
+    uint kept = g.count;
+#else
+    uint kept = cap;
+#endif
+    if ((pc.flags & FLAG_ALL_HITS) != 0u && g.found > kept) flags |= RAY_OVERFLOWED;
 #if defined(MODE_CULL) && !defined(OWN_BVH)
     if (g.count == cap && !isinf(g.committed)) {
         if (g.committed - farthest_t(ray, g.count) <= tie_slack(g.committed)) flags |= RAY_TIED;

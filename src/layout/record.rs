@@ -94,6 +94,8 @@ pub fn glsl() -> String {
         record_bytes(true),
         record_bytes(false)
     ));
+    let (store_at, aos) = aos_glsl();
+    s.push_str(&store_at);
     s.push_str(
         "layout(buffer_reference, scalar, buffer_reference_align = 4) HIT_MEMORY buffer RecordRef { HitRecord v; };\n\
          #ifdef LAYOUT_SOA\n\
@@ -134,7 +136,7 @@ pub fn glsl() -> String {
         "}\nfloat load_t(uint64_t s) { return FloatRef(pc.hits + 4ul * s).v; }\n\
          #else\n",
     );
-    s.push_str(&aos_glsl());
+    s.push_str(&aos);
     s.push_str("#endif\n");
     s
 }
@@ -144,7 +146,8 @@ pub fn glsl() -> String {
 /// lanes, whatever its width, so a record of 8 bytes is one loop, not two.
 /// Records are 8 or 16 bytes and the slots 8-byte aligned (buffers are),
 /// so every pair is aligned; each pair lies within one define's fields.
-fn aos_glsl() -> String {
+/// Returns `store_record_at` (for both layouts) and the AoS slots' access.
+fn aos_glsl() -> (String, String) {
     // Every 32-bit word of the record: (define, its value as a uint, the
     // assignment from a uint `@`).
     let mut words: Vec<(Option<&str>, String, String)> = Vec::new();
@@ -176,8 +179,12 @@ fn aos_glsl() -> String {
         "// Array of structures: HitRecord[slots], read and written as 64-bit words.\n\
          HitRecord load_record(uint64_t s) {\n    uint64_t a = pc.hits + HIT_SIZE * s;\n    HitRecord r;\n    uvec2 w;\n",
     );
+    // The stores at any address: the AoS slots', and the spill pool's
+    // entries (an all-hit launch's candidates past their slots, AoS in
+    // either layout: insert.glsl).
     let mut store = String::from(
-        "void store_record(uint64_t s, HitRecord r) {\n    uint64_t a = pc.hits + HIT_SIZE * s;\n",
+        "// One record as 64-bit words at address a (8-byte aligned).\n\
+         void store_record_at(uint64_t a, HitRecord r) {\n",
     );
     for (k, pair) in words.chunks(2).enumerate() {
         let (define, lo, hi) = (pair[0].0, &pair[0], &pair[1]);
@@ -211,7 +218,11 @@ fn aos_glsl() -> String {
     }
     load.push_str("    return r;\n}\n");
     store.push_str("}\n");
-    load + &store + "float load_t(uint64_t s) { return FloatRef(pc.hits + HIT_SIZE * s).v; }\n"
+    (
+        store,
+        load + "void store_record(uint64_t s, HitRecord r) { store_record_at(pc.hits + HIT_SIZE * s, r); }\n\
+         float load_t(uint64_t s) { return FloatRef(pc.hits + HIT_SIZE * s).v; }\n",
+    )
 }
 
 fn ref_name(f: &Field) -> &'static str {

@@ -230,8 +230,10 @@ pub const STRUCTS: &[Struct] = &[
     },
     Struct {
         name: "BvhStatus",
-        doc: "The compute backend's traversal guard: a traversal past max_steps steps \
-              ends and counts itself in aborted, which the host turns into an error.",
+        doc: "The compute backend's words of one launch (pc.bvh_status): its traversal \
+              guard (a traversal past max_steps steps ends and counts itself in aborted, \
+              which the host turns into an error) and the spill pool of a host-sorted \
+              all-hit launch (candidates past their ray's slots, insert.glsl).",
         derives: "",
         used: Use::Glsl,
         fields: &[
@@ -241,7 +243,20 @@ pub const STRUCTS: &[Struct] = &[
                 "traversals that took more than max_steps steps (next-hit and epsilon \
                  re-trace trace a ray several times)",
             ),
+            f(
+                "spilled",
+                U32,
+                "spill entries claimed (past spill_entries: those candidates were lost and \
+                 their rays flagged RAY_OVERFLOWED)",
+            ),
             f("max_steps", U32, "steps (nodes visited) a traversal may take: Bvh::max_visits"),
+            f("spill_entries", U32, "entries the spill pool holds (0: no pool)"),
+            f(
+                "spill",
+                U64,
+                "the spill pool: spill_entries entries of SPILL_HEADER_SIZE bytes (the ray, \
+                 then 0) and an AoS hit record",
+            ),
         ],
     },
     Struct {
@@ -272,7 +287,7 @@ pub const SIZES: &[(&str, u32)] = &[
     ("BvhNode", 32),
     ("BvhTri", 64),
     ("BvhInstance", 64),
-    ("BvhStatus", 8),
+    ("BvhStatus", 24),
     ("WgslParams", 32),
 ];
 
@@ -371,5 +386,11 @@ pub const CONSTS: &[Const] = &[
         0xffff_ffff,
         false,
         "BvhTri::inst of a two-level BVH: the instance being traversed",
+    ),
+    c(
+        "SPILL_HEADER_SIZE",
+        8,
+        false,
+        "bytes before a spill entry's hit record: the ray (launch index), then 0",
     ),
 ];

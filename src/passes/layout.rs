@@ -4,7 +4,7 @@
 
 pub use crate::layout::{
     BvhStatus, GeometryEntry, InstanceEntry, PushConstants, FLAG_ALL_HITS, FLAG_COUNTS_ONLY,
-    FLAG_CSR, FLAG_LIVE_TILES, FLAG_MERGE, FLAG_REPEATS, FLAG_SPREAD,
+    FLAG_CSR, FLAG_LIVE_TILES, FLAG_MERGE, FLAG_REPEATS, FLAG_SPREAD, SPILL_HEADER_SIZE,
 };
 
 /// Bytes of [`PushConstants`]: the least maxPushConstantsSize a device

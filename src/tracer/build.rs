@@ -414,6 +414,7 @@ impl Tracer {
             skip_tiles: true,
             skipped_tiles: Default::default(),
             overlap: !ctx.info().is_cpu(),
+            spill_pool: None,
             build,
             scale: scene.scale(),
             traversals: Mutex::default(),

@@ -16,18 +16,21 @@ impl GpuHits {
                     .into(),
             ));
         }
-        Self::for_tracer(tracer, rays, query, None)
+        Self::for_tracer(tracer, rays, query, None, false)
     }
 
     /// `new`, host sorting included: the tracer's own launches, which read
     /// back with the rays and the scene (`read_merged`). With the host's
     /// copy of the rays, the tiles that miss the scene are skipped where
-    /// the tracer and query allow it (`Tracer::live_tiles`).
+    /// the tracer and query allow it (`Tracer::live_tiles`). `spill`: the
+    /// caller traces the overflowed rays of an every-hit trace again, so
+    /// candidates past their slots may go to a spill pool (`spill_pool`).
     pub(super) fn for_tracer(
         tracer: &Tracer,
         rays: &GpuRays,
         query: &Query,
         host_rays: Option<&[crate::Ray]>,
+        spill: bool,
     ) -> Result<Self> {
         query.validate()?;
         if query.output == Output::Exact {
@@ -67,7 +70,7 @@ impl GpuHits {
                 query.record_size()
             )));
         }
-        let mut out = Self::allocate(tracer, rays, query, slots, None, host_rays)?;
+        let mut out = Self::allocate(tracer, rays, query, slots, None, host_rays, spill)?;
         // WGSL has no device addresses: its buffers are bound.
         let wgsl = if query.backend == Backend::Wgsl {
             if hit_bytes > info.max_storage_buffer_range as u64 || slots * 4 > u32::MAX as u64 {
@@ -130,12 +133,13 @@ impl GpuHits {
         scan: ScanBuffers,
         total: u64,
     ) -> Result<Self> {
-        Self::allocate(tracer, rays, query, total.max(1), Some(scan), None)
+        Self::allocate(tracer, rays, query, total.max(1), Some(scan), None, false)
     }
 
     /// The slot and statistics buffers and the push constants addressing
     /// them: `slots` records, laid out by `csr`'s offsets when given, else
-    /// `slots_per_ray` per ray; `host_rays` as in `for_tracer`.
+    /// `slots_per_ray` per ray; `host_rays` and `spill` as in `for_tracer`.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn allocate(
         tracer: &Tracer,
         rays: &GpuRays,
@@ -143,6 +147,7 @@ impl GpuHits {
         slots: u64,
         csr: Option<ScanBuffers>,
         host_rays: Option<&[crate::Ray]>,
+        spill: bool,
     ) -> Result<Self> {
         tracer.check_backend(query.backend)?;
         let ctx = &tracer.ctx;
@@ -244,6 +249,27 @@ impl GpuHits {
         if live.is_some() {
             push.flags |= FLAG_LIVE_TILES;
         }
+        // Host sorting of every hit in fixed slots, where the caller traces
+        // the overflowed rays again: a pool for the candidates past their
+        // slots, so that only rays that find it full are.
+        let spill_entries = if spill
+            && query.sort == SortMode::Host
+            && query.max_hits == MaxHits::All
+            && csr.is_none()
+            && query.backend == Backend::Compute
+        {
+            tracer.spill_entries(rays.count)
+        } else {
+            0
+        };
+        let spill_pool = (spill_entries > 0)
+            .then(|| {
+                let bytes = spill_entries as u64 * spill_entry_bytes(query);
+                tracer
+                    .buffers
+                    .take(ctx, "spill pool", bytes, MemoryLocation::GpuOnly)
+            })
+            .transpose()?;
         let bvh_status = tracer
             .own_bvh
             .as_ref()
@@ -251,7 +277,10 @@ impl GpuHits {
             .map(|b| {
                 let status = BvhStatus {
                     aborted: 0,
+                    spilled: 0,
                     max_steps: b.max_steps,
+                    spill_entries,
+                    spill: spill_pool.as_ref().map_or(0, |p| p.address()),
                 };
                 Buffer::upload(ctx, "BVH status", &[status], vk::BufferUsageFlags::empty())
             })
@@ -276,6 +305,7 @@ impl GpuHits {
             tiles,
             live,
             bvh_status,
+            spill: spill_pool.map(|p| (p, spill_entries)),
             meter: tracer.slot_meter.clone(),
         })
     }
@@ -317,4 +347,10 @@ impl GpuHits {
         out.copy_from_slice(bytemuck::bytes_of(&self.push));
         out
     }
+}
+
+/// Bytes of one spill pool entry of `query`'s launches: the ray, then its
+/// AoS hit record (BvhStatus::spill).
+pub(super) fn spill_entry_bytes(query: &Query) -> u64 {
+    SPILL_HEADER_SIZE as u64 + query.record_size()
 }

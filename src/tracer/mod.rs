@@ -29,7 +29,7 @@ use crate::hits::{Hit, HitList, RayStats};
 use crate::passes::layout::{
     BvhStatus, GeometryEntry, HitRecord, HitRecordBary, InstanceEntry, PushConstants,
     FLAG_ALL_HITS, FLAG_COUNTS_ONLY, FLAG_CSR, FLAG_LIVE_TILES, FLAG_MERGE, FLAG_REPEATS,
-    FLAG_SPREAD, PUSH_CONSTANT_SIZE,
+    FLAG_SPREAD, PUSH_CONSTANT_SIZE, SPILL_HEADER_SIZE,
 };
 use crate::passes::{
     traversal_stages, Ballots, GatherMode, Launch, ScanBuffers, ScanPass, SortPass, WgslParams,
@@ -175,6 +175,8 @@ pub struct Tracer {
     skipped_tiles: std::sync::atomic::AtomicU64,
     /// See [`Tracer::set_overlap`].
     overlap: bool,
+    /// See [`Tracer::set_spill_pool`].
+    spill_pool: Option<u32>,
     build: BuildStats,
     scale: f64,
     traversals: Mutex<HashMap<TraversalKey, Arc<Launch>>>,
@@ -280,8 +282,11 @@ pub struct GpuHits {
     /// the scene (`Tracer::set_tile_skipping`); the others' rays get
     /// `live_tiles::DEAD_STATS` on readback.
     live: Option<live_tiles::LiveTiles>,
-    /// The compute backend: its traversal guard (`BvhStatus`).
+    /// The compute backend: its traversal guard and spill pool's words
+    /// (`BvhStatus`).
     bvh_status: Option<Buffer>,
+    /// A host-sorted every-hit launch's spill pool and its entries.
+    spill: Option<(Pooled, u32)>,
     /// Where `hit_bytes` is counted while this lives.
     meter: Arc<SlotMeter>,
 }
@@ -330,6 +335,22 @@ impl Tracer {
     /// either way.
     pub fn set_tile_skipping(&mut self, on: bool) {
         self.skip_tiles = on;
+    }
+
+    /// Entries of the spill pool each launch of an every-hit trace with
+    /// host sorting gets (`trace_uncapped`, `trace_tiles_complete_joined`
+    /// and `trace_tiles_complete_sized`, whose overflowed rays are traced
+    /// again): a candidate past its ray's slots is stored there, so only
+    /// the rays that find the pool full are traced again. None (the
+    /// default): a quarter of the launch's rays, at least 4096 (24 bytes
+    /// each with barycentrics); 0: no pool. The same hits either way.
+    pub fn set_spill_pool(&mut self, entries: Option<u32>) {
+        self.spill_pool = entries;
+    }
+
+    /// Spill pool entries of a launch of `rays` rays (`set_spill_pool`).
+    fn spill_entries(&self, rays: u32) -> u32 {
+        self.spill_pool.unwrap_or((rays / 4).max(4096))
     }
 
     /// Whether a trace in several launches keeps two in flight, reading

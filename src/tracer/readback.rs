@@ -1,9 +1,67 @@
 //! Hits back to the host: the slots (AoS or SoA) into CSR, each record's
 //! key decoded into the caller's ids.
 
+use super::gpu_hits::spill_entry_bytes;
 use super::host_sort::HostMerge;
 use super::live_tiles::{LiveTiles, DEAD_STATS};
 use super::*;
+use crate::hits::RAY_OVERFLOWED;
+
+/// One candidate from a launch's spill pool.
+#[derive(Clone, Copy)]
+struct SpillEntry {
+    ray: u32,
+    t: f32,
+    key: u32,
+    bary: [f32; 2],
+}
+
+/// A launch's spill pool entries (candidates past their ray's slots,
+/// `Tracer::set_spill_pool`) by ray, each ray's in the library's order (t,
+/// then key): the order the kernel's lanes claimed entries in varies from
+/// run to run, this one does not, so neither do the host sort's moves.
+#[derive(Default)]
+struct Spill {
+    entries: Vec<SpillEntry>,
+}
+
+impl Spill {
+    fn new(raw: &[u8], q: &Query) -> Self {
+        let size = spill_entry_bytes(q) as usize;
+        let head = SPILL_HEADER_SIZE as usize;
+        let mut entries: Vec<SpillEntry> = raw
+            .chunks_exact(size)
+            .map(|e| {
+                let ray = u32::from_le_bytes([e[0], e[1], e[2], e[3]]);
+                let rec = &e[head..];
+                let (t, key, bary) = if q.barycentrics {
+                    let r: HitRecordBary = bytemuck::pod_read_unaligned(rec);
+                    (r.t, r.key, r.bary)
+                } else {
+                    let r: HitRecord = bytemuck::pod_read_unaligned(rec);
+                    (r.t, r.key, [0.0; 2])
+                };
+                SpillEntry { ray, t, key, bary }
+            })
+            .collect();
+        entries.sort_unstable_by(|a, b| {
+            (a.ray.cmp(&b.ray))
+                .then(a.t.total_cmp(&b.t))
+                .then(a.key.cmp(&b.key))
+                .then(a.bary[0].total_cmp(&b.bary[0]))
+                .then(a.bary[1].total_cmp(&b.bary[1]))
+        });
+        Self { entries }
+    }
+
+    /// Launch ray `ray`'s entries.
+    fn of(&self, ray: usize) -> &[SpillEntry] {
+        let ray = ray as u32;
+        let lo = self.entries.partition_point(|e| e.ray < ray);
+        let hi = lo + self.entries[lo..].partition_point(|e| e.ray == ray);
+        &self.entries[lo..hi]
+    }
+}
 
 impl GpuHits {
     /// Copies the hits and statistics back and unpacks them into CSR; call
@@ -36,8 +94,10 @@ impl GpuHits {
     /// tracer's own launches, which hold the rays and the scene).
     pub(super) fn read_merged(&self, list: &mut HitList, merge: Option<&HostMerge>) -> Result<()> {
         debug_assert_eq!(merge.is_some(), self.query.sort == SortMode::Host);
+        let mut spilled = 0;
         if let Some(s) = &self.bvh_status {
-            let status: BvhStatus = bytemuck::pod_read_unaligned(&s.read(0, 8)?);
+            let status: BvhStatus =
+                bytemuck::pod_read_unaligned(&s.read(0, std::mem::size_of::<BvhStatus>() as u64)?);
             if status.aborted > 0 {
                 return Err(Error::Traversal(format!(
                     "{} traversals took more than {} steps, the most a correct traversal of \
@@ -45,7 +105,18 @@ impl GpuHits {
                     status.aborted, status.max_steps
                 )));
             }
+            spilled = status.spilled.min(status.spill_entries);
         }
+        // The spill pool's entries, by ray (its rays' candidates past
+        // their slots).
+        let spill = match &self.spill {
+            Some((pool, _)) if spilled > 0 => {
+                pool.read_with(0, spilled as u64 * spill_entry_bytes(&self.query), |raw| {
+                    Spill::new(raw, &self.query)
+                })?
+            }
+            _ => Spill::default(),
+        };
         let stats_bytes = self.ray_count as u64 * std::mem::size_of::<RayStats>() as u64;
         let offsets: Option<Vec<u32>> = match &self.csr {
             Some(b) => Some(b.offsets.read_with(
@@ -67,6 +138,7 @@ impl GpuHits {
                     &self.keys,
                     merge,
                     self.live.as_ref(),
+                    self.spill.is_some().then_some(&spill),
                     list,
                 )
             })
@@ -111,6 +183,7 @@ fn unpack_hits(
     keys: &KeyTable,
     merge: Option<&HostMerge>,
     live: Option<&LiveTiles>,
+    spill: Option<&Spill>,
     out: &mut HitList,
 ) {
     let word = |i: u64| {
@@ -122,9 +195,23 @@ fn unpack_hits(
         Some(o) => (o[ray] as u64, o[ray + 1] - o[ray]),
         None => (ray as u64 * cap as u64, cap),
     };
-    // Each ray's hits into its own slice of `out`, in slot order.
+    // Each ray's hits into its own slice of `out`, in slot order (then,
+    // past its slots, its spill pool entries).
     let decode_ray = |ray: usize, out: &mut [std::mem::MaybeUninit<Hit>]| {
-        let (first, _) = room(ray);
+        let (first, slots_of_ray) = room(ray);
+        let (out, past) = out.split_at_mut(out.len().min(slots_of_ray as usize));
+        if let (Some(sp), false) = (spill, past.is_empty()) {
+            for (hit, e) in past.iter_mut().zip(sp.of(ray)) {
+                let (inst, geom, prim) = keys.decode(e.key);
+                hit.write(Hit {
+                    t: e.t,
+                    prim,
+                    geom,
+                    inst,
+                    bary: e.bary,
+                });
+            }
+        }
         for (k, hit) in out.iter_mut().enumerate() {
             let slot = first + k as u64;
             let at = slot as usize * size;
@@ -187,17 +274,20 @@ fn unpack_hits(
     // The rays past their slots too, for the trace again (the list's
     // `overflow_list`), where the rays before them were collected so at
     // the same capacity.
+    // With a spill pool a ray may keep more than its slots (the list's
+    // capacity is raised to the most any such ray found, below), and only
+    // the rays that found the pool full overflow (the kernel's flag).
     let collect = retraced
         && (ray0 == 0
             || (out.overflow_list.is_some()
-                && out.capacity == cap
+                && (out.capacity == cap || (spill.is_some() && out.capacity > cap))
                 && out.max_hits == Some(q.max_hits)));
-    let chunks: Vec<(u64, u64, Vec<usize>)> = out.stats.spare_capacity_mut()[..n_rays]
+    let chunks: Vec<(u64, u64, Vec<usize>, u32)> = out.stats.spare_capacity_mut()[..n_rays]
         .par_chunks_mut(chunk)
         .zip(out.offsets[ray0 + 1..].par_chunks_mut(chunk))
         .enumerate()
         .map(|(k, (ray_stats, sums))| {
-            let (mut at, mut past, mut over) = (0, 0, Vec::new());
+            let (mut at, mut past, mut over, mut most) = (0, 0, Vec::new(), 0);
             let mut walk = live.map(|l| l.walk(k * chunk));
             for (j, (s, sum)) in ray_stats.iter_mut().zip(sums.iter_mut()).enumerate() {
                 let ray = k * chunk + j;
@@ -221,22 +311,37 @@ fn unpack_hits(
                         ..bytemuck::Zeroable::zeroed()
                     };
                 }
-                let kept = st.count.min(room(ray).1);
+                let slots_of_ray = room(ray).1;
+                let kept = if spill.is_some() {
+                    st.count
+                } else {
+                    st.count.min(slots_of_ray)
+                };
                 at += kept as u64;
                 // Past its slots `found` bounds what the ray's trace again
                 // will add (Tracer::complete): all hits in fixed slots.
                 if retraced {
                     past += st.found.saturating_sub(kept) as u64;
                 }
-                if collect && crate::hits::stats_overflowed(&st, cap) {
-                    over.push(ray0 + ray);
+                let overflowed = if spill.is_some() {
+                    st.flags & RAY_OVERFLOWED != 0
+                } else {
+                    crate::hits::stats_overflowed(&st, cap)
+                };
+                if overflowed {
+                    if collect {
+                        over.push(ray0 + ray);
+                    }
+                } else if kept > slots_of_ray {
+                    most = most.max(st.found);
                 }
                 s.write(st);
                 *sum = at;
             }
-            (at, past, over)
+            (at, past, over, most)
         })
         .collect();
+    let most_spilled = chunks.iter().map(|c| c.3).max().unwrap_or(0);
     let totals: Vec<u64> = chunks.iter().map(|c| c.0).collect();
     let past: u64 = chunks.iter().map(|c| c.1).sum();
     let mut hint = match (collect, ray0) {
@@ -245,7 +350,7 @@ fn unpack_hits(
         (true, _) => out.overflow_list.take(),
     };
     if let Some(h) = hint.as_mut() {
-        for (_, _, over) in &chunks {
+        for (_, _, over, _) in &chunks {
             h.extend_from_slice(over);
         }
     }
@@ -384,7 +489,14 @@ fn unpack_hits(
         out.hits.set_len(hit0 as usize + total as usize);
         out.stats.set_len(ray0 + n_rays);
     }
-    // Exact-size rays overflow only by the RAY_OVERFLOWED flag.
-    out.capacity = if csr.is_some() { u32::MAX } else { cap };
+    // Exact-size rays overflow only by the RAY_OVERFLOWED flag; rays that
+    // kept candidates in the spill pool found at most `most_spilled`.
+    out.capacity = if csr.is_some() {
+        u32::MAX
+    } else if spill.is_some() && ray0 > 0 && out.capacity > cap {
+        out.capacity.max(most_spilled)
+    } else {
+        cap.max(most_spilled)
+    };
     out.max_hits = Some(q.max_hits);
 }

@@ -69,7 +69,8 @@ impl Tracer {
             probe_push.flags &= !FLAG_LIVE_TILES;
         }
         if let Some(s) = &out.bvh_status {
-            s.record_zero_prefix(cmd, 4);
+            // The guard's count and the spill pool's.
+            s.record_zero_prefix(cmd, 8);
         }
         if out.tiles.is_some() || out.bvh_status.is_some() {
             shader_barrier(&self.ctx, cmd);

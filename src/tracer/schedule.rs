@@ -145,7 +145,7 @@ impl Tracer {
         query.validate()?;
         rays.validate()?;
         let query = &self.complete_query(rays, query)?;
-        self.tiles_timed(rays, query, tile_rays, None, |start, hits, times| {
+        self.tiles_timed(rays, query, tile_rays, true, None, |start, hits, times| {
             let n = hits.len();
             let (hits, redone, again) = self.complete(&rays.rays[start..start + n], hits, query)?;
             let mut t = *times;
@@ -244,7 +244,7 @@ impl Tracer {
         // An estimate: where it cannot be had, the tiles grow the list.
         let _ = all.hits.try_reserve_exact(expect_hits);
         let mut gpu = PassTimes::default();
-        self.tiles_timed(rays, query, tile_rays, Some(&mut all), |_, _, t| {
+        self.tiles_timed(rays, query, tile_rays, true, Some(&mut all), |_, _, t| {
             gpu.add(t);
             Ok(())
         })?;
@@ -270,7 +270,7 @@ impl Tracer {
     /// `sample_capacity`'s sample, with the mean hits per ray it found (no
     /// sample up to 4096 rays: the query's capacity, and a mean of that).
     pub fn sample_hits(&self, rays: &Rays, query: &Query, share: f64) -> Result<HitSample> {
-        self.sample_with(rays, query, |found| quantile(found, share))
+        self.sample_with(rays, query, |found, _| quantile(found, share))
     }
 
     /// The sample every-hit traces take (`trace_uncapped`, `multihit
@@ -280,17 +280,31 @@ impl Tracer {
     /// traced again, and they are the deepest, so each costs many times an
     /// average ray: on m35 at 512x512 the 759 rays past 22 slots took 7 ms
     /// of GPU again (of 55); the 38 slots this gives leave one.
+    ///
+    /// Where the trace will sort on the host (the query's sort, where
+    /// `HitSample::host_sort_pays`) and so spill (`set_spill_pool`), the
+    /// candidates past a ray's slots cost only their pool entries: the
+    /// 99.5 % quantile alone, with no headroom (m35 at 512x512 30 slots
+    /// instead of 45, 4 launches instead of 6: warm calls 0.9-1.0x the
+    /// time, havoc 0.94x).
     pub fn sample_for_trace(&self, rays: &Rays, query: &Query) -> Result<HitSample> {
-        self.sample_with(rays, query, |found| headroom_capacity(found, 0.995, 2.0))
+        self.sample_with(rays, query, |found, spills| {
+            if spills {
+                quantile(found, 0.995)
+            } else {
+                headroom_capacity(found, 0.995, 2.0)
+            }
+        })
     }
 
     /// A sample's `HitSample`, its capacity chosen by `pick` from the
-    /// sorted hits its rays found.
+    /// sorted hits its rays found and whether the trace will spill (host
+    /// sorting that pays, with a spill pool: every candidate is kept).
     fn sample_with(
         &self,
         rays: &Rays,
         query: &Query,
-        pick: impl FnOnce(&[u32]) -> u32,
+        pick: impl FnOnce(&[u32], bool) -> u32,
     ) -> Result<HitSample> {
         if query.max_hits != MaxHits::All {
             return Err(Error::Query(
@@ -318,17 +332,25 @@ impl Tracer {
         let moves: u64 = hits.stats.iter().map(|s| s.swaps as u64).sum();
         let mut found: Vec<u32> = hits.stats.iter().map(|s| s.found).collect();
         found.sort_unstable();
-        let capacity = pick(&found).clamp(1, crate::query::MAX_SLOTS_PER_RAY);
-        // Past the capacity `found` overcounts; those rays are traced
-        // again at their own size, so count them at the capacity.
-        let kept: u64 = found.iter().map(|&f| f.min(capacity) as u64).sum();
         let all: u64 = found.iter().map(|&f| f as u64).sum();
+        let disorder = (query.sort == SortMode::Host).then(|| moves as f64 / all.max(1) as f64);
+        let spills = disorder.is_some_and(|d| d >= HOST_SORT_DISORDER)
+            && self.spill_entries(rays.len().min(u32::MAX as usize) as u32) > 0;
+        let capacity = pick(&found, spills).clamp(1, crate::query::MAX_SLOTS_PER_RAY);
+        // Past the capacity `found` overcounts; those rays are traced
+        // again at their own size, so count them at the capacity (with a
+        // spill pool, the slots and the pool keep every candidate).
+        let kept: u64 = if spills {
+            all
+        } else {
+            found.iter().map(|&f| f.min(capacity) as u64).sum()
+        };
         Ok(HitSample {
             capacity,
             mean: kept as f64 / found.len().max(1) as f64,
             min_tile: self.min_tile_rays(capacity, query),
             in_flight: self.in_flight(),
-            disorder: (query.sort == SortMode::Host).then(|| moves as f64 / all.max(1) as f64),
+            disorder,
         })
     }
 
@@ -394,20 +416,29 @@ impl Tracer {
         let mut all = empty_list(query);
         let mut times: Vec<PassTimes> = Vec::new();
         let into = Some(&mut all);
-        self.run_tiles(rays, query, warmup, frames, usize::MAX, into, |_, _, t| {
-            if times.is_empty() {
-                times = t;
-            } else {
-                for (a, b) in times.iter_mut().zip(&t) {
-                    a.trace_ms += b.trace_ms;
-                    a.probe_ms += b.probe_ms;
-                    a.sort_ms += b.sort_ms;
-                    a.readback_ms += b.readback_ms;
-                    a.count_ms += b.count_ms;
+        self.run_tiles(
+            rays,
+            query,
+            warmup,
+            frames,
+            usize::MAX,
+            false,
+            into,
+            |_, _, t| {
+                if times.is_empty() {
+                    times = t;
+                } else {
+                    for (a, b) in times.iter_mut().zip(&t) {
+                        a.trace_ms += b.trace_ms;
+                        a.probe_ms += b.probe_ms;
+                        a.sort_ms += b.sort_ms;
+                        a.readback_ms += b.readback_ms;
+                        a.count_ms += b.count_ms;
+                    }
                 }
-            }
-            Ok(())
-        })?;
+                Ok(())
+            },
+        )?;
         Ok((all, times))
     }
 
@@ -423,9 +454,16 @@ impl Tracer {
     ) -> Result<()> {
         query.validate()?;
         rays.validate()?;
-        self.run_tiles(rays, query, 0, 1, usize::MAX, None, |start, hits, _| {
-            each(start, hits)
-        })
+        self.run_tiles(
+            rays,
+            query,
+            0,
+            1,
+            usize::MAX,
+            false,
+            None,
+            |start, hits, _| each(start, hits),
+        )
     }
 
     /// `trace_tiles`, each tile with its GPU times (and readback).
@@ -437,21 +475,23 @@ impl Tracer {
     ) -> Result<()> {
         query.validate()?;
         rays.validate()?;
-        self.tiles_timed(rays, query, usize::MAX, None, each)
+        self.tiles_timed(rays, query, usize::MAX, false, None, each)
     }
 
     /// `trace_tiles_timed` of rays and a query already validated, in
     /// launches of at most `most` rays; with `into`, each tile's hits are
     /// appended there and `each` gets an empty list.
+    /// `spill`: the caller traces overflowed rays again (`run_tiles`).
     fn tiles_timed(
         &self,
         rays: &Rays,
         query: &Query,
         most: usize,
+        spill: bool,
         into: Option<&mut HitList>,
         mut each: impl FnMut(usize, HitList, &PassTimes) -> Result<()>,
     ) -> Result<()> {
-        self.run_tiles(rays, query, 0, 1, most, into, |start, hits, t| {
+        self.run_tiles(rays, query, 0, 1, most, spill, into, |start, hits, t| {
             let mut sum = PassTimes::default();
             for x in &t {
                 sum.add(x);
@@ -460,6 +500,8 @@ impl Tracer {
         })
     }
 
+    /// `spill`: the caller traces the overflowed rays of an every-hit
+    /// trace again, so its launches may spill (`Tracer::set_spill_pool`).
     #[allow(clippy::too_many_arguments)]
     pub(super) fn run_tiles(
         &self,
@@ -468,6 +510,7 @@ impl Tracer {
         warmup: u32,
         frames: u32,
         most: usize,
+        spill: bool,
         mut into: Option<&mut HitList>,
         mut each: impl FnMut(usize, HitList, Vec<PassTimes>) -> Result<()>,
     ) -> Result<()> {
@@ -489,7 +532,7 @@ impl Tracer {
             // and hits in the same order, so the same output.
             let mut pending: Option<(usize, InFlight)> = None;
             for start in (0..rays.len()).step_by(tile) {
-                let next = self.launch(part(start), query)?;
+                let next = self.launch(part(start), query, spill)?;
                 if let Some((s, f)) = pending.take() {
                     let (hits, t) = read_tile(&mut into, query, |l| self.finish_into(f, l))?;
                     each(s, hits, t)?;
@@ -504,7 +547,7 @@ impl Tracer {
         }
         for start in (0..rays.len()).step_by(tile) {
             let (hits, t) = read_tile(&mut into, query, |l| {
-                self.run_tile_into(part(start), query, warmup, frames, l)
+                self.run_tile_into(part(start), query, warmup, frames, spill, l)
             })?;
             each(start, hits, t)?;
         }
@@ -552,7 +595,7 @@ impl Tracer {
         frames: u32,
     ) -> Result<(HitList, Vec<PassTimes>)> {
         let mut list = empty_list(query);
-        let times = self.run_tile_into(rays, query, warmup, frames, &mut list)?;
+        let times = self.run_tile_into(rays, query, warmup, frames, false, &mut list)?;
         Ok((list, times))
     }
 
@@ -563,6 +606,7 @@ impl Tracer {
         query: &Query,
         warmup: u32,
         frames: u32,
+        spill: bool,
         list: &mut HitList,
     ) -> Result<Vec<PassTimes>> {
         if rays.is_empty() {
@@ -574,7 +618,7 @@ impl Tracer {
         if query.output == Output::Exact {
             return self.run_exact(&gpu_rays, query, warmup, frames, list);
         }
-        let out = GpuHits::for_tracer(self, &gpu_rays, query, Some(rays.rays))?;
+        let out = GpuHits::for_tracer(self, &gpu_rays, query, Some(rays.rays), spill)?;
         let timestamps = Timestamps::new(&self.ctx, 4)?;
         let mut times = Vec::new();
         for frame in 0..warmup + frames.max(1) {
@@ -671,11 +715,11 @@ impl Tracer {
 
     /// Uploads `rays` and submits their fixed-capacity trace without
     /// waiting for it.
-    fn launch<'a>(&'a self, rays: RaySpan<'a>, query: &Query) -> Result<InFlight<'a>> {
+    fn launch<'a>(&'a self, rays: RaySpan<'a>, query: &Query, spill: bool) -> Result<InFlight<'a>> {
         // Validated by the public entry points; the spread only where the
         // kernel is still to be chosen by it.
         let gpu_rays = GpuRays::upload_validated(&self.ctx, rays, needs_spread(query))?;
-        let out = GpuHits::for_tracer(self, &gpu_rays, query, Some(rays.rays))?;
+        let out = GpuHits::for_tracer(self, &gpu_rays, query, Some(rays.rays), spill)?;
         let timestamps = Timestamps::new(&self.ctx, 4)?;
         let ((), submitted) = self.ctx.submit("tracing", |cmd| {
             self.record_passes(cmd, &gpu_rays, &out, query, Some(&timestamps))
