@@ -21,7 +21,7 @@ use crate::bvh::BvhNode;
 use crate::hits::{RayStats, SortSimd};
 use crate::query::{Backend, Output, Query, SortMode};
 use crate::Ray;
-use glam::DVec3;
+use glam::{DVec3, Vec3A};
 use rayon::prelude::*;
 
 /// What the compute kernels write for a ray that enters no node: nothing
@@ -165,23 +165,27 @@ impl Bundle {
     /// with an interval; `scale`: the largest coordinate of the boxes
     /// they will be tested against.
     fn of<'a>(runs: impl Iterator<Item = &'a [Ray]>, scale: f64) -> Option<Self> {
-        let (mut olo, mut ohi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-        let (mut dlo, mut dhi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        // Four-wide min and max (glam's Vec3A): the f32 arrays' per-axis
+        // loop through a flattened iterator took 3.7 % of a warm call's
+        // CPU time on tank_car at 512x512.
+        let (mut olo, mut ohi) = (Vec3A::INFINITY, Vec3A::NEG_INFINITY);
+        let (mut dlo, mut dhi) = (Vec3A::INFINITY, Vec3A::NEG_INFINITY);
         let mut tmax = f32::NEG_INFINITY;
-        for r in runs.flatten() {
-            for a in 0..3 {
-                olo[a] = olo[a].min(r.origin[a]);
-                ohi[a] = ohi[a].max(r.origin[a]);
-                dlo[a] = dlo[a].min(r.dir[a]);
-                dhi[a] = dhi[a].max(r.dir[a]);
+        for run in runs {
+            for r in run {
+                let (o, d) = (Vec3A::from(r.origin), Vec3A::from(r.dir));
+                olo = olo.min(o);
+                ohi = ohi.max(o);
+                dlo = dlo.min(d);
+                dhi = dhi.max(d);
+                tmax = tmax.max(r.tmax);
             }
-            tmax = tmax.max(r.tmax);
         }
         if tmax < 0.0 {
             // No rays (or none with an interval).
             return None;
         }
-        let v = |a: [f32; 3]| DVec3::from(a.map(f64::from));
+        let v = |a: Vec3A| DVec3::new(f64::from(a.x), f64::from(a.y), f64::from(a.z));
         let (olo, ohi) = (v(olo), v(ohi));
         Some(Self {
             olo,
