@@ -1050,6 +1050,92 @@ fn spilling_past_the_slots_gives_the_hits_of_tracing_again() {
     assert_validation_silent(&ctx());
 }
 
+/// A ray kept whole in the spill pool may have found more candidates than
+/// any ray that found the pool full and was traced again: the list's
+/// capacity covers both, so neither is reported overflowed. One 8x8 tile:
+/// its first two rows (the first subgroups a CPU device runs) through the
+/// middle of shells, the rest grazing it, one slot a ray, and a pool just
+/// large enough for the first rows' candidates past their slot.
+#[test]
+fn rays_kept_in_the_spill_pool_are_not_overflowed_after_the_others_are_traced_again() {
+    let scene = Scene::load("builtin:shells").unwrap();
+    let mut t = tracer(&scene);
+    let image = Rays::camera(&scene.camera, 64, 64).unwrap();
+    let q0 = Query {
+        backend: Backend::Compute,
+        method: Method::Gather,
+        sort: SortMode::Host,
+        max_hits: MaxHits::All,
+        full_stats: false,
+        capacity: 64,
+        ..Query::default()
+    };
+    // Each ray's candidates (found) at a capacity that holds them all.
+    let all = t.trace(&image, &q0).unwrap();
+    let found: Vec<u32> = all.stats.iter().map(|s| s.found).collect();
+    let most = *found.iter().max().unwrap();
+    let deep: Vec<usize> = (0..image.len()).filter(|&r| found[r] == most).collect();
+    let shallow: Vec<usize> = (0..image.len()).filter(|&r| found[r] == 2).collect();
+    assert!(
+        most >= 8 && !deep.is_empty() && shallow.len() >= 48,
+        "{most} {deep:?}"
+    );
+    let picked: Vec<usize> = (0..64)
+        .map(|i| {
+            if i < 16 {
+                deep[i % deep.len()]
+            } else {
+                shallow[i]
+            }
+        })
+        .collect();
+    let rays = Rays {
+        rays: picked.iter().map(|&r| image.rays[r]).collect(),
+        image: Some((8, 8)),
+    };
+    for traversal in traversals() {
+        let q = Query {
+            traversal,
+            capacity: 1,
+            ..q0.clone()
+        };
+        let what = format!("{traversal:?}");
+        let run = |t: &Tracer| {
+            t.trace_tiles_complete_joined(&rays, &q, usize::MAX)
+                .unwrap()
+        };
+        t.set_spill_pool(Some(0));
+        let (want, _, _) = run(&t);
+        // The first two rows' candidates past their slot, as this tile's
+        // packets meet them.
+        t.set_spill_pool(Some(1 << 16));
+        let (whole, redone, _) = run(&t);
+        assert_eq!(redone, 0, "{what}");
+        let pool: u32 = whole.stats[..16].iter().map(|s| s.found - 1).sum();
+        t.set_spill_pool(Some(pool));
+        let (got, redone, _) = run(&t);
+        assert!(
+            redone > 0,
+            "{what}: {redone} rays traced again past a pool of {pool}"
+        );
+        let differ = (0..want.len()).find(|&r| got.ray(r) != want.ray(r));
+        assert_eq!(differ, None, "{what}: the first ray whose hits differ");
+        assert_eq!(
+            got.overflowed_indices(),
+            Vec::<usize>::new(),
+            "{what}: capacity {}",
+            got.capacity
+        );
+        let kept = got.stats.iter().map(|s| s.found).max().unwrap();
+        assert!(
+            got.capacity >= kept,
+            "{what}: capacity {} for {kept}",
+            got.capacity
+        );
+    }
+    assert_validation_silent(&ctx());
+}
+
 /// A launch whose every tile misses the scene (the camera's rays turned
 /// around): no tile traced, and every ray's statistics those the kernels
 /// write for a ray that enters nothing.

@@ -88,6 +88,9 @@ impl Tracer {
         } else {
             (redo, again.capacity)
         };
+        // Rays kept whole in a spill pool may have found more than the
+        // rays traced again (the list's capacity already covers them).
+        let capacity = capacity.max(hits.capacity);
         let mut out = HitList::spliced(hits, &redo, &over, capacity);
         // The others fit the first trace's slots, so fit these too.
         out.overflow_list = redo
