@@ -258,13 +258,7 @@ bool spill_hit(uint ray, Hit h) {
     if (writer) {
         uint64_t a = s.v.spill + (uint64_t(SPILL_HEADER_SIZE) + HIT_SIZE) * uint64_t(at);
         HitWordRef(a).v = packUint2x32(uvec2(ray, 0u));
-        HitRecord r;
-        r.t = h.t;
-        r.key = h.key;
-#ifdef BARY_ON
-        r.bary = h.bary;
-#endif
-        store_record_at(a + uint64_t(SPILL_HEADER_SIZE), r);
+        store_record_at(a + uint64_t(SPILL_HEADER_SIZE), record_of(h));
     }
     return true;
 }

@@ -225,15 +225,17 @@ Hit load_hit(uint64_t s) {
 #endif
     return h;
 }
-void store_hit(uint64_t s, Hit h) {
+// The stored record of a hit: what the slots and the spill pool keep.
+HitRecord record_of(Hit h) {
     HitRecord r;
     r.t = h.t;
     r.key = h.key;
 #ifdef BARY_ON
     r.bary = h.bary;
 #endif
-    store_record(s, r);
+    return r;
 }
+void store_hit(uint64_t s, Hit h) { store_record(s, record_of(h)); }
 
 // The tracer builds its BVHs from triangles, geometries and instances in a
 // spatial order (src/scene/order.rs), and may merge single-use meshes into
