@@ -312,10 +312,15 @@ fn unpack_hits(
                     };
                 }
                 let slots_of_ray = room(ray).1;
-                let kept = if spill.is_some() {
-                    st.count
-                } else {
-                    st.count.min(slots_of_ray)
+                // Past its slots a ray's count is its spill entries, and
+                // never more than the pool holds for it (so every hit the
+                // decode is given room for is written).
+                let kept = match spill {
+                    Some(sp) if st.count > slots_of_ray => {
+                        slots_of_ray + (st.count - slots_of_ray).min(sp.of(ray).len() as u32)
+                    }
+                    Some(_) => st.count,
+                    None => st.count.min(slots_of_ray),
                 };
                 at += kept as u64;
                 // Past its slots `found` bounds what the ray's trace again
