@@ -305,7 +305,7 @@ impl GpuHits {
             tiles,
             live,
             bvh_status,
-            spill: spill_pool.map(|p| (p, spill_entries)),
+            spill: spill_pool,
             meter: tracer.slot_meter.clone(),
         })
     }

@@ -285,8 +285,9 @@ pub struct GpuHits {
     /// The compute backend: its traversal guard and spill pool's words
     /// (`BvhStatus`).
     bvh_status: Option<Buffer>,
-    /// A host-sorted every-hit launch's spill pool and its entries.
-    spill: Option<(Pooled, u32)>,
+    /// A host-sorted every-hit launch's spill pool (its size in
+    /// `BvhStatus::spill_entries`).
+    spill: Option<Pooled>,
     /// Where `hit_bytes` is counted while this lives.
     meter: Arc<SlotMeter>,
 }

@@ -44,12 +44,12 @@ impl Spill {
                 SpillEntry { ray, t, key, bary }
             })
             .collect();
+        // Entries equal in all three are one triangle's repeat (the same
+        // test of the same data: the same barycentrics too).
         entries.sort_unstable_by(|a, b| {
             (a.ray.cmp(&b.ray))
                 .then(a.t.total_cmp(&b.t))
                 .then(a.key.cmp(&b.key))
-                .then(a.bary[0].total_cmp(&b.bary[0]))
-                .then(a.bary[1].total_cmp(&b.bary[1]))
         });
         Self { entries }
     }
@@ -110,7 +110,7 @@ impl GpuHits {
         // The spill pool's entries, by ray (its rays' candidates past
         // their slots).
         let spill = match &self.spill {
-            Some((pool, _)) if spilled > 0 => {
+            Some(pool) if spilled > 0 => {
                 pool.read_with(0, spilled as u64 * spill_entry_bytes(&self.query), |raw| {
                     Spill::new(raw, &self.query)
                 })?
