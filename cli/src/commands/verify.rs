@@ -12,7 +12,7 @@ use multihit::scene::{builtin_names, grid_stress_rays, stress_case, stress_names
 use multihit::verify::stress::{run_case, stress_queries};
 use multihit::verify::ReferenceSample;
 use multihit::verify::{verify_one, Configurations, ReferenceRun, VerifyRow};
-use multihit::{MaxHits, Rays};
+use multihit::{MaxHits, Rays, SortMode};
 use std::process::ExitCode;
 
 #[derive(Args)]
@@ -131,13 +131,34 @@ pub fn run(a: VerifyArgs) -> Result<ExitCode> {
         let uncapped = configs.max_hits.contains(&MaxHits::All)
             && configs.methods.contains(&multihit::Method::Gather)
             && !stress_case;
-        for &backend in configs.backends.iter().filter(|_| uncapped) {
+        // On the compute backend host sorting too, as Python's
+        // list_intersections traces: candidates past their slots go to the
+        // spill pool (Tracer::set_spill_pool), checked here against the
+        // reference.
+        let host_sorted = configs.sorts.contains(&SortMode::Host);
+        let uncapped_queries = configs
+            .backends
+            .iter()
+            .filter(|_| uncapped)
+            .flat_map(|&backend| {
+                let sorts = if backend == multihit::Backend::Compute
+                    && host_sorted
+                    && configs.sorts[0] != SortMode::Host
+                {
+                    vec![configs.sorts[0], SortMode::Host]
+                } else {
+                    vec![configs.sorts[0]]
+                };
+                sorts.into_iter().map(move |sort| (backend, sort))
+            })
+            .collect::<Vec<_>>();
+        for (backend, sort) in uncapped_queries {
             let q = multihit::Query {
                 backend,
                 max_hits: MaxHits::All,
                 merge: configs.merge,
                 layout: configs.layouts[0],
-                sort: configs.sorts[0],
+                sort,
                 ..multihit::Query::default()
             };
             pb.set_message(format!("{} {} uncapped", scene.name, q.label()));
